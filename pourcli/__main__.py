@@ -1,0 +1,3 @@
+from pourcli.cli import main
+
+main()

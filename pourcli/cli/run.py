@@ -1,0 +1,92 @@
+"""`pour run`: one robot pour to a target amount."""
+
+from __future__ import annotations
+
+import time
+from typing import Annotated
+
+import typer
+from rich.live import Live
+from rich.text import Text
+
+from pourcli.cli.output import is_interactive, print_json, stderr, stdout
+from pourcli.containers import load_library
+from pourcli.control import LoopConfig, TickRecord
+from pourcli.workflow import PourJob, run_job
+
+
+class TickLine:
+    """A one-line live display of the pour on stderr, redrawn at most 10 times a second."""
+
+    def __init__(self, live: Live, target: float, unit: str, density: float) -> None:
+        self.live, self.target, self.unit, self.density = live, target, unit, density
+        self._last = 0.0
+
+    def __call__(self, rec: TickRecord) -> None:
+        now = time.monotonic()
+        if now - self._last < 0.1:
+            return
+        self._last = now
+        poured = rec.weight_g / self.density
+        self.live.update(Text(
+            f"{rec.phase:<6} t {rec.t_s:5.1f} s  angle {rec.angle_deg:6.1f} deg  "
+            f"omega {rec.omega_cmd_deg_s:+6.1f} deg/s  poured {poured:6.1f} / {self.target:g} {self.unit}"
+        ))
+
+
+def run(
+    target: Annotated[float, typer.Option(help="Amount to pour: mL for liquids, g for grains.")],
+    container: Annotated[str, typer.Option(help="Source container id (see `pour containers`).")] = "red-cup",
+    material: Annotated[str, typer.Option(help="Material id (see `pour materials`).")] = "water",
+    initial: Annotated[float | None, typer.Option(help="Amount in the source container [default: ~80% full].")] = None,
+    policy: Annotated[str | None, typer.Option(help="A baseline: switch-fast, switch-slow or pid.")] = None,
+    session: Annotated[str, typer.Option(help="Session (name or folder) the trial is written to.")] = "runs",
+    seed: Annotated[int | None, typer.Option(help="Seed of the simulated rig [default: random, recorded].")] = None,
+    realtime: Annotated[bool, typer.Option("--realtime", help="Pace the simulated rig in real time.")] = False,
+    no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    json: Annotated[bool, typer.Option("--json", help="Print one JSON document with the result.")] = False,
+) -> None:
+    """Pour TARGET on the rig (the simulated rig by default) and write the trial."""
+    watching = is_interactive() and not json
+    job = PourJob(
+        target=target,
+        container=container,
+        material=material,
+        initial=initial,
+        policy=policy,
+        session=session,
+        seed=seed,
+        realtime=realtime or watching,
+        loop=LoopConfig(guard=not no_guard),
+    )
+    mat = load_library().material(material)
+    density = 1.0 if mat.is_granular else mat.density_g_per_ml
+    with Live(Text("preparing the pour..."), console=stderr, transient=True, refresh_per_second=10) as live:
+        outcome = run_job(job, on_tick=TickLine(live, target, mat.unit, density))
+    summary = outcome.summary
+    if json:
+        print_json(summary)
+    else:
+        _print_result(summary)
+    if summary["status"] != "ok":
+        raise typer.Exit(1)
+
+
+def _print_result(s: dict) -> None:
+    unit = s["unit"]
+    key = "g" if unit == "g" else "ml"
+    poured, error = s[f"poured_{key}"], s[f"error_{key}"]
+    status = "[green]ok[/]" if s["status"] == "ok" else f"[red]{s['status']}[/]: {s['status_reason']}"
+    label = s["model"] or s["policy"]
+    if poured is None:
+        stdout.print(f"{s['container']} · {s['material']} · {label}: no result — {status}")
+    else:
+        stdout.print(
+            f"{s['container']} · {s['material']} · {label}   target {s[f'target_{key}']:.1f} {unit}   "
+            f"poured {poured:.1f} {unit}   error {error:+.1f} {unit}   {s['duration_s']:.1f} s   {status}"
+        )
+    stdout.print(f"trial: {s['trial']}", style="dim")
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(run)

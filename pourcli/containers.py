@@ -1,0 +1,188 @@
+"""The container and material library: shipped TOML data, extendable by the user.
+
+`$POUR_HOME/containers.toml` and `$POUR_HOME/materials.toml` (same format as the shipped
+files in `pourcli/data/`) add entries or override shipped ones by id.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+
+from pourcli import workspace
+from pourcli.errors import BadInput
+
+DATA_DIR = Path(__file__).parent / "data"
+
+
+class LibraryError(BadInput):
+    """An unknown id or a malformed library entry."""
+
+
+@dataclass(frozen=True)
+class Container:
+    id: str
+    name: str
+    H_mm: float
+    D_mm: float
+    profile_mm: tuple[tuple[float, float], ...]  # (z, inner radius) from base to lip
+    lip_cd: float = 0.8
+    spout_depth_mm: float = 0.0
+    spout_width_mm: float = 0.0
+    training: bool = False
+    evaluation: bool = False
+
+    @property
+    def kappa_per_mm(self) -> float:
+        return 2.0 / self.D_mm
+
+    @property
+    def lip_radius_mm(self) -> float:
+        return self.profile_mm[-1][1]
+
+    @property
+    def body_radius_mm(self) -> float:
+        return max(r for _, r in self.profile_mm)
+
+    @property
+    def is_bottle(self) -> bool:
+        """A neck much narrower than the body: flow is limited by the neck, and it glugs."""
+        return self.lip_radius_mm < 0.6 * self.body_radius_mm
+
+    def radius_at(self, z_mm: np.ndarray | float) -> np.ndarray:
+        z, r = np.array(self.profile_mm, dtype=float).T
+        return np.interp(z_mm, z, r)
+
+    @property
+    def capacity_ml(self) -> float:
+        """Brim-full volume of the inner profile (1 mL = 1000 mm^3)."""
+        z = np.linspace(0.0, self.H_mm, 2001)
+        r = self.radius_at(z)
+        return float(np.trapezoid(math.pi * r**2, z) / 1000.0)
+
+    @property
+    def default_fill_ml(self) -> float:
+        """A sensible fill for `pour run` when no --initial is given."""
+        return round(0.8 * self.capacity_ml, -1)
+
+
+@dataclass(frozen=True)
+class Material:
+    id: str
+    name: str
+    kind: str  # "liquid" | "granular"
+    density_g_per_ml: float
+    viscosity_cP: float = 1.0
+    surface_tension_N_m: float = 0.072
+    grain_d_mm: float = 0.0
+    repose_deg: float = 0.0
+    repose_dynamic_deg: float = 0.0
+
+    @property
+    def is_granular(self) -> bool:
+        return self.kind == "granular"
+
+    @property
+    def unit(self) -> str:
+        """The unit amounts are given in: mL for liquids, g for grains."""
+        return "g" if self.is_granular else "mL"
+
+    def to_grams(self, amount: float) -> float:
+        return amount if self.is_granular else amount * self.density_g_per_ml
+
+    def from_grams(self, grams: float) -> float:
+        return grams if self.is_granular else grams / self.density_g_per_ml
+
+
+@dataclass(frozen=True)
+class Library:
+    containers: dict[str, Container] = field(default_factory=dict)
+    materials: dict[str, Material] = field(default_factory=dict)
+
+    def container(self, container_id: str) -> Container:
+        try:
+            return self.containers[container_id]
+        except KeyError:
+            known = ", ".join(sorted(self.containers))
+            raise LibraryError(f"unknown container {container_id!r} (known: {known})") from None
+
+    def material(self, material_id: str) -> Material:
+        try:
+            return self.materials[material_id]
+        except KeyError:
+            known = ", ".join(sorted(self.materials))
+            raise LibraryError(f"unknown material {material_id!r} (known: {known})") from None
+
+
+def _read_toml(path: Path) -> dict:
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise LibraryError(f"{path}: {e}") from None
+
+
+def _container(cid: str, raw: dict, source: Path) -> Container:
+    try:
+        profile = tuple((float(z), float(r)) for z, r in raw["profile_mm"])
+        c = Container(
+            id=cid,
+            name=str(raw.get("name", cid)),
+            H_mm=float(raw["H_mm"]),
+            D_mm=float(raw["D_mm"]),
+            profile_mm=profile,
+            lip_cd=float(raw.get("lip_cd", 0.8)),
+            spout_depth_mm=float(raw.get("spout_depth_mm", 0.0)),
+            spout_width_mm=float(raw.get("spout_width_mm", 0.0)),
+            training=bool(raw.get("training", False)),
+            evaluation=bool(raw.get("evaluation", False)),
+        )
+    except (KeyError, TypeError, ValueError) as e:
+        raise LibraryError(f"{source}: container {cid!r} is malformed ({e})") from None
+    zs = [z for z, _ in profile]
+    if len(profile) < 2 or zs != sorted(zs) or zs[0] != 0.0 or abs(zs[-1] - c.H_mm) > 1e-6:
+        raise LibraryError(f"{source}: container {cid!r}: profile must run from z=0 to z=H_mm")
+    if min(r for _, r in profile) <= 0 or c.D_mm <= 0 or not 0.3 <= c.lip_cd <= 1.0:
+        raise LibraryError(f"{source}: container {cid!r}: radii, D_mm and lip_cd must be sane")
+    return c
+
+
+def _material(mid: str, raw: dict, source: Path) -> Material:
+    try:
+        m = Material(id=mid, **{k: raw[k] for k in raw})
+    except TypeError as e:
+        raise LibraryError(f"{source}: material {mid!r} is malformed ({e})") from None
+    if m.kind not in ("liquid", "granular") or m.density_g_per_ml <= 0:
+        raise LibraryError(f"{source}: material {mid!r}: kind or density is invalid")
+    if m.is_granular and not (0 < m.repose_dynamic_deg <= m.repose_deg < 90 and m.grain_d_mm > 0):
+        raise LibraryError(f"{source}: material {mid!r}: grains need repose angles and grain_d_mm")
+    return m
+
+
+@cache
+def _load(home: Path, stamps: tuple[int, ...]) -> Library:
+    """The merged library; `stamps` (modification times of the user files) keys the cache."""
+    containers: dict[str, Container] = {}
+    materials: dict[str, Material] = {}
+    for source in (DATA_DIR / "containers.toml", home / "containers.toml"):
+        if source.exists():
+            for cid, raw in _read_toml(source).items():
+                containers[cid] = _container(cid, raw, source)
+    for source in (DATA_DIR / "materials.toml", home / "materials.toml"):
+        if source.exists():
+            for mid, raw in _read_toml(source).items():
+                materials[mid] = _material(mid, raw, source)
+    return Library(containers, materials)
+
+
+def load_library() -> Library:
+    """The shipped library merged with the workspace's own additions."""
+    home = workspace.home().resolve()
+    user_files = (home / "containers.toml", home / "materials.toml")
+    stamps = tuple(p.stat().st_mtime_ns if p.exists() else 0 for p in user_files)
+    return _load(home, stamps)

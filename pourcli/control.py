@@ -1,0 +1,379 @@
+"""The 60 Hz pour loop: tare, pour, return upright, settle — with the safety interlocks.
+
+Each tick: sleep until the tick time on the rig's clock, read the angle and the raw scale
+samples, bring them to one tick value (`signal.tick_mean`), filter causally exactly as in
+training, step the policy, apply the safety limits and the overshoot guard, command the
+velocity. The loop only ends with the container back upright: a fault, Ctrl-C, SIGTERM, an
+abort request, an overrun or a timeout all go through `_return_upright` before the rig is
+closed. The caller writes the returned `Trial` (its `status` says how the pour ended).
+"""
+
+from __future__ import annotations
+
+import math
+import signal as os_signal
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, suppress
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pourcli.policy.base import Observation, Policy
+from pourcli.rig.base import Rig, RigFault
+from pourcli.sessions import Trial, now_iso
+from pourcli.signal import CausalWeightFilter, tick_mean
+from pourcli.task import PourTask
+
+TICK_HZ = 60.0
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Limits and timing of one pour. Defaults suit the simulated rig and an MX-64."""
+
+    rate_hz: float = TICK_HZ
+    max_angle_deg: float = 150.0  # never tilt further
+    max_speed_deg_s: float = 120.0  # |omega| limit sent to the motor
+    timeout_s: float = 30.0  # a pour longer than this is brought back
+    started_deg: float = 3.0  # the pour has started once the angle passed this
+    upright_deg: float = 1.0  # back upright below this
+    return_speed_deg_s: float = 60.0
+    return_timeout_s: float = 10.0
+    tare_s: float = 0.5  # scale reading averaged before the pour
+    settle_min_s: float = 1.0  # always wait this long after upright (stream in flight, platform)
+    settle_window_s: float = 0.5
+    settle_tolerance_g: float = 0.5  # peak-to-peak of the tick values over the window
+    settle_timeout_s: float = 15.0
+    overrun_s: float = 0.1  # a tick later than this is a fault on a real-time clock
+    guard: bool = True  # overshoot guard: turn back once the target is passed
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    """One tick of a pour, streamed to the dashboard or a progress display."""
+
+    i: int
+    t_s: float
+    phase: str  # "pour" | "return" | "settle"
+    angle_deg: float
+    weight_tick_g: float
+    weight_g: float
+    omega_model_deg_s: float  # NaN when the policy was not stepped
+    omega_cmd_deg_s: float
+    lateness_s: float  # how late the tick started against its schedule
+
+
+class PourInterrupted(Exception):
+    """Ctrl-C, SIGTERM or an abort request during a pour."""
+
+
+@dataclass
+class _Log:
+    t_s: list[float] = field(default_factory=list)
+    angle_deg: list[float] = field(default_factory=list)
+    weight_tick_g: list[float] = field(default_factory=list)
+    weight_g: list[float] = field(default_factory=list)
+    omega_model_deg_s: list[float] = field(default_factory=list)
+    omega_cmd_deg_s: list[float] = field(default_factory=list)
+    lateness_s: list[float] = field(default_factory=list)
+    raw_t: list[np.ndarray] = field(default_factory=list)
+    raw_g: list[np.ndarray] = field(default_factory=list)
+
+
+class _Loop:
+    """The state of one pour; `run()` drives it through its phases."""
+
+    def __init__(
+        self,
+        rig: Rig,
+        policy: Policy,
+        task: PourTask,
+        config: LoopConfig,
+        on_tick: Callable[[TickRecord], None] | None,
+        abort: threading.Event | None,
+    ) -> None:
+        self.rig, self.policy, self.task, self.cfg = rig, policy, task, config
+        self.on_tick, self.abort = on_tick, abort
+        self.dt = 1.0 / config.rate_hz
+        self.log = _Log()
+        self.filter = CausalWeightFilter()
+        self.tare_g = math.nan
+        self.tick_g = 0.0
+        self.t0 = 0.0
+        self.i = 0
+        self.angle = 0.0
+        self.guard_tripped_at = math.nan
+        self.pour_ticks = 0
+
+    # -- one tick -----------------------------------------------------------------------
+    def _tick(self, phase: str, choose: Callable[[float, float], tuple[float, float]]) -> None:
+        """Wait for tick i, read, filter, ask `choose(angle, weight)` for (omega_model, omega_cmd), send."""
+        if self.abort is not None and self.abort.is_set():
+            raise PourInterrupted("aborted by the operator")
+        clock = self.rig.clock
+        scheduled = self.t0 + self.i * self.dt
+        clock.sleep_until(scheduled)
+        lateness = clock.now() - scheduled
+        reading = self.rig.read()
+        self._keep_raw(reading.weight_t_s, reading.weight_g)
+        self.tick_g = tick_mean(reading.weight_g, self.tick_g + self.tare_g) - self.tare_g
+        weight = self.filter.update(self.tick_g)
+        self.angle = reading.angle_deg
+        omega_model, omega_cmd = choose(self.angle, weight)
+        omega_cmd = self._limit(omega_cmd)
+        self.rig.command_velocity(omega_cmd)
+        if lateness > self.cfg.overrun_s:
+            # Commanded already (a safe value): now stop the pour, it cannot be controlled in time.
+            raise RigFault(f"control loop overrun: tick {self.i} started {lateness * 1000:.0f} ms late",
+                           hint="close other programs, or check the rig connection latency")
+        rec = TickRecord(self.i, scheduled - self.t0, phase, self.angle, self.tick_g, weight,
+                         omega_model, omega_cmd, lateness)
+        self._keep_tick(rec)
+        self.i += 1
+
+    def _limit(self, omega: float) -> float:
+        if not math.isfinite(omega):
+            return 0.0
+        omega = max(-self.cfg.max_speed_deg_s, min(self.cfg.max_speed_deg_s, omega))
+        if omega > 0 and self.angle >= self.cfg.max_angle_deg:
+            return 0.0
+        return omega
+
+    def _keep_raw(self, t: np.ndarray, g: np.ndarray) -> None:
+        if len(t):
+            self.log.raw_t.append(np.asarray(t, dtype=float) - self.t0)
+            self.log.raw_g.append(np.asarray(g, dtype=float))
+
+    def _keep_tick(self, rec: TickRecord) -> None:
+        log = self.log
+        log.t_s.append(rec.t_s)
+        log.angle_deg.append(rec.angle_deg)
+        log.weight_tick_g.append(rec.weight_tick_g)
+        log.weight_g.append(rec.weight_g)
+        log.omega_model_deg_s.append(rec.omega_model_deg_s)
+        log.omega_cmd_deg_s.append(rec.omega_cmd_deg_s)
+        log.lateness_s.append(rec.lateness_s)
+        if self.on_tick is not None:
+            self.on_tick(rec)
+
+    # -- phases -------------------------------------------------------------------------
+    def tare(self) -> None:
+        """Average the still scale before the pour; its raw samples are kept (negative times)."""
+        clock = self.rig.clock
+        self.rig.command_velocity(0.0)
+        start = clock.now()
+        clock.sleep_until(start + self.cfg.tare_s)
+        reading = self.rig.read()
+        self.t0 = clock.now()
+        self._keep_raw(reading.weight_t_s, reading.weight_g)
+        if len(reading.weight_g) == 0:
+            raise RigFault("the scale sent no reading", hint="check the scale cable, port and baud rate")
+        window = reading.weight_t_s >= reading.weight_t_s[-1] - self.cfg.tare_s
+        self.tare_g = float(np.mean(reading.weight_g[window]))
+        self.angle = reading.angle_deg
+
+    def pour(self) -> str:
+        """Step the policy until the container is back upright. Returns the status reason ("" if ok)."""
+        self.policy.reset(self.task)
+        started = False
+        target = self.task.target_g
+
+        def choose(angle: float, weight: float) -> tuple[float, float]:
+            obs = Observation(t_s=self.i * self.dt, angle_deg=angle, weight_g=weight)
+            omega = float(self.policy.step(obs))
+            cmd = omega
+            tripped = not math.isnan(self.guard_tripped_at)
+            if self.cfg.guard and math.isfinite(target) and (tripped or weight >= target):
+                if not tripped:
+                    self.guard_tripped_at = self.i * self.dt
+                cmd = min(omega, -self.cfg.return_speed_deg_s)
+            return omega, cmd
+
+        while True:
+            self._tick("pour", choose)
+            started = started or self.angle > self.cfg.started_deg
+            if started and self.angle <= self.cfg.upright_deg:
+                self.pour_ticks = self.i
+                return ""
+            if self.i * self.dt >= self.cfg.timeout_s:
+                self.pour_ticks = self.i
+                return f"timeout: not back upright after {self.cfg.timeout_s:g} s"
+
+    def return_upright(self) -> None:
+        """Drive back to upright at the return speed, slowing in the last degrees."""
+        def choose(angle: float, weight: float) -> tuple[float, float]:
+            return math.nan, -min(self.cfg.return_speed_deg_s, max(5.0, 4.0 * angle))
+
+        deadline = self.i + int(self.cfg.return_timeout_s * self.cfg.rate_hz)
+        while self.angle > self.cfg.upright_deg:
+            if self.i >= deadline:
+                raise RigFault("the container did not return upright",
+                               hint="check the motor: it may be blocked or not answering")
+            self._tick("return", choose)
+        self.rig.stop()
+
+    def settle(self) -> bool:
+        """Hold upright until the scale is steady. Returns whether it settled in time."""
+        def hold(angle: float, weight: float) -> tuple[float, float]:
+            return math.nan, 0.0
+
+        start = self.i
+        window = max(2, int(self.cfg.settle_window_s * self.cfg.rate_hz))
+        min_ticks = int(self.cfg.settle_min_s * self.cfg.rate_hz)
+        max_ticks = int(self.cfg.settle_timeout_s * self.cfg.rate_hz)
+        while True:
+            self._tick("settle", hold)
+            n = self.i - start
+            if n >= max(min_ticks, window):
+                recent = self.log.weight_tick_g[-window:]
+                if max(recent) - min(recent) <= self.cfg.settle_tolerance_g:
+                    return True
+            if n >= max_ticks:
+                return False
+
+    def final_weight(self) -> float:
+        """Mean raw reading over the settle window, minus the tare: the poured mass."""
+        t = np.concatenate(self.log.raw_t)
+        g = np.concatenate(self.log.raw_g)
+        end = t[-1]
+        return float(np.mean(g[t >= end - self.cfg.settle_window_s])) - self.tare_g
+
+
+@contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """Turn SIGTERM into `PourInterrupted` for the duration of a pour (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        raise PourInterrupted("terminated (SIGTERM)")
+
+    previous = os_signal.signal(os_signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        os_signal.signal(os_signal.SIGTERM, previous)
+
+
+def pour(
+    rig: Rig,
+    policy: Policy,
+    task: PourTask,
+    *,
+    config: LoopConfig | None = None,
+    on_tick: Callable[[TickRecord], None] | None = None,
+    abort: threading.Event | None = None,
+    kind: str = "eval",
+    seed: int = 0,
+) -> Trial:
+    """Run one pour on a connected rig. Always ends upright with the motor stopped.
+
+    Returns the trial to write; its `status` is ok, aborted (operator, Ctrl-C, SIGTERM,
+    timeout) or fault (a device failed), with the reason.
+    """
+    cfg = config or LoopConfig()
+    loop = _Loop(rig, policy, task, cfg, on_tick, abort)
+    started_at = now_iso()
+    status, reason, settled = "ok", "", False
+    with _sigterm_interrupts():
+        try:
+            loop.tare()
+            reason = loop.pour()
+            if reason:
+                status = "aborted"
+            loop.return_upright()
+            settled = loop.settle()
+        except (PourInterrupted, KeyboardInterrupt) as e:
+            status, reason = "aborted", str(e) or "interrupted (Ctrl-C)"
+            _recover(loop, cfg)
+        except RigFault as e:
+            status, reason = "fault", f"{e}" + (f" — {e.hint}" if e.hint else "")
+            _recover(loop, cfg)
+        except Exception as e:  # a policy or driver bug must still leave the container upright
+            status, reason = "fault", f"{type(e).__name__}: {e}"
+            _recover(loop, cfg)
+        finally:
+            _safe_stop(rig)
+    return _trial(loop, task, policy, rig, kind, seed, started_at, status, reason, settled)
+
+
+def _recover(loop: _Loop, cfg: LoopConfig) -> None:
+    """After an abort or fault: bring the container upright if the rig still answers.
+
+    A second Ctrl-C during recovery is ignored until the container is upright: stopping
+    halfway would leave it tilted and pouring.
+    """
+    if not loop.pour_ticks:
+        loop.pour_ticks = loop.i
+    loop.abort = None
+    for _ in range(3):
+        try:
+            loop.return_upright()
+            return
+        except KeyboardInterrupt:
+            continue
+        except Exception:
+            return  # the rig is gone: closing it (torque off) is all that is left
+
+
+def _safe_stop(rig: Rig) -> None:
+    with suppress(Exception):
+        rig.stop()
+
+
+def _trial(
+    loop: _Loop,
+    task: PourTask,
+    policy: Policy,
+    rig: Rig,
+    kind: str,
+    seed: int,
+    started_at: str,
+    status: str,
+    reason: str,
+    settled: bool,
+) -> Trial:
+    log = loop.log
+    raw_t = np.concatenate(log.raw_t) if log.raw_t else np.zeros(0)
+    raw_g = np.concatenate(log.raw_g) if log.raw_g else np.zeros(0)
+    poured = loop.final_weight() if (log.t_s and not math.isnan(loop.tare_g)) else math.nan
+    lateness = np.asarray(log.lateness_s) if log.lateness_s else np.zeros(1)
+    c = task.container
+    return Trial(
+        kind=kind,
+        rig=rig.kind,
+        container=c.id,
+        H_mm=c.H_mm,
+        D_mm=c.D_mm,
+        material=task.material.id,
+        density_g_per_ml=task.material.density_g_per_ml,
+        initial_g=task.initial_g,
+        target_g=task.target_g,
+        poured_g=poured,
+        policy=policy.name,
+        model=policy.model_id,
+        seed=seed,
+        started_at=started_at,
+        duration_s=loop.pour_ticks / loop.cfg.rate_hz,
+        status=status,
+        status_reason=reason,
+        t_s=np.asarray(log.t_s),
+        angle_deg=np.asarray(log.angle_deg),
+        weight_tick_g=np.asarray(log.weight_tick_g),
+        weight_g=np.asarray(log.weight_g),
+        omega_model_deg_s=np.asarray(log.omega_model_deg_s),
+        omega_cmd_deg_s=np.asarray(log.omega_cmd_deg_s),
+        weight_raw_g=raw_g,
+        weight_raw_t_s=raw_t,
+        extra={
+            "pour_ticks": loop.pour_ticks,
+            "tare_g": loop.tare_g,
+            "settled": settled,
+            "guard": loop.cfg.guard,
+            "guard_tripped_s": loop.guard_tripped_at,
+            "tick_late_p99_ms": float(np.percentile(lateness, 99) * 1000),
+            "tick_late_max_ms": float(lateness.max() * 1000),
+        },
+    )

@@ -1,0 +1,1 @@
+"""Policies: what turns the observed pour into an angular velocity command."""

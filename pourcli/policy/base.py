@@ -1,0 +1,30 @@
+"""The `Policy` protocol: stepped once per 60 Hz tick by the pour loop."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+from pourcli.task import PourTask
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What a policy sees at tick t (the features of x(t) that change over time)."""
+
+    t_s: float  # time since the pour started
+    angle_deg: float  # theta(t)
+    weight_g: float  # f(t): filtered poured weight, the scale reading minus its pre-pour value
+
+
+class Policy(Protocol):
+    name: str  # e.g. "switch-fast", "lstm"
+    model_id: str  # the model it runs, "" for a baseline
+
+    def reset(self, task: PourTask) -> None:
+        """Start a new pour (clears any recurrent state)."""
+        ...
+
+    def step(self, obs: Observation) -> float:
+        """Return omega(t) in deg/s (positive tilts toward pouring)."""
+        ...

@@ -1,0 +1,102 @@
+"""The `Rig` protocol every backend implements, and the clocks that pace a pour.
+
+A rig owns a clock. The pour loop sleeps on `rig.clock` and reads the rig; the simulated
+rig integrates its physics lazily up to `clock.now()`, so the same loop runs in real time
+(a `WallClock`) or as fast as possible (a `VirtualClock`) without a second code path.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+class RigFault(RuntimeError):
+    """A device failed during operation (port gone, no reply, motor hardware error).
+
+    `hint` tells the operator what to check.
+    """
+
+    def __init__(self, message: str, hint: str = "") -> None:
+        super().__init__(message)
+        self.hint = hint
+
+
+@dataclass(frozen=True)
+class RigReading:
+    """One read of the rig: the current angle and every raw scale sample since the last read."""
+
+    t_s: float  # clock time of the read
+    angle_deg: float  # 0 = upright, positive = tilted toward pouring
+    weight_t_s: np.ndarray  # timestamps of the raw samples (clock seconds), ascending
+    weight_g: np.ndarray  # raw scale samples in grams (calibration applied)
+
+
+class Clock(Protocol):
+    def now(self) -> float: ...
+
+    def sleep_until(self, t_s: float) -> None: ...
+
+
+class WallClock:
+    """Real time, zero at construction."""
+
+    def __init__(self) -> None:
+        self._t0 = time.perf_counter()
+
+    def now(self) -> float:
+        return time.perf_counter() - self._t0
+
+    def sleep_until(self, t_s: float) -> None:
+        # Sleep most of the way, then spin the last half millisecond: time.sleep alone
+        # overshoots by 50-100 us on Linux, which shows as tick jitter.
+        while True:
+            remaining = t_s - self.now()
+            if remaining <= 0:
+                return
+            if remaining > 0.0015:
+                time.sleep(remaining - 0.001)
+
+
+class VirtualClock:
+    """Simulated time that jumps forward on every sleep: runs as fast as the CPU allows."""
+
+    def __init__(self) -> None:
+        self._t = 0.0
+
+    def now(self) -> float:
+        return self._t
+
+    def sleep_until(self, t_s: float) -> None:
+        self._t = max(self._t, t_s)
+
+
+@runtime_checkable
+class Rig(Protocol):
+    """A motor that tilts the source container and a scale under the receiving one.
+
+    Lifecycle: `connect()`, then reads and velocity commands, then `close()` (velocity 0 and,
+    on hardware, torque off). Use it as a context manager so every exit path stops the motor.
+    """
+
+    kind: str  # "sim" | "hardware"
+    clock: Clock
+
+    def connect(self) -> None: ...
+
+    def read(self) -> RigReading: ...
+
+    def command_velocity(self, omega_deg_s: float) -> None: ...
+
+    def stop(self) -> None:
+        """Command zero velocity now (the motor holds its angle)."""
+        ...
+
+    def close(self) -> None: ...
+
+    def __enter__(self) -> Rig: ...
+
+    def __exit__(self, *exc: object) -> None: ...

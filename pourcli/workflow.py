@@ -1,0 +1,143 @@
+"""One robot pour as a job: validate the request, build rig and policy, pour, write the trial.
+
+A `PourJob` is plain data (picklable), so the same job runs in-process (`--no-tui`, `--json`,
+tests) or in a child process that streams tick records to the dashboard.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pourcli import sessions
+from pourcli.containers import Library, load_library
+from pourcli.control import LoopConfig, TickRecord, pour
+from pourcli.errors import BadInput
+from pourcli.policy.base import Policy
+from pourcli.policy.baselines import BASELINES, make_baseline
+from pourcli.rig.base import Rig
+from pourcli.sessions import Trial
+from pourcli.task import PourTask
+
+DEFAULT_BASELINE = "switch-slow"  # used until a learned model is available
+
+
+class JobError(BadInput):
+    """The request cannot be carried out as given (bad input: exit code 2)."""
+
+
+@dataclass(frozen=True)
+class PourJob:
+    target: float  # mL for liquids, g for grains
+    container: str = "red-cup"
+    material: str = "water"
+    initial: float | None = None  # mL / g; None = the container's default fill
+    policy: str | None = None  # a baseline name; None = the learned model
+    model: str | None = None  # model id; None = the default model
+    session: str = "runs"
+    seed: int | None = None  # None = a fresh random seed (recorded in the trial)
+    rig: str = "sim"
+    realtime: bool = False
+    kind: str = "eval"
+    loop: LoopConfig = field(default_factory=LoopConfig)
+
+
+@dataclass(frozen=True)
+class PourOutcome:
+    trial: Trial
+    path: Path
+    summary: dict
+
+
+def build_task(job: PourJob, library: Library | None = None) -> PourTask:
+    """The validated task of a job; raises JobError (or LibraryError) for bad input."""
+    lib = library or load_library()
+    container = lib.container(job.container)
+    material = lib.material(job.material)
+    unit = material.unit
+    capacity = container.capacity_ml if unit == "mL" else container.capacity_ml * material.density_g_per_ml
+    initial = job.initial if job.initial is not None else _default_fill(container.default_fill_ml, material)
+    for name, value in (("target", job.target), ("initial", initial)):
+        if not math.isfinite(value) or value <= 0:
+            raise JobError(f"--{name} must be a positive number of {unit}, got {value:g}")
+    if initial > capacity:
+        raise JobError(f"--initial {initial:g} {unit} does not fit the {container.id} ({capacity:.0f} {unit})")
+    if job.target >= initial:
+        raise JobError(f"--target {job.target:g} {unit} must be below the initial amount ({initial:g} {unit})")
+    return PourTask(container, material, material.to_grams(initial), material.to_grams(job.target))
+
+
+def _default_fill(fill_ml: float, material) -> float:
+    return fill_ml if material.unit == "mL" else round(fill_ml * material.density_g_per_ml, -1)
+
+
+def build_policy(job: PourJob) -> Policy:
+    if job.policy is not None:
+        if job.policy not in BASELINES:
+            raise JobError(f"unknown policy {job.policy!r} (known: {', '.join(BASELINES)})")
+        return make_baseline(job.policy)
+    return make_baseline(DEFAULT_BASELINE)
+
+
+def build_rig(job: PourJob, task: PourTask, seed: int) -> Rig:
+    if job.rig == "sim":
+        from pourcli.rig.sim import SimRig
+
+        return SimRig(task, seed=seed, realtime=job.realtime)
+    raise JobError(f"unknown rig {job.rig!r} (known: sim)")
+
+
+def run_job(
+    job: PourJob,
+    *,
+    on_tick: Callable[[TickRecord], None] | None = None,
+    abort: threading.Event | None = None,
+) -> PourOutcome:
+    """Validate, pour and write the trial. Bad input raises before anything moves."""
+    task = build_task(job)
+    policy = build_policy(job)
+    session = sessions.resolve_session(job.session, create=True)
+    seed = job.seed if job.seed is not None else random.SystemRandom().randrange(2**31)
+    rig = build_rig(job, task, seed)
+    with rig:
+        rig.connect()
+        trial = pour(rig, policy, task, config=job.loop, on_tick=on_tick, abort=abort, kind=job.kind, seed=seed)
+    path = sessions.write_trial(session, trial)
+    return PourOutcome(trial, path, summarize(trial, session, task))
+
+
+def summarize(trial: Trial, session: Path, task: PourTask) -> dict:
+    """The `pour run --json` document (DESIGN.md "Machine-readable output")."""
+    m = task.material
+    density = m.density_g_per_ml
+    error_g = trial.poured_g - trial.target_g
+    return {
+        "session": session.name,
+        "trial": str(trial.path),
+        "container": trial.container,
+        "material": trial.material,
+        "unit": m.unit,
+        "initial_ml": round(trial.initial_g / density, 2),
+        "target_ml": round(trial.target_g / density, 2),
+        "poured_ml": _round(trial.poured_g / density),
+        "error_ml": _round(error_g / density),
+        "initial_g": round(trial.initial_g, 2),
+        "target_g": round(trial.target_g, 2),
+        "poured_g": _round(trial.poured_g),
+        "error_g": _round(error_g),
+        "duration_s": round(trial.duration_s, 3),
+        "policy": trial.policy,
+        "model": trial.model,
+        "seed": trial.seed,
+        "guard": bool(trial.extra.get("guard", False)),
+        "status": trial.status,
+        "status_reason": trial.status_reason,
+    }
+
+
+def _round(x: float) -> float | None:
+    return None if math.isnan(x) else round(x, 2)

@@ -1,0 +1,48 @@
+import math
+
+import pytest
+
+from pourcli.containers import LibraryError, load_library
+
+
+def test_library_has_the_papers_containers_and_materials():
+    lib = load_library()
+    training = [c for c in lib.containers.values() if c.training]
+    assert len(training) == 9
+    for cid in ("red-cup", "water-bottle", "bubble-cup", "glass", "fat-bottle", "measuring-cup",
+                "wine-bottle", "blue-bottle"):
+        assert lib.container(cid).evaluation
+    assert lib.container("red-cup").training
+    assert set(lib.materials) >= {"water", "oil", "syrup", "rice", "red-beans"}
+    max_train_h = max(c.H_mm for c in training)
+    max_train_d = max(c.D_mm for c in training)
+    assert lib.container("wine-bottle").H_mm > 1.5 * max_train_h
+    assert lib.container("blue-bottle").H_mm > 1.4 * max_train_h
+    assert lib.container("wine-bottle").is_bottle and lib.container("blue-bottle").is_bottle
+    assert lib.container("measuring-cup").D_mm > 1.4 * max_train_d
+
+
+def test_capacity_of_a_cylinder():
+    lib = load_library()
+    mug = lib.container("mug")
+    # a frustum r 38 -> 40 mm over 95 mm
+    expected = math.pi * 95 * (38**2 + 38 * 40 + 40**2) / 3 / 1000
+    assert mug.capacity_ml == pytest.approx(expected, rel=1e-4)
+
+
+def test_user_library_extends_and_overrides(workspace):
+    (workspace / "containers.toml").write_text(
+        '[my-flask]\nH_mm = 150.0\nD_mm = 60.0\nprofile_mm = [[0, 30], [150, 30]]\n'
+        '[red-cup]\nH_mm = 100.0\nD_mm = 80.0\nprofile_mm = [[0, 40], [100, 40]]\n'
+    )
+    lib = load_library()
+    assert lib.container("my-flask").D_mm == 60.0
+    assert lib.container("red-cup").H_mm == 100.0
+
+
+def test_unknown_and_malformed_entries(workspace):
+    with pytest.raises(LibraryError, match="unknown container 'nope'"):
+        load_library().container("nope")
+    (workspace / "materials.toml").write_text('[goo]\nkind = "plasma"\ndensity_g_per_ml = 1.0\n')
+    with pytest.raises(LibraryError, match="goo"):
+        load_library()
