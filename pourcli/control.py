@@ -101,6 +101,7 @@ class _Loop:
         self.tare_g = math.nan
         self.tick_g = 0.0
         self.t0 = 0.0
+        self.slip = 0.0  # schedule shift after an overrun
         self.i = 0
         self.angle = 0.0
         self.guard_tripped_at = math.nan
@@ -112,7 +113,7 @@ class _Loop:
         if self.abort is not None and self.abort.is_set():
             raise PourInterrupted("aborted by the operator")
         clock = self.rig.clock
-        scheduled = self.t0 + self.i * self.dt
+        scheduled = self.t0 + self.slip + self.i * self.dt
         clock.sleep_until(scheduled)
         lateness = clock.now() - scheduled
         reading = self.rig.read()
@@ -124,7 +125,9 @@ class _Loop:
         omega_cmd = self._limit(omega_cmd)
         self.rig.command_velocity(omega_cmd)
         if lateness > self.cfg.overrun_s:
-            # Commanded already (a safe value): now stop the pour, it cannot be controlled in time.
+            # Re-anchor the schedule so that the recovery ticks are on time again, then stop
+            # the pour: it cannot be controlled in time.
+            self.slip += lateness
             raise RigFault(f"control loop overrun: tick {self.i} started {lateness * 1000:.0f} ms late",
                            hint="close other programs, or check the rig connection latency")
         rec = TickRecord(self.i, scheduled - self.t0, phase, self.angle, self.tick_g, weight,

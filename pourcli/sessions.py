@@ -178,3 +178,31 @@ def session_trials(session: Path, kind: str | None = None) -> list[Trial]:
     trials = [read_trial(p) for p in list_trials(session)]
     return [t for t in trials if kind is None or t.kind == kind]
 
+
+
+def export_session(session: Path, out: Path) -> int:
+    """Copy every finished trial of `session` into one HDF5 file (a group per trial). Returns the count.
+
+    Each group keeps the trial's attributes and datasets unchanged; the root says where it came from.
+    """
+    trials = list_trials(session) if session.is_dir() else []
+    if not trials:
+        raise TrialError(f"session {session} has no trials to export")
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    try:
+        with h5py.File(tmp, "w") as dst:
+            dst.attrs["schema"] = "pourcli.session/1"
+            dst.attrs["session"] = session.name
+            dst.attrs["exported_at"] = now_iso()
+            for path in trials:
+                read_trial(path)  # validates before copying
+                with h5py.File(path, "r") as src:
+                    group = dst.create_group(path.stem)
+                    for key, value in src.attrs.items():
+                        group.attrs[key] = value
+                    for name in src:
+                        src.copy(src[name], group, name=name)
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return len(trials)

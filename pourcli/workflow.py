@@ -102,12 +102,26 @@ def run_job(
     policy = build_policy(job)
     session = sessions.resolve_session(job.session, create=True)
     seed = job.seed if job.seed is not None else random.SystemRandom().randrange(2**31)
+    trial, path = pour_and_write(job, task, policy, session, seed, on_tick=on_tick, abort=abort)
+    return PourOutcome(trial, path, summarize(trial, session, task))
+
+
+def pour_and_write(
+    job: PourJob,
+    task: PourTask,
+    policy: Policy,
+    session: Path,
+    seed: int,
+    *,
+    on_tick: Callable[[TickRecord], None] | None = None,
+    abort: threading.Event | None = None,
+) -> tuple[Trial, Path]:
+    """One pour of `task` on the job's rig; the trial is written whatever the outcome."""
     rig = build_rig(job, task, seed)
     with rig:
         rig.connect()
         trial = pour(rig, policy, task, config=job.loop, on_tick=on_tick, abort=abort, kind=job.kind, seed=seed)
-    path = sessions.write_trial(session, trial)
-    return PourOutcome(trial, path, summarize(trial, session, task))
+    return trial, sessions.write_trial(session, trial)
 
 
 def summarize(trial: Trial, session: Path, task: PourTask) -> dict:

@@ -72,3 +72,17 @@ def test_resolve_session_by_name_or_path(workspace):
         sessions.resolve_session("missing")
     with pytest.raises(TrialError, match="invalid session name"):
         sessions.resolve_session("../escape", create=True)
+
+
+def test_export_copies_every_trial(tmp_path):
+    session = tmp_path / "s"
+    write_trial(session, make_trial("demo"))
+    write_trial(session, make_trial("practice"))
+    out = tmp_path / "all.h5"
+    assert sessions.export_session(session, out) == 2
+    with h5py.File(out) as f:
+        assert set(f) == {"0001-demo", "0002-practice"}
+        assert f["0002-practice"].attrs["kind"] == "practice"
+        np.testing.assert_array_equal(f["0001-demo/angle_deg"][()], make_trial().angle_deg)
+    with pytest.raises(TrialError, match="no trials"):
+        sessions.export_session(tmp_path / "empty", out)

@@ -1,0 +1,71 @@
+"""`pour eval`: the paper's accuracy table and actual-vs-target plots."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from pourcli import evaluate, sessions
+from pourcli.cli.output import print_json, stderr, stdout
+from pourcli.containers import load_library
+from pourcli.control import LoopConfig
+from pourcli.workflow import JobError, PourJob, build_policy
+
+
+def _split(value: str | None) -> list[str]:
+    return [v.strip() for v in value.split(",") if v.strip()] if value else []
+
+
+def eval_cmd(
+    containers: Annotated[str, typer.Option(help="Comma-separated container ids.")] = "red-cup",
+    materials: Annotated[str, typer.Option(help="Comma-separated material ids.")] = "water",
+    pours: Annotated[int, typer.Option(min=1, help="Pours per container/material and policy.")] = 15,
+    model: Annotated[str | None, typer.Option(help="Model id(s) to evaluate, comma-separated.")] = None,
+    policy: Annotated[str | None, typer.Option(help="Baseline(s) to evaluate, comma-separated.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the amounts and of the simulated rig.")] = 0,
+    plot: Annotated[Path | None, typer.Option(help="Write actual-vs-target scatter plots to this PNG.")] = None,
+    session: Annotated[str | None, typer.Option(help="Session for the eval trials [default: eval-<time>].")] = None,
+    no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
+) -> None:
+    """Pour N times per container/material with random amounts and report mu_e, sigma_e, duration."""
+    lib = load_library()
+    cases = [(lib.container(c), lib.material(m)) for c in _split(containers) for m in _split(materials)]
+    if not cases:
+        raise JobError("give at least one container and one material")
+    specs = [PourJob(target=1.0, model=m) for m in _split(model)] + [
+        PourJob(target=1.0, policy=p) for p in _split(policy)
+    ]
+    policies = [build_policy(job) for job in (specs or [PourJob(target=1.0)])]
+    guard = not no_guard
+    base_job = PourJob(target=1.0, loop=LoopConfig(guard=guard))
+    folder = sessions.resolve_session(session or evaluate.eval_session_name(), create=True)
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    with Progress(*columns, console=stderr, transient=True) as progress:
+        task_id = progress.add_task("evaluating", total=len(cases) * len(policies) * pours)
+
+        def on_pour(label: str, done: int, total: int) -> None:
+            progress.update(task_id, completed=done, description=label)
+
+        rows = evaluate.evaluate(cases, policies, base_job, pours=pours, seed=seed, session=folder, on_pour=on_pour)
+    if plot is not None:
+        evaluate.plot(rows, plot)
+    if json:
+        print_json({"session": folder.name, "seed": seed, "pours": pours, "guard": guard,
+                    "plot": str(plot) if plot else None, "results": [r.to_json() for r in rows]})
+        return
+    table = Table("container", "material", "policy / model", "n", "μe", "σe", "mean duration (s)",
+                  title=f"Errors of pouring (guard {'on' if guard else 'off'}, seed {seed})")
+    for r in rows:
+        table.add_row(r.container, r.material, r.label, str(len(r.pours)), f"{r.mu_e:.2f} {r.unit}",
+                      f"{r.sigma_e:.2f} {r.unit}", f"{r.mean_duration_s:.2f}")
+    stdout.print(table)
+    stdout.print(f"trials: {folder}" + (f"   plot: {plot}" if plot else ""), style="dim")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("eval")(eval_cmd)

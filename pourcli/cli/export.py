@@ -1,0 +1,29 @@
+"""`pour export`: a whole session in one HDF5 file, for sharing."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from pourcli import sessions
+from pourcli.cli.output import print_json, stdout
+
+
+def export(
+    session: Annotated[str, typer.Argument(help="Session name or folder.")],
+    out: Annotated[Path, typer.Argument(help="The HDF5 file to write.")],
+    json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
+) -> None:
+    """Write every trial of SESSION into OUT (one group per trial, the trial schema unchanged)."""
+    folder = sessions.resolve_session(session)
+    count = sessions.export_session(folder, out)
+    if json:
+        print_json({"session": folder.name, "out": str(out), "trials": count})
+    else:
+        stdout.print(f"exported {count} trials of {folder.name} to {out}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(export)

@@ -1,0 +1,175 @@
+"""Evaluation as in the paper: 15 pours per container/material, mu_e and sigma_e, scatter plots.
+
+The amounts of every pour (initial > target) are drawn from the seed and the container and
+material only, so every model and policy compared sees exactly the same set, as the paper
+does for a fair comparison. mu_e and sigma_e are the mean and standard deviation of the
+absolute error |poured - target|, in mL for liquids and g for grains.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from pourcli import sessions
+from pourcli.containers import Container, Material
+from pourcli.policy.base import Policy
+from pourcli.task import PourTask
+from pourcli.workflow import PourJob, pour_and_write
+
+
+@dataclass(frozen=True)
+class Amounts:
+    initial: float  # mL or g
+    target: float
+
+
+@dataclass
+class PourResult:
+    initial: float
+    target: float
+    poured: float
+    duration_s: float
+    status: str
+    trial: str
+
+    @property
+    def error(self) -> float:
+        return self.poured - self.target
+
+
+@dataclass
+class EvalRow:
+    container: str
+    material: str
+    label: str  # the model id or the baseline's name
+    unit: str
+    pours: list[PourResult] = field(default_factory=list)
+
+    @property
+    def abs_errors(self) -> np.ndarray:
+        return np.array([abs(p.error) for p in self.pours if not math.isnan(p.poured)])
+
+    @property
+    def mu_e(self) -> float:
+        e = self.abs_errors
+        return float(e.mean()) if len(e) else math.nan
+
+    @property
+    def sigma_e(self) -> float:
+        e = self.abs_errors
+        return float(e.std(ddof=1)) if len(e) > 1 else math.nan
+
+    @property
+    def mean_duration_s(self) -> float:
+        return float(np.mean([p.duration_s for p in self.pours])) if self.pours else math.nan
+
+    def to_json(self) -> dict:
+        return {
+            "container": self.container,
+            "material": self.material,
+            "policy": self.label,
+            "unit": self.unit,
+            "n": len(self.pours),
+            "mu_e": _r(self.mu_e),
+            "sigma_e": _r(self.sigma_e),
+            "mean_duration_s": _r(self.mean_duration_s),
+            "n_not_ok": sum(p.status != "ok" for p in self.pours),
+            "pours": [
+                {"initial": p.initial, "target": p.target, "poured": _r(p.poured), "error": _r(p.error),
+                 "duration_s": _r(p.duration_s), "status": p.status, "trial": p.trial}
+                for p in self.pours
+            ],
+        }
+
+
+def _r(x: float) -> float | None:
+    return None if math.isnan(x) else round(x, 3)
+
+
+def draw_amounts(container: Container, material: Material, n: int, seed: int) -> list[Amounts]:
+    """n random (initial, target) pairs with initial > target, fixed by seed, container and material."""
+    key = zlib.crc32(f"{container.id}/{material.id}".encode())
+    rng = np.random.default_rng([seed, key])
+    capacity = container.capacity_ml if not material.is_granular else container.capacity_ml * material.density_g_per_ml
+    out = []
+    for _ in range(n):
+        initial = float(np.round(rng.uniform(0.45, 0.9) * capacity))
+        target = float(np.round(max(20.0, rng.uniform(0.15, 0.7) * initial)))
+        out.append(Amounts(initial, target))
+    return out
+
+
+Progress = Callable[[str, int, int], None]  # (label, done, total)
+
+
+def evaluate(
+    cases: Sequence[tuple[Container, Material]],
+    policies: Sequence[Policy],
+    job: PourJob,
+    *,
+    pours: int = 15,
+    seed: int = 0,
+    session: Path,
+    on_pour: Progress | None = None,
+) -> list[EvalRow]:
+    """Pour `pours` times per case and policy (same amounts for all policies); trials go to `session`."""
+    rows = []
+    total = len(cases) * len(policies) * pours
+    done = 0
+    for container, material in cases:
+        amounts = draw_amounts(container, material, pours, seed)
+        for policy in policies:
+            label = policy.model_id or policy.name
+            row = EvalRow(container.id, material.id, label, material.unit)
+            for k, a in enumerate(amounts):
+                task = PourTask(container, material, material.to_grams(a.initial), material.to_grams(a.target))
+                pour_job = replace(job, container=container.id, material=material.id, kind="eval")
+                trial, path = pour_and_write(pour_job, task, policy, session, seed=seed * 1000 + k)
+                row.pours.append(PourResult(a.initial, a.target, material.from_grams(trial.poured_g),
+                                            trial.duration_s, trial.status, str(path)))
+                done += 1
+                if on_pour is not None:
+                    on_pour(f"{container.id} · {material.id} · {label}", done, total)
+            rows.append(row)
+    return rows
+
+
+def eval_session_name() -> str:
+    return "eval-" + sessions.now_iso()[:19].replace(":", "").replace("-", "").replace("T", "-")
+
+
+def plot(rows: Sequence[EvalRow], path: Path) -> None:
+    """Actual-vs-target scatter per container/material with the zero-error line, as in the paper."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases = list(dict.fromkeys((r.container, r.material) for r in rows))
+    cols = min(3, len(cases))
+    nrows = math.ceil(len(cases) / cols)
+    fig, axes = plt.subplots(nrows, cols, figsize=(4.2 * cols, 4.0 * nrows), squeeze=False)
+    for ax, (container, material) in zip(axes.flat, cases, strict=False):
+        case_rows = [r for r in rows if (r.container, r.material) == (container, material)]
+        hi = max(max(p.target, p.poured if not math.isnan(p.poured) else 0) for r in case_rows for p in r.pours)
+        ax.plot([0, hi * 1.05], [0, hi * 1.05], "k--", lw=1, label="zero error")
+        for r in case_rows:
+            ax.scatter([p.target for p in r.pours], [p.poured for p in r.pours], s=22,
+                       label=f"{r.label}: μe={r.mu_e:.2f}, σe={r.sigma_e:.2f} {r.unit}")
+        unit = case_rows[0].unit
+        ax.set_title(f"{container} · {material}")
+        ax.set_xlabel(f"target ({unit})")
+        ax.set_ylabel(f"actual ({unit})")
+        ax.legend(fontsize=7, loc="upper left")
+        ax.set_aspect("equal", adjustable="box")
+    for ax in list(axes.flat)[len(cases):]:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

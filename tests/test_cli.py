@@ -1,0 +1,91 @@
+"""The `pour` command as a user meets it: output contracts, exit codes, one-line errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from pourcli.cli import main
+from pourcli.sessions import read_trial
+
+RUN_FIELDS = {"session", "trial", "container", "material", "target_ml", "poured_ml", "error_ml", "duration_s",
+              "model", "status"}
+
+
+def pour(capsys, *args: str) -> tuple[int, str, str]:
+    with pytest.raises(SystemExit) as exit_info:
+        main([*args])
+        raise SystemExit(0)
+    out, err = capsys.readouterr()
+    return exit_info.value.code or 0, out, err
+
+
+def test_run_json_prints_the_design_fields(capsys, workspace):
+    code, out, err = pour(capsys, "run", "--target", "150", "--seed", "1", "--policy", "switch-slow", "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert RUN_FIELDS <= doc.keys()
+    assert doc["container"] == "red-cup" and doc["material"] == "water" and doc["status"] == "ok"
+    assert doc["target_ml"] == 150
+    assert abs(doc["error_ml"] - (doc["poured_ml"] - 150)) < 0.02
+    trial = read_trial(doc["trial"])
+    assert trial.kind == "eval" and trial.seed == 1
+    assert (workspace / "sessions" / "runs").is_dir()
+
+
+def test_run_human_output(capsys):
+    code, out, _ = pour(capsys, "run", "--target", "120", "--seed", "2", "--policy", "switch-slow")
+    assert code == 0
+    assert "poured" in out and "error" in out and "trial:" in out
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["run", "--target", "0"], "positive"),
+        (["run", "--target", "-5"], "positive"),
+        (["run", "--target", "abc"], "--target"),
+        (["run", "--target", "500", "--initial", "400"], "below the initial"),
+        (["run", "--target", "100", "--initial", "5000"], "does not fit"),
+        (["run", "--target", "100", "--container", "teapot"], "unknown container"),
+        (["run", "--target", "100", "--material", "lava"], "unknown material"),
+        (["run", "--target", "100", "--policy", "magic"], "unknown policy"),
+        (["run", "--target", "100", "--session", "../x"], "invalid session name"),
+        (["show", "nowhere.h5"], "unreadable trial"),
+        (["run"], "--target"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(capsys, args, words):
+    code, out, err = pour(capsys, *args)
+    assert code == 2
+    assert out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert words in lines[0]
+    assert "Traceback" not in err
+
+
+def test_bad_input_writes_nothing(capsys, workspace):
+    pour(capsys, "run", "--target", "100", "--container", "teapot")
+    assert not (workspace / "sessions").exists() or not any((workspace / "sessions").rglob("*.h5"))
+
+
+def test_sessions_and_show(capsys):
+    _, out, _ = pour(capsys, "run", "--target", "100", "--seed", "3", "--policy", "switch-fast", "--json")
+    path = json.loads(out)["trial"]
+    code, out, _ = pour(capsys, "sessions", "--json")
+    assert code == 0
+    docs = json.loads(out)
+    assert docs[0]["session"] == "runs" and docs[0]["n_trials"] == 1
+    code, out, _ = pour(capsys, "show", path, "--json")
+    assert code == 0
+    shown = json.loads(out)
+    assert shown["policy"] == "switch-fast" and shown["n_ticks"] > 60
+
+
+def test_containers_json(capsys):
+    code, out, _ = pour(capsys, "containers", "--json")
+    assert code == 0
+    rows = {r["id"]: r for r in json.loads(out)}
+    assert rows["wine-bottle"]["H_mm"] > 250 and rows["red-cup"]["capacity_ml"] > 300

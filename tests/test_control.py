@@ -1,0 +1,164 @@
+"""The pour loop on the simulated rig: phases, safety interlocks, every way a pour can end."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from pourcli.containers import load_library
+from pourcli.control import LoopConfig, pour
+from pourcli.policy.base import Observation
+from pourcli.policy.baselines import make_baseline
+from pourcli.rig.base import RigFault
+from pourcli.rig.sim import SimRig
+from pourcli.sessions import read_trial, write_trial
+from pourcli.signal import offline_filter
+from pourcli.task import PourTask
+
+
+def red_cup_task(initial_ml=400.0, target_ml=150.0) -> PourTask:
+    lib = load_library()
+    water = lib.material("water")
+    return PourTask(lib.container("red-cup"), water, water.to_grams(initial_ml), water.to_grams(target_ml))
+
+
+class ScriptedPolicy:
+    """Tilts forward at a constant speed; `hook(i)` runs at every step (to inject failures)."""
+
+    name = "scripted"
+    model_id = ""
+
+    def __init__(self, omega=20.0, hook=None):
+        self.omega, self.hook, self.i = omega, hook, 0
+
+    def reset(self, task):
+        self.i = 0
+
+    def step(self, obs: Observation) -> float:
+        if self.hook is not None:
+            self.hook(self.i, obs)
+        self.i += 1
+        return self.omega
+
+
+def run(policy, task=None, config=None, rig=None, **kw):
+    task = task or red_cup_task()
+    rig = rig or SimRig(task, seed=1)
+    with rig:
+        rig.connect()
+        trial = pour(rig, policy, task, config=config or LoopConfig(), **kw)
+    return trial, rig
+
+
+def test_switch_pour_ends_upright_settled_and_close_to_target():
+    trial, rig = run(make_baseline("switch-slow"))
+    assert trial.status == "ok", trial.status_reason
+    assert trial.extra["settled"]
+    assert abs(rig.truth().angle_deg) < 1.5
+    assert trial.angle_deg.max() > 20
+    assert abs(trial.poured_g - 150 * 0.997) < 20
+    # the scale's poured amount agrees with what really landed in the receiver
+    assert abs(trial.poured_g - rig.truth().received_g) < 3.0
+    assert 0 < trial.extra["pour_ticks"] < trial.n_ticks
+
+
+def test_trial_signal_path_is_the_training_one():
+    trial, _ = run(make_baseline("switch-fast"))
+    np.testing.assert_allclose(trial.weight_g, offline_filter(trial.weight_tick_g), atol=1e-9)
+    assert len(trial.weight_raw_g) > 900 * trial.t_s[-1]  # the 1 kHz raw stream is kept
+    assert np.all(np.diff(trial.weight_raw_t_s) > 0)
+    np.testing.assert_allclose(np.diff(trial.t_s), 1 / 60, atol=1e-9)
+
+
+def test_speed_and_angle_limits():
+    cfg = LoopConfig(max_speed_deg_s=50.0, max_angle_deg=40.0, guard=False, timeout_s=3.0)
+    trial, rig = run(ScriptedPolicy(omega=1000.0), config=cfg)
+    assert np.nanmax(trial.omega_model_deg_s) == 1000.0
+    assert trial.omega_cmd_deg_s.max() <= 50.0
+    assert trial.angle_deg.max() < 40.0 + 50.0 / 60 * 3  # stops at the limit (motor lag adds a little)
+    assert trial.status == "aborted" and "timeout" in trial.status_reason
+    assert abs(rig.truth().angle_deg) < 1.5
+
+
+def test_guard_turns_back_once_the_target_is_passed():
+    trial, rig = run(ScriptedPolicy(omega=20.0))
+    assert trial.status == "ok"
+    tripped = trial.extra["guard_tripped_s"]
+    assert tripped > 0
+    after = trial.t_s > tripped + 0.05
+    pouring = after & ~np.isnan(trial.omega_model_deg_s)
+    assert np.all(trial.omega_model_deg_s[pouring] == 20.0)  # what the model wanted is kept
+    assert np.all(trial.omega_cmd_deg_s[pouring] < 0)  # what was sent turned back
+    assert abs(rig.truth().angle_deg) < 1.5
+
+
+def test_without_guard_the_same_policy_overpours():
+    cfg = LoopConfig(guard=False, timeout_s=8.0)
+    trial, _ = run(ScriptedPolicy(omega=20.0), config=cfg)
+    assert trial.status == "aborted"
+    assert trial.poured_g > 200
+
+
+def fault_at(i_fault, exc):
+    def hook(i, obs):
+        if i == i_fault:
+            raise exc
+    return hook
+
+
+@pytest.mark.parametrize(
+    ("exc", "status", "words"),
+    [
+        (KeyboardInterrupt(), "aborted", "interrupted"),
+        (RigFault("scale stopped sending", hint="check the cable"), "fault", "check the cable"),
+        (ZeroDivisionError("bug in a policy"), "fault", "ZeroDivisionError"),
+    ],
+)
+def test_any_failure_mid_pour_ends_upright_with_the_trial(tmp_path, exc, status, words):
+    trial, rig = run(ScriptedPolicy(omega=25.0, hook=fault_at(90, exc)))
+    assert trial.status == status
+    assert words in trial.status_reason
+    assert trial.angle_deg.max() > 20  # it was tilted when it failed
+    assert abs(rig.truth().angle_deg) < 1.5  # and it is upright now
+    path = write_trial(tmp_path, trial)
+    assert read_trial(path).status == status
+
+
+def test_sigterm_mid_pour_ends_upright():
+    def hook(i, obs):
+        if i == 80:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    trial, rig = run(ScriptedPolicy(omega=25.0, hook=hook))
+    assert trial.status == "aborted" and "SIGTERM" in trial.status_reason
+    assert abs(rig.truth().angle_deg) < 1.5
+
+
+def test_abort_request_ends_upright():
+    abort = threading.Event()
+
+    def hook(i, obs):
+        if i == 70:
+            abort.set()
+
+    trial, rig = run(ScriptedPolicy(omega=25.0, hook=hook), abort=abort)
+    assert trial.status == "aborted" and "operator" in trial.status_reason
+    assert abs(rig.truth().angle_deg) < 1.5
+
+
+def test_overrun_on_a_real_time_rig_is_a_fault_and_ends_upright():
+    task = red_cup_task()
+
+    def hook(i, obs):
+        if i == 30:
+            time.sleep(0.25)
+
+    rig = SimRig(task, seed=2, realtime=True)
+    trial, rig = run(ScriptedPolicy(omega=30.0, hook=hook), task=task, rig=rig)
+    assert trial.status == "fault" and "overrun" in trial.status_reason
+    assert abs(rig.truth().angle_deg) < 1.5
