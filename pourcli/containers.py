@@ -34,6 +34,7 @@ class Container:
     lip_cd: float = 0.8
     spout_depth_mm: float = 0.0
     spout_width_mm: float = 0.0
+    film_length_mm: float = 15.0  # wetted run of rim and outer lip the stream drains over (drip film)
     training: bool = False
     evaluation: bool = False
 
@@ -82,6 +83,19 @@ class Material:
     grain_d_mm: float = 0.0
     repose_deg: float = 0.0
     repose_dynamic_deg: float = 0.0
+    beverloo_c: float = 0.58  # grains: discharge coefficient of the Beverloo law
+    beverloo_k: float = 1.5  # grains: empty-annulus width in grain diameters (opening shrinks by k*d)
+    avalanche_deg_s: float = 40.0  # grains: how fast an avalanching surface relaxes toward repose_dynamic_deg
+
+    @property
+    def kinematic_viscosity_mm2_s(self) -> float:
+        """nu = mu / rho (1 cSt = 1 mm^2/s = 1 cP / (1 g/mL))."""
+        return self.viscosity_cP / self.density_g_per_ml
+
+    @property
+    def capillary_length_mm(self) -> float:
+        """sqrt(sigma / (rho g)): the head a liquid holds above a lip before it spills."""
+        return 1000.0 * math.sqrt(self.surface_tension_N_m / (1000.0 * self.density_g_per_ml * 9.81))
 
     @property
     def is_granular(self) -> bool:
@@ -139,6 +153,7 @@ def _container(cid: str, raw: dict, source: Path) -> Container:
             lip_cd=float(raw.get("lip_cd", 0.8)),
             spout_depth_mm=float(raw.get("spout_depth_mm", 0.0)),
             spout_width_mm=float(raw.get("spout_width_mm", 0.0)),
+            film_length_mm=float(raw.get("film_length_mm", 15.0)),
             training=bool(raw.get("training", False)),
             evaluation=bool(raw.get("evaluation", False)),
         )

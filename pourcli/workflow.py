@@ -76,11 +76,19 @@ def _default_fill(fill_ml: float, material) -> float:
 
 
 def build_policy(job: PourJob) -> Policy:
+    """A baseline when one is named, else the learned model (the default one when none is named).
+
+    Until a learned model exists (no shipped or workspace default), the default is a baseline.
+    """
     if job.policy is not None:
         if job.policy not in BASELINES:
             raise JobError(f"unknown policy {job.policy!r} (known: {', '.join(BASELINES)})")
         return make_baseline(job.policy)
-    return make_baseline(DEFAULT_BASELINE)
+    from pourcli.learn import registry  # torch is imported only when a model is used
+
+    if job.model is None and not registry.model_exists(registry.DEFAULT_MODEL_ID):
+        return make_baseline(DEFAULT_BASELINE)
+    return registry.load_model(job.model or registry.DEFAULT_MODEL_ID).policy()
 
 
 def build_rig(job: PourJob, task: PourTask, seed: int) -> Rig:

@@ -25,7 +25,7 @@ def test_run_json_prints_the_design_fields(capsys, workspace):
     code, out, err = pour(capsys, "run", "--target", "150", "--seed", "1", "--policy", "switch-slow", "--json")
     assert code == 0, err
     doc = json.loads(out)
-    assert RUN_FIELDS <= doc.keys()
+    assert doc.keys() >= RUN_FIELDS
     assert doc["container"] == "red-cup" and doc["material"] == "water" and doc["status"] == "ok"
     assert doc["target_ml"] == 150
     assert abs(doc["error_ml"] - (doc["poured_ml"] - 150)) < 0.02

@@ -10,7 +10,7 @@ import sys
 
 import typer
 
-from pourcli.cli import evaluation, export, library, run, trials
+from pourcli.cli import evaluation, export, library, run, train, trials
 from pourcli.errors import BadInput
 
 app = typer.Typer(
@@ -19,7 +19,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     help="Teach a robot to pour accurately: record, train, run, practice (GSSP), evaluate.",
 )
-for module in (run, evaluation, library, trials, export):
+for module in (run, train, evaluation, library, trials, export):
     module.register(app)
 
 

@@ -1,0 +1,135 @@
+"""Benchmark: one full-batch training epoch of the peephole LSTM against torch.nn.LSTM.
+
+An epoch is forward, masked per-trial MSE, backward and an Adam step on one padded batch of
+221 sequences x 520 steps x 6 inputs (16 units, dropout 0.5, linear head), as in training.
+The baseline, nn.LSTM (no peepholes, oneDNN kernel), runs on the same batch in the same run.
+Also times the numpy policy's per-tick inference. Run: .venv/bin/python bench/bench_lstm.py
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from pourcli.learn.peephole import PouringNet
+from pourcli.policy.base import Observation
+from pourcli.policy.lstm import LSTMPolicy, Normalization, PeepholeWeights
+
+
+class TorchLSTM(nn.Module):
+    """nn.LSTM (no peepholes) with the peephole cell's call signature: x (T, B, I) -> h (T, B, H)."""
+
+    def __init__(self, input_size: int, hidden_size: int) -> None:
+        super().__init__()
+        self.lstm = nn.LSTM(input_size, hidden_size)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.lstm(x)[0]
+
+
+class TorchDropoutNet(PouringNet):
+    """PouringNet with nn.Dropout (bernoulli_) instead of its rand-based mask: the research's setup."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.torch_dropout = nn.Dropout(0.5)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.torch_dropout(self.cell(x))).squeeze(-1)
+
+
+def make_net(cell: str, dropout: str) -> PouringNet:
+    """The same network (dropout, head, loss) around either cell, so only the cell differs."""
+    net = PouringNet() if dropout == "fast" else TorchDropoutNet()
+    if cell == "nn.LSTM":
+        net.cell = TorchLSTM(6, 16)
+    return net
+
+
+def padded_batch(steps: int, batch: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    lengths = torch.randint(steps // 3, steps + 1, (batch,), generator=g)
+    lengths[0] = steps
+    x = torch.randn(steps, batch, 6, generator=g)
+    y = torch.randn(steps, batch, generator=g)
+    mask = (torch.arange(steps)[:, None] < lengths[None, :]).float()
+    weights = mask / (lengths.float() * batch)  # per-trial mean, then the mean over trials
+    return x * mask[..., None], y * mask, weights
+
+
+def epoch_timer(model: nn.Module, x: torch.Tensor, y: torch.Tensor, w: torch.Tensor) -> Callable[[], None]:
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+
+    def epoch() -> None:
+        opt.zero_grad(set_to_none=True)
+        loss = (w * (model(x) - y) ** 2).sum()
+        loss.backward()
+        opt.step()
+
+    return epoch
+
+
+def interleaved_median_ms(a: Callable[[], None], b: Callable[[], None], repeats: int) -> tuple[float, float]:
+    """Median ms of a and of b, timed alternately so drifts in machine load hit both alike."""
+    for _ in range(2):
+        a()
+        b()
+    times_a, times_b = [], []
+    for _ in range(repeats):
+        for fn, times in ((a, times_a), (b, times_b)):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+    return 1000 * statistics.median(times_a), 1000 * statistics.median(times_b)
+
+
+def inference_latency_us(n_ticks: int) -> tuple[float, float]:
+    net = PouringNet()
+    weights = PeepholeWeights.from_state_dict(net.state_dict())
+    policy = LSTMPolicy(weights, Normalization(mean=(0.0,) * 6, std=(1.0,) * 6), "bench")
+    policy._bias = policy._b_dyn  # as after reset(), without building a PourTask
+    rng = np.random.default_rng(0)
+    obs = [
+        Observation(t_s=k / 60, angle_deg=float(a), weight_g=float(f))
+        for k, (a, f) in enumerate(rng.normal(size=(n_ticks, 2)))
+    ]
+    times = np.empty(n_ticks)
+    for k, o in enumerate(obs):
+        t0 = time.perf_counter_ns()
+        policy.step(o)
+        times[k] = time.perf_counter_ns() - t0
+    return float(np.median(times) / 1000), float(np.percentile(times, 99) / 1000)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=21)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--steps", type=int, default=520)
+    parser.add_argument("--batch", type=int, default=221)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    x, y, w = padded_batch(args.steps, args.batch)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {args.batch} x {args.steps} steps x 6")
+    print("ms per epoch (forward, masked loss, backward, Adam), median; ratio = peephole / nn.LSTM")
+    for dropout in ("fast", "torch"):
+        ours = epoch_timer(make_net("peephole", dropout), x, y, w)
+        base = epoch_timer(make_net("nn.LSTM", dropout), x, y, w)
+        ms_ours, ms_base = interleaved_median_ms(ours, base, args.repeats)
+        print(
+            f"dropout={dropout:5s}  peephole (custom BPTT) {ms_ours:6.1f}   nn.LSTM {ms_base:6.1f}   "
+            f"ratio {ms_ours / ms_base:4.2f}x (goal <= 1.5x)   2000 epochs: {2000 * ms_ours / 60000:.1f} min"
+        )
+    med, p99 = inference_latency_us(20000)
+    print(f"numpy policy step: median {med:.1f} us, p99 {p99:.1f} us (goal p99 < 100 us)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,70 @@
+"""How fast the simulated rig runs an 8 s pour in fast mode, against real time and a bare loop.
+
+Run: .venv/bin/python bench/bench_sim.py
+Prints, per scenario, the wall time of 8 simulated seconds driven by a 60 Hz loop (sleep, read,
+command), the speed-up over real time, and the ratio against the same loop on a rig-free baseline
+(a VirtualClock with a numpy mean per tick) measured in the same run.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from pourcli.containers import load_library
+from pourcli.rig.base import VirtualClock
+from pourcli.rig.sim import SimRig, tilt_tables
+from pourcli.task import PourTask
+
+POUR_S = 8.0
+TICK_S = 1.0 / 60.0
+REPEATS = 5
+
+
+def pour_velocity(t: float) -> float:
+    return 20.0 if t < 4.0 else -30.0 if t < 6.0 else 0.0
+
+
+def timed_pour(container: str, material: str, amount: float) -> float:
+    lib = load_library()
+    m = lib.material(material)
+    rig = SimRig(PourTask(lib.container(container), m, m.to_grams(amount), math.nan), seed=0)
+    start = time.perf_counter()
+    with rig:
+        for k in range(1, int(POUR_S / TICK_S) + 1):
+            rig.clock.sleep_until(k * TICK_S)
+            reading = rig.read()
+            float(np.mean(reading.weight_g))
+            rig.command_velocity(pour_velocity(k * TICK_S))
+    return time.perf_counter() - start
+
+
+def baseline_loop() -> float:
+    clock = VirtualClock()
+    samples = np.zeros(17)
+    start = time.perf_counter()
+    for k in range(1, int(POUR_S / TICK_S) + 1):
+        clock.sleep_until(k * TICK_S)
+        float(np.mean(samples))
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    lib = load_library()
+    t0 = time.perf_counter()
+    tilt_tables(lib.container("blue-bottle"))
+    print(f"tilt tables for one container (first use, then cached): {1000 * (time.perf_counter() - t0):.0f} ms")
+    base = min(baseline_loop() for _ in range(REPEATS))
+    print(f"baseline 60 Hz loop without a rig, {POUR_S:.0f} s: {1000 * base:.2f} ms")
+    for scenario in (("red-cup", "water", 400), ("wine-bottle", "water", 600), ("red-cup", "syrup", 400),
+                     ("red-cup", "rice", 300)):
+        timed_pour(*scenario)  # warm the tables
+        best = min(timed_pour(*scenario) for _ in range(REPEATS))
+        print(f"{'/'.join(map(str, scenario)):24s} {POUR_S:.0f} s pour: {1000 * best:6.1f} ms wall, "
+              f"{POUR_S / best:5.0f}x real time, {best / base:6.0f}x the bare loop")
+
+
+if __name__ == "__main__":
+    main()

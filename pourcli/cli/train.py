@@ -1,0 +1,75 @@
+"""`pour train`: train a pouring model on demonstration (or practice) sessions."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated
+
+import typer
+
+from pourcli.learn.progress import epoch_progress
+from pourcli.learn.train import TrainConfig, train_model
+from pourcli.sessions import KINDS, resolve_session
+
+
+def register(app: typer.Typer) -> None:
+    app.command("train")(train)
+
+
+def _fail(message: str) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(2)
+
+
+def train(
+    sessions: Annotated[list[str], typer.Argument(help="Sessions to train on, by name or folder path.")],
+    epochs: Annotated[int, typer.Option(min=1, help="Epochs (full passes, Adam, lr 1e-3).")] = 2000,
+    out: Annotated[str | None, typer.Option(help="Id of the new model (default: the next free M<k>).")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the train/validation split and the initial weights.")] = 0,
+    parent: Annotated[
+        str | None, typer.Option("--from", help="Fine-tune this model (its weights and normalization).")
+    ] = None,
+    kind: Annotated[list[str] | None, typer.Option(help="Trial kinds to use (repeatable; default: demo).")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON document on stdout.")] = False,
+) -> None:
+    """Train the peephole LSTM on SESSION... and write models/<id>/ (weights.pt, card.json)."""
+    kinds = tuple(kind or ("demo",))
+    if bad := [k for k in kinds if k not in KINDS]:
+        raise _fail(f"unknown trial kind {bad[0]!r} (known: {', '.join(KINDS)})")
+    config = TrainConfig(epochs=epochs, seed=seed)
+    try:
+        paths = [resolve_session(s) for s in sessions]
+        with epoch_progress(f"training {out or 'model'}", epochs) as on_epoch:
+            trained = train_model(paths, kinds=kinds, model_id=out, config=config, parent_id=parent, on_epoch=on_epoch)
+    except ValueError as e:  # TrialError, ModelError and bad training sets are all ValueErrors
+        raise _fail(str(e)) from None
+    except KeyboardInterrupt:
+        typer.echo("interrupted before the first epoch finished: no model written", err=True)
+        raise typer.Exit(130) from None
+    card = trained.card
+    for note in trained.skipped:
+        typer.echo(f"skipped {note}", err=True)
+    result = {
+        "model": trained.model_id,
+        "path": str(trained.path),
+        "parent": card.parent,
+        "n_train": card.metrics["n_train"],
+        "n_val": card.metrics["n_val"],
+        "n_skipped": len(trained.skipped),
+        "epochs": card.epochs,
+        "epochs_run": card.epochs_run,
+        "best_epoch": card.best_epoch,
+        "best_val_loss": card.best_val_loss,
+        "val_rms_omega_error_deg_s": card.metrics["val_rms_omega_error_deg_s"],
+        "interrupted": card.metrics["interrupted"],
+        "train_seconds": card.metrics["train_seconds"],
+    }
+    if as_json:
+        typer.echo(json.dumps(result))
+        return
+    stopped = " (interrupted: best model so far)" if card.metrics["interrupted"] else ""
+    typer.echo(
+        f"model {trained.model_id}{stopped}: {result['n_train']} training / {result['n_val']} validation trials, "
+        f"best validation loss {card.best_val_loss:.4f} at epoch {card.best_epoch}/{card.epochs_run} "
+        f"(omega rms error {result['val_rms_omega_error_deg_s']:.2f} deg/s), written to {trained.path}"
+    )

@@ -1,0 +1,119 @@
+"""Trials to training sequences: x(t), the self-supervised targets omega(t), normalization, padding.
+
+Self-supervision (the paper's key step): f_2pour is the trial's actual outcome `poured_g`, never
+the intended `target_g`. Only the pour itself is used, ticks [0, pour_ticks) (the loop records
+`pour_ticks`: from the pour start until the container is upright again); the settle tail after it
+would teach the model to wait at 0 deg.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pourcli.policy.lstm import N_FEATURES, RATE_HZ, Normalization
+from pourcli.sessions import Trial
+
+STATIC_FEATURES = ("f_total_g", "f_2pour_g", "H_mm", "kappa_per_mm")  # their ranges go in the card
+VAL_FRACTION = 63 / 284  # the paper's split: 221 training and 63 validation demos
+
+
+@dataclass(frozen=True)
+class TrialSequence:
+    """One trial as the network sees it: x (T-1, 6) and omega targets (T-1,) in deg/s."""
+
+    x: np.ndarray
+    y: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.y)
+
+
+def unusable_reason(trial: Trial) -> str | None:
+    """Why a trial cannot train the model, or None when it can."""
+    if trial.status != "ok":
+        return f"status {trial.status}"
+    if not math.isfinite(trial.poured_g) or not math.isfinite(trial.initial_g):
+        return "no finite poured_g / initial_g"
+    if trial.D_mm <= 0 or not math.isfinite(trial.H_mm):
+        return "bad container geometry"
+    ticks = _pour_ticks(trial)
+    if ticks < 2:
+        return f"only {ticks} pour ticks"
+    if not (np.all(np.isfinite(trial.angle_deg[:ticks])) and np.all(np.isfinite(trial.weight_g[:ticks]))):
+        return "non-finite angle or weight"
+    return None
+
+
+def _pour_ticks(trial: Trial) -> int:
+    ticks = trial.extra.get("pour_ticks")
+    return trial.n_ticks if ticks is None else min(int(ticks), trial.n_ticks)
+
+
+def trial_sequence(trial: Trial) -> TrialSequence:
+    """x(t) = [theta, f, f_total, f_2pour = poured_g, H, kappa] and omega(t) = (theta(t+1) - theta(t)) * 60."""
+    ticks = _pour_ticks(trial)
+    theta = np.asarray(trial.angle_deg[:ticks], dtype=np.float64)
+    f = np.asarray(trial.weight_g[:ticks], dtype=np.float64)
+    x = np.empty((ticks - 1, N_FEATURES))
+    x[:, 0] = theta[:-1]
+    x[:, 1] = f[:-1]
+    x[:, 2:] = (trial.initial_g, trial.poured_g, trial.H_mm, 2.0 / trial.D_mm)
+    return TrialSequence(x=x, y=np.diff(theta) * RATE_HZ)
+
+
+def fit_normalization(sequences: Sequence[TrialSequence]) -> Normalization:
+    """Mean/std over all ticks of the sequences; a constant dimension gets std 1 (one container only)."""
+    x = np.concatenate([s.x for s in sequences])
+    y = np.concatenate([s.y for s in sequences])
+    std = x.std(axis=0)
+    std = np.where(std > 1e-9 * np.maximum(1.0, np.abs(x.mean(axis=0))), std, 1.0)
+    y_std = float(y.std()) if y.std() > 1e-9 else 1.0
+    return Normalization(mean=tuple(x.mean(axis=0)), std=tuple(std), y_mean=float(y.mean()), y_std=y_std)
+
+
+def static_ranges(sequences: Sequence[TrialSequence]) -> dict[str, list[float]]:
+    """[min, max] of each static feature over the sequences."""
+    static = np.array([s.x[0, 2:] for s in sequences])
+    return {name: [float(static[:, k].min()), float(static[:, k].max())] for k, name in enumerate(STATIC_FEATURES)}
+
+
+def split(n: int, seed: int, val_fraction: float = VAL_FRACTION) -> tuple[np.ndarray, np.ndarray]:
+    """Seeded (train, validation) indices; at least one of each (284 -> 221 / 63)."""
+    if n < 2:
+        raise ValueError(f"training needs at least 2 usable trials (one to validate on), got {n}")
+    n_val = min(n - 1, max(1, round(n * val_fraction)))
+    order = np.random.default_rng(seed).permutation(n)
+    return np.sort(order[n_val:]), np.sort(order[:n_val])
+
+
+@dataclass(frozen=True)
+class PaddedBatch:
+    """Normalized, right-padded, time-major tensors; `weights` turn squared errors into the loss.
+
+    loss = sum(weights * (y_hat - y)^2) = mean over trials of each trial's mean squared error.
+    """
+
+    x: torch.Tensor  # (T, N, 6)
+    y: torch.Tensor  # (T, N)
+    weights: torch.Tensor  # (T, N): 1 / (len_i * N) on valid ticks, 0 on padding
+
+    def loss(self, y_hat: torch.Tensor) -> torch.Tensor:
+        return (self.weights * (y_hat - self.y) ** 2).sum()
+
+
+def pad(sequences: Sequence[TrialSequence], norm: Normalization, dtype: torch.dtype = torch.float32) -> PaddedBatch:
+    n, steps = len(sequences), max(len(s) for s in sequences)
+    mean, std = np.asarray(norm.mean), np.asarray(norm.std)
+    x = np.zeros((steps, n, N_FEATURES))
+    y = np.zeros((steps, n))
+    weights = np.zeros((steps, n))
+    for k, s in enumerate(sequences):
+        x[: len(s), k] = (s.x - mean) / std
+        y[: len(s), k] = (s.y - norm.y_mean) / norm.y_std
+        weights[: len(s), k] = 1.0 / (len(s) * n)
+    return PaddedBatch(*(torch.from_numpy(a).to(dtype) for a in (x, y, weights)))

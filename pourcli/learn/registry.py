@@ -1,0 +1,164 @@
+"""The model registry: `models/<id>/{weights.pt, card.json}` in the workspace, then the shipped ones.
+
+A workspace model shadows a shipped model of the same id. Weights are loaded only with
+`torch.load(weights_only=True)` and checked against the card before anything runs them.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from pourcli import workspace
+from pourcli.learn.card import ModelCard, ModelError
+from pourcli.policy.lstm import PARAMETER_NAMES, LSTMPolicy, PeepholeWeights
+
+DEFAULT_MODEL_ID = "M0"
+WEIGHTS = "weights.pt"
+CARD = "card.json"
+_MODEL_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+
+
+@dataclass(frozen=True)
+class ModelEntry:
+    """A model folder found by the registry (its card read, its weights not loaded)."""
+
+    id: str
+    path: Path
+    source: str  # "workspace" | "shipped"
+    card: ModelCard | None
+    error: str = ""  # why the card could not be read, when card is None
+
+
+@dataclass(frozen=True)
+class Model:
+    id: str
+    path: Path
+    source: str
+    card: ModelCard
+    state_dict: dict[str, torch.Tensor]
+
+    def policy(self) -> LSTMPolicy:
+        """The numpy policy for the pour loop."""
+        return LSTMPolicy(PeepholeWeights.from_state_dict(self.state_dict), self.card.normalization, self.id)
+
+
+def _roots() -> list[tuple[str, Path]]:
+    return [("workspace", workspace.models_dir()), ("shipped", workspace.shipped_models_dir())]
+
+
+def check_model_id(model_id: str) -> str:
+    if not _MODEL_ID.fullmatch(model_id):
+        raise ModelError(f"invalid model id {model_id!r} (letters, digits, . _ -)")
+    return model_id
+
+
+def model_exists(model_id: str) -> bool:
+    return any((root / model_id / CARD).is_file() for _, root in _roots())
+
+
+def find_model(model_id: str) -> tuple[str, Path]:
+    """(source, folder) of a model id: the workspace first, then the shipped models."""
+    check_model_id(model_id)
+    for source, root in _roots():
+        if (root / model_id / CARD).is_file():
+            return source, root / model_id
+    known = ", ".join(e.id for e in list_models()) or "none"
+    raise ModelError(f"no model {model_id!r} (known: {known})")
+
+
+def list_models() -> list[ModelEntry]:
+    """Every model the registry can see, workspace ones first; shadowed shipped ids are left out."""
+    entries: dict[str, ModelEntry] = {}
+    for source, root in _roots():
+        if not root.is_dir():
+            continue
+        for folder in sorted(p for p in root.iterdir() if (p / CARD).is_file() and not p.name.startswith(".")):
+            if folder.name in entries:
+                continue
+            try:
+                entries[folder.name] = ModelEntry(folder.name, folder, source, ModelCard.read(folder / CARD))
+            except ModelError as e:
+                entries[folder.name] = ModelEntry(folder.name, folder, source, None, str(e))
+    return list(entries.values())
+
+
+def expected_shapes(card: ModelCard) -> dict[str, tuple[int, ...]]:
+    n, inputs = card.hidden_size, len(card.features)
+    shapes = [(4 * n, inputs), (4 * n, n), (4 * n,), (n,), (n,), (n,), (1, n), (1,)]
+    return dict(zip(PARAMETER_NAMES, shapes, strict=True))
+
+
+def check_weights(card: ModelCard, state: Mapping[str, torch.Tensor], source: Path | str) -> None:
+    """A ModelError with one line when the weights do not have the card's shapes."""
+    expected = expected_shapes(card)
+    if set(state) != set(expected):
+        missing, extra = sorted(set(expected) - set(state)), sorted(set(state) - set(expected))
+        raise ModelError(f"{source}: weights do not match the card (missing {missing}, unexpected {extra})")
+    for name, shape in expected.items():
+        if tuple(state[name].shape) != shape:
+            raise ModelError(
+                f"{source}: {name} is {tuple(state[name].shape)}, the card "
+                f"({len(card.features)} features, hidden size {card.hidden_size}) needs {shape}"
+            )
+
+
+def load_model(model_id: str = DEFAULT_MODEL_ID) -> Model:
+    source, folder = find_model(model_id)
+    card = ModelCard.read(folder / CARD)
+    try:
+        state = torch.load(folder / WEIGHTS, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ModelError(f"{folder}: no {WEIGHTS}") from None
+    except Exception as e:  # torch raises several types for a damaged or unsafe file
+        raise ModelError(f"{folder / WEIGHTS}: unreadable weights ({type(e).__name__}: {e})") from None
+    if not isinstance(state, dict):
+        raise ModelError(f"{folder / WEIGHTS}: not a state_dict")
+    check_weights(card, state, folder / WEIGHTS)
+    return Model(model_id, folder, source, card, {k: v.float() for k, v in state.items()})
+
+
+def next_model_id() -> str:
+    """The next free `M<k>` id (M1, M2, ...) across the workspace and the shipped models."""
+    taken = {e.id for e in list_models()}
+    k = 1
+    while f"M{k}" in taken:
+        k += 1
+    return f"M{k}"
+
+
+def check_new_model_id(model_id: str) -> str:
+    """An id that `save_model` can write: valid, and not already a workspace model."""
+    check_model_id(model_id)
+    if (workspace.models_dir() / model_id).exists():
+        raise ModelError(
+            f"model {model_id!r} already exists ({workspace.models_dir() / model_id}); choose another --out"
+        )
+    return model_id
+
+
+def save_model(card: ModelCard, state: Mapping[str, torch.Tensor]) -> Path:
+    """Write `models/<card.id>/` in the workspace, all at once (a new folder renamed into place)."""
+    check_new_model_id(card.id)
+    check_weights(card, state, card.id)
+    root = workspace.models_dir()
+    final = root / card.id
+    root.mkdir(parents=True, exist_ok=True)
+    tmp = root / f".tmp-{card.id}-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    try:
+        torch.save({k: v.detach().cpu().clone() for k, v in state.items()}, tmp / WEIGHTS)
+        card.write(tmp / CARD)
+        os.rename(tmp, final)  # fails if another process created the id meanwhile
+    except OSError as e:
+        raise ModelError(f"could not write model {card.id!r}: {e}") from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return final

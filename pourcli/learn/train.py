@@ -1,0 +1,245 @@
+"""Training and fine-tuning the pouring model (Adam, full batch, best validation model kept).
+
+`fit` is the loop; `train_model` (from scratch, on sessions) and `fine_tune` (from a parent
+model, its normalization unchanged: GSSP's entry point) turn trials into a saved model.
+Ctrl-C during the epochs stops training and keeps the best model so far.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import torch
+
+from pourcli import sessions
+from pourcli.learn.card import ModelCard
+from pourcli.learn.dataset import (
+    VAL_FRACTION,
+    TrialSequence,
+    fit_normalization,
+    pad,
+    split,
+    static_ranges,
+    trial_sequence,
+    unusable_reason,
+)
+from pourcli.learn.peephole import PouringNet
+from pourcli.learn.registry import Model, check_new_model_id, load_model, next_model_id, save_model
+from pourcli.policy.lstm import Normalization
+from pourcli.sessions import Trial, TrialError
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 2000
+    lr: float = 1e-3
+    seed: int = 0
+    hidden_size: int = 16
+    dropout: float = 0.5
+    val_fraction: float = VAL_FRACTION
+    threads: int = 2  # the per-step ops run on one thread anyway; the whole-sequence ops use these
+
+
+@dataclass(frozen=True)
+class EpochReport:
+    epoch: int  # 1-based
+    epochs: int
+    train_loss: float
+    val_loss: float
+    best_val_loss: float
+    best_epoch: int
+
+
+@dataclass(frozen=True)
+class FitResult:
+    state_dict: dict[str, torch.Tensor]  # the best validation model
+    best_val_loss: float
+    best_epoch: int
+    train_loss_at_best: float
+    epochs_run: int
+    interrupted: bool
+    seconds: float
+
+
+def fit(
+    train_seqs: Sequence[TrialSequence],
+    val_seqs: Sequence[TrialSequence],
+    norm: Normalization,
+    config: TrainConfig,
+    *,
+    init_state: dict[str, torch.Tensor] | None = None,
+    on_epoch: Callable[[EpochReport], None] | None = None,
+) -> FitResult:
+    """Full-batch Adam on the padded, masked training set; keeps the model with the lowest validation loss."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(max(1, config.threads))
+    try:
+        torch.manual_seed(config.seed)
+        net = PouringNet(config.hidden_size, config.dropout)
+        if init_state is not None:
+            net.load_state_dict(init_state)
+        train_batch, val_batch = pad(train_seqs, norm), pad(val_seqs, norm)
+        opt = torch.optim.Adam(net.parameters(), lr=config.lr)
+        best = (math.inf, 0, math.nan)  # (val loss, epoch, train loss)
+        best_state = copy.deepcopy(net.state_dict())
+        epoch, interrupted, start = 0, False, time.perf_counter()
+        try:
+            for epoch in range(1, config.epochs + 1):
+                net.train()
+                opt.zero_grad(set_to_none=True)
+                loss = train_batch.loss(net(train_batch.x))
+                loss.backward()
+                opt.step()
+                train_loss = loss.item()
+                net.eval()
+                with torch.no_grad():
+                    val_loss = float(val_batch.loss(net(val_batch.x)))
+                if val_loss < best[0]:
+                    best = (val_loss, epoch, train_loss)
+                    best_state = copy.deepcopy(net.state_dict())
+                if on_epoch is not None:
+                    on_epoch(EpochReport(epoch, config.epochs, train_loss, val_loss, best[0], best[1]))
+        except KeyboardInterrupt:
+            interrupted = True
+            epoch -= 1  # the interrupted epoch did not finish
+            if best[1] == 0:
+                raise
+        return FitResult(best_state, best[0], best[1], best[2], epoch, interrupted, time.perf_counter() - start)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def usable_trials(trials: Sequence[Trial]) -> tuple[list[Trial], list[str]]:
+    """The trials that can train a model, and a note for each one left out."""
+    kept, skipped = [], []
+    for t in trials:
+        reason = unusable_reason(t)
+        if reason is None:
+            kept.append(t)
+        else:
+            skipped.append(f"{t.path.name if t.path else 'trial'}: {reason}")
+    return kept, skipped
+
+
+def provenance(trials: Sequence[Trial]) -> list[dict]:
+    """Training data for the card: per session folder, the trial files used and a hash of their bytes."""
+    groups: dict[str, list[Trial]] = {}
+    for t in trials:
+        groups.setdefault(str(t.path.parent) if t.path else "", []).append(t)
+    out = []
+    for folder, group in groups.items():
+        digest = hashlib.sha256()
+        names = []
+        for t in sorted(group, key=lambda t: t.path.name if t.path else ""):
+            if t.path is not None:
+                names.append(t.path.name)
+                digest.update(t.path.name.encode())
+                digest.update(t.path.read_bytes())
+            else:  # an in-memory trial: hash what training reads from it
+                seq = trial_sequence(t)
+                digest.update(seq.x.tobytes())
+        entry = {
+            "session": Path(folder).name if folder else None,
+            "path": folder or None,
+            "trials": names or len(group),
+        }
+        out.append({**entry, "sha256": digest.hexdigest()})
+    return out
+
+
+@dataclass(frozen=True)
+class Trained:
+    model_id: str
+    path: Path
+    card: ModelCard
+    skipped: list[str]
+
+
+def _merge_ranges(a: dict[str, list[float]], b: dict[str, list[float]]) -> dict[str, list[float]]:
+    return {k: [min(a[k][0], b[k][0]), max(a[k][1], b[k][1])] if k in a else b[k] for k in b}
+
+
+def _train_and_save(
+    trials: Sequence[Trial],
+    *,
+    model_id: str | None,
+    config: TrainConfig,
+    parent: Model | None,
+    on_epoch: Callable[[EpochReport], None] | None,
+) -> Trained:
+    model_id = check_new_model_id(model_id) if model_id else next_model_id()
+    kept, skipped = usable_trials(trials)
+    seqs = [trial_sequence(t) for t in kept]
+    train_idx, val_idx = split(len(seqs), config.seed, config.val_fraction)
+    train_seqs, val_seqs = [seqs[k] for k in train_idx], [seqs[k] for k in val_idx]
+    if parent is None:
+        norm = fit_normalization(train_seqs)
+        init_state, ranges = None, static_ranges(seqs)
+    else:  # fine-tuning keeps the parent's input/output scaling, so its weights keep their meaning
+        norm, init_state = parent.card.normalization, parent.state_dict
+        config = replace(config, hidden_size=parent.card.hidden_size, dropout=parent.card.dropout)
+        ranges = _merge_ranges(parent.card.ranges, static_ranges(seqs))
+    result = fit(train_seqs, val_seqs, norm, config, init_state=init_state, on_epoch=on_epoch)
+    card = ModelCard(
+        id=model_id,
+        normalization=norm,
+        hidden_size=config.hidden_size,
+        dropout=config.dropout,
+        ranges=ranges,
+        training_data=provenance(kept),
+        epochs=config.epochs,
+        epochs_run=result.epochs_run,
+        best_epoch=result.best_epoch,
+        best_val_loss=result.best_val_loss,
+        metrics={
+            "n_train": len(train_seqs),
+            "n_val": len(val_seqs),
+            "train_loss_at_best": result.train_loss_at_best,
+            # the loss is in normalized units: back to deg/s for a readable figure
+            "val_rms_omega_error_deg_s": math.sqrt(result.best_val_loss) * norm.y_std,
+            "interrupted": result.interrupted,
+            "train_seconds": round(result.seconds, 2),
+            "lr": config.lr,
+        },
+        parent=parent.id if parent else None,
+        created_at=sessions.now_iso(),
+        seed=config.seed,
+    )
+    path = save_model(card, result.state_dict)
+    return Trained(model_id, path, card, skipped)
+
+
+def train_model(
+    session_paths: Sequence[Path],
+    *,
+    kinds: Sequence[str] = ("demo",),
+    model_id: str | None = None,
+    config: TrainConfig = TrainConfig(),
+    parent_id: str | None = None,
+    on_epoch: Callable[[EpochReport], None] | None = None,
+) -> Trained:
+    """Train on the sessions' trials of the given kinds; from scratch, or from `parent_id`'s weights."""
+    trials = [t for p in session_paths for t in sessions.session_trials(p) if t.kind in kinds]
+    if not trials:
+        names = ", ".join(str(p) for p in session_paths)
+        raise TrialError(f"no {'/'.join(kinds)} trials in {names}")
+    parent = load_model(parent_id) if parent_id else None
+    return _train_and_save(trials, model_id=model_id, config=config, parent=parent, on_epoch=on_epoch)
+
+
+def fine_tune(
+    parent_id: str,
+    trials: Sequence[Trial],
+    *,
+    model_id: str | None = None,
+    config: TrainConfig = TrainConfig(),
+    on_epoch: Callable[[EpochReport], None] | None = None,
+) -> Trained:
+    """GSSP's fine-tuning: start from `parent_id` (weights and normalization), train on `trials`."""
+    return _train_and_save(trials, model_id=model_id, config=config, parent=load_model(parent_id), on_epoch=on_epoch)

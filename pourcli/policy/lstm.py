@@ -1,0 +1,159 @@
+"""The peephole LSTM pouring policy, stepped once per 60 Hz tick in numpy (no torch at run time).
+
+The equations are the paper's (gate order i, f, g, o; i and f see c(t-1), o sees c(t)):
+
+    a = W_ih x(t) + W_hh h(t-1) + b
+    i = sigm(a_i + p_i * c(t-1));  f = sigm(a_f + p_f * c(t-1));  g = tanh(a_g)
+    c(t) = f * c(t-1) + i * g
+    o = sigm(a_o + p_o * c(t));    h(t) = o * tanh(c(t))
+    omega(t) = (head_w h(t) + head_b) * y_std + y_mean
+
+x(t) is normalized with the training mean/std before it enters the cell. Dropout only acts in
+training, so inference uses h(t) as it is.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from pourcli.policy.base import Observation
+from pourcli.task import PourTask
+
+# The order of x(t); the model card records it and loading checks it.
+FEATURES = ("theta_deg", "f_g", "f_total_g", "f_2pour_g", "H_mm", "kappa_per_mm")
+N_FEATURES = len(FEATURES)
+N_DYNAMIC = 2  # theta and f change every tick; the other four are fixed for a pour
+RATE_HZ = 60.0
+PARAMETER_NAMES = (
+    "cell.weight_ih",
+    "cell.weight_hh",
+    "cell.bias",
+    "cell.peep_i",
+    "cell.peep_f",
+    "cell.peep_o",
+    "head.weight",
+    "head.bias",
+)
+
+
+@dataclass(frozen=True)
+class Normalization:
+    """Per-dimension input mean/std and the output scale, as stored in the model card."""
+
+    mean: tuple[float, ...]
+    std: tuple[float, ...]
+    y_mean: float = 0.0
+    y_std: float = 1.0
+
+    def to_json(self) -> dict:
+        return {"mean": list(self.mean), "std": list(self.std), "y_mean": self.y_mean, "y_std": self.y_std}
+
+    @classmethod
+    def from_json(cls, raw: Mapping) -> Normalization:
+        return cls(
+            mean=tuple(float(v) for v in raw["mean"]),
+            std=tuple(float(v) for v in raw["std"]),
+            y_mean=float(raw.get("y_mean", 0.0)),
+            y_std=float(raw.get("y_std", 1.0)),
+        )
+
+
+@dataclass(frozen=True)
+class PeepholeWeights:
+    """The cell and head parameters as float64 numpy arrays (shapes as in DESIGN.md)."""
+
+    weight_ih: np.ndarray  # (4H, 6)
+    weight_hh: np.ndarray  # (4H, H)
+    bias: np.ndarray  # (4H,)
+    peep_i: np.ndarray  # (H,)
+    peep_f: np.ndarray  # (H,)
+    peep_o: np.ndarray  # (H,)
+    head_weight: np.ndarray  # (1, H)
+    head_bias: np.ndarray  # (1,)
+
+    @property
+    def hidden_size(self) -> int:
+        return self.weight_hh.shape[1]
+
+    @classmethod
+    def from_state_dict(cls, state: Mapping[str, object]) -> PeepholeWeights:
+        """From a state_dict whose values are tensors or arrays (anything `np.asarray` takes)."""
+
+        def arr(name: str) -> np.ndarray:
+            value = state[name]
+            if hasattr(value, "detach"):  # a torch tensor: no torch import needed here
+                value = value.detach().cpu().double().numpy()
+            return np.array(value, dtype=np.float64)
+
+        return cls(*(arr(name) for name in PARAMETER_NAMES))
+
+
+def sigmoid(z: np.ndarray) -> np.ndarray:
+    return 0.5 * np.tanh(0.5 * z) + 0.5  # tanh form: no overflow warnings for large |z|
+
+
+def lstm_step(w: PeepholeWeights, x: np.ndarray, h: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One step of the cell on a normalized input x (6,): returns (h(t), c(t))."""
+    n = w.hidden_size
+    a = w.weight_ih @ x + w.weight_hh @ h + w.bias
+    i = sigmoid(a[:n] + w.peep_i * c)
+    f = sigmoid(a[n : 2 * n] + w.peep_f * c)
+    g = np.tanh(a[2 * n : 3 * n])
+    c_new = f * c + i * g
+    o = sigmoid(a[3 * n :] + w.peep_o * c_new)
+    return o * np.tanh(c_new), c_new
+
+
+class LSTMPolicy:
+    """The learned pouring skill as a `Policy`: x(t) from the observation and the task, omega(t) out."""
+
+    name = "lstm"
+
+    def __init__(self, weights: PeepholeWeights, normalization: Normalization, model_id: str) -> None:
+        if weights.weight_ih.shape[1] != N_FEATURES or len(normalization.mean) != N_FEATURES:
+            raise ValueError(f"the LSTM policy takes {N_FEATURES} features")
+        self.model_id = model_id
+        self.weights = weights
+        self.normalization = normalization
+        n = weights.hidden_size
+        mean = np.asarray(normalization.mean, dtype=np.float64)
+        std = np.asarray(normalization.std, dtype=np.float64)
+        # Normalizing theta and f folds into their weight columns: W (x - m) / s = (W / s) x - W m / s.
+        self._w_dyn = weights.weight_ih[:, :N_DYNAMIC] / std[:N_DYNAMIC]
+        self._b_dyn = weights.bias - self._w_dyn @ mean[:N_DYNAMIC]
+        self._w_static = weights.weight_ih[:, N_DYNAMIC:]
+        self._static_mean = mean[N_DYNAMIC:]
+        self._static_std = std[N_DYNAMIC:]
+        self._whh = weights.weight_hh
+        self._peep_if = np.concatenate([weights.peep_i, weights.peep_f])
+        self._peep_o = weights.peep_o
+        self._head_w = weights.head_weight[0] * normalization.y_std
+        self._head_b = float(weights.head_bias[0]) * normalization.y_std + normalization.y_mean
+        self._n = n
+        self._bias = self._b_dyn.copy()
+        self._h = np.zeros(n)
+        self._c = np.zeros(n)
+
+    def reset(self, task: PourTask) -> None:
+        static = np.asarray(task.static_features, dtype=np.float64)
+        if not np.all(np.isfinite(static)):
+            raise ValueError(f"the LSTM policy needs a finite target and container (got {tuple(static)})")
+        # The four static features do not change during a pour: their projection joins the bias.
+        self._bias = self._b_dyn + self._w_static @ ((static - self._static_mean) / self._static_std)
+        self._h = np.zeros(self._n)
+        self._c = np.zeros(self._n)
+
+    def step(self, obs: Observation) -> float:
+        n = self._n
+        c = self._c
+        a = self._w_dyn @ (obs.angle_deg, obs.weight_g) + self._whh @ self._h + self._bias
+        a[: 2 * n] += self._peep_if * np.concatenate((c, c))
+        gates_if = sigmoid(a[: 2 * n])
+        c = gates_if[n:] * c + gates_if[:n] * np.tanh(a[2 * n : 3 * n])
+        o = sigmoid(a[3 * n :] + self._peep_o * c)
+        self._h = o * np.tanh(c)
+        self._c = c
+        return float(self._head_w @ self._h) + self._head_b

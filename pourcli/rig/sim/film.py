@@ -1,0 +1,56 @@
+"""The liquid film on the rim and outer lip: what a viscous liquid drips after the pour.
+
+Model. Everything that leaves over the lip runs over a wetted strip of rim of width W (the widest
+lip width wetted so far) and length L (`Container.film_length_mm`) before it falls. The strip
+holds a film of mean thickness d = V_f / (W L) that drains at the Nusselt flux g d^3 / (3 nu) per
+unit width (research notes, section 2: viscous limit). At steady flow it carries the Nusselt
+thickness (3 nu q' / g)^(1/3); when the feed stops it drains as dV_f/dt = -k V_f^3, i.e. the
+Jeffreys (1930) film whose mass falls like t^-1/2 and whose drip rate like t^-3/2. For water
+(nu = 1 mm^2/s) it empties within ~0.1 s; syrup (nu ~ 1500 mm^2/s) keeps dripping for seconds.
+The drain is integrated implicitly (Newton on the cubic), since water's film time constant is
+below the 1 ms substep.
+"""
+
+from __future__ import annotations
+
+from pourcli.containers import Container, Material
+from pourcli.rig.sim.geometry import G_MM_S2
+
+MIN_WIDTH_MM = 1.0
+
+
+class LipFilm:
+    """Film reservoir between the lip and the falling stream; masses in grams."""
+
+    def __init__(self, container: Container, material: Material) -> None:
+        self._length_mm = container.film_length_mm
+        self._nu = material.kinematic_viscosity_mm2_s
+        self._density_g_mm3 = material.density_g_per_ml / 1000.0
+        self.width_mm = 0.0
+        self.volume_mm3 = 0.0
+
+    @property
+    def mass_g(self) -> float:
+        return self.volume_mm3 * self._density_g_mm3
+
+    def step(self, inflow_g: float, wetted_width_mm: float, dt: float) -> float:
+        """Take `inflow_g` from the lip for `dt` seconds; return the mass (g) that drained into the stream."""
+        self.width_mm = max(self.width_mm, wetted_width_mm, MIN_WIDTH_MM if inflow_g > 0.0 else 0.0)
+        if self.width_mm == 0.0:
+            return inflow_g
+        v0 = self.volume_mm3 + inflow_g / self._density_g_mm3
+        if v0 <= 0.0:
+            return 0.0
+        # Implicit Euler: v = v0 - dt k v^3, solved by Newton from v0 (monotone, converges from above).
+        k = G_MM_S2 / (3.0 * self._nu * self.width_mm**2 * self._length_mm**3)
+        c = dt * k
+        v = v0
+        for _ in range(20):
+            f = v + c * v**3 - v0
+            step = f / (1.0 + 3.0 * c * v * v)
+            v -= step
+            if abs(step) < 1e-9 * v0:
+                break
+        v = min(max(v, 0.0), v0)
+        self.volume_mm3 = v
+        return (v0 - v) * self._density_g_mm3

@@ -1,0 +1,247 @@
+"""Datasets from trials, training, fine-tuning, the model registry and `pour train`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from pourcli import sessions, workspace
+from pourcli.learn import card as card_mod
+from pourcli.learn.dataset import fit_normalization, pad, split, static_ranges, trial_sequence, unusable_reason
+from pourcli.learn.registry import DEFAULT_MODEL_ID, ModelError, list_models, load_model, save_model
+from pourcli.learn.train import TrainConfig, fine_tune, train_model
+
+
+def pour_trial(rng: np.random.Generator, *, H: float = 120.0, D: float = 80.0, kind: str = "demo") -> sessions.Trial:
+    """A tiny analytic pour: tilt at a speed set by the amount to pour, hold, return; flow past 40 deg."""
+    poured = float(rng.uniform(60, 250))
+    speed = 30.0 + poured / 10.0  # deg/s: bigger pours tilt faster
+    up = int(60 * 80 / speed)
+    hold = int(poured / 4)
+    angle = np.concatenate([np.linspace(0, 80, up), np.full(hold, 80.0), np.linspace(80, 0, up)])
+    flow = np.clip(angle - 40, 0, None)
+    weight = np.cumsum(flow) * poured / flow.sum()
+    settle = 30
+    angle = np.concatenate([angle, np.zeros(settle)])
+    weight = np.concatenate([weight, np.full(settle, weight[-1])])
+    n = len(angle)
+    return sessions.Trial(
+        kind=kind,
+        rig="sim",
+        container="cup",
+        H_mm=H,
+        D_mm=D,
+        material="water",
+        density_g_per_ml=1.0,
+        initial_g=400.0,
+        target_g=poured - 5.0,
+        poured_g=poured,
+        policy="human",
+        model="",
+        seed=0,
+        started_at=sessions.now_iso(),
+        duration_s=n / 60,
+        status="ok",
+        status_reason="",
+        t_s=np.arange(n) / 60,
+        angle_deg=angle,
+        weight_tick_g=weight,
+        weight_g=weight,
+        omega_model_deg_s=np.full(n, np.nan),
+        omega_cmd_deg_s=np.gradient(angle) * 60,
+        weight_raw_g=weight,
+        weight_raw_t_s=np.arange(n) / 60,
+        extra={"pour_ticks": n - settle},
+    )
+
+
+@pytest.fixture()
+def home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    monkeypatch.setenv("POUR_HOME", str(tmp_path))
+    monkeypatch.setattr(workspace, "shipped_models_dir", lambda: tmp_path / "shipped")
+    return tmp_path
+
+
+def demo_session(home: Path, n: int = 12, seed: int = 0, name: str = "demos", **kw: float) -> Path:
+    rng = np.random.default_rng(seed)
+    folder = home / "sessions" / name
+    for _ in range(n):
+        sessions.write_trial(folder, pour_trial(rng, **kw))
+    return folder
+
+
+def test_sequence_uses_the_outcome_and_only_the_pour_ticks() -> None:
+    trial = pour_trial(np.random.default_rng(0))
+    seq = trial_sequence(trial)
+    ticks = trial.extra["pour_ticks"]
+    assert seq.x.shape == (ticks - 1, 6)
+    assert np.all(seq.x[:, 3] == trial.poured_g) and trial.poured_g != trial.target_g
+    np.testing.assert_array_equal(seq.x[:, 2:], np.tile([400.0, trial.poured_g, 120.0, 2 / 80.0], (ticks - 1, 1)))
+    np.testing.assert_allclose(seq.y, (trial.angle_deg[1:ticks] - trial.angle_deg[: ticks - 1]) * 60)
+    np.testing.assert_array_equal(seq.x[:, 0], trial.angle_deg[: ticks - 1])
+    del trial.extra["pour_ticks"]
+    assert len(trial_sequence(trial)) == trial.n_ticks - 1  # without the attribute: all ticks
+
+
+def test_unusable_trials_are_named() -> None:
+    trial = pour_trial(np.random.default_rng(0))
+    assert unusable_reason(trial) is None
+    trial.status = "fault"
+    assert unusable_reason(trial) == "status fault"
+
+
+def test_split_is_the_papers_and_seeded() -> None:
+    train, val = split(284, seed=3)
+    assert (len(train), len(val)) == (221, 63)
+    assert not set(train) & set(val)
+    assert np.array_equal(split(284, 3)[1], val) and not np.array_equal(split(284, 4)[1], val)
+    with pytest.raises(ValueError):
+        split(1, 0)
+
+
+def test_padding_and_the_per_trial_loss() -> None:
+    rng = np.random.default_rng(1)
+    seqs = [trial_sequence(pour_trial(rng)) for _ in range(3)]
+    norm = fit_normalization(seqs)
+    batch = pad(seqs, norm, torch.float64)
+    assert batch.x.shape == (max(map(len, seqs)), 3, 6)
+    # normalized inputs: mean 0 / std 1 over the valid ticks (a constant feature keeps std 1)
+    assert norm.std[2] == 1.0 and norm.std[4] == 1.0
+    y_hat = torch.zeros_like(batch.y)
+    want = np.mean([np.mean(((s.y - norm.y_mean) / norm.y_std) ** 2) for s in seqs])
+    assert float(batch.loss(y_hat)) == pytest.approx(want)
+    assert static_ranges(seqs)["f_2pour_g"][0] == min(s.x[0, 3] for s in seqs)
+
+
+def test_train_write_load_and_fine_tune(home: Path) -> None:
+    folder = demo_session(home, n=10)
+    losses = []
+    trained = train_model(
+        [folder],
+        model_id="T1",
+        config=TrainConfig(epochs=40, seed=1),
+        on_epoch=lambda r: losses.append((r.train_loss, r.val_loss)),
+    )
+    card = trained.card
+    assert card.best_val_loss < losses[0][1]  # it learned something
+    assert np.mean([t for t, _ in losses[-10:]]) < losses[0][0]
+    assert (card.metrics["n_train"], card.metrics["n_val"]) == (8, 2)
+    raw = json.loads((home / "models" / "T1" / "card.json").read_text())
+    assert raw["features"][3] == "f_2pour_g" and raw["hidden_size"] == 16 and raw["parent"] is None
+    assert raw["training_data"][0]["session"] == "demos" and len(raw["training_data"][0]["trials"]) == 10
+    assert len(raw["training_data"][0]["sha256"]) == 64
+    assert raw["ranges"]["H_mm"] == [120.0, 120.0]
+
+    model = load_model("T1")
+    assert model.source == "workspace"
+    policy = model.policy()
+    assert policy.model_id == "T1"
+
+    # fine-tuning on trials from a taller container keeps the normalization and records the parent
+    rng = np.random.default_rng(9)
+    practice = [pour_trial(rng, H=200.0, D=70.0, kind="practice") for _ in range(5)]
+    tuned = fine_tune("T1", practice, model_id="T2", config=TrainConfig(epochs=5))
+    assert tuned.card.parent == "T1" and tuned.card.normalization == card.normalization
+    assert tuned.card.ranges["H_mm"] == [120.0, 200.0]
+    assert [e.id for e in list_models()] == ["T1", "T2"]
+    with pytest.raises(ModelError, match="already exists"):
+        save_model(tuned.card, load_model("T2").state_dict)
+
+
+def test_a_card_that_does_not_match_its_weights_is_a_clear_error(home: Path) -> None:
+    net_state = {
+        k: torch.zeros(s)
+        for k, s in {
+            "cell.weight_ih": (64, 6),
+            "cell.weight_hh": (64, 16),
+            "cell.bias": (64,),
+            "cell.peep_i": (16,),
+            "cell.peep_f": (16,),
+            "cell.peep_o": (16,),
+            "head.weight": (1, 16),
+            "head.bias": (1,),
+        }.items()
+    }
+    norm = fit_normalization([trial_sequence(pour_trial(np.random.default_rng(0)))])
+    save_model(card_mod.ModelCard(id="ok", normalization=norm), net_state)
+    folder = home / "models" / "ok"
+    raw = json.loads((folder / "card.json").read_text())
+    raw["hidden_size"] = 32
+    (folder / "card.json").write_text(json.dumps(raw))
+    with pytest.raises(ModelError, match="hidden size 32") as e:
+        load_model("ok")
+    assert "\n" not in str(e.value)
+    with pytest.raises(ModelError, match="no model 'nope'"):
+        load_model("nope")
+
+
+def test_workspace_model_shadows_the_shipped_one(home: Path) -> None:
+    demo_session(home, n=4)
+    shipped = train_model([home / "sessions" / "demos"], model_id=DEFAULT_MODEL_ID, config=TrainConfig(epochs=2))
+    (home / "shipped").mkdir()
+    shipped.path.rename(home / "shipped" / DEFAULT_MODEL_ID)
+    assert load_model().source == "shipped"
+    train_model([home / "sessions" / "demos"], model_id=DEFAULT_MODEL_ID, config=TrainConfig(epochs=2, seed=5))
+    assert load_model().source == "workspace"
+    assert [(e.id, e.source) for e in list_models()] == [(DEFAULT_MODEL_ID, "workspace")]
+
+
+def _app():
+    import typer
+
+    from pourcli.cli.train import register
+
+    app = typer.Typer()
+    register(app)
+    app.command("noop", hidden=True)(lambda: None)  # keeps typer in multi-command mode
+    return app
+
+
+def test_pour_train_cli(home: Path) -> None:
+    demo_session(home, n=6)
+    runner = CliRunner()
+    result = runner.invoke(_app(), ["train", "demos", "--epochs", "3", "--out", "C1", "--json"])
+    assert result.exit_code == 0, result.output
+    doc = json.loads(result.stdout)
+    assert doc["model"] == "C1" and doc["epochs_run"] == 3 and doc["n_train"] + doc["n_val"] == 6
+    assert (home / "models" / "C1" / "weights.pt").is_file()
+    tuned = runner.invoke(_app(), ["train", "demos", "--from", "C1", "--epochs", "2", "--json"])
+    assert tuned.exit_code == 0, tuned.output
+    assert json.loads(tuned.stdout)["parent"] == "C1" and json.loads(tuned.stdout)["model"] == "M1"
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["train", "missing"], "no session 'missing'"),
+        (["train", "demos", "--out", "C1"], "already exists"),
+        (["train", "demos", "--from", "nope"], "no model 'nope'"),
+        (["train", "demos", "--kind", "eval"], "no eval trials"),
+        (["train", "demos", "--kind", "bogus"], "unknown trial kind"),
+        (["train", "demos", "--out", "bad id"], "invalid model id"),
+    ],
+)
+def test_pour_train_bad_input_is_one_line_and_exit_2(home: Path, args: list[str], message: str) -> None:
+    demo_session(home, n=3)
+    (home / "models" / "C1").mkdir(parents=True)
+    result = CliRunner().invoke(_app(), [*args, "--epochs", "1"])
+    assert result.exit_code == 2, result.output
+    assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_ctrl_c_keeps_the_best_model_so_far(home: Path) -> None:
+    folder = demo_session(home, n=4)
+
+    def interrupt_at_3(report) -> None:
+        if report.epoch == 3:
+            raise KeyboardInterrupt
+
+    trained = train_model([folder], model_id="I1", config=TrainConfig(epochs=50), on_epoch=interrupt_at_3)
+    assert trained.card.metrics["interrupted"] is True
+    assert trained.card.epochs_run == 2 and 1 <= trained.card.best_epoch <= 3
+    assert load_model("I1").card.epochs == 50

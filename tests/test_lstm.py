@@ -1,0 +1,161 @@
+"""The peephole LSTM: the equations, the hand-written BPTT, and the numpy policy."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from pourcli.containers import Container, Material
+from pourcli.learn.peephole import PeepholeLSTMFunction, PouringNet
+from pourcli.policy.base import Observation
+from pourcli.policy.lstm import FEATURES, LSTMPolicy, Normalization, PeepholeWeights, lstm_step
+from pourcli.task import PourTask
+
+
+def _sig(z: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-z))
+
+
+def _net(seed: int = 0) -> PouringNet:
+    torch.manual_seed(seed)
+    net = PouringNet()
+    with torch.no_grad():  # larger peepholes than the init, so a wrong peephole wiring shows
+        for p in (net.cell.peep_i, net.cell.peep_f, net.cell.peep_o):
+            p.uniform_(-1.5, 1.5)
+    return net.eval()
+
+
+def test_parameter_names_and_shapes() -> None:
+    shapes = {k: tuple(v.shape) for k, v in PouringNet().state_dict().items()}
+    assert shapes == {
+        "cell.weight_ih": (64, 6),
+        "cell.weight_hh": (64, 16),
+        "cell.bias": (64,),
+        "cell.peep_i": (16,),
+        "cell.peep_f": (16,),
+        "cell.peep_o": (16,),
+        "head.weight": (1, 16),
+        "head.bias": (1,),
+    }
+
+
+def test_one_step_matches_the_equations_written_out() -> None:
+    net = _net()
+    sd = {k: v.double().numpy() for k, v in net.state_dict().items()}
+    rng = np.random.default_rng(1)
+    x, h, c = rng.normal(size=6), rng.normal(size=16), rng.normal(size=16)
+    W, R, b = sd["cell.weight_ih"], sd["cell.weight_hh"], sd["cell.bias"]
+    Wi, Wf, Wg, Wo = np.split(W, 4)  # gate order i, f, g, o
+    Ri, Rf, Rg, Ro = np.split(R, 4)
+    bi, bf, bg, bo = np.split(b, 4)
+    i = _sig(Wi @ x + Ri @ h + bi + sd["cell.peep_i"] * c)  # i and f see c(t-1)
+    f = _sig(Wf @ x + Rf @ h + bf + sd["cell.peep_f"] * c)
+    g = np.tanh(Wg @ x + Rg @ h + bg)
+    c_new = f * c + i * g
+    o = _sig(Wo @ x + Ro @ h + bo + sd["cell.peep_o"] * c_new)  # o sees c(t)
+    h_new = o * np.tanh(c_new)
+
+    got_h, got_c = lstm_step(PeepholeWeights.from_state_dict(net.state_dict()), x, h, c)
+    np.testing.assert_allclose(got_c, c_new, atol=1e-6)
+    np.testing.assert_allclose(got_h, h_new, atol=1e-6)
+
+    # The torch Function starts from zero state: check its first two steps against the same equations.
+    xs = rng.normal(size=(2, 1, 6))
+    h1, c1 = lstm_step(PeepholeWeights.from_state_dict(net.state_dict()), xs[0, 0], np.zeros(16), np.zeros(16))
+    h2, _ = lstm_step(PeepholeWeights.from_state_dict(net.state_dict()), xs[1, 0], h1, c1)
+    with torch.no_grad():
+        out = net.cell(torch.from_numpy(xs).float()).numpy()
+    np.testing.assert_allclose(out[:, 0], np.stack([h1, h2]), atol=1e-5)
+
+
+def test_gradcheck_float64() -> None:
+    torch.manual_seed(0)
+    steps, batch, inputs, n = 6, 3, 6, 4
+    x = torch.randn(steps, batch, inputs, dtype=torch.float64, requires_grad=True)
+    params = [
+        torch.randn(*s, dtype=torch.float64, requires_grad=True)
+        for s in ((4 * n, inputs), (4 * n, n), (4 * n,), (n,), (n,), (n,))
+    ]
+    assert torch.autograd.gradcheck(PeepholeLSTMFunction.apply, (x, *params))
+
+
+def _autograd_reference(x: torch.Tensor, cell: torch.nn.Module) -> torch.Tensor:
+    """The same cell as a plain Python loop under autograd."""
+    n = cell.hidden_size
+    h = x.new_zeros(x.shape[1], n)
+    c = x.new_zeros(x.shape[1], n)
+    out = []
+    for t in range(x.shape[0]):
+        a = x[t] @ cell.weight_ih.t() + h @ cell.weight_hh.t() + cell.bias
+        i = torch.sigmoid(a[:, :n] + cell.peep_i * c)
+        f = torch.sigmoid(a[:, n : 2 * n] + cell.peep_f * c)
+        g = torch.tanh(a[:, 2 * n : 3 * n])
+        c = f * c + i * g
+        o = torch.sigmoid(a[:, 3 * n :] + cell.peep_o * c)
+        h = o * torch.tanh(c)
+        out.append(h)
+    return torch.stack(out)
+
+
+def test_bptt_matches_autograd_on_a_padded_batch_loss() -> None:
+    net = _net(2).double()
+    x = torch.randn(40, 5, 6, dtype=torch.float64)
+    weights = torch.rand(40, 5, dtype=torch.float64)
+    grads = []
+    for forward in (net.cell, lambda x: _autograd_reference(x, net.cell)):
+        net.zero_grad()
+        h = forward(x)
+        loss = (weights * (net.head(h).squeeze(-1) - 0.3) ** 2).sum()
+        loss.backward()
+        grads.append({k: p.grad.clone() for k, p in net.named_parameters()})
+    for k in grads[0]:
+        torch.testing.assert_close(grads[0][k], grads[1][k], rtol=1e-9, atol=1e-12)
+
+
+def test_dropout_only_in_training() -> None:
+    net = _net()
+    x = torch.randn(10, 4, 6)
+    with torch.no_grad():
+        assert torch.equal(net.eval()(x), net(x))
+        assert not torch.allclose(net.train()(x), net.eval()(x))
+
+
+def _task(target_g: float = 150.0) -> PourTask:
+    cup = Container(id="cup", name="cup", H_mm=120.0, D_mm=80.0, profile_mm=((0.0, 40.0), (120.0, 40.0)))
+    return PourTask(cup, Material(id="water", name="water", kind="liquid", density_g_per_ml=1.0), 400.0, target_g)
+
+
+def test_numpy_policy_matches_the_torch_network_open_loop() -> None:
+    net = _net(3)
+    norm = Normalization(
+        mean=(30.0, 50.0, 400.0, 150.0, 110.0, 0.025), std=(20.0, 60.0, 80.0, 60.0, 20.0, 0.004), y_mean=2.0, y_std=15.0
+    )
+    policy = LSTMPolicy(PeepholeWeights.from_state_dict(net.state_dict()), norm, "T")
+    task = _task()
+    rng = np.random.default_rng(0)
+    theta, f = np.cumsum(rng.uniform(0, 1, 50)), np.cumsum(rng.uniform(0, 2, 50))
+    policy.reset(task)
+    got = [policy.step(Observation(k / 60, a, w)) for k, (a, w) in enumerate(zip(theta, f, strict=True))]
+    x = np.column_stack([theta, f, np.tile(task.static_features, (50, 1))])
+    xn = (x - np.array(norm.mean)) / np.array(norm.std)
+    with torch.no_grad():
+        want = net(torch.from_numpy(xn[:, None, :]).float())[:, 0].numpy() * norm.y_std + norm.y_mean
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+    assert policy.name == "lstm" and policy.model_id == "T"
+    policy.reset(task)  # reset clears the recurrent state
+    assert policy.step(Observation(0.0, theta[0], f[0])) == pytest.approx(got[0])
+
+
+def test_policy_rejects_a_nan_target() -> None:
+    policy = LSTMPolicy(
+        PeepholeWeights.from_state_dict(_net().state_dict()), Normalization((0.0,) * 6, (1.0,) * 6), "T"
+    )
+    with pytest.raises(ValueError, match="finite"):
+        policy.reset(_task(math.nan))
+
+
+def test_features_order() -> None:
+    assert FEATURES == ("theta_deg", "f_g", "f_total_g", "f_2pour_g", "H_mm", "kappa_per_mm")

@@ -1,0 +1,119 @@
+"""Liquid outflow: after-flow, capillary hold-back, viscosity and drip film, glugging bottles."""
+
+import numpy as np
+import pytest
+
+from pourcli.containers import load_library
+from pourcli.rig.sim import SimRig, critical_angle_deg
+from pourcli.rig.sim.trace import drive
+from pourcli.task import PourTask
+
+
+def make_rig(container: str, material: str, amount: float, seed: int = 0) -> SimRig:
+    lib = load_library()
+    m = lib.material(material)
+    return SimRig(PourTask(lib.container(container), m, m.to_grams(amount), float("nan")), seed=seed)
+
+
+def tilt_then(forward_deg_s: float, until_deg: float, after_deg_s: float):
+    """Tilt forward to `until_deg`, then turn at `after_deg_s`, stopping at upright."""
+    state = {"back": False}
+
+    def omega(truth) -> float:
+        if truth.angle_deg >= until_deg:
+            state["back"] = True
+        if not state["back"]:
+            return forward_deg_s
+        return after_deg_s if truth.angle_deg > 0.5 or after_deg_s > 0 else 0.0
+
+    return omega
+
+
+def test_liquid_keeps_flowing_after_rotating_back():
+    rig = make_rig("red-cup", "water", 400)
+    with rig:
+        trace = drive(rig, tilt_then(10.0, 60.0, -10.0), 9.0)
+        assert trace.mass_error_g < 0.1
+    omega, flow, t = trace["omega_deg_s"], trace["flow_g_s"], trace["t_s"]
+    reversal = np.argmax(omega < 0)
+    assert flow[reversal] > 10.0
+    after = t[(flow > 0) & (t > t[reversal])]
+    assert after.max() - t[reversal] > 0.2  # the head drains for a while after the reversal
+    # ...and then stops, with a capillary head of a few mm still standing above the lip.
+    stop = np.argmax((t > t[reversal]) & (flow == 0))
+    assert 0.5 < trace["head_mm"][stop] < 3.0
+
+
+def test_flow_starts_only_past_the_critical_angle():
+    rig = make_rig("red-cup", "water", 300)
+    with rig:
+        trace = drive(rig, lambda truth: 10.0, 6.0)
+        assert trace.mass_error_g < 0.1
+    first = np.argmax(trace["flow_g_s"] > 0)
+    theta_c = critical_angle_deg(rig.task.container, 300.0)
+    assert trace["angle_deg"][first] > theta_c  # past it, by the capillary head
+
+
+def test_cup_flow_is_tens_of_ml_per_second_at_a_held_tilt():
+    rig = make_rig("red-cup", "water", 400)
+    with rig:
+        trace = drive(rig, lambda truth: 10.0 if truth.angle_deg < 62 else 0.0, 7.0)
+        assert trace.mass_error_g < 0.1
+    held = trace["angle_deg"] > 61.5
+    peak = trace["flow_g_s"][held].max() / 0.997
+    assert 20.0 < peak < 150.0
+
+
+def test_viscosity_lowers_the_flow():
+    heads = {}
+    for material in ("water", "syrup"):
+        rig = make_rig("red-cup", material, 400)
+        with rig:
+            trace = drive(rig, tilt_then(5.0, 60.0, 0.0), 12.5)
+            assert trace.mass_error_g < 0.1
+        at = np.argmax(trace["angle_deg"] >= 59.0)  # steady flow ~ dV_s/dtheta * omega for both
+        heads[material] = trace["head_mm"][at]
+    assert heads["syrup"] > 1.5 * heads["water"]  # the same flow needs a larger head
+
+
+def _drip_after_the_pour(material: str) -> float:
+    rig = make_rig("red-cup", material, 300)
+    with rig:
+        trace = drive(rig, tilt_then(10.0, 70.0, -30.0), 12.0)
+        assert trace.mass_error_g < 0.1
+    t, flow, received = trace["t_s"], trace["flow_g_s"], trace["received_g"]
+    last_flow = t[flow > 0].max()
+    start = np.argmax(t > last_flow + 1.0)  # the lip flow and the stream in flight are over
+    return float(received[-1] - received[start])
+
+
+def test_syrup_drips_after_the_pour_and_water_does_not():
+    assert _drip_after_the_pour("syrup") > 0.5
+    assert _drip_after_the_pour("water") < 0.05
+
+
+@pytest.mark.parametrize("container", ["wine-bottle", "water-bottle"])
+def test_bottles_glug_with_neck_limited_flow(container):
+    rig = make_rig(container, "water", 500)
+    with rig:
+        trace = drive(rig, lambda truth: 30.0 if truth.angle_deg < 120 else 0.0, 8.0)
+        assert trace.mass_error_g < 0.1
+    held = (trace["angle_deg"] > 119.0) & (trace["source_g"] > 100)
+    flow = trace["flow_g_s"][held] / 0.997
+    assert held.sum() > 60
+    assert 20.0 < flow.mean() < 80.0
+    on = flow > 0
+    assert np.sum(np.diff(on.astype(int)) == 1) >= 5  # pulses, not a steady jet
+    assert trace["gauge_pa"][held].min() < -200.0  # the headspace is sucked down between glugs
+
+
+def test_wine_bottle_neck_limits_the_flow_to_30_50_ml_s():
+    rig = make_rig("wine-bottle", "water", 600)
+    with rig:
+        rig.command_velocity(60.0)
+        drive(rig, lambda truth: 60.0 if truth.angle_deg < 110 else 0.0, 2.0)
+        before = rig.truth()
+        drive(rig, lambda truth: 0.0, 3.0)
+        after = rig.truth()
+    mean = (before.source_g - after.source_g) / 3.0 / 0.997
+    assert 25.0 < mean < 55.0

@@ -1,0 +1,57 @@
+"""The MX-64-like motor: lag, acceleration limit, top speed, encoder quantization, end stops."""
+
+import numpy as np
+import pytest
+
+from pourcli.rig.sim import MotorSpec, SimMotor
+
+DT = 0.001
+
+
+def run(motor: SimMotor, seconds: float) -> np.ndarray:
+    v = []
+    for _ in range(int(round(seconds / DT))):
+        motor.step(DT)
+        v.append(motor.velocity_deg_s)
+    return np.array(v)
+
+
+def test_velocity_follows_a_small_step_with_a_first_order_lag():
+    m = SimMotor()
+    m.command(20.0)
+    v = run(m, 0.2)
+    i63 = np.argmax(v >= 20.0 * (1 - np.exp(-1)))
+    assert i63 * DT == pytest.approx(MotorSpec().lag_s, abs=0.005)
+    assert v[-1] == pytest.approx(20.0, abs=0.1)
+
+
+def test_acceleration_is_limited_and_speed_saturates():
+    spec = MotorSpec()
+    m = SimMotor(spec)
+    m.command(1000.0)
+    v = run(m, 1.0)
+    assert np.max(np.diff(v)) <= spec.accel_deg_s2 * DT + 1e-9
+    assert v[int(0.05 / DT)] == pytest.approx(spec.accel_deg_s2 * 0.05, rel=0.05)  # accel-limited start
+    assert v.max() == pytest.approx(378.0)
+
+
+def test_reported_angle_is_encoder_quantized_and_true_angle_is_not():
+    m = SimMotor()
+    m.command(7.0)
+    run(m, 0.5)
+    res = 360.0 / 4096
+    assert m.angle_deg / res == pytest.approx(round(m.angle_deg / res))
+    assert abs(m.angle_deg - m.true_angle_deg) <= res / 2
+    assert m.true_angle_deg / res != pytest.approx(round(m.true_angle_deg / res), abs=1e-6)
+
+
+def test_end_stops_hold_the_arm():
+    m = SimMotor()
+    m.command(-50.0)
+    run(m, 1.0)
+    assert m.true_angle_deg == MotorSpec().min_deg and m.velocity_deg_s == 0.0
+
+
+def test_rejects_non_finite_commands():
+    with pytest.raises(ValueError):
+        SimMotor().command(float("nan"))
