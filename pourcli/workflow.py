@@ -6,6 +6,7 @@ tests) or in a child process that streams tick records to the dashboard.
 
 from __future__ import annotations
 
+import logging
 import math
 import random
 import threading
@@ -22,6 +23,8 @@ from pourcli.policy.baselines import BASELINES, make_baseline
 from pourcli.rig.base import Rig
 from pourcli.sessions import Trial
 from pourcli.task import PourTask
+
+log = logging.getLogger("pourcli")
 
 DEFAULT_BASELINE = "switch-slow"  # used until a learned model is available
 
@@ -40,7 +43,8 @@ class PourJob:
     model: str | None = None  # model id; None = the default model
     session: str = "runs"
     seed: int | None = None  # None = a fresh random seed (recorded in the trial)
-    rig: str = "sim"
+    rig: str = "sim"  # "sim" | "hardware"
+    config: str | None = None  # rig configuration file (default: $POUR_RIG_CONFIG or the per-user file)
     realtime: bool = False
     kind: str = "eval"
     loop: LoopConfig = field(default_factory=LoopConfig)
@@ -92,11 +96,18 @@ def build_policy(job: PourJob) -> Policy:
 
 
 def build_rig(job: PourJob, task: PourTask, seed: int) -> Rig:
+    """The job's rig, with the stored scale calibration applied to every reading."""
     if job.rig == "sim":
+        from pourcli.calibration import load_calibration
         from pourcli.rig.sim import SimRig
 
-        return SimRig(task, seed=seed, realtime=job.realtime)
-    raise JobError(f"unknown rig {job.rig!r} (known: sim)")
+        return SimRig(task, seed=seed, realtime=job.realtime, calibration=load_calibration("sim", job.config))
+    if job.rig == "hardware":
+        from pourcli.rig.config import load_rig_config
+        from pourcli.rig.hardware import HardwareRig
+
+        return HardwareRig(load_rig_config(job.config))
+    raise JobError(f"unknown rig {job.rig!r} (known: sim, hardware)")
 
 
 def run_job(
@@ -128,6 +139,8 @@ def pour_and_write(
     rig = build_rig(job, task, seed)
     with rig:
         rig.connect()
+        for warning in getattr(rig, "warnings", ()):
+            log.warning("%s", warning)
         trial = pour(rig, policy, task, config=job.loop, on_tick=on_tick, abort=abort, kind=job.kind, seed=seed)
     return trial, sessions.write_trial(session, trial)
 

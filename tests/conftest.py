@@ -1,4 +1,4 @@
-"""Shared fixtures: every test gets its own empty workspace ($POUR_HOME)."""
+"""Shared fixtures: every test gets its own empty workspace ($POUR_HOME) and rig config."""
 
 from __future__ import annotations
 
@@ -10,4 +10,22 @@ def workspace(tmp_path, monkeypatch):
     home = tmp_path / "home"
     home.mkdir()
     monkeypatch.setenv("POUR_HOME", str(home))
+    monkeypatch.setenv("POUR_RIG_CONFIG", str(home / "rig.toml"))  # never the user's own rig config
     return home
+
+
+@pytest.fixture
+def pour_cli(capsys):
+    """Run `pour ARGS...` in-process like the console script: returns (exit code, stdout, stderr)."""
+    from pourcli.cli import main
+
+    def run(*args: str) -> tuple[int, str, str]:
+        try:
+            main([*args])
+            code = 0
+        except SystemExit as e:
+            code = e.code or 0
+        out, err = capsys.readouterr()
+        return code, out, err
+
+    return run

@@ -6,23 +6,14 @@ import json
 
 import pytest
 
-from pourcli.cli import main
 from pourcli.sessions import read_trial
 
 RUN_FIELDS = {"session", "trial", "container", "material", "target_ml", "poured_ml", "error_ml", "duration_s",
               "model", "status"}
 
 
-def pour(capsys, *args: str) -> tuple[int, str, str]:
-    with pytest.raises(SystemExit) as exit_info:
-        main([*args])
-        raise SystemExit(0)
-    out, err = capsys.readouterr()
-    return exit_info.value.code or 0, out, err
-
-
-def test_run_json_prints_the_design_fields(capsys, workspace):
-    code, out, err = pour(capsys, "run", "--target", "150", "--seed", "1", "--policy", "switch-slow", "--json")
+def test_run_json_prints_the_design_fields(pour_cli, workspace):
+    code, out, err = pour_cli("run", "--target", "150", "--seed", "1", "--policy", "switch-slow", "--json")
     assert code == 0, err
     doc = json.loads(out)
     assert doc.keys() >= RUN_FIELDS
@@ -34,8 +25,8 @@ def test_run_json_prints_the_design_fields(capsys, workspace):
     assert (workspace / "sessions" / "runs").is_dir()
 
 
-def test_run_human_output(capsys):
-    code, out, _ = pour(capsys, "run", "--target", "120", "--seed", "2", "--policy", "switch-slow")
+def test_run_human_output(pour_cli):
+    code, out, _ = pour_cli("run", "--target", "120", "--seed", "2", "--policy", "switch-slow")
     assert code == 0
     assert "poured" in out and "error" in out and "trial:" in out
 
@@ -56,8 +47,8 @@ def test_run_human_output(capsys):
         (["run"], "--target"),
     ],
 )
-def test_bad_input_is_one_line_and_exit_2(capsys, args, words):
-    code, out, err = pour(capsys, *args)
+def test_bad_input_is_one_line_and_exit_2(pour_cli, args, words):
+    code, out, err = pour_cli(*args)
     assert code == 2
     assert out == ""
     lines = err.strip().splitlines()
@@ -66,26 +57,26 @@ def test_bad_input_is_one_line_and_exit_2(capsys, args, words):
     assert "Traceback" not in err
 
 
-def test_bad_input_writes_nothing(capsys, workspace):
-    pour(capsys, "run", "--target", "100", "--container", "teapot")
+def test_bad_input_writes_nothing(pour_cli, workspace):
+    pour_cli("run", "--target", "100", "--container", "teapot")
     assert not (workspace / "sessions").exists() or not any((workspace / "sessions").rglob("*.h5"))
 
 
-def test_sessions_and_show(capsys):
-    _, out, _ = pour(capsys, "run", "--target", "100", "--seed", "3", "--policy", "switch-fast", "--json")
+def test_sessions_and_show(pour_cli):
+    _, out, _ = pour_cli("run", "--target", "100", "--seed", "3", "--policy", "switch-fast", "--json")
     path = json.loads(out)["trial"]
-    code, out, _ = pour(capsys, "sessions", "--json")
+    code, out, _ = pour_cli("sessions", "--json")
     assert code == 0
     docs = json.loads(out)
     assert docs[0]["session"] == "runs" and docs[0]["n_trials"] == 1
-    code, out, _ = pour(capsys, "show", path, "--json")
+    code, out, _ = pour_cli("show", path, "--json")
     assert code == 0
     shown = json.loads(out)
     assert shown["policy"] == "switch-fast" and shown["n_ticks"] > 60
 
 
-def test_containers_json(capsys):
-    code, out, _ = pour(capsys, "containers", "--json")
+def test_containers_json(pour_cli):
+    code, out, _ = pour_cli("containers", "--json")
     assert code == 0
     rows = {r["id"]: r for r in json.loads(out)}
     assert rows["wine-bottle"]["H_mm"] > 250 and rows["red-cup"]["capacity_ml"] > 300

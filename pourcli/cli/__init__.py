@@ -6,12 +6,14 @@ on stderr: exit code 2 for bad input (usage errors included), 1 for a failed ope
 
 from __future__ import annotations
 
+import logging
 import sys
 
 import typer
 
-from pourcli.cli import evaluation, export, library, run, train, trials
+from pourcli.cli import evaluation, export, hardware, library, run, train, trials
 from pourcli.errors import BadInput
+from pourcli.rig.base import RigFault
 
 app = typer.Typer(
     no_args_is_help=True,
@@ -19,11 +21,12 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     help="Teach a robot to pour accurately: record, train, run, practice (GSSP), evaluate.",
 )
-for module in (run, train, evaluation, library, trials, export):
+for module in (run, train, evaluation, library, trials, export, hardware):
     module.register(app)
 
 
 def main(argv: list[str] | None = None) -> None:
+    logging.basicConfig(format="pour: %(levelname)s: %(message)s", level=logging.WARNING, stream=sys.stderr)
     try:
         app(args=argv, prog_name="pour", standalone_mode=False)
     except typer.Exit as e:
@@ -34,6 +37,9 @@ def main(argv: list[str] | None = None) -> None:
     except BadInput as e:
         print(f"pour: error: {e}", file=sys.stderr)
         sys.exit(2)
+    except RigFault as e:  # a device failed before or outside a pour (during one, the trial records it)
+        print(f"pour: fault: {e}" + (f" — {e.hint}" if e.hint else ""), file=sys.stderr)
+        sys.exit(1)
     except typer.TyperException as e:  # usage errors (exit code 2) and other CLI errors
         ctx = getattr(e, "ctx", None)
         command = ctx.command_path if ctx is not None else "pour"

@@ -42,6 +42,8 @@ def run(
     policy: Annotated[str | None, typer.Option(help="A baseline: switch-fast, switch-slow or pid.")] = None,
     session: Annotated[str, typer.Option(help="Session (name or folder) the trial is written to.")] = "runs",
     seed: Annotated[int | None, typer.Option(help="Seed of the simulated rig [default: random, recorded].")] = None,
+    rig: Annotated[str, typer.Option(help="sim (the simulated rig) or hardware (see `pour doctor`).")] = "sim",
+    config: Annotated[str | None, typer.Option(help="Rig configuration file [default: per-user rig.toml].")] = None,
     realtime: Annotated[bool, typer.Option("--realtime", help="Pace the simulated rig in real time.")] = False,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document with the result.")] = False,
@@ -56,6 +58,8 @@ def run(
         policy=policy,
         session=session,
         seed=seed,
+        rig=rig,
+        config=config,
         realtime=realtime or watching,
         loop=LoopConfig(guard=not no_guard),
     )

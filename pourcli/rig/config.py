@@ -1,0 +1,306 @@
+"""The rig configuration: which ports the motor, the scale and the angle source are on, and the
+stored scale calibration.
+
+One TOML file, given with `--config FILE` or found at the default per user
+(`$POUR_RIG_CONFIG`, else `$XDG_CONFIG_HOME/pourcli/rig.toml`, else `~/.config/pourcli/rig.toml`):
+
+    [motor]
+    port = "/dev/ttyUSB0"
+    baud = 1000000
+    id = 1
+    protocol = 2          # 1 (MX-64, model 310) or 2 (MX-64(2.0), model 311)
+    direction = 1         # 1 or -1: which way of turning tilts toward pouring
+    # upright_deg = 12.5  # motor angle of the upright container; absent = the angle at connect
+
+    [scale]
+    port = "/dev/ttyUSB1"
+    baud = 9600
+    protocol = "mt-sics"  # or "stream": one number per line (HX711 boards)
+
+    [angle_source]        # for `pour record --demonstrator hardware`
+    kind = "dynamixel"    # the motor with torque off as a passive encoder, or "imu" (angles, one per line)
+
+    [calibration.hardware]  # raw reading -> grams: c0 + c1*raw + c2*raw^2 ...
+    coefficients = [0.0, 1.0]
+
+Every section is optional; a missing one only matters to the command that needs it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import tomllib
+from dataclasses import MISSING, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from pourcli.errors import BadInput
+
+SCALE_PROTOCOLS = ("mt-sics", "stream")
+ANGLE_SOURCE_KINDS = ("dynamixel", "imu")
+RIG_KINDS = ("sim", "hardware")
+
+
+class RigConfigError(BadInput):
+    """A rig configuration that is missing, unreadable or malformed (bad input: exit code 2)."""
+
+
+@dataclass(frozen=True)
+class MotorConfig:
+    port: str
+    baud: int = 57600
+    id: int = 1
+    protocol: int = 2
+    direction: int = 1
+    upright_deg: float | None = None
+    return_delay_us: int = 0  # the motor answers this long after a packet (default 500 us)
+    sdk_latency_ms: float = 2.0  # dynamixel_sdk LATENCY_TIMER: reply timeout = 2x this + wire time + 2 ms
+    retries: int = 2  # extra attempts after a failed exchange (each one is counted)
+    watchdog_ms: int = 200  # Protocol 2.0 Bus Watchdog: the motor stops if no packet comes for this long
+
+
+@dataclass(frozen=True)
+class ScaleConfig:
+    port: str
+    baud: int = 9600
+    protocol: str = "mt-sics"
+    stale_s: float = 0.5  # no sample for this long during a pour is a fault
+
+
+@dataclass(frozen=True)
+class AngleSourceConfig:
+    kind: str = "dynamixel"
+    port: str = ""  # for "dynamixel": empty = the [motor] port
+    baud: int = 0  # 0 = the [motor] baud (dynamixel) or 115200 (imu)
+    id: int = 0  # 0 = the [motor] id
+    protocol: int = 0  # 0 = the [motor] protocol
+    direction: int = 0  # 0 = the [motor] direction
+    upright_deg: float | None = None
+
+
+@dataclass(frozen=True)
+class ScaleCalibration:
+    """raw reading -> grams as a polynomial: grams = sum(c[i] * raw**i)."""
+
+    coefficients: tuple[float, ...] = (0.0, 1.0)
+    fitted_at: str = ""  # ISO 8601, when `pour calibrate` fitted it
+    note: str = ""
+
+    def apply(self, raw: Any) -> Any:
+        """Grams for a raw value or a numpy array of them (Horner's scheme)."""
+        acc = raw * 0.0 + self.coefficients[-1]
+        for c in reversed(self.coefficients[:-1]):
+            acc = acc * raw + c
+        return acc
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    motor: MotorConfig | None = None
+    scale: ScaleConfig | None = None
+    angle_source: AngleSourceConfig | None = None
+    calibration: dict[str, ScaleCalibration] = field(default_factory=dict)
+    path: Path | None = None  # the file it was read from (None: no file)
+
+    def calibration_for(self, rig_kind: str) -> ScaleCalibration:
+        """The stored calibration of a rig kind, identity when none is stored."""
+        return self.calibration.get(rig_kind, ScaleCalibration())
+
+    def require_motor(self) -> MotorConfig:
+        if self.motor is None:
+            raise RigConfigError(f"no [motor] section in {self._where()}")
+        return self.motor
+
+    def require_scale(self) -> ScaleConfig:
+        if self.scale is None:
+            raise RigConfigError(f"no [scale] section in {self._where()}")
+        return self.scale
+
+    def resolved_angle_source(self) -> AngleSourceConfig:
+        """The angle source with its blanks filled from [motor] (a Dynamixel on the motor's bus by default)."""
+        src = self.angle_source or AngleSourceConfig()
+        if src.kind == "imu":
+            if not src.port:
+                raise RigConfigError(f"[angle_source] kind = \"imu\" needs a port in {self._where()}")
+            return AngleSourceConfig("imu", src.port, src.baud or 115200, 0, 0, src.direction or 1, src.upright_deg)
+        motor = self.motor
+        if motor is None and not src.port:
+            raise RigConfigError(f"no [angle_source] port and no [motor] section in {self._where()}")
+        return AngleSourceConfig(
+            kind="dynamixel",
+            port=src.port or motor.port,
+            baud=src.baud or (motor.baud if motor else 57600),
+            id=src.id or (motor.id if motor else 1),
+            protocol=src.protocol or (motor.protocol if motor else 2),
+            direction=src.direction or (motor.direction if motor else 1),
+            upright_deg=src.upright_deg if src.upright_deg is not None else (motor.upright_deg if motor else None),
+        )
+
+    def _where(self) -> str:
+        return str(self.path) if self.path else "the rig configuration (none found; pass --config FILE)"
+
+
+def default_config_path() -> Path:
+    if os.environ.get("POUR_RIG_CONFIG"):
+        return Path(os.environ["POUR_RIG_CONFIG"])
+    base = Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config")
+    return base / "pourcli" / "rig.toml"
+
+
+def load_rig_config(path: str | Path | None = None) -> RigConfig:
+    """Read the rig configuration. `None` = the default file, or an empty config when it does not exist."""
+    if path is None:
+        path = default_config_path()
+        if not path.is_file():
+            return RigConfig()
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise RigConfigError(f"rig configuration {path} does not exist") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise RigConfigError(f"cannot read rig configuration {path}: {e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise RigConfigError(f"{path}: not valid TOML ({e})") from None
+    return _parse(data, path)
+
+
+def _parse(data: dict[str, Any], path: Path) -> RigConfig:
+    unknown = set(data) - {"motor", "scale", "angle_source", "calibration"}
+    if unknown:
+        raise RigConfigError(f"{path}: unknown section(s) {', '.join(sorted(unknown))}")
+    motor = _section(MotorConfig, data.get("motor"), "motor", path)
+    scale = _section(ScaleConfig, data.get("scale"), "scale", path)
+    angle = _section(AngleSourceConfig, data.get("angle_source"), "angle_source", path)
+    if motor is not None:
+        _check(motor.protocol in (1, 2), path, "[motor] protocol must be 1 or 2")
+        _check(motor.direction in (1, -1), path, "[motor] direction must be 1 or -1")
+        _check(0 <= motor.id <= 252, path, "[motor] id must be 0..252")
+        _check(motor.baud > 0 and motor.retries >= 0, path, "[motor] baud must be > 0 and retries >= 0")
+        _check(0 <= motor.return_delay_us <= 508, path, "[motor] return_delay_us must be 0..508")
+        _check(0 < motor.sdk_latency_ms <= 100, path, "[motor] sdk_latency_ms must be in (0, 100]")
+        _check(0 <= motor.watchdog_ms <= 127 * 20, path, "[motor] watchdog_ms must be 0..2540 (0 = off)")
+    if scale is not None:
+        _check(scale.protocol in SCALE_PROTOCOLS, path, f"[scale] protocol must be one of {', '.join(SCALE_PROTOCOLS)}")
+        _check(scale.baud > 0 and scale.stale_s > 0, path, "[scale] baud and stale_s must be > 0")
+    if angle is not None:
+        kinds = ", ".join(ANGLE_SOURCE_KINDS)
+        _check(angle.kind in ANGLE_SOURCE_KINDS, path, f"[angle_source] kind must be one of {kinds}")
+        _check(angle.direction in (0, 1, -1), path, "[angle_source] direction must be 1 or -1")
+    return RigConfig(motor, scale, angle, _calibrations(data.get("calibration", {}), path), path)
+
+
+def _section(cls: type, raw: Any, name: str, path: Path) -> Any:
+    if raw is None:
+        return None
+    if not isinstance(raw, dict):
+        raise RigConfigError(f"{path}: [{name}] must be a table")
+    known = {f.name: f for f in fields(cls)}
+    unknown = set(raw) - set(known)
+    if unknown:
+        raise RigConfigError(f"{path}: unknown key(s) in [{name}]: {', '.join(sorted(unknown))}")
+    required = [n for n, f in known.items() if f.default is MISSING and f.default_factory is MISSING and n not in raw]
+    if required:
+        raise RigConfigError(f"{path}: [{name}] needs {', '.join(required)}")
+    values = {}
+    for key, value in raw.items():
+        values[key] = _coerce(value, known[key].type, f"[{name}] {key}", path)
+    return cls(**values)
+
+
+def _coerce(value: Any, type_name: Any, what: str, path: Path) -> Any:
+    """Check a TOML value against the dataclass field type (given as a string under postponed annotations)."""
+    t = str(type_name)
+    if t == "str" and isinstance(value, str):
+        return value
+    if t == "int" and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if t in ("float", "float | None") and isinstance(value, int | float) and not isinstance(value, bool):
+        if not math.isfinite(value):
+            raise RigConfigError(f"{path}: {what} must be finite")
+        return float(value)
+    raise RigConfigError(f"{path}: {what} has the wrong type ({type(value).__name__}, expected {t})")
+
+
+def _calibrations(raw: Any, path: Path) -> dict[str, ScaleCalibration]:
+    if not isinstance(raw, dict):
+        raise RigConfigError(f"{path}: [calibration] must be a table of [calibration.<rig kind>]")
+    out = {}
+    for kind, section in raw.items():
+        if kind not in RIG_KINDS or not isinstance(section, dict):
+            raise RigConfigError(f"{path}: [calibration.{kind}]: the rig kind must be one of {', '.join(RIG_KINDS)}")
+        coeffs = section.get("coefficients")
+        if (
+            not isinstance(coeffs, list)
+            or not coeffs
+            or not all(isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in coeffs)
+        ):
+            raise RigConfigError(f"{path}: [calibration.{kind}] coefficients must be a non-empty list of numbers")
+        out[kind] = ScaleCalibration(
+            tuple(float(c) for c in coeffs), str(section.get("fitted_at", "")), str(section.get("note", ""))
+        )
+    return out
+
+
+def _check(ok: bool, path: Path, message: str) -> None:
+    if not ok:
+        raise RigConfigError(f"{path}: {message}")
+
+
+# -- the stored calibration -------------------------------------------------------------------
+
+
+def load_calibration(rig_kind: str, path: str | Path | None = None) -> ScaleCalibration:
+    """The stored scale calibration of `rig_kind` ("sim" | "hardware"); identity when none is stored."""
+    if rig_kind not in RIG_KINDS:
+        raise RigConfigError(f"unknown rig kind {rig_kind!r} (one of {', '.join(RIG_KINDS)})")
+    return load_rig_config(path).calibration_for(rig_kind)
+
+
+def save_calibration(rig_kind: str, calibration: ScaleCalibration, path: str | Path | None = None) -> Path:
+    """Store the calibration of `rig_kind` in the rig configuration, creating the file if needed.
+
+    Only the `[calibration.<rig_kind>]` table is rewritten; the rest of the file (and its
+    comments) is kept as it was. The file is replaced atomically. Returns its path.
+    """
+    if rig_kind not in RIG_KINDS:
+        raise RigConfigError(f"unknown rig kind {rig_kind!r} (one of {', '.join(RIG_KINDS)})")
+    if not calibration.coefficients or not all(math.isfinite(c) for c in calibration.coefficients):
+        raise RigConfigError("a calibration needs finite coefficients")
+    path = Path(path) if path is not None else default_config_path()
+    text = path.read_text() if path.is_file() else ""
+    kept = _without_table(text, f"calibration.{rig_kind}").rstrip("\n")
+    coeffs = ", ".join(repr(float(c)) for c in calibration.coefficients)
+    section = [f"[calibration.{rig_kind}]", f"coefficients = [{coeffs}]"]
+    if calibration.fitted_at:
+        section.append(f"fitted_at = {_toml_string(calibration.fitted_at)}")
+    if calibration.note:
+        section.append(f"note = {_toml_string(calibration.note)}")
+    new_text = (kept + "\n\n" if kept else "") + "\n".join(section) + "\n"
+    tomllib.loads(new_text)  # never write a file we could not read back
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(new_text)
+    os.replace(tmp, path)
+    return path
+
+
+_HEADER = re.compile(r"^\s*\[\[?\s*([^\]]+?)\s*\]\]?\s*(#.*)?$")
+
+
+def _without_table(text: str, name: str) -> str:
+    """`text` with the table `[name]` (its header and lines up to the next header) removed."""
+    out, skipping = [], False
+    for line in text.splitlines(keepends=True):
+        m = _HEADER.match(line)
+        if m:
+            skipping = m.group(1).replace('"', "").replace(" ", "") == name
+        if not skipping:
+            out.append(line)
+    return "".join(out)
+
+
+def _toml_string(s: str) -> str:
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'

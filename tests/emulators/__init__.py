@@ -1,0 +1,1 @@
+"""Device emulators on pseudo-terminals: the real drivers talk to them byte for byte."""

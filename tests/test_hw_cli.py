@@ -1,0 +1,92 @@
+"""`pour ports` and `pour doctor` against emulated devices."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import typer
+from emulators.dynamixel import DynamixelEmulator
+from emulators.scale import MtSicsEmulator
+from typer.testing import CliRunner
+
+from pourcli.cli.hardware import register
+from pourcli.errors import BadInput
+from pourcli.rig.hardware.ports import usb_latency_timer_ms
+
+app = typer.Typer()
+register(app)
+runner = CliRunner()
+
+
+def rig_toml(tmp_path, motor_port: str, scale_port: str, protocol: int = 2) -> str:
+    path = tmp_path / "rig.toml"
+    path.write_text(f'[motor]\nport = "{motor_port}"\nbaud = 1000000\nprotocol = {protocol}\nsdk_latency_ms = 4.0\n'
+                    f'[scale]\nport = "{scale_port}"\nprotocol = "mt-sics"\n')
+    return str(path)
+
+
+@pytest.fixture
+def devices():
+    with DynamixelEmulator(protocol=2) as motor, MtSicsEmulator(lambda: 85.0, rate_hz=50) as scale:
+        yield motor, scale
+
+
+def test_ports_json_lists_ports():
+    result = runner.invoke(app, ["ports", "--json"])
+    assert result.exit_code == 0
+    doc = json.loads(result.stdout)
+    assert isinstance(doc["ports"], list)
+    for p in doc["ports"]:
+        assert {"device", "description", "vid_pid", "latency_timer_ms"} <= p.keys()
+
+
+def test_usb_latency_timer_is_read_from_sysfs(tmp_path):
+    (tmp_path / "ttyUSB0").mkdir()
+    (tmp_path / "ttyUSB0" / "latency_timer").write_text("16\n")
+    assert usb_latency_timer_ms("/dev/ttyUSB0", sysfs=tmp_path) == 16
+    assert usb_latency_timer_ms("/dev/ttyACM0", sysfs=tmp_path) is None
+
+
+def test_doctor_reports_motor_and_scale_facts(devices, tmp_path):
+    motor, scale = devices
+    result = runner.invoke(app, ["doctor", "--config", rig_toml(tmp_path, motor.port, scale.port), "--json",
+                                 "--seconds", "0.4"])
+    assert result.exit_code == 0, result.output
+    doc = json.loads(result.stdout)
+    assert doc["ok"] is True
+    assert doc["motor"]["model_number"] == 311 and doc["motor"]["firmware"] == 41 and doc["motor"]["baud"] == 1000000
+    assert 0 < doc["motor"]["round_trip_ms_median"] < 20
+    assert doc["scale"]["rate_hz"] == pytest.approx(50, rel=0.3)
+    assert doc["scale"]["noise_g"] == pytest.approx(0.0, abs=0.01)
+    assert doc["scale"]["identity"] == "B421337731"
+    slow = [c for c in doc["checks"] if "slower than the 60 Hz loop" in c["message"]]
+    assert slow and slow[0]["status"] == "warn" and slow[0]["fix"]
+    assert not motor.torque_on  # the doctor never moves the rig
+
+
+def test_doctor_says_what_to_fix_when_the_motor_is_silent(devices, tmp_path):
+    motor, scale = devices
+    motor.silent = True
+    result = runner.invoke(app, ["doctor", "--config", rig_toml(tmp_path, motor.port, scale.port), "--seconds", "0.3"])
+    assert result.exit_code == 1
+    assert "FAIL" in result.stdout and "no valid reply" in result.stdout and "fix:" in result.stdout
+
+
+def test_doctor_fails_on_a_latched_hardware_error(devices, tmp_path):
+    motor, scale = devices
+    motor.inject_hardware_error(0x04)  # overheating
+    result = runner.invoke(app, ["doctor", "--config", rig_toml(tmp_path, motor.port, scale.port), "--json",
+                                 "--seconds", "0.3"])
+    assert result.exit_code == 1
+    doc = json.loads(result.stdout)
+    assert any(c["status"] == "fail" and "overheating" in c["message"] for c in doc["checks"])
+
+
+def test_doctor_with_a_missing_config_is_bad_input(tmp_path, monkeypatch):
+    """`pourcli.cli.main` turns BadInput into one line on stderr and exit code 2."""
+    result = runner.invoke(app, ["doctor", "--config", str(tmp_path / "nope.toml")])
+    assert isinstance(result.exception, BadInput) and "does not exist" in str(result.exception)
+    monkeypatch.setenv("POUR_RIG_CONFIG", str(tmp_path / "absent.toml"))
+    result = runner.invoke(app, ["doctor"])
+    assert isinstance(result.exception, BadInput) and "no rig configuration" in str(result.exception)

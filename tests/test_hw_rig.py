@@ -1,0 +1,170 @@
+"""`HardwareRig` end to end: the real drivers against a motor emulator coupled to a scale emulator.
+
+The scale's weight follows the motor's angle through the simulator's liquid model, so the pour
+loop (`pourcli.control.pour`) closes a real feedback loop over two pseudo-terminals.
+"""
+
+from __future__ import annotations
+
+import math
+from contextlib import contextmanager
+
+import numpy as np
+import pytest
+from emulators.dynamixel import DynamixelEmulator
+from emulators.scale import MtSicsEmulator, NumberStreamEmulator
+from emulators.world import PouringWorld
+
+from pourcli import sessions
+from pourcli.containers import load_library
+from pourcli.control import LoopConfig, pour
+from pourcli.policy.baselines import SwitchPolicy
+from pourcli.rig.base import Rig
+from pourcli.rig.config import load_rig_config
+from pourcli.rig.hardware import HardwareRig
+from pourcli.task import PourTask
+
+INITIAL_ML = 400.0
+# The emulators share two cores with the driver's busy-wait and other engineers' jobs: allow late
+# ticks that a real rig on its own machine would treat as an overrun fault.
+LOOP = LoopConfig(overrun_s=0.5)
+
+
+def write_config(tmp_path, motor: DynamixelEmulator, scale_port: str, scale_protocol: str, direction: int = 1,
+                 calibration: str = ""):
+    path = tmp_path / "rig.toml"
+    path.write_text(f"""
+[motor]
+port = "{motor.port}"
+baud = 1000000
+protocol = {motor.protocol}
+direction = {direction}
+sdk_latency_ms = 4.0
+
+[scale]
+port = "{scale_port}"
+protocol = "{scale_protocol}"
+{calibration}
+""")
+    return load_rig_config(path)
+
+
+@pytest.fixture
+def task():
+    lib = load_library()
+    return PourTask(lib.container("red-cup"), lib.material("water"), initial_g=INITIAL_ML, target_g=60.0)
+
+
+@contextmanager
+def emulated_rig(protocol: int, task: PourTask, tmp_path):
+    """(config, motor emulator, scale emulator, world) with an MT-SICS balance at 50 Hz."""
+    with DynamixelEmulator(protocol=protocol, position_deg=200.0) as motor:
+        direction = -1 if protocol == 1 else 1  # one rig mounted the other way round
+        world = PouringWorld(motor, task.container, task.material, INITIAL_ML, direction=direction)
+        with MtSicsEmulator(world.scale_g, rate_hz=50) as scale:
+            yield write_config(tmp_path, motor, scale.port, "mt-sics", direction), motor, scale, world
+
+
+@pytest.fixture(params=[2, 1], ids=["protocol2", "protocol1"])
+def devices(request, task, tmp_path):
+    with emulated_rig(request.param, task, tmp_path) as d:
+        yield d
+
+
+def test_hardware_rig_is_a_rig_with_signed_angle_and_stamped_samples(devices):
+    config, motor, _, world = devices
+    rig = HardwareRig(config)
+    assert isinstance(rig, Rig) and rig.kind == "hardware"
+    with rig:
+        first = rig.read()
+        assert first.angle_deg == pytest.approx(0.0, abs=0.1)
+        rig.command_velocity(30.0)
+        rig.clock.sleep_until(rig.clock.now() + 0.12)  # under the 200 ms bus watchdog
+        reading = rig.read()
+        rig.stop()
+        assert reading.angle_deg == pytest.approx(3.6, abs=1.2)  # toward pouring, whatever the mounting
+        assert world.tilt_deg() == pytest.approx(reading.angle_deg, abs=0.5)
+        assert len(reading.weight_g) >= 5
+        assert np.all((reading.weight_t_s > first.t_s) & (reading.weight_t_s <= reading.t_s))
+        assert np.allclose(reading.weight_g, 85.0, atol=0.02)  # the empty receiving cup
+        assert any("slower than the 60 Hz loop" in w for w in rig.warnings)  # a 50 Hz balance
+    assert not motor.torque_on and motor.velocity_rpm == 0.0
+
+
+def test_calibration_from_the_config_is_applied_to_a_stream_scale(task, tmp_path):
+    with DynamixelEmulator(protocol=2) as motor:
+        world = PouringWorld(motor, task.container, task.material, INITIAL_ML)
+        with NumberStreamEmulator(world.scale_g, rate_hz=80, offset=1000, counts_per_g=400.0) as scale:
+            cal = "[calibration.hardware]\ncoefficients = [-2.5, 0.0025]\n"
+            config = write_config(tmp_path, motor, scale.port, "stream", calibration=cal)
+            with HardwareRig(config) as rig:
+                rig.clock.sleep_until(rig.clock.now() + 0.1)
+                assert np.allclose(rig.read().weight_g, 85.0, atol=0.01)
+
+
+def run_pour(config, task, on_tick=None):
+    with HardwareRig(config) as rig:
+        trial = pour(rig, SwitchPolicy("switch-fast", 20.0, -30.0), task, config=LOOP, on_tick=on_tick)
+    return trial
+
+
+def test_scale_vanishing_mid_pour_is_a_fault_and_ends_upright(devices, task):
+    config, motor, scale, world = devices
+
+    def unplug_scale(rec):
+        if rec.i == 20:
+            scale.vanish()
+
+    trial = run_pour(config, task, on_tick=unplug_scale)
+    assert trial.status == "fault"
+    assert "scale port" in trial.status_reason and "vanished" in trial.status_reason
+    assert "cable" in trial.status_reason  # the hint: what to check
+    assert world.tilt_deg() < 1.5  # driven back upright: the motor still answered
+    assert not motor.torque_on
+    path = sessions.write_trial(sessions.resolve_session("hw", create=True), trial)
+    assert sessions.read_trial(path).status == "fault"
+
+
+def test_motor_hardware_error_mid_pour_is_a_fault_with_its_name(devices, task):
+    config, motor, _, _ = devices
+
+    def overload(rec):
+        if rec.i == 20:
+            motor.inject_hardware_error(0x20)
+
+    trial = run_pour(config, task, on_tick=overload)
+    assert trial.status == "fault" and "overload" in trial.status_reason
+    assert not motor.torque_on
+
+
+def test_motor_port_vanishing_mid_pour_is_a_fault(devices, task):
+    config, motor, _, _ = devices
+
+    def unplug_motor(rec):
+        if rec.i == 20:
+            motor.vanish()
+
+    trial = run_pour(config, task, on_tick=unplug_motor)
+    assert trial.status == "fault" and "motor port" in trial.status_reason
+    assert len(trial.t_s) >= 20
+
+
+def check_full_pour(protocol: int, task: PourTask, tmp_path) -> None:
+    with emulated_rig(protocol, task, tmp_path) as (config, motor, _, world):
+        trial = run_pour(config, task)
+        assert trial.status == "ok", trial.status_reason
+        assert trial.rig == "hardware"
+        poured_true = world.scale_g() - world.cup_g
+        assert trial.poured_g == pytest.approx(poured_true, abs=1.0)  # the scale path measured what flowed
+        assert trial.poured_g == pytest.approx(task.target_g, abs=40.0)  # switch-fast overshoots, but pours
+        assert world.tilt_deg() < 1.5 and not motor.torque_on
+        assert math.isfinite(trial.extra["tick_late_p99_ms"])
+
+
+def test_full_pour_on_emulated_protocol2_hardware(task, tmp_path):
+    check_full_pour(2, task, tmp_path)
+
+
+@pytest.mark.slow
+def test_full_pour_on_emulated_protocol1_hardware(task, tmp_path):
+    check_full_pour(1, task, tmp_path)

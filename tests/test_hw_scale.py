@@ -1,0 +1,143 @@
+"""The serial scale driver (real pyserial) against MT-SICS and HX711-stream emulators."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from emulators.scale import MtSicsEmulator, NumberStreamEmulator
+
+from pourcli.rig.base import RigFault, WallClock
+from pourcli.rig.config import ScaleCalibration, ScaleConfig
+from pourcli.rig.hardware.scale import SerialScale, parse_mt_sics, parse_number_line
+
+
+@pytest.mark.parametrize(
+    ("line", "kind", "value", "stable"),
+    [
+        ("S S     100.00 g", "value", 100.0, True),
+        ("S D      -3.25 g", "value", -3.25, False),
+        ("S S       0.512 kg", "value", 512.0, True),
+        ("S +", "overload", None, None),
+        ("S -", "underload", None, None),
+        ("S I", "busy", None, None),
+        ("ES", "error", None, None),
+        ("S S     100.00 lb", "error", None, None),
+        ('I4 A "B421337731"', "reply", None, None),
+    ],
+)
+def test_mt_sics_replies_parse(line, kind, value, stable):
+    parsed = parse_mt_sics(line)
+    assert parsed.kind == kind
+    if value is not None:
+        assert parsed.value == pytest.approx(value) and parsed.stable is stable
+
+
+def test_number_lines_parse_and_junk_is_not_a_value():
+    assert parse_number_line(" 84210 ").value == 84210.0
+    assert parse_number_line("84.2.1").kind == "junk"
+
+
+def scale_on(emu, protocol: str, calibration: ScaleCalibration | None = None, stale_s: float = 0.3) -> SerialScale:
+    config = ScaleConfig(port=emu.port, baud=9600, protocol=protocol, stale_s=stale_s)
+    scale = SerialScale(config, calibration or ScaleCalibration(), WallClock().now)
+    scale.connect()
+    return scale
+
+
+def test_mt_sics_streams_timestamped_samples_at_its_real_rate():
+    with MtSicsEmulator(lambda: 123.456, rate_hz=25) as emu:
+        scale = scale_on(emu, "mt-sics")
+        try:
+            assert emu.commands[:2] == ["@", "SIR"]
+            assert scale.identity == "B421337731"
+            time.sleep(0.5)
+            t, g = scale.drain()
+            assert len(t) >= 8 and np.all(np.diff(t) > 0)
+            assert np.median(np.diff(t)) == pytest.approx(0.04, abs=0.01)  # stamped on arrival, not in batches
+            assert np.allclose(g, 123.46)  # 0.01 g resolution
+            assert scale.rate_hz() == pytest.approx(25, rel=0.2)
+        finally:
+            scale.close()
+        assert emu.commands[-1] == "@"  # the stream is stopped on close
+        assert not emu.streaming
+
+
+def test_mt_sics_answers_single_value_zero_and_tare_commands():
+    """The emulator speaks the commands a calibration or doctor would use (S, SI, Z, T)."""
+    import serial
+
+    with MtSicsEmulator(lambda: 50.0) as emu, serial.Serial(emu.port, 9600, timeout=0.5) as port:
+        def ask(cmd: str) -> str:
+            port.write(cmd.encode() + b"\r\n")
+            return port.readline().decode().strip()
+
+        assert parse_mt_sics(ask("S")).value == 50.0
+        assert ask("Z") == "Z A"
+        assert parse_mt_sics(ask("SI")).value == 0.0
+        assert ask("XYZ") == "ES"
+
+
+def test_hx711_stream_is_calibrated_to_grams():
+    cal = ScaleCalibration(coefficients=(-84210 / 420.0, 1 / 420.0))
+    with NumberStreamEmulator(lambda: 200.0, rate_hz=80) as emu:
+        scale = scale_on(emu, "stream", cal)
+        try:
+            time.sleep(0.3)
+            t, g = scale.drain()
+            assert len(g) >= 10
+            assert np.allclose(g, 200.0, atol=0.01)
+            assert scale.rate_hz() == pytest.approx(80, rel=0.25)
+        finally:
+            scale.close()
+
+
+def test_scale_that_stops_sending_faults():
+    with NumberStreamEmulator(lambda: 1.0, rate_hz=80) as emu:
+        scale = scale_on(emu, "stream", stale_s=0.1)
+        try:
+            emu.silent = True
+            scale.drain()
+            time.sleep(0.03)
+            scale.drain()  # a short gap is not a fault
+            time.sleep(0.15)
+            with pytest.raises(RigFault, match="stopped sending") as err:
+                scale.drain()
+            assert "cable" in err.value.hint
+        finally:
+            scale.close()
+
+
+def test_scale_port_that_vanishes_faults():
+    with MtSicsEmulator(lambda: 1.0, rate_hz=50) as emu:
+        scale = scale_on(emu, "mt-sics")
+        try:
+            emu.vanish()
+            time.sleep(0.1)
+            with pytest.raises(RigFault, match="vanished"):
+                scale.drain()
+        finally:
+            scale.close()
+
+
+def test_overload_faults():
+    with MtSicsEmulator(lambda: 1.0, rate_hz=50) as emu:
+        scale = scale_on(emu, "mt-sics")
+        try:
+            emu.overload = True
+            time.sleep(0.1)
+            with pytest.raises(RigFault, match="overload"):
+                scale.drain()
+        finally:
+            scale.close()
+
+
+def test_scale_that_never_answers_is_a_fault_at_connect():
+    with MtSicsEmulator(lambda: 1.0) as emu:
+        emu.silent = True
+        scale = SerialScale(ScaleConfig(port=emu.port), ScaleCalibration(), WallClock().now, first_sample_timeout_s=0.3)
+        with pytest.raises(RigFault, match="no reading") as err:
+            scale.connect()
+        scale.close()
+        assert "baud" in err.value.hint
