@@ -83,19 +83,25 @@ def now_iso() -> str:
 
 
 def resolve_session(name_or_path: str | Path, *, create: bool = False) -> Path:
-    """A session given by name (under the workspace's `sessions/`) or by folder path."""
-    p = Path(name_or_path)
-    if p.is_dir():
-        return p
-    candidate = workspace.sessions_dir() / str(name_or_path)
+    """A session by name (a folder of the workspace's `sessions/`) or by path (anything with a `/`)."""
+    text = str(name_or_path)
+    if "/" in text or text in (".", ".."):
+        path = Path(text)
+        if path.is_dir():
+            return path
+        if create:
+            path.mkdir(parents=True, exist_ok=True)
+            return path
+        raise TrialError(f"no session folder {text!r}")
+    candidate = workspace.sessions_dir() / text
     if candidate.is_dir():
         return candidate
     if create:
-        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", str(name_or_path)):
-            raise TrialError(f"invalid session name {str(name_or_path)!r} (letters, digits, . _ -)")
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", text):
+            raise TrialError(f"invalid session name {text!r} (letters, digits, . _ -)")
         candidate.mkdir(parents=True, exist_ok=True)
         return candidate
-    raise TrialError(f"no session {str(name_or_path)!r} (looked in {workspace.sessions_dir()})")
+    raise TrialError(f"no session {text!r} (looked in {workspace.sessions_dir()})")
 
 
 def list_sessions() -> list[Path]:

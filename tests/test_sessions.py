@@ -63,7 +63,7 @@ def test_unreadable_trial_is_a_clear_error(tmp_path):
         read_trial(tmp_path / "other.h5")
 
 
-def test_resolve_session_by_name_or_path(workspace):
+def test_resolve_session_by_name_or_path(workspace, tmp_path):
     created = sessions.resolve_session("demos-1", create=True)
     assert created == workspace / "sessions" / "demos-1"
     assert sessions.resolve_session("demos-1") == created
@@ -71,7 +71,10 @@ def test_resolve_session_by_name_or_path(workspace):
     with pytest.raises(TrialError, match="no session"):
         sessions.resolve_session("missing")
     with pytest.raises(TrialError, match="invalid session name"):
-        sessions.resolve_session("../escape", create=True)
+        sessions.resolve_session("no spaces please", create=True)
+    with pytest.raises(TrialError, match="no session folder"):
+        sessions.resolve_session("./not/there")
+    assert sessions.resolve_session(str(tmp_path / "by-path"), create=True) == tmp_path / "by-path"
 
 
 def test_export_copies_every_trial(tmp_path):

@@ -10,6 +10,7 @@ from rich.table import Table
 
 from pourcli import sessions
 from pourcli.cli.output import print_json, stdout
+from pourcli.record import session_summary, trial_flags
 from pourcli.sessions import Trial
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON document.")]
@@ -29,6 +30,8 @@ def _trial_row(t: Trial) -> dict:
         "duration_s": round(t.duration_s, 3),
         "status": t.status,
         "status_reason": t.status_reason,
+        "settled": bool(t.extra.get("settled", True)),
+        "flags": trial_flags(t),
     }
 
 
@@ -37,8 +40,8 @@ def sessions_cmd(json: JsonOpt = False) -> None:
     docs = []
     for folder in sessions.list_sessions():
         trials = [sessions.read_trial(p) for p in sessions.list_trials(folder)]
-        docs.append({"session": folder.name, "path": str(folder), "n_trials": len(trials),
-                     "trials": [_trial_row(t) for t in trials]})
+        docs.append({"session": folder.name, "path": str(folder)} | session_summary(trials)
+                    | {"trials": [_trial_row(t) for t in trials]})
     if json:
         print_json(docs)
         return
@@ -52,6 +55,12 @@ def sessions_cmd(json: JsonOpt = False) -> None:
             table.add_row(r["trial"].rsplit("/", 1)[-1], r["kind"], r["container"], r["material"],
                           r["model"] or r["policy"], _fmt(r["target_g"]), _fmt(r["poured_g"]), r["status"])
         stdout.print(table)
+        if doc["n_demos"]:
+            stdout.print(f"  {doc['n_demos']} demos · containers {', '.join(doc['containers'])} · initial "
+                         f"{_span(doc['initial_g'])} g · poured {_span(doc['poured_g'])} g · "
+                         f"durations {_span(doc['duration_s'])} s")
+        if doc["n_flagged"]:
+            stdout.print(f"  {doc['n_flagged']} trial(s) flagged: see `pour show TRIAL`", style="yellow")
 
 
 def show(trial: Annotated[str, typer.Argument(help="Path of a trial file.")], json: JsonOpt = False) -> None:
@@ -67,13 +76,25 @@ def show(trial: Annotated[str, typer.Argument(help="Path of a trial file.")], js
         "n_ticks": t.n_ticks,
         "max_angle_deg": round(float(t.angle_deg.max()), 2) if t.n_ticks else None,
         "raw_samples": len(t.weight_raw_g),
-        "extra": t.extra,
+        "extra": {k: _finite_or_none(v) for k, v in t.extra.items()},
     }
     if json:
         print_json(row)
         return
     for key, value in row.items():
-        stdout.print(f"[bold]{key:>18}[/]  {value}")
+        if key != "flags":
+            stdout.print(f"[bold]{key:>18}[/]  {value}")
+    for flag in row["flags"]:
+        stdout.print(f"[yellow]flag:[/] {flag}")
+
+
+def _finite_or_none(value: object) -> object:
+    """JSON has no NaN: a missing number (e.g. a guard that never tripped) is null."""
+    return None if isinstance(value, float) and not math.isfinite(value) else value
+
+
+def _span(r: list[float] | None) -> str:
+    return "—" if r is None else f"{r[0]:g}–{r[1]:g}"
 
 
 def _fmt(x: float | None) -> str:

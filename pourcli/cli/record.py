@@ -1,0 +1,362 @@
+"""`pour record` (human demonstrations) and `pour calibrate` (the scale's response, drift and noise)."""
+
+from __future__ import annotations
+
+import math
+import random
+import sys
+import time
+from contextlib import nullcontext
+from typing import Annotated
+
+import typer
+from rich.live import Live
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.text import Text
+
+from pourcli import calibration as cal
+from pourcli import record as rec
+from pourcli import sessions
+from pourcli.cli.output import print_json, stderr, stdout
+from pourcli.containers import load_library
+from pourcli.control import TickRecord
+from pourcli.errors import BadInput
+from pourcli.policy.human import KEY_HELP, TerminalKeys
+from pourcli.rig.config import RigConfigError, load_rig_config
+from pourcli.task import PourTask
+
+DEMONSTRATORS = ("synthetic", "keyboard", "hardware")
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON document with the result.")]
+ConfigOpt = Annotated[str | None, typer.Option("--config", help="Rig configuration file [default: per user].")]
+
+
+def _rig_config(path: str | None):
+    try:
+        return load_rig_config(path)
+    except RigConfigError as e:
+        raise BadInput(str(e)) from None
+
+
+# -- pour record -----------------------------------------------------------------------------
+
+
+class SyntheticProgress:
+    """A progress bar with the running error while many synthetic demos are recorded."""
+
+    def __init__(self, progress: Progress, task_id: int, unit: str) -> None:
+        self.progress, self.task_id, self.unit = progress, task_id, unit
+        self.errors: list[float] = []
+
+    def __call__(self, result: rec.DemoResult) -> None:
+        s = result.summary
+        if s["error"] is not None:
+            self.errors.append(abs(s["error"]))
+        mae = sum(self.errors) / len(self.errors) if self.errors else math.nan
+        self.progress.update(self.task_id, advance=1,
+                             info=f"{s['container']:<14} last {_signed(s['error'])} {self.unit}  "
+                                  f"mean |error| {mae:5.1f} {self.unit}")
+
+
+class PourScreen:
+    """The keyboard demonstrator's screen: target and live poured volume, with the sensor's fluctuation."""
+
+    def __init__(self, live: Live, unit: str, density: float) -> None:
+        self.live, self.unit, self.density = live, unit, density
+        self.target = math.nan
+        self._last = 0.0
+
+    def __call__(self, tick: TickRecord) -> None:
+        now = time.monotonic()
+        if now - self._last < 0.05:
+            return
+        self._last = now
+        poured = tick.weight_tick_g / self.density  # unfiltered: what the scale shows
+        width = 40
+        filled = 0 if not math.isfinite(self.target) else int(min(1.5, max(0.0, poured / self.target)) / 1.5 * width)
+        mark = int(width / 1.5)
+        bar = "".join("█" if i < filled else ("|" if i == mark else "·") for i in range(width))
+        self.live.update(Text(
+            f"target {self.target:6.1f} {self.unit}   poured {poured:6.1f} {self.unit}   [{bar}]\n"
+            f"angle {tick.angle_deg:5.1f} deg   tilt {tick.omega_cmd_deg_s:+5.1f} deg/s   {tick.phase}\n{KEY_HELP}"
+        ))
+
+
+class TerminalOperator:
+    """Tells the operator what to do next and reads one key for each decision."""
+
+    def __init__(self, keys: TerminalKeys, total: int, unit: str, screen: PourScreen | None = None) -> None:
+        self.keys, self.total, self.unit, self.screen = keys, total, unit, screen
+
+    def before(self, plan: rec.DemoPlan, previous: rec.DemoPlan | None) -> str:
+        for line in rec.instructions(plan, previous, self.total, self.unit):
+            stderr.print(line)
+        if self.screen is not None:
+            self.screen.target = plan.target
+        return self._ask("[enter] start · s skip · q stop", {"enter": "go", "s": "skip", "q": "stop"})
+
+    def after(self, result: rec.DemoResult) -> str:
+        s = result.summary
+        reason = f": {s['status_reason']}" if s["status_reason"] else ""
+        stderr.print(f"poured {_fmt(s['poured'])} {self.unit} (target {s['target']:g}, error {_signed(s['error'])}) "
+                     f"in {s['duration_s']:.1f} s — {s['status']}{reason}")
+        return self._ask("[enter] keep · r redo · q stop", {"enter": "keep", "r": "redo", "q": "stop"})
+
+    def _ask(self, prompt: str, choices: dict[str, str]) -> str:
+        stderr.print(prompt, style="bold")
+        self.keys()  # forget keys pressed during the pour
+        while True:
+            for key in self.keys():
+                if key in choices:
+                    return choices[key]
+            time.sleep(0.02)
+
+
+def record(
+    demonstrator: Annotated[str, typer.Option(help="synthetic, keyboard or hardware.")] = "synthetic",
+    n: Annotated[int | None, typer.Option("--n", help="Demos to record [default: 284 synthetic, else 10].")] = None,
+    containers: Annotated[str | None, typer.Option(help="Comma-separated container ids [default: the nine "
+                                                        "training containers].")] = None,
+    material: Annotated[str, typer.Option(help="Material id.")] = "water",
+    session: Annotated[str, typer.Option(help="Session (name or folder) the demos are written to.")] = "demos",
+    seed: Annotated[int | None, typer.Option(help="Seed of the plan, people and rig [default: random].")] = None,
+    config: ConfigOpt = None,
+    json: JsonOpt = False,
+) -> None:
+    """Record human demonstrations (kind=demo trials) for training."""
+    if demonstrator not in DEMONSTRATORS:
+        raise BadInput(f"--demonstrator must be one of {', '.join(DEMONSTRATORS)}, got {demonstrator!r}")
+    lib = load_library()
+    mat = lib.material(material)
+    count = n if n is not None else (284 if demonstrator == "synthetic" else 10)
+    ids = [c.strip() for c in containers.split(",") if c.strip()] if containers else None
+    seed = seed if seed is not None else random.SystemRandom().randrange(2**31)
+    plans = rec.plan_demos(count, containers=ids, material=material, seed=seed, library=lib)
+    folder = sessions.resolve_session(session, create=True)
+    density = 1.0 if mat.is_granular else mat.density_g_per_ml
+    stderr.print(f"recording {len(plans)} {demonstrator} demos into {folder} (seed {seed})", style="dim")
+    if demonstrator == "synthetic":
+        report = _record_synthetic(plans, folder, seed, mat.unit, config)
+    else:
+        report = _record_interactive(demonstrator, plans, folder, mat.unit, density, config)
+    doc = report.as_dict() | {"seed": seed}
+    if json:
+        print_json(doc)
+    else:
+        _print_report(doc, mat.unit)
+    if report.stopped and not report.stopped.startswith("stopped by the operator"):
+        raise typer.Exit(1)
+
+
+def _record_synthetic(plans, folder, seed: int, unit: str, config: str | None) -> rec.RecordReport:
+    demonstrator = rec.SyntheticDemonstrator(seed=seed, calibration=cal.load_calibration("sim", config))
+    columns = (TextColumn("demos"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
+               TextColumn("{task.fields[info]}"))
+    with Progress(*columns, console=stderr, transient=False, disable=not stderr.is_terminal) as progress:
+        task_id = progress.add_task("demos", total=len(plans), info="")
+        return rec.record(plans, demonstrator, folder, on_demo=SyntheticProgress(progress, task_id, unit))
+
+
+def _record_interactive(kind: str, plans, folder, unit: str, density: float, config: str | None) -> rec.RecordReport:
+    if not sys.stdin.isatty():
+        raise BadInput(f"the {kind} demonstrator needs a terminal: stdin is not a tty")
+    keys = TerminalKeys()
+    if kind == "keyboard":
+        demonstrator = rec.KeyboardDemonstrator(keys, calibration=cal.load_calibration("sim", config))
+    else:
+        rig_config = _rig_config(config)
+        rig_config.require_scale()
+        demonstrator = rec.HardwareDemonstrator(rig_config)
+    with keys.cbreak(), Live(Text(""), console=stderr, transient=True, auto_refresh=False) as live:
+        screen = PourScreen(live, unit, density)
+
+        def on_tick(tick: TickRecord) -> None:
+            screen(tick)
+            live.refresh()
+
+        operator = TerminalOperator(keys, len(plans), unit, screen)
+        return rec.record(plans, demonstrator, folder, operator=operator, on_tick=on_tick)
+
+
+def _print_report(doc: dict, unit: str) -> None:
+    err, dur = doc["error"], doc["duration_s"]
+    stdout.print(f"{doc['n_recorded']} demos in {doc['session']} ({doc['n_ok']} ok) in {doc['elapsed_s']:.1f} s")
+    if err["mean"] is not None:
+        stdout.print(f"error vs shown target: mean |e| {err['mean']:.2f} ± {err['sd']:.2f} {unit}, "
+                     f"bias {err['bias']:+.2f} {unit}; durations {dur['min']:.1f}–{dur['max']:.1f} s")
+    if doc["skipped"]:
+        stdout.print(f"skipped: {len(doc['skipped'])}")
+    if doc["stopped"]:
+        stdout.print(f"stopped early: {doc['stopped']}", style="yellow")
+
+
+def _fmt(x: float | None) -> str:
+    return "—" if x is None else f"{x:.1f}"
+
+
+def _signed(x: float | None) -> str:
+    return "   —  " if x is None else f"{x:+6.1f}"
+
+
+# -- pour calibrate --------------------------------------------------------------------------
+
+
+class SimPlacer:
+    """Puts known masses on the simulated scale: `place(m)` leaves exactly m grams placed."""
+
+    def __init__(self, rig) -> None:
+        self.rig, self.placed = rig, 0.0
+
+    def __call__(self, mass_g: float) -> None:
+        self.rig.place_on_scale(mass_g - self.placed)
+        self.placed = mass_g
+
+
+def _operator_places(mass_g: float) -> None:
+    what = "take everything off the scale" if mass_g == 0 else f"put {mass_g:g} g on the scale (nothing else)"
+    stderr.print(f"{what}, keep it still, then press Enter", style="bold")
+    if not sys.stdin.isatty():
+        raise BadInput("calibrating a hardware scale needs a terminal to confirm each mass")
+    sys.stdin.readline()
+
+
+class SerialScaleSource:
+    """The hardware scale read with no calibration applied."""
+
+    def __init__(self, scale, clock) -> None:
+        self.scale, self.clock = scale, clock
+
+    def samples(self):
+        return self.scale.drain()
+
+
+def calibrate(
+    mass: Annotated[list[float] | None, typer.Option("--mass", help="A known mass in grams (repeatable).")] = None,
+    rig: Annotated[str, typer.Option(help="sim or hardware.")] = "sim",
+    model: Annotated[str, typer.Option(help="auto, linear or quadratic.")] = "auto",
+    tolerance: Annotated[float, typer.Option(help="Settled when the reading moves less than this (g).")] = 0.3,
+    settle_timeout: Annotated[float, typer.Option(help="Give up on a reading after this long (s).")] = 15.0,
+    drift: Annotated[float | None, typer.Option("--drift", help="Also hold a load this many seconds and report "
+                                                                "drift and noise.")] = None,
+    drift_mass: Annotated[float, typer.Option(help="Load for --drift in grams [default: 1 lbf].")] = cal.LBF_G,
+    store: Annotated[bool, typer.Option(help="Store the fit with the rig configuration.")] = True,
+    seed: Annotated[int, typer.Option(help="Seed of the simulated scale.")] = 0,
+    config: ConfigOpt = None,
+    json: JsonOpt = False,
+) -> None:
+    """Fit the scale's response to known masses (tare first), store it, optionally test drift."""
+    if rig not in ("sim", "hardware"):
+        raise BadInput(f"--rig must be sim or hardware, got {rig!r}")
+    if not mass and drift is None:
+        raise BadInput("give at least one known mass (--mass GRAMS, repeatable), or --drift SECONDS")
+    if not (math.isfinite(tolerance) and tolerance > 0 and math.isfinite(settle_timeout) and settle_timeout > 0):
+        raise BadInput("--tolerance and --settle-timeout must be positive")
+    masses = cal.check_masses(mass) if mass else ()
+    if drift is not None:
+        if not math.isfinite(drift) or drift < 10:
+            raise BadInput(f"--drift needs at least 10 seconds, got {drift:g}")
+        if not math.isfinite(drift_mass) or drift_mass <= 0:
+            raise BadInput(f"--drift-mass must be a positive number of grams, got {drift_mass:g}")
+    rig_config = _rig_config(config)
+    current = rig_config.calibration_for(rig)
+    rule = cal.SettleRule(tolerance_g=tolerance, timeout_s=settle_timeout)
+    source, place, closer = _scale_for(rig, rig_config, seed)
+    doc: dict = {"rig": rig}
+    with closer:
+        if masses:
+            report = cal.calibrate(source, masses, place, current=current, model=model, rule=rule,
+                                   on_point=lambda p: stderr.print(f"{p.mass_g:8.1f} g  raw {p.raw.mean:10.3f}"
+                                                                   f"  ± {p.raw.std:.3f} (n {p.raw.n})", style="dim"))
+            doc |= _report_doc(report)
+            doc["stored"] = cal.store(report, rig, config) if store else None
+            current = report.chosen.calibration
+        if drift is not None:
+            with Progress(TextColumn("holding {task.fields[mass]:g} g"), BarColumn(), TimeElapsedColumn(),
+                          console=stderr, transient=True, disable=not stderr.is_terminal) as progress:
+                task_id = progress.add_task("drift", total=drift, mass=drift_mass)
+                d = cal.record_drift(source, drift_mass, drift, place, apply=current.apply, rule=rule,
+                                     on_progress=lambda t: progress.update(task_id, completed=t))
+            doc["drift"] = _drift_doc(d)
+    if json:
+        print_json(doc)
+    else:
+        _print_calibration(doc)
+
+
+def _scale_for(rig: str, rig_config, seed: int):
+    """(source of raw samples, how masses get placed, context that closes the scale)."""
+    if rig == "sim":
+        from pourcli.rig.sim import SimRig
+
+        lib = load_library()
+        empty = PourTask(lib.container("red-cup"), lib.material("water"), 1.0, math.nan)
+        sim = SimRig(empty, seed=seed, calibration=None)  # raw readings: the fit is what we are after
+        sim.connect()
+        return cal.RigScale(sim), SimPlacer(sim), _Closing(sim)
+    from pourcli.rig.base import WallClock
+    from pourcli.rig.config import ScaleCalibration
+    from pourcli.rig.hardware.scale import SerialScale
+
+    clock = WallClock()
+    scale = SerialScale(rig_config.require_scale(), ScaleCalibration(), clock.now)
+    scale.connect()
+    return SerialScaleSource(scale, clock), _operator_places, _Closing(scale)
+
+
+class _Closing(nullcontext):
+    def __init__(self, thing) -> None:
+        super().__init__(thing)
+        self.thing = thing
+
+    def __exit__(self, *exc) -> None:
+        self.thing.close()
+
+
+def _fit_doc(fit: cal.Fit | None) -> dict | None:
+    if fit is None:
+        return None
+    return {"coefficients": list(fit.calibration.coefficients), "residuals_g": [round(r, 4) for r in fit.residuals_g],
+            "rms_g": round(fit.rms_g, 4), "max_abs_g": round(fit.max_abs_g, 4), "exact": fit.exact}
+
+
+def _report_doc(r: cal.CalibrationReport) -> dict:
+    points = [{"mass_g": p.mass_g, "raw": round(p.raw.mean, 4), "std": round(p.raw.std, 4), "n": p.raw.n,
+               "settled_after_s": round(p.raw.waited_s, 2)} for p in (r.tare, *r.points)]
+    return {"points": points, "noise_g": round(r.noise_g, 4), "before": _fit_doc(r.before),
+            "linear": _fit_doc(r.linear), "quadratic": _fit_doc(r.quadratic),
+            "chosen": r.chosen.model, "reason": r.reason,
+            "coefficients": list(r.chosen.calibration.coefficients)}
+
+
+def _drift_doc(d: cal.DriftReport) -> dict:
+    water = 0.997
+    return {"mass_g": round(d.mass_g, 3), "duration_s": round(d.duration_s, 2), "samples": d.n,
+            "mean_g": round(d.mean_g, 3), "drift_g": round(d.drift_g, 3),
+            "slope_g_per_min": round(d.slope_g_per_min, 4),
+            "peak_to_peak_g": round(d.peak_to_peak_g, 3), "noise_g": round(d.noise_g, 4),
+            "peak_to_peak_lbf": round(d.peak_to_peak_g / cal.LBF_G, 5),
+            "peak_to_peak_ml_water": round(d.peak_to_peak_g / water, 2), "drift_ml_water": round(d.drift_g / water, 2)}
+
+
+def _print_calibration(doc: dict) -> None:
+    if "points" in doc:
+        masses = ", ".join(f"{p['mass_g']:g}" for p in doc["points"][1:])
+        stdout.print(f"residuals (g) at {masses} g:")
+        for name in ("before", "linear", "quadratic"):
+            f = doc[name]
+            if f is not None:
+                exact = "  (exact: add masses to test it)" if f["exact"] else ""
+                res = ", ".join(f"{r:+.3f}" for r in f["residuals_g"])
+                stdout.print(f"  {name:<9} rms {f['rms_g']:8.3f}  [{res}]{exact}")
+        stdout.print(f"chosen: {doc['chosen']} ({doc['reason']})")
+        stdout.print(f"stored in {doc['stored']}" if doc["stored"] else "not stored (--no-store)")
+    if "drift" in doc:
+        d = doc["drift"]
+        stdout.print(f"drift over {d['duration_s']:.0f} s with {d['mass_g']:g} g: {d['drift_g']:+.2f} g "
+                     f"({d['drift_ml_water']:+.1f} mL water)")
+        stdout.print(f"peak-to-peak of 1 s means {d['peak_to_peak_g']:.2f} g ({d['peak_to_peak_lbf']:.4f} lbf, "
+                     f"{d['peak_to_peak_ml_water']:.1f} mL water), sample noise {d['noise_g']:.3f} g")
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(record)
+    app.command()(calibrate)
