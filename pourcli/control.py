@@ -23,6 +23,7 @@ from pourcli.policy.base import Observation, Policy
 from pourcli.rig.base import Rig, RigFault
 from pourcli.sessions import Trial, now_iso
 from pourcli.signal import CausalWeightFilter, tick_mean
+from pourcli.stall import StallDetector
 from pourcli.task import PourTask
 
 TICK_HZ = 60.0
@@ -47,6 +48,7 @@ class LoopConfig:
     settle_timeout_s: float = 15.0
     overrun_s: float = 0.1  # a tick later than this is a fault on a real-time clock
     guard: bool = True  # overshoot guard: turn back once the target is passed
+    stall_guard: bool = True  # hover detector: turn back when the pour stalls near the target
 
 
 @dataclass(frozen=True)
@@ -105,6 +107,7 @@ class _Loop:
         self.i = 0
         self.angle = 0.0
         self.guard_tripped_at = math.nan
+        self.stall_tripped_at = math.nan
         self.pour_ticks = 0
 
     # -- one tick -----------------------------------------------------------------------
@@ -181,11 +184,16 @@ class _Loop:
         self.policy.reset(self.task)
         started = False
         target = self.task.target_g
+        stall = StallDetector(target, rate_hz=self.cfg.rate_hz) if self.cfg.stall_guard else None
 
         def choose(angle: float, weight: float) -> tuple[float, float]:
             obs = Observation(t_s=self.i * self.dt, angle_deg=angle, weight_g=weight)
             omega = float(self.policy.step(obs))
             cmd = omega
+            if stall is not None and stall.update(angle, weight):
+                if math.isnan(self.stall_tripped_at):
+                    self.stall_tripped_at = self.i * self.dt
+                cmd = min(omega, -self.cfg.return_speed_deg_s)
             tripped = not math.isnan(self.guard_tripped_at)
             if self.cfg.guard and math.isfinite(target) and (tripped or weight >= target):
                 if not tripped:
@@ -376,6 +384,8 @@ def _trial(
             "settled": settled,
             "guard": loop.cfg.guard,
             "guard_tripped_s": loop.guard_tripped_at,
+            "stall_guard": loop.cfg.stall_guard,
+            "stall_tripped_s": loop.stall_tripped_at,
             "tick_late_p99_ms": float(np.percentile(lateness, 99) * 1000),
             "tick_late_max_ms": float(lateness.max() * 1000),
         },

@@ -40,7 +40,7 @@ class PourJob:
     material: str = "water"
     initial: float | None = None  # mL / g; None = the container's default fill
     policy: str | None = None  # a baseline name; None = the learned model
-    model: str | None = None  # model id; None = the default model
+    model: str | None = None  # model id; None or "auto" = the model selected for the container and material
     session: str = "runs"
     seed: int | None = None  # None = a fresh random seed (recorded in the trial)
     rig: str = "sim"  # "sim" | "hardware"
@@ -55,6 +55,7 @@ class PourOutcome:
     trial: Trial
     path: Path
     summary: dict
+    notes: list[str] = field(default_factory=list)  # which model was picked and why, range warnings
 
 
 def build_task(job: PourJob, library: Library | None = None) -> PourTask:
@@ -79,20 +80,32 @@ def _default_fill(fill_ml: float, material) -> float:
     return fill_ml if material.unit == "mL" else round(fill_ml * material.density_g_per_ml, -1)
 
 
-def build_policy(job: PourJob) -> Policy:
-    """A baseline when one is named, else the learned model (the default one when none is named).
-
-    Until a learned model exists (no shipped or workspace default), the default is a baseline.
+def build_policy(job: PourJob, notes: list[str] | None = None) -> Policy:
+    """A baseline when one is named, else a learned model: the one named, or with none (or "auto")
+    the one `registry.select_model` picks for the container and material (the GSSP-specialized
+    model, else the default). Until a learned model exists, the default is a baseline.
+    Appends to `notes` which model was picked and why, and a warning when the task is outside
+    the ranges the model was trained on.
     """
     if job.policy is not None:
         if job.policy not in BASELINES:
             raise JobError(f"unknown policy {job.policy!r} (known: {', '.join(BASELINES)})")
         return make_baseline(job.policy)
     from pourcli.learn import registry  # torch is imported only when a model is used
+    from pourcli.learn.card import range_warning
 
-    if job.model is None and not registry.model_exists(registry.DEFAULT_MODEL_ID):
-        return make_baseline(DEFAULT_BASELINE)
-    return registry.load_model(job.model or registry.DEFAULT_MODEL_ID).policy()
+    notes = notes if notes is not None else []
+    model_id = job.model
+    if model_id in (None, "auto"):
+        model_id, why = registry.select_model(job.container, job.material)
+        if model_id is None:
+            notes.append(f"{why}: pouring with the baseline {DEFAULT_BASELINE}")
+            return make_baseline(DEFAULT_BASELINE)
+        notes.append(f"model {why}")
+    model = registry.load_model(model_id)
+    if (warning := range_warning(model.card, build_task(job))) is not None:
+        notes.append(f"warning: {warning}")
+    return model.policy()
 
 
 def build_rig(job: PourJob, task: PourTask, seed: int) -> Rig:
@@ -118,11 +131,12 @@ def run_job(
 ) -> PourOutcome:
     """Validate, pour and write the trial. Bad input raises before anything moves."""
     task = build_task(job)
-    policy = build_policy(job)
+    notes: list[str] = []
+    policy = build_policy(job, notes)
     session = sessions.resolve_session(job.session, create=True)
     seed = job.seed if job.seed is not None else random.SystemRandom().randrange(2**31)
     trial, path = pour_and_write(job, task, policy, session, seed, on_tick=on_tick, abort=abort)
-    return PourOutcome(trial, path, summarize(trial, session, task))
+    return PourOutcome(trial, path, {**summarize(trial, session, task), "notes": notes}, notes)
 
 
 def pour_and_write(

@@ -11,7 +11,7 @@ import sys
 
 import typer
 
-from pourcli.cli import evaluation, export, hardware, library, record, run, train, trials
+from pourcli.cli import evaluation, export, gssp, hardware, library, record, run, train, trials
 from pourcli.errors import BadInput
 from pourcli.rig.base import RigFault
 
@@ -21,7 +21,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     help="Teach a robot to pour accurately: record, train, run, practice (GSSP), evaluate.",
 )
-for module in (run, record, train, evaluation, library, trials, export, hardware):
+for module in (run, record, train, evaluation, gssp, library, trials, export, hardware):
     module.register(app)
 
 

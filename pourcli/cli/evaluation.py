@@ -13,11 +13,20 @@ from pourcli import evaluate, sessions
 from pourcli.cli.output import print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig
-from pourcli.workflow import JobError, PourJob, build_policy
+from pourcli.workflow import DEFAULT_BASELINE, JobError, PourJob, build_policy
 
 
 def _split(value: str | None) -> list[str]:
     return [v.strip() for v in value.split(",") if v.strip()] if value else []
+
+
+def _default_spec() -> PourJob:
+    """The default model when one exists (shipped or in the workspace), else the default baseline."""
+    from pourcli.learn import registry
+
+    if registry.model_exists(registry.DEFAULT_MODEL_ID):
+        return PourJob(target=1.0, model=registry.DEFAULT_MODEL_ID)
+    return PourJob(target=1.0, policy=DEFAULT_BASELINE)
 
 
 def eval_cmd(
@@ -40,7 +49,7 @@ def eval_cmd(
     specs = [PourJob(target=1.0, model=m) for m in _split(model)] + [
         PourJob(target=1.0, policy=p) for p in _split(policy)
     ]
-    policies = [build_policy(job) for job in (specs or [PourJob(target=1.0)])]
+    policies = [build_policy(job) for job in (specs or [_default_spec()])]
     guard = not no_guard
     base_job = PourJob(target=1.0, loop=LoopConfig(guard=guard))
     folder = sessions.resolve_session(session or evaluate.eval_session_name(), create=True)

@@ -40,6 +40,9 @@ def run(
     material: Annotated[str, typer.Option(help="Material id (see `pour materials`).")] = "water",
     initial: Annotated[float | None, typer.Option(help="Amount in the source container [default: ~80% full].")] = None,
     policy: Annotated[str | None, typer.Option(help="A baseline: switch-fast, switch-slow or pid.")] = None,
+    model: Annotated[
+        str, typer.Option(help="Model id, or auto: the model GSSP specialized for the container, else M0.")
+    ] = "auto",
     session: Annotated[str, typer.Option(help="Session (name or folder) the trial is written to.")] = "runs",
     seed: Annotated[int | None, typer.Option(help="Seed of the simulated rig [default: random, recorded].")] = None,
     rig: Annotated[str, typer.Option(help="sim (the simulated rig) or hardware (see `pour doctor`).")] = "sim",
@@ -56,6 +59,7 @@ def run(
         material=material,
         initial=initial,
         policy=policy,
+        model=model,
         session=session,
         seed=seed,
         rig=rig,
@@ -68,6 +72,8 @@ def run(
     with Live(Text("preparing the pour..."), console=stderr, transient=True, refresh_per_second=10) as live:
         outcome = run_job(job, on_tick=TickLine(live, target, mat.unit, density))
     summary = outcome.summary
+    for note in outcome.notes:
+        stderr.print(note)
     if json:
         print_json(summary)
     else:

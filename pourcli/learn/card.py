@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import math
+import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from pourcli.errors import BadInput
 from pourcli.policy.lstm import FEATURES, Normalization
+from pourcli.task import PourTask
 
 CARD_SCHEMA = "pourcli.model/1"
 
@@ -38,6 +41,9 @@ class ModelCard:
     parent: str | None = None
     created_at: str = ""
     seed: int = 0
+    # GSSP provenance of a fine-tuned model: mode, container, material, base model, practice
+    # session, iteration, and (once evaluated) "before"/"after" {mu_e, sigma_e, n, unit}.
+    gssp: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
         raw = asdict(self)
@@ -65,7 +71,13 @@ class ModelCard:
         return card
 
     def write(self, path: Path) -> None:
-        path.write_text(json.dumps(self.to_json(), indent=2) + "\n")
+        """Write the card atomically (a temporary file renamed over the old card)."""
+        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+        try:
+            tmp.write_text(json.dumps(self.to_json(), indent=2) + "\n")
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
 
     @classmethod
     def read(cls, path: Path) -> ModelCard:
@@ -76,3 +88,43 @@ class ModelCard:
         if not isinstance(raw, dict):
             raise ModelError(f"{path}: a model card is a JSON object")
         return cls.from_json(raw, path)
+
+
+# Static features as the range check names them: (card key, label, unit, scale from the stored unit).
+_RANGE_LABELS = {
+    "f_total_g": ("initial amount", "g"),
+    "f_2pour_g": ("amount to pour", "g"),
+    "H_mm": ("height H", "mm"),
+    "kappa_per_mm": ("curvature kappa = 2/D", "1/mm"),
+}
+RANGE_MARGIN = 0.05  # of each range's span: a task this close to the edge still counts as inside
+
+
+def out_of_range(card: ModelCard, task: PourTask) -> list[str]:
+    """The static features of `task` outside the ranges `card` was trained on, one phrase each."""
+    values = dict(zip(("f_total_g", "f_2pour_g", "H_mm", "kappa_per_mm"), task.static_features, strict=True))
+    out = []
+    for key, (label, unit) in _RANGE_LABELS.items():
+        if key not in card.ranges or not math.isfinite(values[key]):
+            continue
+        lo, hi = card.ranges[key]
+        margin = RANGE_MARGIN * (hi - lo)
+        if not lo - margin <= values[key] <= hi + margin:
+            out.append(f"{label} {_fmt(values[key])} {unit} (trained on {_fmt(lo)}-{_fmt(hi)})")
+    return out
+
+
+def range_warning(card: ModelCard, task: PourTask) -> str | None:
+    """A one-line warning when `task` is outside what the model was trained on, else None."""
+    outside = out_of_range(card, task)
+    if not outside:
+        return None
+    c, m = task.container.id, task.material.id
+    return (
+        f"{c} is unaccustomed for model {card.id}: {'; '.join(outside)}. Expect a large error; "
+        f"teach it with `pour gssp --container {c} --material {m}`"
+    )
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.4f}" if abs(x) < 1 else f"{x:.0f}"

@@ -3,7 +3,7 @@
 Under autograd a Python loop over 520 steps builds ~15 tiny nodes per step, and the per-op
 overhead dominates. `PeepholeLSTMFunction` instead runs the forward loop without autograd,
 computes every factor of the backward pass that does not depend on the incoming gradient in a
-few whole-sequence ops, and leaves only five ops per step in the backward recurrence. The input
+few whole-sequence ops, and leaves only six small ops per step in the backward recurrence. The input
 projection for all steps is one matmul, and so are the weight gradients.
 
 Sequences are time-major (T, B, features), right-padded; the cell is causal, so padding after a
@@ -16,6 +16,7 @@ import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+import numpy as np
 import torch
 from torch import nn
 from torch.autograd.function import once_differentiable
@@ -25,7 +26,7 @@ from pourcli.policy.lstm import N_FEATURES
 
 @contextmanager
 def _one_thread() -> Iterator[None]:
-    """Per-step ops are tiny: a second thread only adds sync cost (addmm 8.4 -> 4.7 us on 1 thread)."""
+    """Per-step matmuls are tiny: a second thread only adds sync cost (addmm 8.4 -> 4.7 us on 1 thread)."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
@@ -34,52 +35,68 @@ def _one_thread() -> Iterator[None]:
         torch.set_num_threads(threads)
 
 
+# sigmoid(z) = (1 + tanh(z / 2)) / 2: numpy has a SIMD tanh but no sigmoid. The halving is folded
+# into the i, f, o rows of the weights (and the peepholes), so one tanh call covers i, f and g.
+_TANH_ARG_SCALE = (0.5, 0.5, 1.0, 0.5)  # per gate, order i, f, g, o
+
+
 class PeepholeLSTMFunction(torch.autograd.Function):
     """h(1..T) of a zero-initialised peephole LSTM over x (T, B, I); gate order i, f, g, o.
 
-    Internally the state is unit-major, (H, B) per step, and the gates (T, 4, H, B): every
-    per-step slice (a gate block, the (i, f) pair) is then contiguous, which the elementwise
-    kernels run several times faster on than on strided views.
+    The per-step recurrences run in numpy on zero-copy views of the torch buffers: a numpy call on
+    a (16 x 221) slice costs ~1.5 us against ~3-6 us for the same torch eager op. The state is
+    unit-major, (H, B) per step, and the gates (T, 4, H, B), so every per-step slice (a gate block,
+    the (i, f) pair, the (i, f, g) triple) is contiguous. Whole-sequence work stays in torch.
     """
 
     @staticmethod
     def forward(ctx, x, weight_ih, weight_hh, bias, peep_i, peep_f, peep_o):
         steps, batch, _ = x.shape
         n = weight_hh.shape[1]
+        scale = x.new_tensor(_TANH_ARG_SCALE).repeat_interleave(n)[:, None]  # (4H, 1)
         # The input part of every step's pre-activations in one batched matmul.
-        gates = torch.matmul(weight_ih, x.transpose(1, 2)).add_(bias[:, None]).view(steps, 4, n, batch)
-        cells = x.new_empty(steps + 1, n, batch)  # cells[t + 1] = c(t); cells[0] = 0
-        hidden = x.new_empty(steps + 1, n, batch)  # likewise h
-        cells[0] = 0.0
-        hidden[0] = 0.0
+        gates = torch.matmul(weight_ih * scale, x.transpose(1, 2)).add_(bias[:, None] * scale)
+        cells = x.new_zeros(steps + 1, n, batch)  # cells[t + 1] = c(t); cells[0] = 0
+        hidden = x.new_zeros(steps + 1, n, batch)  # likewise h
         tanh_c = x.new_empty(steps, n, batch)
-        peep_if = torch.stack((peep_i, peep_f))[:, :, None]  # (2, H, 1)
-        peep_o_col = peep_o[:, None]
-        # unbind makes all the per-step views in one call instead of several indexing ops per step.
-        a_all = gates.view(steps, 4 * n, batch).unbind(0)
-        a_if, a_i, a_f = gates[:, :2].unbind(0), gates[:, 0].unbind(0), gates[:, 1].unbind(0)
-        a_g, a_o = gates[:, 2].unbind(0), gates[:, 3].unbind(0)
-        c_steps, h_steps, tc_steps = cells.unbind(0), hidden.unbind(0), tanh_c.unbind(0)
+        a = gates.view(steps, 4, n, batch).numpy()
+        c_all, h_all, tc = cells.numpy(), hidden.numpy(), tanh_c.numpy()
+        w_hh = weight_hh * scale
+        p_if = (0.5 * torch.stack((peep_i, peep_f))[:, :, None]).numpy()  # (2, H, 1)
+        p_o = (0.5 * peep_o[:, None]).numpy()
+        tmp_if = np.empty((2, n, batch), a.dtype)
+        tmp = tmp_if[0]
+        a_steps, h_steps = gates.unbind(0), hidden.unbind(0)
         with _one_thread():
             for t in range(steps):
-                c_prev, c = c_steps[t], c_steps[t + 1]
-                a_all[t].addmm_(weight_hh, h_steps[t])
-                a_if[t].addcmul_(c_prev, peep_if).sigmoid_()
-                a_g[t].tanh_()
-                torch.mul(a_f[t], c_prev, out=c)
-                c.addcmul_(a_i[t], a_g[t])
-                a_o[t].addcmul_(c, peep_o_col).sigmoid_()
-                torch.tanh(c, out=tc_steps[t])
-                torch.mul(a_o[t], tc_steps[t], out=h_steps[t + 1])
+                c_prev, c = c_all[t], c_all[t + 1]
+                i, f, g, o = a[t]
+                a_if, a_ifg = a[t, :2], a[t, :3]
+                a_steps[t].addmm_(w_hh, h_steps[t])
+                np.multiply(p_if, c_prev, out=tmp_if)
+                np.add(a_if, tmp_if, out=a_if)
+                np.tanh(a_ifg, out=a_ifg)
+                np.multiply(a_if, 0.5, out=a_if)
+                np.add(a_if, 0.5, out=a_if)  # now sigmoid of the i, f pre-activations
+                np.multiply(f, c_prev, out=c)
+                np.multiply(i, g, out=tmp)
+                np.add(c, tmp, out=c)
+                np.multiply(p_o, c, out=tmp)
+                np.add(o, tmp, out=o)
+                np.tanh(o, out=o)
+                np.multiply(o, 0.5, out=o)
+                np.add(o, 0.5, out=o)
+                np.tanh(c, out=tc[t])
+                np.multiply(o, tc[t], out=h_all[t + 1])
         ctx.save_for_backward(x, weight_ih, weight_hh, peep_i, peep_f, peep_o)
-        ctx.activations = (gates, cells, hidden, tanh_c)
+        ctx.activations = (gates.view(steps, 4, n, batch), cells, hidden, tanh_c)
         return hidden[1:].transpose(1, 2)
 
     @staticmethod
     @once_differentiable
     def backward(ctx, grad_out):
         x, weight_ih, weight_hh, peep_i, peep_f, peep_o = ctx.saved_tensors
-        gates, cells, hidden, tanh_c = ctx.activations
+        gates, cells, hidden, tanh_c = ctx.activations  # gates hold the activations i, f, g, o
         steps, n, batch = tanh_c.shape
         grad_h = grad_out.transpose(1, 2).contiguous()  # (T, H, B); free when it comes from PouringNet
         i, f, g, o = gates.unbind(1)
@@ -97,32 +114,32 @@ class PeepholeLSTMFunction(torch.autograd.Function):
         torch.ops.aten.tanh_backward.grad_input(i, g, grad_input=k_g)
         k_carry = torch.addcmul(f, k_i, peep_i[:, None]).addcmul_(k_f, peep_f[:, None])
         grad_a = gates.new_empty(steps, 4, n, batch)
-        dh = grad_h.new_empty(n, batch)
-        dc = grad_h.new_empty(n, batch)
-        carry = grad_h.new_zeros(n, batch)
+        da = grad_a.numpy()
+        kc, kcarry, kifg, ko = k_c.numpy(), k_carry.numpy(), k_ifg.numpy(), k_o.numpy()
         weight_hh_t = weight_hh.t()
-        da_all = grad_a.view(steps, 4 * n, batch).unbind(0)
-        da_ifg, da_o = grad_a[:, :3].unbind(0), grad_a[:, 3].unbind(0)
-        gh, kc, kcarry, kifg, ko = grad_h.unbind(0), k_c.unbind(0), k_carry.unbind(0), k_ifg.unbind(0), k_o.unbind(0)
+        dh_t = grad_h[steps - 1].clone()
+        dh = dh_t.numpy()
+        dc = np.empty_like(dh)
+        carry = np.zeros_like(dh)
+        da_steps, gh_steps = grad_a.view(steps, 4 * n, batch).unbind(0), grad_h.unbind(0)
         with _one_thread():
             for t in range(steps - 1, -1, -1):
-                if t == steps - 1:
-                    dh.copy_(gh[t])
-                else:
-                    torch.addmm(gh[t], weight_hh_t, da_all[t + 1], out=dh)
-                torch.addcmul(carry, dh, kc[t], out=dc)
-                torch.mul(dc, kcarry[t], out=carry)
-                torch.mul(dc, kifg[t], out=da_ifg[t])
-                torch.mul(dh, ko[t], out=da_o[t])
-        da = grad_a.view(steps, 4 * n, batch)
-        grad_x = torch.matmul(weight_ih.t(), da).transpose(1, 2) if ctx.needs_input_grad[0] else None
-        grad_w_ih = torch.bmm(da, x).sum(0)
-        grad_w_hh = torch.bmm(da, hidden[:-1].transpose(1, 2)).sum(0)
-        grad_bias = da.sum((0, 2))
-        da_i, da_f, _, da_o_all = grad_a.unbind(1)
+                if t < steps - 1:
+                    torch.addmm(gh_steps[t], weight_hh_t, da_steps[t + 1], out=dh_t)
+                np.multiply(dh, kc[t], out=dc)
+                np.add(dc, carry, out=dc)
+                np.multiply(dc, kcarry[t], out=carry)
+                np.multiply(dc, kifg[t], out=da[t, :3])
+                np.multiply(dh, ko[t], out=da[t, 3])
+        da_all = grad_a.view(steps, 4 * n, batch)
+        grad_x = torch.matmul(weight_ih.t(), da_all).transpose(1, 2) if ctx.needs_input_grad[0] else None
+        grad_w_ih = torch.bmm(da_all, x).sum(0)
+        grad_w_hh = torch.bmm(da_all, hidden[:-1].transpose(1, 2)).sum(0)
+        grad_bias = da_all.sum((0, 2))
+        da_i, da_f, _, da_o = grad_a.unbind(1)
         grad_p_i = (da_i * c_prev).sum((0, 2))
         grad_p_f = (da_f * c_prev).sum((0, 2))
-        grad_p_o = (da_o_all * c).sum((0, 2))
+        grad_p_o = (da_o * c).sum((0, 2))
         return grad_x, grad_w_ih, grad_w_hh, grad_bias, grad_p_i, grad_p_f, grad_p_o
 
 

@@ -6,6 +6,7 @@ A workspace model shadows a shipped model of the same id. Weights are loaded onl
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import shutil
@@ -162,3 +163,76 @@ def save_model(card: ModelCard, state: Mapping[str, torch.Tensor]) -> Path:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return final
+
+
+def update_card(card: ModelCard) -> Path:
+    """Rewrite the card of a workspace model (e.g. to add its evaluation); shipped models are read-only."""
+    folder = workspace.models_dir() / check_model_id(card.id)
+    if not (folder / CARD).is_file():
+        raise ModelError(f"no workspace model {card.id!r} to update")
+    card.write(folder / CARD)
+    return folder / CARD
+
+
+def _gssp_mu_e(card: ModelCard, which: str) -> float:
+    value = (card.gssp.get(which) or {}).get("mu_e")
+    return float(value) if value is not None else math.nan
+
+
+def select_model(container: str, material: str) -> tuple[str | None, str]:
+    """The model `--model auto` pours with: the one GSSP specialized for this container and material.
+
+    A candidate is a model fine-tuned for (container, material) whose GSSP evaluation beat its base
+    model on the same amounts (intermediate models of a gradual run are not evaluated, so they are
+    never picked); the lowest evaluated error wins, the newest among equals. Without one it is the
+    default model; (None, why) when there is no learned model at all.
+    """
+    candidates = []
+    for entry in list_models():
+        card = entry.card
+        if card is None or card.gssp.get("container") != container or card.gssp.get("material") != material:
+            continue
+        if _gssp_mu_e(card, "after") < _gssp_mu_e(card, "before"):  # False when either is missing
+            candidates.append(card)
+    if candidates:
+        candidates.sort(key=lambda c: c.created_at, reverse=True)  # newest first among equals (stable sort)
+        card = min(candidates, key=lambda c: _gssp_mu_e(c, "after"))
+        after, before = _gssp_mu_e(card, "after"), _gssp_mu_e(card, "before")
+        unit = card.gssp["after"].get("unit", "")
+        return card.id, (f"{card.id}: fine-tuned by GSSP for {container} · {material} "
+                         f"(mu_e {after:.2f} {unit} vs {before:.2f} {unit} for {card.gssp.get('base_model')})")
+    if model_exists(DEFAULT_MODEL_ID):
+        why = f"{DEFAULT_MODEL_ID}: the base model (no model fine-tuned for {container} · {material})"
+        return DEFAULT_MODEL_ID, why
+    return None, "no learned model yet"
+
+
+def lineage() -> list[tuple[int, ModelEntry]]:
+    """Every model as (depth, entry) in tree order: roots first, each followed by its children.
+
+    A model whose parent is not in the registry is shown as a root.
+    """
+    entries = list_models()
+    by_id = {e.id: e for e in entries}
+    children: dict[str | None, list[ModelEntry]] = {}
+    for e in entries:
+        parent = e.card.parent if e.card is not None else None
+        children.setdefault(parent if parent in by_id else None, []).append(e)
+    for group in children.values():
+        group.sort(key=lambda e: (e.card.created_at if e.card else "", _id_key(e.id)))
+    out: list[tuple[int, ModelEntry]] = []
+
+    def walk(e: ModelEntry, depth: int) -> None:
+        out.append((depth, e))
+        for child in children.get(e.id, []):
+            walk(child, depth + 1)
+
+    for root in children.get(None, []):
+        walk(root, 0)
+    return out
+
+
+def _id_key(model_id: str) -> tuple[int, str]:
+    """M2 before M10."""
+    m = re.fullmatch(r"M(\d+)", model_id)
+    return (int(m[1]), "") if m else (1 << 30, model_id)

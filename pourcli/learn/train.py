@@ -172,6 +172,7 @@ def _train_and_save(
     config: TrainConfig,
     parent: Model | None,
     on_epoch: Callable[[EpochReport], None] | None,
+    gssp: dict | None = None,
 ) -> Trained:
     model_id = check_new_model_id(model_id) if model_id else next_model_id()
     kept, skipped = usable_trials(trials)
@@ -210,6 +211,7 @@ def _train_and_save(
         parent=parent.id if parent else None,
         created_at=sessions.now_iso(),
         seed=config.seed,
+        gssp=dict(gssp or {}),
     )
     path = save_model(card, result.state_dict)
     return Trained(model_id, path, card, skipped)
@@ -240,6 +242,12 @@ def fine_tune(
     model_id: str | None = None,
     config: TrainConfig = TrainConfig(),
     on_epoch: Callable[[EpochReport], None] | None = None,
+    gssp: dict | None = None,
 ) -> Trained:
-    """GSSP's fine-tuning: start from `parent_id` (weights and normalization), train on `trials`."""
-    return _train_and_save(trials, model_id=model_id, config=config, parent=load_model(parent_id), on_epoch=on_epoch)
+    """GSSP's fine-tuning: start from `parent_id` (weights and normalization), train on `trials`.
+
+    `gssp` is the practice provenance written into the card (see `ModelCard.gssp`).
+    """
+    return _train_and_save(
+        trials, model_id=model_id, config=config, parent=load_model(parent_id), on_epoch=on_epoch, gssp=gssp
+    )

@@ -1,0 +1,297 @@
+"""`pour practice`, `pour gssp` and `pour models`: practicing, fine-tuning from practice, lineage."""
+
+from __future__ import annotations
+
+import math
+import random
+from collections.abc import Callable
+from typing import Annotated
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.tree import Tree
+
+from pourcli import gssp, sessions
+from pourcli.cli.output import print_json, stderr, stdout
+from pourcli.containers import load_library
+
+
+def register(app: typer.Typer) -> None:
+    app.command("practice")(practice_cmd)
+    app.command("gssp")(gssp_cmd)
+    app.command("models")(models_cmd)
+
+
+def _stamp(prefix: str) -> str:
+    return prefix + "-" + sessions.now_iso()[:19].replace(":", "").replace("-", "").replace("T", "-")
+
+
+def _fmt(x: float | None, unit: str = "") -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.2f}{' ' + unit if unit else ''}"
+
+
+def _default_model() -> str:
+    from pourcli.learn import registry
+
+    return registry.DEFAULT_MODEL_ID
+
+
+# -- pour practice ---------------------------------------------------------------------------
+
+
+def practice_cmd(
+    n: Annotated[int, typer.Option("--n", min=1, help="Number of practices (random amounts).")] = 10,
+    container: Annotated[str, typer.Option(help="Source container id.")] = "red-cup",
+    material: Annotated[str, typer.Option(help="Material id.")] = "water",
+    model: Annotated[str | None, typer.Option(help="Model id [default: M0].")] = None,
+    amounts: Annotated[
+        str | None, typer.Option(help="Given requirements instead of random ones: INITIAL:TARGET,... (mL or g).")
+    ] = None,
+    session: Annotated[str | None, typer.Option(help="Session for the trials [default: practice-<time>].")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed of the amounts and the rig [default: random].")] = None,
+    no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
+) -> None:
+    """Practice: pour N times with a model and log each pour as a kind=practice trial."""
+    from pourcli.learn import registry
+
+    lib = load_library()
+    c, m = lib.container(container), lib.material(material)
+    seed = seed if seed is not None else random.SystemRandom().randrange(2**20)
+    reqs = gssp.parse_amounts(amounts, c, m) if amounts else gssp.practice_amounts(c, m, n, seed)
+    model_id = model or _default_model()
+    policy = registry.load_model(model_id).policy()
+    folder = sessions.resolve_session(session or _stamp("practice"), create=True)
+    lines: list[str] = []
+    with _pour_progress() as progress:
+        task = progress.add_task(f"practising {c.id} · {m.id} with {model_id}", total=len(reqs))
+
+        def on_pour(r: gssp.PourRecord) -> None:
+            progress.advance(task)
+            line = (f"practice {len(lines) + 1}: initial {r.initial:g} {m.unit}  target {r.target:g} {m.unit}  "
+                    f"poured {_fmt(r.poured, m.unit)}  error {_signed(r.error, m.unit)}  {r.status}")
+            lines.append(line)
+            if not json:
+                progress.console.print(line)
+
+        try:
+            records = gssp.practice(policy, c, m, reqs, session=folder, seed=seed, guard=not no_guard,
+                                    on_pour=on_pour)
+        except gssp.PracticeInterrupted as e:
+            stderr.print(f"stopped: {e}; the finished practices are in {folder}")
+            raise typer.Exit(130) from None
+    stats = gssp.error_stats(records, m.unit)
+    if json:
+        print_json({"session": folder.name, "model": model_id, "container": c.id, "material": m.id,
+                    "unit": m.unit, "seed": seed, "guard": not no_guard, **stats,
+                    "practices": [r.to_json() for r in records]})
+        return
+    stdout.print(f"mean error {_fmt(stats['mu_e'], m.unit)} (sd {_fmt(stats['sigma_e'], m.unit)}) over "
+                 f"{stats['n']} practices; trials: {folder}")
+
+
+def _signed(x: float, unit: str) -> str:
+    return "-" if math.isnan(x) else f"{x:+.2f} {unit}"
+
+
+def _pour_progress() -> Progress:
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    console=stderr, transient=True)
+
+
+# -- pour gssp -------------------------------------------------------------------------------
+
+
+class _Progress(gssp.Listener):
+    """Rich progress on stderr: one bar per stage of pours, one per fine-tuning, iteration lines."""
+
+    def __init__(self, progress: Progress, quiet: bool) -> None:
+        self.progress, self.quiet = progress, quiet
+        self.task: int | None = None
+
+    def _replace(self, description: str, total: int) -> None:
+        if self.task is not None:
+            self.progress.remove_task(self.task)
+        self.task = self.progress.add_task(description, total=total)
+
+    def stage(self, text: str, total: int) -> None:
+        self._replace(text, total)
+
+    def pour_done(self, record: gssp.PourRecord, done: int, total: int) -> None:
+        if self.task is not None:
+            self.progress.update(self.task, completed=done)
+
+    def iteration_done(self, iteration: gssp.Iteration, threshold: float | None, unit: str) -> None:
+        verdict = ""
+        if threshold is not None and iteration.mean_error is not None:
+            verdict = "  under the threshold: done" if iteration.mean_error < threshold else "  fine-tuning"
+        self.progress.console.print(f"iteration {iteration.index} ({iteration.model}): mean error of "
+                                    f"{len(iteration.pours)} practices {_fmt(iteration.mean_error, unit)}{verdict}")
+
+    def fine_tune(self, parent: str, model_id: str, n_trials: int, epochs: int) -> Callable | None:
+        self._replace(f"fine-tuning {parent} -> {model_id} on {n_trials} trials", epochs)
+
+        def on_epoch(r) -> None:
+            if self.task is not None:
+                self.progress.update(self.task, completed=r.epoch)
+
+        return on_epoch
+
+
+def gssp_cmd(
+    mode: Annotated[str, typer.Option(help="batch: practice once, fine-tune once; gradual: Algorithm 1.")] = "gradual",
+    container: Annotated[str, typer.Option(help="Source container id.")] = "wine-bottle",
+    material: Annotated[str, typer.Option(help="Material id.")] = "water",
+    model: Annotated[str | None, typer.Option(help="Base model id [default: M0].")] = None,
+    n: Annotated[
+        int | None, typer.Option("--n", help="Practices per iteration [default: batch 36, gradual 10].")
+    ] = None,
+    threshold: Annotated[
+        float, typer.Option(help="Gradual: stop once the practices' mean error is under this (mL or g).")
+    ] = gssp.DEFAULT_THRESHOLD,
+    max_iterations: Annotated[int, typer.Option(help="Gradual: at most this many iterations.")] = (
+        gssp.DEFAULT_MAX_ITERATIONS
+    ),
+    epochs: Annotated[int, typer.Option(help="Fine-tuning epochs per model.")] = gssp.DEFAULT_EPOCHS,
+    with_demos: Annotated[
+        list[str] | None, typer.Option(help="Also fine-tune on this session's demonstrations (repeatable).")
+    ] = None,
+    eval_pours: Annotated[int, typer.Option(help="Pours of the before/after evaluation (0: none).")] = 15,
+    eval_seed: Annotated[int, typer.Option(help="Seed of the evaluation amounts (as `pour eval --seed`).")] = 0,
+    seed: Annotated[int, typer.Option(help="Seed of the practice amounts, rig and training.")] = 0,
+    session: Annotated[
+        str | None, typer.Option(help="Practice session; if it holds this run, continue it [default: gssp-<time>].")
+    ] = None,
+    resume: Annotated[str | None, typer.Option(help="Continue the GSSP run stored in this session.")] = None,
+    no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
+) -> None:
+    """Generalize a model to a container/material by self-supervised practicing (GSSP)."""
+    if resume is not None:
+        folder = sessions.resolve_session(resume)
+        state = gssp.resume(folder)
+    else:
+        lib = load_library()
+        lib.container(container), lib.material(material)  # unknown ids fail before a session is made
+        demos = tuple(str(sessions.resolve_session(s).resolve()) for s in (with_demos or []))
+        config = gssp.GsspConfig(
+            mode=mode, container=container, material=material, base_model=model or _default_model(),
+            n=n if n is not None else gssp.DEFAULT_N.get(mode, 10), threshold=threshold,
+            max_iterations=max_iterations, epochs=epochs, eval_pours=eval_pours, eval_seed=eval_seed,
+            seed=seed, with_demos=demos, guard=not no_guard,
+        ).check()
+        folder = sessions.resolve_session(session or _stamp("gssp"), create=True)
+        state = gssp.start(config, folder)
+    if not json:
+        c = state.config
+        stderr.print(f"GSSP ({c.mode}) of {c.base_model} on {c.container} · {c.material}; session {folder}")
+    with _pour_progress() as progress:
+        try:
+            state = gssp.run(state, folder, _Progress(progress, json))
+        except (gssp.PracticeInterrupted, KeyboardInterrupt) as e:
+            progress.stop()
+            stderr.print(f"stopped ({e or 'Ctrl-C'}); continue with: pour gssp --resume {folder.name}")
+            raise typer.Exit(130) from None
+    doc = gssp.report(state, folder)
+    if json:
+        print_json(doc)
+        return
+    _print_report(doc)
+
+
+def _print_report(doc: dict) -> None:
+    unit = doc["unit"]
+    before, after = doc["before"] or {}, doc["after"] or {}
+    stdout.print(f"{doc['container']} · {doc['material']}: {doc['base_model']} -> {doc['new_model']} ({doc['mode']})")
+    if doc["mode"] == "gradual":
+        for it in doc["iterations"]:
+            stdout.print(f"  iteration {it['index']}: {it['model']} practised {it['n']} times, mean error "
+                         f"{_fmt(it['mean_error'], unit)}" + (f" -> {it['fine_tuned']}" if it["fine_tuned"] else ""))
+        verdict = "reached" if doc["converged"] else "not reached"
+        stdout.print(f"  threshold {doc['threshold']:.2f} {unit}: {verdict}")
+    if before:
+        stdout.print(f"  before ({before['model']}): mu_e {_fmt(before['mu_e'], unit)}, sigma_e "
+                     f"{_fmt(before['sigma_e'], unit)}, n {before['n']}")
+        stdout.print(f"  after  ({after['model']}): mu_e {_fmt(after['mu_e'], unit)}, sigma_e "
+                     f"{_fmt(after['sigma_e'], unit)}, n {after['n']}")
+    if doc["reduction"] is not None:
+        stdout.print(f"  mu_e cut by {100 * doc['reduction']:.0f}%")
+    stdout.print(f"session: {doc['session']}", style="dim")
+
+
+# -- pour models -----------------------------------------------------------------------------
+
+
+def models_cmd(
+    json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
+) -> None:
+    """The models and their lineage (as the paper's model-relationship figure), ranges and errors."""
+    from pourcli.learn import registry
+
+    rows = [(depth, entry, _model_json(entry)) for depth, entry in registry.lineage()]
+    if json:
+        print_json({"models": [{**doc, "depth": depth} for depth, _, doc in rows]})
+        return
+    if not rows:
+        stdout.print("no models yet: train one with `pour train`")
+        return
+    tree = Tree("models", guide_style="dim")
+    nodes: dict[str, Tree] = {}
+    for _, entry, doc in rows:
+        parent = nodes.get(doc["parent"] or "", tree)
+        nodes[entry.id] = parent.add(_model_line(doc))
+    stdout.print(tree)
+
+
+def _model_json(entry) -> dict:
+    card = entry.card
+    if card is None:
+        return {"id": entry.id, "source": entry.source, "path": str(entry.path), "error": entry.error,
+                "parent": None}
+    g = card.gssp
+    return {
+        "id": entry.id,
+        "source": entry.source,
+        "path": str(entry.path),
+        "parent": card.parent,
+        "created_at": card.created_at,
+        "gssp": {k: g.get(k) for k in ("mode", "container", "material", "base_model", "iteration", "with_demos")}
+        if g else None,
+        "evaluated": {"before": g.get("before"), "after": g.get("after")} if g.get("after") else None,
+        "ranges": card.ranges,
+        "training_sessions": [d.get("session") for d in card.training_data],
+        "epochs_run": card.epochs_run,
+    }
+
+
+def _model_line(doc: dict) -> str:
+    if "error" in doc:
+        return f"[bold]{doc['id']}[/]  [red]{doc['error']}[/]"
+    parts = [f"[bold]{doc['id']}[/]"]
+    g = doc["gssp"]
+    if g:
+        demos = " + demos" if g.get("with_demos") else ""
+        parts.append(f"{g['container']} · {g['material']} ({g['mode']}{demos}, iteration {g['iteration']})")
+    else:
+        parts.append("trained on " + (", ".join(s for s in doc["training_sessions"] if s) or "?"))
+    ev = doc["evaluated"]
+    if ev and ev["after"]:
+        a, b = ev["after"], ev["before"] or {}
+        parts.append(f"μe {_fmt(a['mu_e'], a['unit'])} (was {_fmt(b.get('mu_e'), a['unit'])} with "
+                     f"{b.get('model', '?')})")
+    r = doc["ranges"]
+    if r:
+        parts.append("[dim]" + _ranges_text(r) + "[/]")
+    return "  ".join(parts)
+
+
+def _ranges_text(r: dict) -> str:
+    def span(key: str, fmt: str) -> str:
+        lo, hi = r[key]
+        return f"{lo:{fmt}}-{hi:{fmt}}"
+
+    keys = ("H_mm", "kappa_per_mm", "f_total_g", "f_2pour_g")
+    if not all(k in r for k in keys):
+        return ""
+    return (f"H {span('H_mm', '.0f')} mm, κ {span('kappa_per_mm', '.4f')} /mm, initial {span('f_total_g', '.0f')} g, "
+            f"pour {span('f_2pour_g', '.0f')} g")

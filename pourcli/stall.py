@@ -1,0 +1,51 @@
+"""The hover detector: a policy that stalls near the target without finishing is brought back.
+
+A learned policy far from its training range can creep up on the target and hold the container
+where the flow has stopped (the capillary hold-back keeps the last millilitres in), never turning
+back: the pour would only end at the loop's timeout, as an aborted trial that practice cannot learn
+from. `StallDetector` sees the tilted container, the poured weight already close to the target, no
+progress over a window and the angle neither going on nor coming back: then the loop returns the
+container upright and the pour ends normally, its outcome measured like any other.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+
+@dataclass
+class StallDetector:
+    """Feed it every pour tick; `update` turns True (and stays True) once the pour is hovering."""
+
+    target_g: float
+    rate_hz: float = 60.0
+    window_s: float = 1.5  # no progress for this long = hovering
+    near_fraction: float = 0.5  # only once this fraction of the target is in (not a slow start)
+    min_gain_g: float = 1.0  # poured less than this over the window = no progress
+    hover_deg: float = 3.0  # the angle moved less than this over the window, either way
+    tilted_deg: float = 3.0  # the container is tilted (pouring) above this angle
+    tripped: bool = False
+    _angles: deque[float] = field(init=False, repr=False)
+    _weights: deque[float] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        n = max(2, round(self.window_s * self.rate_hz))
+        self._angles, self._weights = deque(maxlen=n), deque(maxlen=n)
+
+    def update(self, angle_deg: float, weight_g: float) -> bool:
+        """One tick: the angle and the filtered poured weight. Returns whether the pour is hovering."""
+        if self.tripped:
+            return True
+        self._angles.append(angle_deg)
+        self._weights.append(weight_g)
+        if len(self._angles) < (self._angles.maxlen or 0) or not math.isfinite(self.target_g):
+            return False
+        self.tripped = (
+            angle_deg > self.tilted_deg
+            and weight_g >= self.near_fraction * self.target_g
+            and self._weights[-1] - self._weights[0] < self.min_gain_g
+            and max(self._angles) - min(self._angles) < self.hover_deg
+        )
+        return self.tripped

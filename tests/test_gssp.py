@@ -1,0 +1,235 @@
+"""Practice and GSSP end to end on the simulated rig, with a tiny model and tiny numbers."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pourcli import gssp, sessions
+from pourcli import workspace as workspace_paths
+from pourcli.containers import load_library
+from pourcli.control import LoopConfig
+from pourcli.evaluate import Amounts, draw_amounts
+from pourcli.learn import registry
+from pourcli.learn.train import TrainConfig, train_model
+from pourcli.policy.baselines import make_baseline
+from pourcli.workflow import PourJob, build_task, pour_and_write
+
+SMALL = {"container": "red-cup", "material": "water", "base_model": "M0", "epochs": 3, "eval_pours": 2}
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A base model trained once: 5 switch-fast demos on cups, 12 epochs (it tilts, pours and returns)."""
+    home = tmp_path_factory.mktemp("base")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("POUR_HOME", str(home))
+        demos = sessions.resolve_session("demos", create=True)
+        rng = np.random.default_rng(0)
+        for k, container in enumerate(["red-cup", "mug", "jar", "tall-glass", "paper-cup"]):
+            initial = float(rng.uniform(250, 400))
+            job = PourJob(target=float(rng.uniform(50, 0.6 * initial)), container=container, initial=initial,
+                          kind="demo")
+            pour_and_write(job, build_task(job), make_baseline("switch-fast"), demos, k)
+        train_model([demos], config=TrainConfig(epochs=12, lr=2e-2), model_id="M0")
+    return home / "models" / "M0"
+
+
+@pytest.fixture()
+def base(tiny_model: Path, workspace: Path, monkeypatch: pytest.MonkeyPatch) -> str:
+    monkeypatch.setattr(workspace_paths, "shipped_models_dir", lambda: workspace / "shipped")
+    shutil.copytree(tiny_model, workspace / "models" / "M0")
+    return "M0"
+
+
+@pytest.fixture()
+def cli(pour_cli):
+    """`pour` with the GSSP commands (registered here until `pourcli/cli/__init__.py` does it)."""
+    from pourcli.cli import app
+    from pourcli.cli import gssp as gssp_cli
+
+    if "gssp" not in {c.name for c in app.registered_commands}:
+        gssp_cli.register(app)
+    return pour_cli
+
+
+def run(session: str, **kw) -> tuple[gssp.RunState, Path]:
+    folder = sessions.resolve_session(session, create=True)
+    state = gssp.run(gssp.start(gssp.GsspConfig(**{**SMALL, **kw}), folder), folder)
+    return state, folder
+
+
+def practice_files(folder: Path) -> list[str]:
+    return [p.name for p in sessions.list_trials(folder) if p.name.endswith("-practice.h5")]
+
+
+def test_batch_fine_tunes_once_and_compares_on_the_same_amounts(base: str) -> None:
+    state, folder = run("b", mode="batch", n=4)
+    doc = gssp.report(state, folder)
+    assert doc["base_model"] == "M0" and doc["new_model"] == "M1" and doc["models_made"] == ["M1"]
+    assert len(practice_files(folder)) == 4
+    before, after = state.before.pours, state.after.pours
+    assert [(p.initial, p.target, p.seed) for p in before] == [(p.initial, p.target, p.seed) for p in after]
+    assert doc["before"]["n"] == doc["after"]["n"] == 2 and doc["after"]["model"] == "M1"
+    card = registry.load_model("M1").card
+    assert card.parent == "M0"
+    assert card.gssp["mode"] == "batch" and card.gssp["container"] == "red-cup" and card.gssp["n_practices"] == 4
+    assert card.gssp["after"]["mu_e"] == pytest.approx(doc["after"]["mu_e"])
+    assert [d["session"] for d in card.training_data] == ["b"]
+    assert sorted(card.training_data[0]["trials"]) == practice_files(folder)
+    trial = sessions.read_trial(folder / practice_files(folder)[0])
+    assert trial.kind == "practice" and trial.model == "M0" and trial.extra["guard"] is True
+    json.dumps(doc, allow_nan=False)
+
+
+def test_gradual_stops_at_once_when_the_practices_are_under_the_threshold(base: str) -> None:
+    state, folder = run("g", mode="gradual", n=3, threshold=1e6, max_iterations=3)
+    assert state.converged and len(state.iterations) == 1
+    assert state.new_model == "M0" and state.models_made == []
+    assert not registry.model_exists("M1")
+    assert state.after.pours == state.before.pours  # no new model: nothing to pour again
+    assert len(sessions.list_trials(folder)) == 3 + 2
+
+
+def test_gradual_fine_tunes_the_current_model_on_all_practices_so_far(base: str) -> None:
+    state, folder = run("g", mode="gradual", n=3, threshold=0.001, max_iterations=2)
+    doc = gssp.report(state, folder)
+    assert not doc["converged"]
+    assert [(it["model"], it["fine_tuned"], it["n"]) for it in doc["iterations"]] == [("M0", "M1", 3), ("M1", "M2", 3)]
+    assert all(it["mean_error"] > 0 for it in doc["iterations"])
+    assert state.iterations[0].requirements != state.iterations[1].requirements  # new random requirements
+    m2 = registry.load_model("M2").card
+    assert m2.parent == "M1" and m2.gssp["iteration"] == 2 and m2.gssp["n_practices"] == 6
+    assert registry.load_model("M1").card.gssp.get("after") is None  # only the final model is evaluated
+    assert doc["after"]["model"] == "M2"
+
+
+class StopAfter(gssp.Listener):
+    def __init__(self, pours: int) -> None:
+        self.left = pours
+
+    def pour_done(self, record: gssp.PourRecord, done: int, total: int) -> None:
+        self.left -= 1
+        if self.left == 0:
+            raise gssp.PracticeInterrupted("test: stop")
+
+
+def test_an_interrupted_run_resumes_without_pouring_again(base: str) -> None:
+    folder = sessions.resolve_session("r", create=True)
+    config = gssp.GsspConfig(**SMALL, mode="batch", n=4)
+    with pytest.raises(gssp.PracticeInterrupted):
+        gssp.run(gssp.start(config, folder), folder, StopAfter(2 + 2))  # before-eval (2) + 2 practices
+    assert len(practice_files(folder)) == 2
+    stored = gssp.resume(folder)
+    assert len(stored.iterations[0].pours) == 2 and stored.before is not None and len(stored.before.pours) == 2
+    poured_before = {p.name for p in sessions.list_trials(folder)}
+    state = gssp.run(gssp.start(config, folder), folder)  # the same request continues the stored run
+    assert state.done and state.new_model == "M1"
+    new = [p.name for p in sessions.list_trials(folder) if p.name not in poured_before]
+    assert sorted(n.split("-")[1] for n in new) == ["eval.h5", "eval.h5", "practice.h5", "practice.h5"]
+    assert gssp.run(gssp.resume(folder), folder).done  # a finished run pours nothing more
+    assert len(sessions.list_trials(folder)) == len(poured_before) + 4
+
+
+def test_a_model_trained_before_the_state_said_so_is_not_trained_again(base: str) -> None:
+    state, folder = run("t", mode="batch", n=3)
+    raw = json.loads((folder / gssp.STATE_FILE).read_text())
+    raw["iterations"][0]["fine_tune_done"] = False  # as if killed between saving M1 and the state
+    raw["after"], raw["done"] = None, False
+    (folder / gssp.STATE_FILE).write_text(json.dumps(raw))
+    again = gssp.run(gssp.resume(folder), folder)
+    assert again.new_model == "M1" and not registry.model_exists("M2")
+
+
+def test_a_session_with_another_run_is_refused(base: str) -> None:
+    folder = sessions.resolve_session("x", create=True)
+    gssp.start(gssp.GsspConfig(**SMALL, mode="batch", n=4), folder)
+    with pytest.raises(gssp.GsspError, match="another GSSP run"):
+        gssp.start(gssp.GsspConfig(**{**SMALL, "container": "mug"}, mode="batch", n=4), folder)
+
+
+def test_fine_tuning_with_demos_records_them(base: str, tiny_model: Path) -> None:
+    demos = tiny_model.parent.parent / "sessions" / "demos"
+    state, folder = run("d", mode="batch", n=3, eval_pours=0, with_demos=(str(demos),))
+    card = registry.load_model(state.new_model).card
+    assert card.gssp["with_demos"] == [str(demos)]
+    assert {d["session"] for d in card.training_data} == {"d", "demos"}
+    assert card.metrics["n_train"] + card.metrics["n_val"] == 3 + 5
+
+
+def test_practice_amounts_are_seeded_and_apart_from_the_evaluation_amounts() -> None:
+    lib = load_library()
+    c, m = lib.container("wine-bottle"), lib.material("water")
+    a = gssp.practice_amounts(c, m, 10, seed=0, iteration=1)
+    assert a == gssp.practice_amounts(c, m, 10, seed=0, iteration=1)
+    assert a != gssp.practice_amounts(c, m, 10, seed=0, iteration=2)
+    assert all(x.initial > x.target > 0 for x in a)
+    assert not set(a) & set(draw_amounts(c, m, 10, 0))
+
+
+@pytest.mark.parametrize(
+    ("kw", "message"),
+    [({"mode": "fast"}, "unknown --mode"), ({"n": 1}, "--n must be at least 2"),
+     ({"threshold": -1.0}, "--threshold"), ({"epochs": 0}, "--epochs")],
+)
+def test_bad_configs_are_bad_input(kw: dict, message: str) -> None:
+    with pytest.raises(gssp.GsspError, match=message):
+        gssp.GsspConfig(**{**SMALL, "mode": "batch", "n": 4, **kw}).check()
+
+
+def test_a_base_model_that_cannot_pour_is_a_clear_error(base: str) -> None:
+    """Practices that all timed out leave nothing to fine-tune on: one clear error, not a crash."""
+    folder = sessions.resolve_session("z", create=True)
+    job = PourJob(target=100, initial=300, kind="practice", loop=LoopConfig(timeout_s=0.3))
+    records = []
+    for k in range(2):
+        trial, path = pour_and_write(job, build_task(job), make_baseline("switch-slow"), folder, k)
+        assert trial.status == "aborted"
+        records.append(gssp.PourRecord(300, 100, trial.poured_g, trial.status, path.name, k, trial.status_reason))
+    state = gssp.start(gssp.GsspConfig(**{**SMALL, "eval_pours": 0}, mode="batch", n=2), folder)
+    state.iterations.append(gssp.Iteration(1, "M0", [Amounts(300, 100)] * 2, records))
+    state.save(folder)
+    with pytest.raises(gssp.GsspError, match="only 0 of 2 practices finished normally"):
+        gssp.run(gssp.resume(folder), folder)
+
+
+def test_cli_gssp_json_and_practice(base: str, cli) -> None:
+    code, out, err = cli("gssp", "--mode", "batch", "--container", "red-cup", "--n", "3", "--epochs", "2",
+                              "--eval-pours", "2", "--session", "cli", "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc.keys() >= {"base_model", "new_model", "before", "after"}
+    assert doc["before"].keys() >= {"mu_e", "sigma_e", "n"} and doc["after"]["n"] == 2
+    code, out, err = cli("gssp", "--resume", "cli", "--json")
+    assert code == 0 and json.loads(out)["new_model"] == doc["new_model"]
+    code, out, err = cli("practice", "--n", "2", "--container", "red-cup", "--seed", "3", "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["n"] == 2 and len(doc["practices"]) == 2 and doc["model"] == "M0"
+    assert doc["mu_e"] == pytest.approx(np.mean([abs(p["error"]) for p in doc["practices"]]))
+    code, out, err = cli("practice", "--amounts", "300:100", "--container", "red-cup")
+    assert code == 0 and "mean error" in out and "practice 1: initial 300" in err
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [(["gssp", "--mode", "fast"], "unknown --mode"), (["gssp", "--container", "vase"], "vase"),
+     (["gssp", "--resume", "nowhere"], "no session"), (["practice", "--amounts", "100:300"], "below"),
+     (["practice", "--amounts", "abc"], "INITIAL:TARGET"), (["practice", "--model", "M9"], "no model")],
+)
+def test_cli_bad_input_is_one_line_and_exit_2(cli, args: list[str], words: str) -> None:
+    code, out, err = cli(*args)
+    assert code == 2, err
+    assert words in err and len(err.strip().splitlines()) == 1 and out == ""
+
+
+@pytest.mark.slow
+def test_gradual_gssp_on_the_wine_bottle_from_a_far_start(base: str) -> None:
+    """The tiny base model hardly pours from a tall bottle: GSSP must not crash, and the card says so."""
+    state, folder = run("w", mode="gradual", container="wine-bottle", n=5, max_iterations=2, epochs=20,
+                        eval_pours=5)
+    assert state.done

@@ -1,0 +1,170 @@
+"""`pour models` (lineage), the `--model auto` selector, the range warning and the hover detector."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from pourcli import workspace as workspace_paths
+from pourcli.containers import load_library
+from pourcli.learn import registry
+from pourcli.learn.card import ModelCard, range_warning
+from pourcli.learn.peephole import PouringNet
+from pourcli.policy.lstm import N_FEATURES, Normalization
+from pourcli.stall import StallDetector
+from pourcli.task import PourTask
+
+CUP_RANGES = {"f_total_g": [150.0, 450.0], "f_2pour_g": [30.0, 300.0], "H_mm": [90.0, 180.0],
+              "kappa_per_mm": [0.022, 0.032]}
+
+
+@pytest.fixture(autouse=True)
+def no_shipped(workspace: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(workspace_paths, "shipped_models_dir", lambda: workspace / "shipped")
+
+
+def save(model_id: str, parent: str | None = None, gssp: dict | None = None, created: str = "2025-01-01") -> None:
+    """A model with untrained weights: lineage and selection only read the cards."""
+    norm = Normalization(mean=(0.0,) * N_FEATURES, std=(1.0,) * N_FEATURES)
+    card = ModelCard(id=model_id, normalization=norm, ranges=CUP_RANGES, parent=parent, gssp=gssp or {},
+                     created_at=created, training_data=[{"session": "demos", "path": None, "trials": 3}])
+    registry.save_model(card, PouringNet(16, 0.5).state_dict())
+
+
+def specialized(container: str, before: float, after: float | None, base: str = "M0") -> dict:
+    g = {"mode": "batch", "container": container, "material": "water", "base_model": base, "iteration": 1,
+         "with_demos": [], "before": {"model": base, "mu_e": before, "sigma_e": 1.0, "n": 15, "unit": "mL"}}
+    if after is not None:
+        g["after"] = {"model": "?", "mu_e": after, "sigma_e": 1.0, "n": 15, "unit": "mL"}
+    return g
+
+
+@pytest.fixture()
+def cli(pour_cli):
+    from pourcli.cli import app
+    from pourcli.cli import gssp as gssp_cli
+
+    if "models" not in {c.name for c in app.registered_commands}:
+        gssp_cli.register(app)
+    return pour_cli
+
+
+def test_lineage_is_a_tree_in_the_papers_order() -> None:
+    save("M0")
+    save("M1", "M0", specialized("wine-bottle", 51.2, 15.8), created="2025-01-02")
+    save("M2", "M0", {**specialized("wine-bottle", 80.2, None), "mode": "gradual"}, created="2025-01-03")
+    save("M3", "M2", {**specialized("wine-bottle", 80.2, 18.2), "mode": "gradual"}, created="2025-01-04")
+    save("M10", "M0", specialized("blue-bottle", 55.8, 14.4), created="2025-01-05")
+    save("X", "gone")  # a parent that is not in the registry: shown as a root
+    tree = [(depth, e.id) for depth, e in registry.lineage()]
+    assert tree == [(0, "M0"), (1, "M1"), (1, "M2"), (2, "M3"), (1, "M10"), (0, "X")]
+
+
+def test_pour_models_json_and_tree(cli) -> None:
+    save("M0")
+    save("M1", "M0", specialized("wine-bottle", 51.2, 15.8), created="2025-01-02")
+    code, out, err = cli("models", "--json")
+    assert code == 0, err
+    models = {m["id"]: m for m in json.loads(out)["models"]}
+    assert models["M1"]["parent"] == "M0" and models["M1"]["depth"] == 1
+    assert models["M1"]["gssp"]["container"] == "wine-bottle"
+    assert models["M1"]["evaluated"]["after"]["mu_e"] == 15.8
+    assert models["M0"]["ranges"] == CUP_RANGES
+    code, out, err = cli("models")
+    assert code == 0
+    lines = out.splitlines()
+    m1 = next(line for line in lines if "M1" in line)
+    assert "wine-bottle · water" in m1 and "15.80 mL" in m1 and "51.20 mL" in m1
+    assert lines.index(next(line for line in lines if "M0" in line)) < lines.index(m1)
+    assert "H 90-180 mm" in out
+
+
+def test_the_selector_picks_the_specialized_model_that_beat_its_base() -> None:
+    assert registry.select_model("wine-bottle", "water") == (None, "no learned model yet")
+    save("M0")
+    assert registry.select_model("wine-bottle", "water")[0] == "M0"
+    save("M1", "M0", specialized("wine-bottle", 51.2, 15.8), created="2025-01-02")
+    save("M2", "M0", specialized("wine-bottle", 51.2, 60.0), created="2025-01-03")  # worse than M0: never
+    save("M3", "M0", specialized("wine-bottle", 51.2, None), created="2025-01-04")  # not evaluated: never
+    save("M4", "M0", specialized("blue-bottle", 55.8, 14.4), created="2025-01-05")
+    model, why = registry.select_model("wine-bottle", "water")
+    assert model == "M1" and "15.80 mL vs 51.20 mL for M0" in why
+    assert registry.select_model("blue-bottle", "water")[0] == "M4"
+    assert registry.select_model("red-cup", "water")[0] == "M0"
+    assert registry.select_model("wine-bottle", "syrup")[0] == "M0"
+
+
+def test_range_warning_names_the_features_outside_and_suggests_gssp() -> None:
+    lib = load_library()
+    norm = Normalization(mean=(0.0,) * N_FEATURES, std=(1.0,) * N_FEATURES)
+    card = ModelCard(id="M0", normalization=norm, ranges=CUP_RANGES)
+    water = lib.material("water")
+    inside = PourTask(lib.container("red-cup"), water, 300.0, 100.0)
+    assert range_warning(card, inside) is None
+    wine = PourTask(lib.container("wine-bottle"), water, 700.0, 200.0)
+    warning = range_warning(card, wine)
+    assert "height H 300 mm (trained on 90-180)" in warning and "initial amount 700 g" in warning
+    assert "pour gssp --container wine-bottle --material water" in warning
+    assert "amount to pour" not in warning
+    assert range_warning(ModelCard(id="old", normalization=norm), wine) is None  # a card without ranges
+
+
+def ticks(detector: StallDetector, angles: list[float], weights: list[float]) -> list[bool]:
+    return [detector.update(a, w) for a, w in zip(angles, weights, strict=True)]
+
+
+def test_hovering_near_the_target_trips_and_stays_tripped() -> None:
+    d = StallDetector(target_g=100.0)
+    n = 120
+    out = ticks(d, [60.0] * n, [95.0] * n)  # tilted, 95 % poured, nothing more coming
+    assert not any(out[:89]) and all(out[90:])
+    assert d.update(0.0, 95.0)  # latched
+
+
+@pytest.mark.parametrize(
+    ("angles", "weights"),
+    [([60.0] * 200, [float(k) for k in range(200)]),  # still pouring (1 g per tick)
+     ([60.0] * 200, [20.0] * 200),  # stalled far from the target: a slow start, not a hover
+     ([60.0 - 0.2 * k for k in range(200)], [95.0] * 200),  # on its way back
+     ([40.0 + 0.1 * k for k in range(200)], [95.0] * 200),  # still tilting on
+     ([1.0] * 200, [95.0] * 200)],  # upright
+)
+def test_progress_a_slow_start_returning_or_tilting_on_is_not_hovering(angles, weights) -> None:
+    assert not any(ticks(StallDetector(target_g=100.0), angles, weights))
+
+
+def test_the_loop_brings_a_hovering_policy_back() -> None:
+    from pourcli.control import LoopConfig, pour
+    from pourcli.rig.sim import SimRig
+
+    if not hasattr(LoopConfig(), "stall_guard"):
+        pytest.skip("control.py does not plug in the hover detector yet (diff in the GSSP report)")
+
+    class Hover:
+        """Tilts until 60 % of the target is in, backs off 15 deg (the flow stops) and holds there for ever."""
+
+        name, model_id = "hover", ""
+
+        def reset(self, task: PourTask) -> None:
+            self.target, self.peak = task.target_g, None
+
+        def step(self, obs) -> float:
+            if self.peak is None and obs.weight_g > 0.6 * self.target:
+                self.peak = obs.angle_deg
+            if self.peak is None:
+                return 20.0
+            return -20.0 if obs.angle_deg > self.peak - 15 else 0.0
+
+    lib = load_library()
+    task = PourTask(lib.container("red-cup"), lib.material("water"), 400.0, 150.0)
+    with SimRig(task, seed=0) as rig:
+        rig.connect()
+        trial = pour(rig, Hover(), task, config=LoopConfig())
+    assert trial.status == "ok", trial.status_reason
+    assert trial.extra["stall_tripped_s"] > 0 and trial.duration_s < 29
+    with SimRig(task, seed=0) as rig:
+        rig.connect()
+        trial = pour(rig, Hover(), task, config=LoopConfig(stall_guard=False))
+    assert trial.status == "aborted" and "timeout" in trial.status_reason
