@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import shlex
+from dataclasses import replace
 from typing import Annotated
 
 import typer
 
 from pourcli.learn.progress import epoch_progress
+from pourcli.learn.registry import update_card
 from pourcli.learn.train import TrainConfig, train_model
 from pourcli.sessions import KINDS, resolve_session
 
@@ -46,7 +49,11 @@ def train(
     except KeyboardInterrupt:
         typer.echo("interrupted before the first epoch finished: no model written", err=True)
         raise typer.Exit(130) from None
-    card = trained.card
+    command = ["pour", "train", *sessions, "--epochs", str(epochs), "--out", trained.model_id, "--seed", str(seed)]
+    command += ["--from", parent] if parent else []
+    command += [arg for k in kinds for arg in ("--kind", k)] if kind else []
+    card = replace(trained.card, recipe=[shlex.join(command)])
+    update_card(card)
     for note in trained.skipped:
         typer.echo(f"skipped {note}", err=True)
     result = {

@@ -44,6 +44,8 @@ class ModelCard:
     # GSSP provenance of a fine-tuned model: mode, container, material, base model, practice
     # session, iteration, and (once evaluated) "before"/"after" {mu_e, sigma_e, n, unit}.
     gssp: dict = field(default_factory=dict)
+    # The commands that made the model (`pour train` records its own command line).
+    recipe: list[str] = field(default_factory=list)
 
     def to_json(self) -> dict:
         raw = asdict(self)

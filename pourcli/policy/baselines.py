@@ -1,4 +1,5 @@
-"""Baseline policies from the paper's table "Results of pouring with MPC or Switch Controller".
+"""Baseline policies from the paper's table "Results of pouring with MPC or Switch Controller",
+and the synthetic human panel it compares with.
 
 Switch controllers pour at a constant forward velocity until the target is reached, then turn
 back at a constant velocity (paper: omega_1 = +20/-30 deg/s, omega_2 = +5/-7.5 deg/s). `pid`
@@ -10,7 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from pourcli.policy.base import Observation
+from pourcli.policy.base import Observation, Policy
+from pourcli.policy.human import HumanPanel
 from pourcli.task import PourTask
 
 
@@ -70,10 +72,11 @@ BASELINES = {
     "switch-fast": lambda: SwitchPolicy("switch-fast", 20.0, -30.0),
     "switch-slow": lambda: SwitchPolicy("switch-slow", 5.0, -7.5),
     "pid": PidPolicy,
+    "human": HumanPanel,  # the synthetic human panel (the paper's human study), for comparison
 }
 
 
-def make_baseline(name: str) -> SwitchPolicy | PidPolicy:
+def make_baseline(name: str) -> Policy:
     try:
         return BASELINES[name]()
     except KeyError:

@@ -261,3 +261,29 @@ class TerminalKeys:
             yield self
         finally:
             termios.tcsetattr(self.fd, termios.TCSADRAIN, saved)
+
+
+class HumanPanel:
+    """The paper's human study as one policy: a panel of synthetic people taking turns, one pour each.
+
+    `pour eval --policy human` compares it with the models and baselines on the same amounts.
+    """
+
+    model_id = ""
+
+    def __init__(self, people: int = 4, seed: int = 0, name: str = "human") -> None:
+        self.name = name
+        panel = draw_people(people, seed)
+        self._people = [SyntheticHuman(traits, seed=seed * 1000 + k) for k, traits in enumerate(panel)]
+        self._turn = -1
+
+    def reset(self, task: PourTask) -> None:
+        self._turn += 1
+        self._current.reset(task)
+
+    @property
+    def _current(self) -> SyntheticHuman:
+        return self._people[self._turn % len(self._people)]
+
+    def step(self, obs: Observation) -> float:
+        return self._current.step(obs)
