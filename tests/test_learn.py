@@ -226,12 +226,12 @@ def test_pour_train_cli(home: Path) -> None:
         (["train", "demos", "--out", "bad id"], "invalid model id"),
     ],
 )
-def test_pour_train_bad_input_is_one_line_and_exit_2(home: Path, args: list[str], message: str) -> None:
+def test_pour_train_bad_input_is_one_line_and_exit_2(home: Path, pour_cli, args: list[str], message: str) -> None:
     demo_session(home, n=3)
     (home / "models" / "C1").mkdir(parents=True)
-    result = CliRunner().invoke(_app(), [*args, "--epochs", "1"])
-    assert result.exit_code == 2, result.output
-    assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    code, out, err = pour_cli(*args, "--epochs", "1")
+    assert code == 2, err
+    assert message in err and len(err.strip().splitlines()) == 1
 
 
 def test_ctrl_c_keeps_the_best_model_so_far(home: Path) -> None:

@@ -22,19 +22,12 @@ from pourcli.containers import load_library
 from pourcli.control import TickRecord
 from pourcli.errors import BadInput
 from pourcli.policy.human import KEY_HELP, TerminalKeys
-from pourcli.rig.config import RigConfigError, load_rig_config
+from pourcli.rig.config import load_rig_config
 from pourcli.task import PourTask
 
 DEMONSTRATORS = ("synthetic", "keyboard", "hardware")
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON document with the result.")]
 ConfigOpt = Annotated[str | None, typer.Option("--config", help="Rig configuration file [default: per user].")]
-
-
-def _rig_config(path: str | None):
-    try:
-        return load_rig_config(path)
-    except RigConfigError as e:
-        raise BadInput(str(e)) from None
 
 
 # -- pour record -----------------------------------------------------------------------------
@@ -163,7 +156,7 @@ def _record_interactive(kind: str, plans, folder, unit: str, density: float, con
     if kind == "keyboard":
         demonstrator = rec.KeyboardDemonstrator(keys, calibration=cal.load_calibration("sim", config))
     else:
-        rig_config = _rig_config(config)
+        rig_config = load_rig_config(config)
         rig_config.require_scale()
         demonstrator = rec.HardwareDemonstrator(rig_config)
     with keys.cbreak(), Live(Text(""), console=stderr, transient=True, auto_refresh=False) as live:
@@ -256,7 +249,7 @@ def calibrate(
             raise BadInput(f"--drift needs at least 10 seconds, got {drift:g}")
         if not math.isfinite(drift_mass) or drift_mass <= 0:
             raise BadInput(f"--drift-mass must be a positive number of grams, got {drift_mass:g}")
-    rig_config = _rig_config(config)
+    rig_config = load_rig_config(config)
     current = rig_config.calibration_for(rig)
     rule = cal.SettleRule(tolerance_g=tolerance, timeout_s=settle_timeout)
     source, place, closer = _scale_for(rig, rig_config, seed)

@@ -9,6 +9,7 @@ from typing import Annotated
 
 import typer
 
+from pourcli.errors import BadInput
 from pourcli.learn.progress import epoch_progress
 from pourcli.learn.registry import update_card
 from pourcli.learn.train import TrainConfig, train_model
@@ -17,11 +18,6 @@ from pourcli.sessions import KINDS, resolve_session
 
 def register(app: typer.Typer) -> None:
     app.command("train")(train)
-
-
-def _fail(message: str) -> typer.Exit:
-    typer.echo(f"error: {message}", err=True)
-    return typer.Exit(2)
 
 
 def train(
@@ -38,14 +34,12 @@ def train(
     """Train the peephole LSTM on SESSION... and write models/<id>/ (weights.pt, card.json)."""
     kinds = tuple(kind or ("demo",))
     if bad := [k for k in kinds if k not in KINDS]:
-        raise _fail(f"unknown trial kind {bad[0]!r} (known: {', '.join(KINDS)})")
+        raise BadInput(f"unknown trial kind {bad[0]!r} (known: {', '.join(KINDS)})")
     config = TrainConfig(epochs=epochs, seed=seed)
+    paths = [resolve_session(s) for s in sessions]
     try:
-        paths = [resolve_session(s) for s in sessions]
         with epoch_progress(f"training {out or 'model'}", epochs) as on_epoch:
             trained = train_model(paths, kinds=kinds, model_id=out, config=config, parent_id=parent, on_epoch=on_epoch)
-    except ValueError as e:  # TrialError, ModelError and bad training sets are all ValueErrors
-        raise _fail(str(e)) from None
     except KeyboardInterrupt:
         typer.echo("interrupted before the first epoch finished: no model written", err=True)
         raise typer.Exit(130) from None

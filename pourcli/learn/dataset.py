@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from pourcli.policy.lstm import N_FEATURES, RATE_HZ, Normalization
-from pourcli.sessions import Trial
+from pourcli.sessions import Trial, TrialError
 
 STATIC_FEATURES = ("f_total_g", "f_2pour_g", "H_mm", "kappa_per_mm")  # their ranges go in the card
 VAL_FRACTION = 63 / 284  # the paper's split: 221 training and 63 validation demos
@@ -85,7 +85,7 @@ def static_ranges(sequences: Sequence[TrialSequence]) -> dict[str, list[float]]:
 def split(n: int, seed: int, val_fraction: float = VAL_FRACTION) -> tuple[np.ndarray, np.ndarray]:
     """Seeded (train, validation) indices; at least one of each (284 -> 221 / 63)."""
     if n < 2:
-        raise ValueError(f"training needs at least 2 usable trials (one to validate on), got {n}")
+        raise TrialError(f"training needs at least 2 usable trials (one to validate on), got {n}")
     n_val = min(n - 1, max(1, round(n * val_fraction)))
     order = np.random.default_rng(seed).permutation(n)
     return np.sort(order[n_val:]), np.sort(order[:n_val])
