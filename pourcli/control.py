@@ -35,6 +35,7 @@ class LoopConfig:
 
     rate_hz: float = TICK_HZ
     max_angle_deg: float = 150.0  # never tilt further
+    min_angle_deg: float = 0.0  # never tilt back past upright (it would pour over the far rim)
     max_speed_deg_s: float = 120.0  # |omega| limit sent to the motor
     timeout_s: float = 30.0  # a pour longer than this is brought back
     started_deg: float = 3.0  # the pour has started once the angle passed this
@@ -118,7 +119,8 @@ class _Loop:
         clock = self.rig.clock
         scheduled = self.t0 + self.slip + self.i * self.dt
         clock.sleep_until(scheduled)
-        lateness = clock.now() - scheduled
+        lateness = clock.lateness(scheduled)  # the host's lateness: recorded and shown
+        uncontrolled = clock.now() - scheduled  # how long the rig ran on past its tick
         reading = self.rig.read()
         self._keep_raw(reading.weight_t_s, reading.weight_g)
         self.tick_g = tick_mean(reading.weight_g, self.tick_g + self.tare_g) - self.tare_g
@@ -127,11 +129,11 @@ class _Loop:
         omega_model, omega_cmd = choose(self.angle, weight)
         omega_cmd = self._limit(omega_cmd)
         self.rig.command_velocity(omega_cmd)
-        if lateness > self.cfg.overrun_s:
+        if uncontrolled > self.cfg.overrun_s:
             # Re-anchor the schedule so that the recovery ticks are on time again, then stop
             # the pour: it cannot be controlled in time.
-            self.slip += lateness
-            raise RigFault(f"control loop overrun: tick {self.i} started {lateness * 1000:.0f} ms late",
+            self.slip += uncontrolled
+            raise RigFault(f"control loop overrun: tick {self.i} started {uncontrolled * 1000:.0f} ms late",
                            hint="close other programs, or check the rig connection latency")
         rec = TickRecord(self.i, scheduled - self.t0, phase, self.angle, self.tick_g, weight,
                          omega_model, omega_cmd, lateness)
@@ -142,7 +144,7 @@ class _Loop:
         if not math.isfinite(omega):
             return 0.0
         omega = max(-self.cfg.max_speed_deg_s, min(self.cfg.max_speed_deg_s, omega))
-        if omega > 0 and self.angle >= self.cfg.max_angle_deg:
+        if (omega > 0 and self.angle >= self.cfg.max_angle_deg) or (omega < 0 and self.angle <= self.cfg.min_angle_deg):
             return 0.0
         return omega
 

@@ -14,7 +14,7 @@ from pourcli.containers import load_library
 from pourcli.control import LoopConfig, pour
 from pourcli.policy.base import Observation
 from pourcli.policy.baselines import make_baseline
-from pourcli.rig.base import RigFault
+from pourcli.rig.base import RigFault, WallClock
 from pourcli.rig.sim import SimRig
 from pourcli.sessions import read_trial, write_trial
 from pourcli.signal import offline_filter
@@ -83,6 +83,14 @@ def test_speed_and_angle_limits():
     assert trial.angle_deg.max() < 40.0 + 50.0 / 60 * 3  # stops at the limit (motor lag adds a little)
     assert trial.status == "aborted" and "timeout" in trial.status_reason
     assert abs(rig.truth().angle_deg) < 1.5
+
+
+def test_never_tilts_back_past_upright():
+    cfg = LoopConfig(timeout_s=2.0)
+    trial, rig = run(ScriptedPolicy(omega=-40.0), config=cfg)
+    assert np.all(trial.omega_cmd_deg_s <= 0)
+    assert trial.angle_deg.min() > -1.0
+    assert rig.truth().spilled_g == 0.0
 
 
 def test_guard_turns_back_once_the_target_is_passed():
@@ -158,7 +166,24 @@ def test_overrun_on_a_real_time_rig_is_a_fault_and_ends_upright():
         if i == 30:
             time.sleep(0.25)
 
-    rig = SimRig(task, seed=2, realtime=True)
+    rig = SimRig(task, seed=2)
+    rig.clock = WallClock()  # the world runs on while the loop stalls, as on real hardware
     trial, rig = run(ScriptedPolicy(omega=30.0, hook=hook), task=task, rig=rig)
     assert trial.status == "fault" and "overrun" in trial.status_reason
     assert abs(rig.truth().angle_deg) < 1.5
+
+
+def test_a_stall_pauses_the_simulated_world_watched_in_real_time():
+    """On the simulated rig in real time a host stall is no overrun, and the pour equals the fast one."""
+    task = red_cup_task()
+
+    def hook(i, obs):
+        if i == 30:
+            time.sleep(0.25)
+
+    paced, _ = run(ScriptedPolicy(omega=30.0, hook=hook), task=task, rig=SimRig(task, seed=2, realtime=True))
+    fast, _ = run(ScriptedPolicy(omega=30.0), task=task, rig=SimRig(task, seed=2))
+    assert paced.status == "ok", paced.status_reason
+    assert paced.extra["tick_late_max_ms"] > 200  # the stall is recorded
+    np.testing.assert_array_equal(paced.angle_deg, fast.angle_deg)
+    assert paced.poured_g == fast.poured_g

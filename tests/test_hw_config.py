@@ -101,3 +101,15 @@ def test_save_creates_the_default_file(tmp_path, monkeypatch):
     assert path.is_file() and load_calibration("sim").coefficients == (0.0, 1.01)
     with pytest.raises(RigConfigError, match="unknown rig kind"):
         save_calibration("robot", ScaleCalibration())
+
+
+def test_loop_section_sets_the_overrun_limit(tmp_path):
+    from pourcli.rig.config import RigConfigError, load_rig_config
+
+    path = tmp_path / "rig.toml"
+    path.write_text("[loop]\noverrun_ms = 250\n")
+    assert load_rig_config(path).loop.overrun_ms == 250
+    path.write_text("[loop]\noverrun_ms = 0\n")
+    with pytest.raises(RigConfigError, match="overrun_ms"):
+        load_rig_config(path)
+    assert load_rig_config(None).loop.overrun_ms == 100  # no file: the default

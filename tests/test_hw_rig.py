@@ -44,6 +44,9 @@ sdk_latency_ms = 4.0
 [scale]
 port = "{scale_port}"
 protocol = "{scale_protocol}"
+
+[loop]
+overrun_ms = 500
 {calibration}
 """)
     return load_rig_config(path)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pourcli.containers import load_library
-from pourcli.rig.base import Rig, RigFault, VirtualClock, WallClock
+from pourcli.rig.base import PacedClock, Rig, RigFault, VirtualClock
 from pourcli.rig.sim import SimRig
 from pourcli.rig.sim.trace import drive
 from pourcli.signal import CausalWeightFilter
@@ -35,7 +35,7 @@ def pour_and_back(forward: float, until_deg: float, back: float):
 def test_is_a_rig_with_the_right_clock():
     assert isinstance(SimRig(task()), Rig)
     assert isinstance(SimRig(task()).clock, VirtualClock)
-    assert isinstance(SimRig(task(), realtime=True).clock, WallClock)
+    assert isinstance(SimRig(task(), realtime=True).clock, PacedClock)
     assert SimRig.kind == "sim"
 
 

@@ -11,8 +11,9 @@ import sys
 
 import typer
 
-from pourcli.cli import evaluation, export, gssp, hardware, library, record, run, train, trials
+from pourcli.cli import evaluation, export, gssp, hardware, library, record, run, train, trials, view
 from pourcli.errors import BadInput
+from pourcli.live import JobFailed
 from pourcli.rig.base import RigFault
 
 app = typer.Typer(
@@ -21,7 +22,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     help="Teach a robot to pour accurately: record, train, run, practice (GSSP), evaluate.",
 )
-for module in (run, record, train, evaluation, gssp, library, trials, export, hardware):
+for module in (run, record, train, evaluation, gssp, view, library, trials, export, hardware):
     module.register(app)
 
 
@@ -37,6 +38,9 @@ def main(argv: list[str] | None = None) -> None:
     except BadInput as e:
         print(f"pour: error: {e}", file=sys.stderr)
         sys.exit(2)
+    except JobFailed as e:  # a pour run in a child process (behind the dashboard) failed
+        print(f"pour: fault: {e}", file=sys.stderr)
+        sys.exit(1)
     except RigFault as e:  # a device failed before or outside a pour (during one, the trial records it)
         print(f"pour: fault: {e}" + (f" — {e.hint}" if e.hint else ""), file=sys.stderr)
         sys.exit(1)

@@ -49,6 +49,7 @@ def run(
     config: Annotated[str | None, typer.Option(help="Rig configuration file [default: per-user rig.toml].")] = None,
     realtime: Annotated[bool, typer.Option("--realtime", help="Pace the simulated rig in real time.")] = False,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    no_tui: Annotated[bool, typer.Option("--no-tui", help="No dashboard: a one-line progress display.")] = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document with the result.")] = False,
 ) -> None:
     """Pour TARGET on the rig (the simulated rig by default) and write the trial."""
@@ -65,12 +66,17 @@ def run(
         rig=rig,
         config=config,
         realtime=realtime or watching,
-        loop=LoopConfig(guard=not no_guard),
+        loop=_loop_config(rig, config, guard=not no_guard),
     )
-    mat = load_library().material(material)
-    density = 1.0 if mat.is_granular else mat.density_g_per_ml
-    with Live(Text("preparing the pour..."), console=stderr, transient=True, refresh_per_second=10) as live:
-        outcome = run_job(job, on_tick=TickLine(live, target, mat.unit, density))
+    if watching and not no_tui:
+        from pourcli.tui import run_with_dashboard
+
+        outcome = run_with_dashboard(job)
+    else:
+        mat = load_library().material(material)
+        density = 1.0 if mat.is_granular else mat.density_g_per_ml
+        with Live(Text("preparing the pour..."), console=stderr, transient=True, refresh_per_second=10) as live:
+            outcome = run_job(job, on_tick=TickLine(live, target, mat.unit, density))
     summary = outcome.summary
     for note in outcome.notes:
         stderr.print(note)
@@ -80,6 +86,15 @@ def run(
         _print_result(summary)
     if summary["status"] != "ok":
         raise typer.Exit(1)
+
+
+def _loop_config(rig: str, config: str | None, *, guard: bool) -> LoopConfig:
+    """The loop's limits; a real rig's configuration may allow a later tick on a loaded host."""
+    if rig != "hardware":
+        return LoopConfig(guard=guard)
+    from pourcli.rig.config import load_rig_config
+
+    return LoopConfig(guard=guard, overrun_s=load_rig_config(config).loop.overrun_ms / 1000)
 
 
 def _print_result(s: dict) -> None:

@@ -36,13 +36,30 @@ class RigReading:
 
 
 class Clock(Protocol):
-    def now(self) -> float: ...
+    def now(self) -> float:
+        """The rig's time: how far its world has moved."""
+        ...
 
     def sleep_until(self, t_s: float) -> None: ...
 
+    def lateness(self, t_s: float) -> float:
+        """How late the host is against the schedule time `t_s` (after `sleep_until(t_s)`)."""
+        ...
+
+
+def _sleep_until_wall(deadline: float) -> None:
+    # Sleep most of the way, then spin the last millisecond: time.sleep alone overshoots by
+    # 50-100 us on Linux (more on a busy VM), which shows as tick jitter.
+    while True:
+        remaining = deadline - time.perf_counter()
+        if remaining <= 0:
+            return
+        if remaining > 0.0015:
+            time.sleep(remaining - 0.001)
+
 
 class WallClock:
-    """Real time, zero at construction."""
+    """Real time, zero at construction: the clock of real hardware."""
 
     def __init__(self) -> None:
         self._t0 = time.perf_counter()
@@ -51,14 +68,10 @@ class WallClock:
         return time.perf_counter() - self._t0
 
     def sleep_until(self, t_s: float) -> None:
-        # Sleep most of the way, then spin the last half millisecond: time.sleep alone
-        # overshoots by 50-100 us on Linux, which shows as tick jitter.
-        while True:
-            remaining = t_s - self.now()
-            if remaining <= 0:
-                return
-            if remaining > 0.0015:
-                time.sleep(remaining - 0.001)
+        _sleep_until_wall(self._t0 + t_s)
+
+    def lateness(self, t_s: float) -> float:
+        return self.now() - t_s
 
 
 class VirtualClock:
@@ -72,6 +85,40 @@ class VirtualClock:
 
     def sleep_until(self, t_s: float) -> None:
         self._t = max(self._t, t_s)
+
+    def lateness(self, t_s: float) -> float:
+        return 0.0
+
+
+class PacedClock:
+    """Simulated time paced to the wall clock: a simulated rig in real time, for a person to watch.
+
+    It sleeps like real time, but simulated time only moves on the loop's schedule, so a host
+    stall pauses the simulated world instead of letting it pour on uncontrolled (a real rig's
+    hazard, which `WallClock` keeps). A pour is therefore identical to one in fast mode for the
+    same seed. After a stall the pacing is re-anchored rather than caught up in a burst.
+    """
+
+    def __init__(self) -> None:
+        self._t = 0.0
+        self._wall0: float | None = None  # wall time of simulated time 0, set by the first sleep
+        self._behind = 0.0  # host lateness at the last wake-up
+
+    def now(self) -> float:
+        return self._t
+
+    def sleep_until(self, t_s: float) -> None:
+        if self._wall0 is None:
+            self._wall0 = time.perf_counter() - self._t
+        deadline = self._wall0 + t_s
+        _sleep_until_wall(deadline)
+        self._behind = time.perf_counter() - deadline
+        if self._behind > 0.05:
+            self._wall0 += self._behind
+        self._t = max(self._t, t_s)
+
+    def lateness(self, t_s: float) -> float:
+        return self._behind
 
 
 @runtime_checkable

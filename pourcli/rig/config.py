@@ -20,6 +20,9 @@ One TOML file, given with `--config FILE` or found at the default per user
     [angle_source]        # for `pour record --demonstrator hardware`
     kind = "dynamixel"    # the motor with torque off as a passive encoder, or "imu" (angles, one per line)
 
+    [loop]
+    overrun_ms = 100      # a control tick later than this ends the pour as a fault
+
     [calibration.hardware]  # raw reading -> grams: c0 + c1*raw + c2*raw^2 ...
     coefficients = [0.0, 1.0]
 
@@ -97,12 +100,18 @@ class ScaleCalibration:
 
 
 @dataclass(frozen=True)
+class LoopSettings:
+    overrun_ms: float = 100.0  # a tick later than this ends the pour as a fault (see LoopConfig.overrun_s)
+
+
+@dataclass(frozen=True)
 class RigConfig:
     motor: MotorConfig | None = None
     scale: ScaleConfig | None = None
     angle_source: AngleSourceConfig | None = None
     calibration: dict[str, ScaleCalibration] = field(default_factory=dict)
     path: Path | None = None  # the file it was read from (None: no file)
+    loop: LoopSettings = field(default_factory=LoopSettings)
 
     def calibration_for(self, rig_kind: str) -> ScaleCalibration:
         """The stored calibration of a rig kind, identity when none is stored."""
@@ -168,7 +177,7 @@ def load_rig_config(path: str | Path | None = None) -> RigConfig:
 
 
 def _parse(data: dict[str, Any], path: Path) -> RigConfig:
-    unknown = set(data) - {"motor", "scale", "angle_source", "calibration"}
+    unknown = set(data) - {"motor", "scale", "angle_source", "calibration", "loop"}
     if unknown:
         raise RigConfigError(f"{path}: unknown section(s) {', '.join(sorted(unknown))}")
     motor = _section(MotorConfig, data.get("motor"), "motor", path)
@@ -189,7 +198,9 @@ def _parse(data: dict[str, Any], path: Path) -> RigConfig:
         kinds = ", ".join(ANGLE_SOURCE_KINDS)
         _check(angle.kind in ANGLE_SOURCE_KINDS, path, f"[angle_source] kind must be one of {kinds}")
         _check(angle.direction in (0, 1, -1), path, "[angle_source] direction must be 1 or -1")
-    return RigConfig(motor, scale, angle, _calibrations(data.get("calibration", {}), path), path)
+    loop = _section(LoopSettings, data.get("loop"), "loop", path) or LoopSettings()
+    _check(loop.overrun_ms > 0, path, "[loop] overrun_ms must be > 0")
+    return RigConfig(motor, scale, angle, _calibrations(data.get("calibration", {}), path), path, loop)
 
 
 def _section(cls: type, raw: Any, name: str, path: Path) -> Any:

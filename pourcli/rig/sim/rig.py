@@ -2,7 +2,7 @@
 
 Physics is integrated lazily, in fixed 1 ms substeps (one raw scale sample each), up to
 `clock.now()` whenever the rig is read or commanded. With a `VirtualClock` the pour loop runs as
-fast as the CPU allows; with a `WallClock` the identical loop runs in real time.
+fast as the CPU allows; with a `PacedClock` the identical loop runs in real time.
 
 Each substep: the motor moves; the source (liquid pool or grain pile) sheds what is above its lip;
 liquids pass through the lip film; the stream carries parcels down to the receiver; the scale
@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pourcli.rig.base import Clock, RigFault, RigReading, VirtualClock, WallClock
+from pourcli.rig.base import Clock, PacedClock, RigFault, RigReading, VirtualClock
 from pourcli.rig.sim.film import LipFilm
 from pourcli.rig.sim.geometry import tilt_tables
 from pourcli.rig.sim.granular import GrainPile
@@ -77,7 +77,7 @@ class SimRig:
     ) -> None:
         self.task = task
         self.config = config or SimRigConfig()
-        self.clock: Clock = WallClock() if realtime else VirtualClock()
+        self.clock: Clock = PacedClock() if realtime else VirtualClock()
         self._calibration = calibration
         material, container = task.material, task.container
         if not task.initial_g > 0.0:

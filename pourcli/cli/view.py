@@ -1,0 +1,42 @@
+"""`pour view`: replay recorded trials in the live dashboard."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from pourcli import sessions
+from pourcli.errors import BadInput
+
+
+def trial_paths(target: str) -> list[Path]:
+    """The trial files named by TARGET: one trial file, or every trial of a session (name or folder)."""
+    p = Path(target)
+    if p.is_file():
+        return [p]
+    folder = sessions.resolve_session(target)
+    paths = sessions.list_trials(folder)
+    if not paths:
+        raise BadInput(f"session {folder.name!r} has no trials yet")
+    return paths
+
+
+def view(
+    target: Annotated[str, typer.Argument(metavar="TRIAL|SESSION", help="A trial file, or a session name or folder.")],
+    speed: Annotated[float, typer.Option(help="Replay speed (1 = as recorded).")] = 1.0,
+) -> None:
+    """Replay recorded trials in the dashboard: space play/pause, → step, n/p next/previous, q quit."""
+    if not speed > 0:
+        raise BadInput(f"--speed must be positive, got {speed:g}")
+    paths = trial_paths(target)
+    for path in paths[:1]:
+        sessions.read_trial(path)  # a broken file is a one-line error before the screen opens
+    from pourcli.tui import replay  # Textual is imported only when a screen is shown
+
+    replay(paths, speed=speed)
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(view)

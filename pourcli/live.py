@@ -1,0 +1,238 @@
+"""Run a pour job in a child process and stream its records to whoever watches (the dashboard).
+
+The loop must never wait for the screen: rendering takes milliseconds and threads share one
+interpreter lock, so the job runs in a process of its own ("spawn": torch and threads do not
+mix with fork). It streams records through a bounded queue with non-blocking puts, so a slow
+or absent reader drops frames and never stalls a tick. The reader drains the queue whenever it
+likes (`LiveJob.drain`), sets the abort event (`LiveJob.abort`) and finally gets the job's
+return value or its error.
+
+A job function has the shape `fn(job, *, on_tick, abort) -> value` (like `workflow.run_job`);
+`on_tick` takes any `LiveRecord`, so practice and GSSP loops announce each pour with a
+`PourContext` and end it with a `PourResult`.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import queue
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from pourcli.control import TickRecord
+from pourcli.errors import BadInput
+from pourcli.sessions import Trial
+from pourcli.task import PourTask
+
+QUEUE_SIZE = 1024  # ~17 s of ticks: the reader may pause for that long before frames drop
+_FINAL_PUT_TIMEOUT_S = 30.0
+
+
+@dataclass(frozen=True)
+class PourContext:
+    """Announces a pour: what the following ticks belong to."""
+
+    container: str
+    material: str
+    unit: str  # "mL" for liquids, "g" for grains: how amounts are shown
+    density_g_per_ml: float  # grams per shown unit (1.0 for grains)
+    target: float  # in `unit`
+    policy: str  # model id or policy name
+    rig: str = "sim"
+    label: str = ""  # e.g. "practice 3 of 10 · iteration 2 · mean |e| 4.1 mL"
+
+
+@dataclass(frozen=True)
+class PourResult:
+    """How one pour ended, in the shown unit."""
+
+    status: str  # ok | aborted | fault
+    reason: str
+    poured: float  # NaN when there is no result
+    error: float
+    duration_s: float
+    unit: str
+    trial: str  # path of the written trial ("" if none)
+
+
+@dataclass(frozen=True)
+class JobFinished:
+    """The last record of a job: its return value, or the error that ended it."""
+
+    value: Any = None
+    error: str = ""
+    bad_input: bool = False  # the error is bad input (exit code 2), not a failure
+
+
+LiveRecord = TickRecord | PourContext | PourResult | JobFinished
+JobFunction = Callable[..., Any]  # fn(job, *, on_tick, abort) -> value
+
+
+class JobFailed(RuntimeError):
+    """The job in the child process failed (exit code 1)."""
+
+
+def shown_unit(material_unit: str, density_g_per_ml: float) -> tuple[str, float]:
+    """(unit, grams per unit) for display: mL for liquids, grams for grains."""
+    return material_unit, (density_g_per_ml if material_unit == "mL" else 1.0)
+
+
+def context_for(task: PourTask, policy: str, *, rig: str = "sim", label: str = "") -> PourContext:
+    """The `PourContext` announcing a pour of `task` (practice and GSSP loops send one per pour)."""
+    unit, per_unit = shown_unit(task.material.unit, task.material.density_g_per_ml)
+    return PourContext(task.container.id, task.material.id, unit, per_unit, task.target_g / per_unit, policy,
+                       rig=rig, label=label)
+
+
+def result_of(trial: Trial, unit: str, grams_per_unit: float) -> PourResult:
+    poured = trial.poured_g / grams_per_unit
+    error = (trial.poured_g - trial.target_g) / grams_per_unit
+    return PourResult(trial.status, trial.status_reason, poured, error if math.isfinite(error) else math.nan,
+                      trial.duration_s, unit, str(trial.path or ""))
+
+
+class _Sender:
+    """The child's `on_tick`: a non-blocking put that counts what it had to drop."""
+
+    def __init__(self, q: Any) -> None:
+        self.q = q
+        self.dropped = 0
+
+    def __call__(self, record: LiveRecord) -> None:
+        try:
+            self.q.put_nowait(record)
+        except queue.Full:
+            self.dropped += 1
+
+
+def _child_main(fn: JobFunction, job: Any, q: Any, abort: Any, quiet: bool) -> None:
+    """Entry point of the child process."""
+    if quiet:  # the dashboard owns the terminal: a stray warning would tear the screen
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+    # Ctrl-C in the terminal reaches the whole process group: here it becomes an abort, so the
+    # loop brings the container upright and writes the trial instead of dying mid-pour.
+    signal.signal(signal.SIGINT, lambda signum, frame: abort.set())
+    send = _Sender(q)
+    try:
+        final = JobFinished(value=fn(job, on_tick=send, abort=abort))
+    except BadInput as e:
+        final = JobFinished(error=str(e), bad_input=True)
+    except Exception as e:  # reported to the parent as one line, not a traceback on a torn screen
+        final = JobFinished(error=f"{type(e).__name__}: {e}")
+    # The end must arrive: a blocking put (the pour is over, nothing waits for it any more).
+    q.put(final, timeout=_FINAL_PUT_TIMEOUT_S)
+
+
+class LiveJob:
+    """A job running in a child process; the parent drains its records."""
+
+    def __init__(self, fn: JobFunction, job: Any, *, quiet: bool = False, queue_size: int = QUEUE_SIZE) -> None:
+        ctx = mp.get_context("spawn")
+        self._queue = ctx.Queue(maxsize=queue_size)
+        self._abort = ctx.Event()
+        self._process = ctx.Process(target=_child_main, args=(fn, job, self._queue, self._abort, quiet),
+                                    name="pour-loop", daemon=True)
+        self.finished: JobFinished | None = None
+        self._process.start()
+
+    @property
+    def running(self) -> bool:
+        """The job has not reported its end yet."""
+        return self.finished is None
+
+    @property
+    def pid(self) -> int | None:
+        return self._process.pid
+
+    def abort(self) -> None:
+        """Ask the loop to stop: it brings the container upright and writes the trial (aborted)."""
+        self._abort.set()
+
+    def drain(self, limit: int = 10_000) -> list[LiveRecord]:
+        """Every record that has arrived (at most `limit`), without waiting."""
+        out: list[LiveRecord] = []
+        while self.finished is None and len(out) < limit:
+            try:
+                rec = self._queue.get_nowait()
+            except queue.Empty:
+                if not self._process.is_alive() and self._queue.empty():
+                    rec = JobFinished(error=f"the pour process ended unexpectedly (exit code {self._process.exitcode})")
+                else:
+                    break
+            if isinstance(rec, JobFinished):
+                self.finished = rec
+                self._process.join(timeout=5)
+            out.append(rec)
+        return out
+
+    def wait(self, on_record: Callable[[LiveRecord], None] | None = None, poll_s: float = 0.02) -> Any:
+        """Drain until the job ends; return its value or raise its error.
+
+        Ctrl-C while waiting becomes an abort, and the wait goes on until the container is
+        upright and the trial written.
+        """
+        while self.finished is None:
+            try:
+                for rec in self.drain():
+                    if on_record is not None:
+                        on_record(rec)
+                if self.finished is None:
+                    time.sleep(poll_s)
+            except KeyboardInterrupt:
+                self.abort()
+        return self.value()
+
+    def value(self) -> Any:
+        """The job's return value; raises BadInput or JobFailed if it ended in an error."""
+        end = self.finished
+        if end is None:
+            raise RuntimeError("the job is still running")
+        if end.bad_input:
+            raise BadInput(end.error)
+        if end.error:
+            raise JobFailed(end.error)
+        return end.value
+
+    def close(self, timeout_s: float = 15.0) -> None:
+        """Abort if still running, wait for the child (it brings the container upright) and reap it."""
+        if self._process.is_alive():
+            self.abort()
+            deadline = time.monotonic() + timeout_s
+            while self._process.is_alive() and time.monotonic() < deadline:
+                self.drain()  # keep the queue moving so the child's final put can finish
+                time.sleep(0.02)
+            if self._process.is_alive():
+                self._process.terminate()
+        self._process.join(timeout=5)
+        self._queue.close()
+        self._queue.join_thread()
+
+
+def start(fn: JobFunction, job: Any, *, quiet: bool = False, queue_size: int = QUEUE_SIZE) -> LiveJob:
+    """Run `fn(job, on_tick=..., abort=...)` in a child process and stream its records.
+
+    `quiet` sends the child's stdout/stderr to /dev/null (the dashboard owns the terminal).
+    """
+    return LiveJob(fn, job, quiet=quiet, queue_size=queue_size)
+
+
+def pour_job(job: Any, *, on_tick: Callable[[LiveRecord], None], abort: threading.Event) -> Any:
+    """`workflow.run_job` for the child: announces the pour, runs it, reports its result."""
+    from pourcli.containers import load_library
+    from pourcli.workflow import build_policy, build_task, run_job
+
+    task = build_task(job, load_library())
+    policy = build_policy(job)
+    ctx = context_for(task, policy.model_id or policy.name, rig=job.rig)
+    on_tick(ctx)
+    outcome = run_job(job, on_tick=on_tick, abort=abort)
+    on_tick(result_of(outcome.trial, ctx.unit, ctx.density_g_per_ml))
+    return outcome

@@ -1,0 +1,242 @@
+"""The live pour dashboard: angle, velocity and poured amount against the target, plus status.
+
+The app only reads a record source (`drain()` without waiting, `abort()`): a `live.LiveJob`
+running the loop in a child process, a `ReplaySource` of recorded trials, or a fixed list in
+tests. A timer drains the source and redraws at 30 Hz; nothing here ever paces the loop.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Sequence
+from contextlib import suppress
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+from textual.app import App, ComposeResult
+from textual.binding import Binding, BindingType
+from textual.containers import Horizontal, Vertical
+from textual.events import Resize
+from textual.widgets import Footer, Static
+
+from pourcli.control import TickRecord
+from pourcli.live import JobFinished, JobFunction, LiveRecord, PourContext, PourResult, pour_job, start
+from pourcli.tui.replay import ReplaySource
+from pourcli.tui.trace import PourTrace
+from pourcli.tui.widgets.plot import Series, TimePlot
+from pourcli.tui.widgets.status import StatusPanel
+from pourcli.workflow import PourJob, build_task
+
+FPS = 40.0  # polls per second; ~35 redraws/s reached in a 160x50 tmux (bench/bench_tui.py)
+STATUS_HZ = 5.0  # the panel's figures change slowly; each update re-lays out the screen (~10 ms)
+MIN_SIZE = (60, 18)  # below this the plots are unreadable: a message instead
+UI_NICENESS = 5  # the screen yields the CPU to the loop's process when both want it
+
+
+def yield_cpu_to_loop() -> None:
+    """Lower this (the screen's) process priority, after the loop's process was started.
+
+    On a busy machine the drawing then waits, not the loop. Lowering needs no privilege;
+    the loop process keeps its own priority (it was spawned before).
+    """
+    with suppress(OSError):
+        os.nice(UI_NICENESS)
+
+
+class RecordSource(Protocol):
+    def drain(self) -> list[LiveRecord]: ...
+
+    def abort(self) -> None: ...
+
+
+class PourDashboard(App[JobFinished | None]):
+    """Shows the records of one job (live) or of recorded trials (replay)."""
+
+    CSS_PATH = Path(__file__).with_name("dashboard.tcss")  # absolute: subclasses live elsewhere
+    TITLE = "pour"
+    ENABLE_COMMAND_PALETTE = False
+    BINDINGS: ClassVar[list[BindingType]] = [
+        Binding("space", "abort", "Abort pour"),
+        Binding("escape", "abort", "Abort", show=False),
+        Binding("ctrl+c", "abort", "Abort", show=False, priority=True),
+        Binding("q", "quit_when_idle", "Quit"),
+    ]
+
+    def __init__(self, source: RecordSource, *, fps: float = FPS) -> None:
+        super().__init__()
+        self.source = source
+        self.replay = isinstance(source, ReplaySource)
+        self.fps = fps
+        self.context: PourContext | None = None
+        self.trace = PourTrace()
+        self.result: PourResult | None = None
+        self.finished: JobFinished | None = None
+        self.aborting = False
+        self._status_due = 0.0
+
+    def compose(self) -> ComposeResult:
+        with Horizontal(id="body"):
+            with Vertical(id="plots"):
+                yield TimePlot("angle θ (deg)", [Series("angle", "dodger_blue1")], y_span=(0.0, 90.0), id="angle")
+                yield TimePlot("velocity ω (deg/s)", [Series("commanded", "orange1"), Series("measured", "green3")],
+                               y_span=(-30.0, 30.0), id="velocity")
+                yield TimePlot("poured", [Series("poured", "deep_sky_blue1"), Series("target", "red1", dash=2)],
+                               y_span=(0.0, 10.0), id="poured")
+            yield StatusPanel(id="status")
+        yield Static("", id="too-small")
+        yield Footer()
+
+    def on_mount(self) -> None:
+        self._check_size(self.size.width, self.size.height)
+        self.poll()
+        self.set_interval(1.0 / self.fps, self.poll)
+
+    def on_resize(self, event: Resize) -> None:
+        self._check_size(event.size.width, event.size.height)
+
+    def _check_size(self, width: int, height: int) -> None:
+        small = width < MIN_SIZE[0] or height < MIN_SIZE[1]
+        self.screen.set_class(small, "too-small")
+        if small:
+            keys = "space/Esc aborts the pour, q quits" if not self.replay else "q quits"
+            self.query_one("#too-small", Static).update(
+                f"terminal too small ({width}x{height}): the dashboard needs {MIN_SIZE[0]}x{MIN_SIZE[1]}\n"
+                f"{self.state} — {keys}")
+
+    @property
+    def state(self) -> str:
+        if self.replay:
+            src = self.source
+            assert isinstance(src, ReplaySource)
+            return "replay: playing" if src.playing else ("replay: end" if src.at_end else "replay: paused")
+        if self.finished is not None:
+            return "failed" if self.finished.error else "done"
+        if self.aborting:
+            return "aborting: returning upright"
+        return "pouring" if self.context is not None else "starting"
+
+    # -- the stream ---------------------------------------------------------------------
+    def poll(self) -> None:
+        """Drain the source, update the trace, redraw what changed."""
+        records = self.source.drain()
+        if not records:
+            return
+        for rec in records:
+            self.handle(rec)
+        now = time.monotonic()
+        due = now >= self._status_due or not all(isinstance(r, TickRecord) for r in records)
+        if due:
+            self._status_due = now + 1.0 / STATUS_HZ
+        self.redraw(status=due)
+
+    def handle(self, rec: LiveRecord) -> None:
+        if isinstance(rec, TickRecord):
+            self.trace.add(rec)
+        elif isinstance(rec, PourContext):
+            self.context, self.result = rec, None
+            self.trace = PourTrace(rec.density_g_per_ml)
+        elif isinstance(rec, PourResult):
+            self.result = rec
+        elif isinstance(rec, JobFinished):
+            self.finished = rec
+
+    def redraw(self, *, status: bool = True) -> None:
+        tr = self.trace
+        t = tr.t_s
+        self.query_one("#angle", TimePlot).set_data(t, [tr.column("angle_deg")])
+        self.query_one("#velocity", TimePlot).set_data(t, [tr.column("omega_cmd_deg_s"), tr.measured_omega()])
+        poured = self.query_one("#poured", TimePlot)
+        target = self.context.target if self.context is not None else math.nan
+        unit = self.context.unit if self.context is not None else ""
+        poured.title = f"poured ({unit})" if unit else "poured"
+        poured.y_span = (0.0, max(10.0, 1.15 * target)) if math.isfinite(target) else (0.0, 10.0)
+        t_target = t if tr.n else np.array([0.0, poured.t_span_s])  # the target line shows before any tick
+        poured.set_data(t_target, [tr.poured(), np.full(len(t_target), target)])
+        if status or self.result is not None or self.finished is not None:
+            self.update_status()
+
+    def update_status(self) -> None:
+        self.query_one(StatusPanel).show(self.context, self.trace, self.result, self.state,
+                                         self.finished.error if self.finished else "")
+        self._check_size(self.size.width, self.size.height)
+
+    # -- keys ---------------------------------------------------------------------------
+    def action_abort(self) -> None:
+        if self.finished is not None or self.aborting or self.replay:
+            return
+        self.aborting = True
+        self.source.abort()
+        self.notify("abort requested: the container is turned back upright first")
+        self.redraw()
+
+    def action_quit_when_idle(self) -> None:
+        if self.replay or self.finished is not None:
+            self.exit(self.finished)
+        else:
+            self.notify("a pour is running: press space or Esc to abort it first", severity="warning")
+
+    def _replay(self) -> ReplaySource:
+        assert isinstance(self.source, ReplaySource)
+        return self.source
+
+    def action_toggle_play(self) -> None:
+        self._replay().toggle()
+        self.poll()
+        self.update_status()
+
+    def action_step(self) -> None:
+        self._replay().step()
+        self.poll()
+        self.update_status()
+
+    def action_next_trial(self) -> None:
+        self._replay().next_trial()
+        self.poll()
+
+    def action_previous_trial(self) -> None:
+        self._replay().next_trial(-1)
+        self.poll()
+
+
+class ReplayDashboard(PourDashboard):
+    """The dashboard over recorded trials: `pour view`."""
+
+    BINDINGS: ClassVar[list[BindingType]] = [
+        Binding("space", "toggle_play", "Play/pause"),
+        Binding("right,full_stop", "step", "Step"),
+        Binding("n", "next_trial", "Next trial"),
+        Binding("p", "previous_trial", "Previous"),
+        Binding("q", "quit_when_idle", "Quit"),
+        Binding("escape", "quit_when_idle", "Quit", show=False),
+        Binding("ctrl+c", "quit_when_idle", "Quit", show=False, priority=True),
+    ]
+
+
+def run_with_dashboard(job: Any, fn: JobFunction = pour_job) -> Any:
+    """Run `fn(job)` (a pour by default) in a child process while the dashboard shows it.
+
+    Returns the job's value (`PourOutcome` for a pour); raises BadInput or JobFailed as the job
+    did. Closing the dashboard early aborts the pour and waits until the container is upright.
+    """
+    if isinstance(job, PourJob):
+        build_task(job)  # bad input is a one-line error before the screen opens
+        job = replace(job, realtime=True)  # the simulated rig runs in real time while watched
+    live = start(fn, job, quiet=True)
+    yield_cpu_to_loop()
+    try:
+        PourDashboard(live).run()
+        if live.running:  # quit with ctrl+q mid-pour: abort, bring upright, keep the trial
+            live.abort()
+            live.wait()
+    finally:
+        live.close()
+    return live.value()
+
+
+def replay(paths: Sequence[Path], *, speed: float = 1.0) -> None:
+    """Replay recorded trials in the dashboard (`pour view`)."""
+    ReplayDashboard(ReplaySource(paths, speed=speed)).run()

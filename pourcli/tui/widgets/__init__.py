@@ -1,0 +1,1 @@
+"""Dashboard widgets: the braille plot and the status panel."""

@@ -1,0 +1,93 @@
+"""`pourcli.live`: a job in a spawned child streams records, aborts, errors and Ctrl-C come back right."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import pytest
+
+from pourcli.control import TickRecord
+from pourcli.errors import BadInput
+from pourcli.live import JobFailed, JobFinished, PourContext, start
+from pourcli.rig.base import WallClock
+
+
+def ticking_job(n: int, *, on_tick, abort) -> dict:
+    """Ticks at 200 Hz until `n` ticks or an abort; returns how it ended."""
+    clock = WallClock()
+    on_tick(PourContext("red-cup", "water", "mL", 1.0, 100.0, "test"))
+    for i in range(n):
+        if abort.is_set():
+            return {"ticks": i, "aborted": True}
+        clock.sleep_until(i * 0.005)
+        on_tick(TickRecord(i, i / 60, "pour", float(i), 0.0, 0.0, 1.0, 1.0, 0.0))
+    return {"ticks": n, "aborted": False}
+
+
+def flooding_job(n: int, *, on_tick, abort) -> float:
+    """Puts `n` records as fast as it can; returns how long that took (s)."""
+    t0 = time.perf_counter()
+    for i in range(n):
+        on_tick(TickRecord(i, 0.0, "pour", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    return time.perf_counter() - t0
+
+
+def bad_input_job(_: object, *, on_tick, abort) -> None:
+    raise BadInput("--target 900 mL must be below the initial amount (470 mL)")
+
+
+def broken_job(_: object, *, on_tick, abort) -> None:
+    raise OSError("scale port vanished")
+
+
+def test_records_stream_in_order_and_the_value_comes_back() -> None:
+    live = start(ticking_job, 50)
+    records = []
+    value = live.wait(records.append)
+    live.close()
+    assert value == {"ticks": 50, "aborted": False}
+    assert isinstance(records[0], PourContext) and isinstance(records[-1], JobFinished)
+    assert [r.i for r in records if isinstance(r, TickRecord)] == list(range(50))
+
+
+def test_abort_reaches_the_child_loop() -> None:
+    live = start(ticking_job, 100_000)
+    while not any(isinstance(r, TickRecord) for r in live.drain()):
+        time.sleep(0.01)
+    live.abort()
+    value = live.wait()
+    live.close()
+    assert value["aborted"] and value["ticks"] < 100_000
+
+
+def test_sigint_in_the_child_is_an_abort_not_a_crash() -> None:
+    live = start(ticking_job, 100_000)
+    while not any(isinstance(r, TickRecord) for r in live.drain()):
+        time.sleep(0.01)
+    os.kill(live.pid, signal.SIGINT)
+    assert live.wait()["aborted"]
+    live.close()
+
+
+def test_a_full_queue_drops_records_and_never_blocks_the_producer() -> None:
+    live = start(flooding_job, 20_000, queue_size=16)
+    time.sleep(1.0)  # nobody reads meanwhile: the puts must not wait for a reader
+    records: list = []
+    took = live.wait(records.append)
+    live.close()
+    assert took < 5.0  # 20k non-blocking puts: no wait on the reader
+    ticks = [r for r in records if isinstance(r, TickRecord)]
+    assert len(ticks) <= 16 and isinstance(records[-1], JobFinished)
+
+
+def test_bad_input_and_failures_come_back_as_their_own_errors() -> None:
+    live = start(bad_input_job, None)
+    with pytest.raises(BadInput, match="must be below"):
+        live.wait()
+    live.close()
+    live = start(broken_job, None)
+    with pytest.raises(JobFailed, match="OSError: scale port vanished"):
+        live.wait()
+    live.close()
