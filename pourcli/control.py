@@ -189,19 +189,16 @@ class _Loop:
         stall = StallDetector(target, rate_hz=self.cfg.rate_hz) if self.cfg.stall_guard else None
 
         def choose(angle: float, weight: float) -> tuple[float, float]:
-            obs = Observation(t_s=self.i * self.dt, angle_deg=angle, weight_g=weight)
-            omega = float(self.policy.step(obs))
-            cmd = omega
-            if stall is not None and stall.update(angle, weight):
-                if math.isnan(self.stall_tripped_at):
-                    self.stall_tripped_at = self.i * self.dt
-                cmd = min(omega, -self.cfg.return_speed_deg_s)
-            tripped = not math.isnan(self.guard_tripped_at)
-            if self.cfg.guard and math.isfinite(target) and (tripped or weight >= target):
-                if not tripped:
-                    self.guard_tripped_at = self.i * self.dt
-                cmd = min(omega, -self.cfg.return_speed_deg_s)
-            return omega, cmd
+            t = self.i * self.dt
+            omega = float(self.policy.step(Observation(t_s=t, angle_deg=angle, weight_g=weight)))
+            # The guards latch: once tripped, the container only turns back, whatever the policy says.
+            if stall is not None and stall.update(angle, weight) and math.isnan(self.stall_tripped_at):
+                self.stall_tripped_at = t
+            if self.cfg.guard and weight >= target and math.isnan(self.guard_tripped_at):
+                self.guard_tripped_at = t
+            if math.isnan(self.stall_tripped_at) and math.isnan(self.guard_tripped_at):
+                return omega, omega
+            return omega, min(omega, -self.cfg.return_speed_deg_s)
 
         while True:
             self._tick("pour", choose)
