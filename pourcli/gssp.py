@@ -19,6 +19,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -31,6 +33,7 @@ from pourcli.containers import Container, Material, load_library
 from pourcli.control import LoopConfig
 from pourcli.errors import BadInput
 from pourcli.evaluate import Amounts, draw_amounts
+from pourcli.live import JobStatus, LiveRecord, context_for, result_of
 from pourcli.policy.base import Policy
 from pourcli.task import PourTask
 from pourcli.workflow import PourJob, build_task, pour_and_write
@@ -99,6 +102,21 @@ def practice_seed(seed: int, iteration: int, k: int) -> int:
     return _PRACTICE_SEED_BASE + 100_000 * seed + 1000 * iteration + k
 
 
+@dataclass(frozen=True)
+class Watch:
+    """Live hooks for every pour (the dashboard's child process sets them, see `pourcli.live`).
+
+    Each pour is announced with a `PourContext` labelled by `label()`, streams its ticks to
+    `send` and ends with a `PourResult`; `abort` stops the pour in progress (it ends upright and
+    is written). `realtime` paces the simulated rig in real time, as a watched pour is.
+    """
+
+    send: Callable[[LiveRecord], None]
+    abort: threading.Event | None = None
+    label: Callable[[], str] = str
+    realtime: bool = True
+
+
 def pour_amounts(
     policy: Policy,
     container: Container,
@@ -110,17 +128,25 @@ def pour_amounts(
     kind: str = "practice",
     guard: bool = True,
     on_pour: Callable[[PourRecord], None] | None = None,
+    watch: Watch | None = None,
 ) -> list[PourRecord]:
     """Pour each requirement once with `policy`, writing `kind` trials to `session`.
 
     A pour stopped by the operator (Ctrl-C, SIGTERM, abort) raises PracticeInterrupted: its trial
     is on disk (status aborted) but is not part of the result, so a resumed run pours it again.
     """
-    job = PourJob(target=1.0, container=container.id, material=material.id, kind=kind, loop=LoopConfig(guard=guard))
+    job = PourJob(target=1.0, container=container.id, material=material.id, kind=kind, loop=LoopConfig(guard=guard),
+                  realtime=watch is not None and watch.realtime)
     out = []
     for a, seed in zip(amounts, seeds, strict=True):
         task = PourTask(container, material, material.to_grams(a.initial), material.to_grams(a.target))
-        trial, path = pour_and_write(job, task, policy, session, seed)
+        if watch is None:
+            trial, path = pour_and_write(job, task, policy, session, seed)
+        else:
+            ctx = context_for(task, policy.model_id or policy.name, label=watch.label())
+            watch.send(ctx)
+            trial, path = pour_and_write(job, task, policy, session, seed, on_tick=watch.send, abort=watch.abort)
+            watch.send(result_of(replace(trial, path=path), ctx.unit, ctx.density_g_per_ml))
         if trial.status == "aborted" and not trial.status_reason.startswith("timeout"):
             raise PracticeInterrupted(trial.status_reason)
         record = PourRecord(a.initial, a.target, material.from_grams(trial.poured_g), trial.status, path.name, seed,
@@ -141,10 +167,12 @@ def practice(
     seed: int = 0,
     guard: bool = True,
     on_pour: Callable[[PourRecord], None] | None = None,
+    watch: Watch | None = None,
 ) -> list[PourRecord]:
     """`pour practice`: pour each requirement once as a practice (rig seeds fixed by `seed`)."""
     seeds = [practice_seed(seed, 0, k) for k in range(len(amounts))]
-    return pour_amounts(policy, container, material, amounts, seeds, session=session, guard=guard, on_pour=on_pour)
+    return pour_amounts(policy, container, material, amounts, seeds, session=session, guard=guard, on_pour=on_pour,
+                        watch=watch)
 
 
 def parse_amounts(text: str, container: Container, material: Material) -> list[Amounts]:
@@ -336,8 +364,10 @@ def finite_json(value: Any) -> Any:
 class Listener:
     """What a GSSP run reports as it goes; the CLI draws progress from it. The default is silent."""
 
-    def stage(self, text: str, total: int) -> None:
-        """A new stage of pours (practice or evaluation) of `total` pours starts."""
+    watch: Watch | None = None  # live hooks for each pour (the dashboard's), none by default
+
+    def stage(self, text: str, total: int, finished: Sequence[PourRecord] = (), kind: str = "practice") -> None:
+        """A stage of `total` pours (kind practice or eval) starts or resumes after the `finished` ones."""
 
     def pour_done(self, record: PourRecord, done: int, total: int) -> None:
         """A pour of the current stage finished."""
@@ -398,7 +428,7 @@ def run(state: RunState, session: Path, listener: Listener | None = None) -> Run
     if state.before is None:
         state.before = Evaluation(cfg.base_model)
     _evaluate(state.before, eval_amounts, eval_seeds, container, material, session, cfg, listen, save,
-              f"evaluating {cfg.base_model} (before)")
+              f"before: evaluating {cfg.base_model}")
 
     for index in range(1, cfg.iterations_allowed + 1):
         if index > len(state.iterations):
@@ -420,7 +450,7 @@ def run(state: RunState, session: Path, listener: Listener | None = None) -> Run
         if state.after is None or state.after.model != final:
             state.after = Evaluation(final)
         _evaluate(state.after, eval_amounts, eval_seeds, container, material, session, cfg, listen, save,
-                  f"evaluating {final} (after)")
+                  f"after: evaluating {final}")
         _record_evaluation(final, state, unit)
     state.done = True
     save()
@@ -442,7 +472,7 @@ def _evaluate(
     done = len(ev.pours)
     if done >= len(amounts):
         return
-    listen.stage(label, len(amounts))
+    listen.stage(label, len(amounts), ev.pours, kind="eval")
     policy = _policy(ev.model)
 
     def keep(record: PourRecord) -> None:
@@ -451,7 +481,7 @@ def _evaluate(
         listen.pour_done(record, len(ev.pours), len(amounts))
 
     pour_amounts(policy, container, material, amounts[done:], seeds[done:], session=session, kind="eval",
-                 guard=cfg.guard, on_pour=keep)
+                 guard=cfg.guard, on_pour=keep, watch=listen.watch)
 
 
 def _practice(
@@ -466,7 +496,7 @@ def _practice(
     done = len(it.pours)
     total = len(it.requirements)
     if done < total:
-        listen.stage(f"iteration {it.index}: practising with {it.model}", total)
+        listen.stage(f"iteration {it.index}: practising with {it.model}", total, it.pours, kind="practice")
 
         def keep(record: PourRecord) -> None:
             it.pours.append(record)
@@ -475,7 +505,7 @@ def _practice(
 
         seeds = [practice_seed(cfg.seed, it.index, k) for k in range(done, total)]
         pour_amounts(_policy(it.model), container, material, it.requirements[done:], seeds, session=session,
-                     kind="practice", guard=cfg.guard, on_pour=keep)
+                     kind="practice", guard=cfg.guard, on_pour=keep, watch=listen.watch)
     if it.mean_error is None:
         it.mean_error = error_stats(it.pours, material.unit)["mu_e"]
         save(None)
@@ -604,3 +634,120 @@ def _reduction(state: RunState, unit: str) -> float | None:
     if not before or not after or not before["mu_e"] or after["mu_e"] is None:
         return None
     return 1.0 - after["mu_e"] / before["mu_e"]
+
+
+# -- watched runs: the dashboard's child process --------------------------------------------
+
+STATUS_EVERY_S = 0.2  # fine-tuning progress is sent at most this often
+
+
+class LiveListener(Listener):
+    """Streams a run to the dashboard: each pour's label says the stage, the pour and the error so far.
+
+    Abort also stops fine-tuning: the epoch callback raises KeyboardInterrupt, which keeps the best
+    model so far and ends the run as interrupted (resumable).
+    """
+
+    def __init__(self, send: Callable[[LiveRecord], None], abort: threading.Event | None, unit: str) -> None:
+        self.send, self.abort, self.unit = send, abort, unit
+        self.watch = Watch(send, abort, self.label)
+        self.text, self.kind, self.total = "", "practice", 0
+        self.finished: list[PourRecord] = []
+
+    def stage(self, text: str, total: int, finished: Sequence[PourRecord] = (), kind: str = "practice") -> None:
+        self.text, self.total, self.kind, self.finished = text, total, kind, list(finished)
+
+    def pour_done(self, record: PourRecord, done: int, total: int) -> None:
+        self.finished.append(record)
+
+    def label(self) -> str:
+        """e.g. "iteration 2: practising with M1 · practice 3 of 10 · mean |e| 14.2 mL"."""
+        noun = "practice" if self.kind == "practice" else "pour"
+        parts = [self.text] if self.text else []
+        parts.append(f"{noun} {len(self.finished) + 1} of {self.total}")
+        mu = error_stats(self.finished, self.unit)["mu_e"]
+        if mu is not None:
+            parts.append(f"mean |e| {mu:.1f} {self.unit}")
+        return " · ".join(parts)
+
+    def iteration_done(self, iteration: Iteration, threshold: float | None, unit: str) -> None:
+        verdict = ""
+        if threshold is not None and iteration.mean_error is not None:
+            verdict = " (under the threshold: done)" if iteration.mean_error < threshold else " (fine-tuning next)"
+        mean = "-" if iteration.mean_error is None else f"{iteration.mean_error:.1f} {unit}"
+        self.send(JobStatus(f"iteration {iteration.index}: mean |e| {mean}{verdict}"))
+
+    def fine_tune(self, parent: str, model_id: str, n_trials: int, epochs: int) -> Callable | None:
+        what = f"fine-tuning {parent} -> {model_id} on {n_trials} trials"
+        self.send(JobStatus(what))
+        last = [0.0]
+
+        def on_epoch(r) -> None:
+            if self.abort is not None and self.abort.is_set():
+                raise KeyboardInterrupt  # fit() keeps the best model so far and reports it interrupted
+            now = time.monotonic()
+            if now - last[0] >= STATUS_EVERY_S or r.epoch == r.epochs:
+                last[0] = now
+                self.send(JobStatus(f"{what} (epoch {r.epoch}/{r.epochs})"))
+
+        return on_epoch
+
+
+@dataclass(frozen=True)
+class Stopped:
+    """A watched run stopped by the operator: what was finished is kept (the GSSP state is resumable)."""
+
+    reason: str
+    done: tuple[PourRecord, ...] = ()  # the pours finished before the stop
+
+
+@dataclass(frozen=True)
+class PracticeJob:
+    """`pour practice` as plain data, for the dashboard's child process."""
+
+    model: str
+    container: str
+    material: str
+    amounts: tuple[Amounts, ...]
+    session: str  # the session folder
+    seed: int
+    guard: bool = True
+    realtime: bool = True
+
+
+def practice_job(job: PracticeJob, *, on_tick: Callable[[LiveRecord], None],
+                 abort: threading.Event) -> list[PourRecord] | Stopped:
+    """Run `pour practice` with every pour streamed; returns its records, or Stopped after an abort."""
+    from pourcli.learn import registry
+
+    lib = load_library()
+    container, material = lib.container(job.container), lib.material(job.material)
+    policy = registry.load_model(job.model).policy()
+    listener = LiveListener(on_tick, abort, material.unit)
+    listener.stage("", len(job.amounts))
+    watch = replace(listener.watch, realtime=job.realtime)
+    try:
+        return practice(policy, container, material, job.amounts, session=Path(job.session), seed=job.seed,
+                        guard=job.guard, on_pour=lambda r: listener.pour_done(r, 0, 0), watch=watch)
+    except PracticeInterrupted as e:
+        return Stopped(str(e), tuple(listener.finished))
+
+
+@dataclass(frozen=True)
+class GsspJob:
+    """A started GSSP run (its state is saved in `session`), for the dashboard's child process."""
+
+    session: str
+    realtime: bool = True
+
+
+def gssp_job(job: GsspJob, *, on_tick: Callable[[LiveRecord], None], abort: threading.Event) -> RunState | Stopped:
+    """Carry the run stored in `job.session` on with every pour streamed; Stopped after an abort."""
+    folder = Path(job.session)
+    state = resume(folder)
+    listener = LiveListener(on_tick, abort, load_library().material(state.config.material).unit)
+    listener.watch = replace(listener.watch, realtime=job.realtime)
+    try:
+        return run(state, folder, listener)
+    except (PracticeInterrupted, KeyboardInterrupt) as e:
+        return Stopped(str(e) or "interrupted")

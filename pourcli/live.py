@@ -9,7 +9,8 @@ return value or its error.
 
 A job function has the shape `fn(job, *, on_tick, abort) -> value` (like `workflow.run_job`);
 `on_tick` takes any `LiveRecord`, so practice and GSSP loops announce each pour with a
-`PourContext` and end it with a `PourResult`.
+`PourContext` and end it with a `PourResult`. A job started with `keys=True` also gets
+`keys=` (a `KeyInbox`): the operator's key presses, forwarded by the dashboard (`LiveJob.send_key`).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
+from contextlib import suppress
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,6 +33,7 @@ from pourcli.sessions import Trial
 from pourcli.task import PourTask
 
 QUEUE_SIZE = 1024  # ~17 s of ticks: the reader may pause for that long before frames drop
+KEY_QUEUE_SIZE = 256  # key presses waiting for the child; more than a person types between two ticks
 _FINAL_PUT_TIMEOUT_S = 30.0
 
 
@@ -70,7 +73,22 @@ class JobFinished:
     bad_input: bool = False  # the error is bad input (exit code 2), not a failure
 
 
-LiveRecord = TickRecord | PourContext | PourResult | JobFinished
+@dataclass(frozen=True)
+class JobStatus:
+    """What a multi-pour job is doing between pours (e.g. "fine-tuning M0 -> M3 · epoch 120 of 300")."""
+
+    text: str
+
+
+@dataclass(frozen=True)
+class Prompt:
+    """The job waits for the operator: instructions, and the keys that answer (e.g. "enter start · s skip")."""
+
+    lines: tuple[str, ...]
+    choices: str
+
+
+LiveRecord = TickRecord | PourContext | PourResult | JobStatus | Prompt | JobFinished
 JobFunction = Callable[..., Any]  # fn(job, *, on_tick, abort) -> value
 
 
@@ -111,7 +129,22 @@ class _Sender:
             self.dropped += 1
 
 
-def _child_main(fn: JobFunction, job: Any, q: Any, abort: Any, quiet: bool) -> None:
+class KeyInbox:
+    """The child's `keys()`: the key names forwarded since the last call, without waiting."""
+
+    def __init__(self, q: Any) -> None:
+        self.q = q
+
+    def __call__(self) -> list[str]:
+        out: list[str] = []
+        while True:
+            try:
+                out.append(self.q.get_nowait())
+            except queue.Empty:
+                return out
+
+
+def _child_main(fn: JobFunction, job: Any, q: Any, abort: Any, quiet: bool, keys: Any) -> None:
     """Entry point of the child process."""
     if quiet:  # the dashboard owns the terminal: a stray warning would tear the screen
         devnull = os.open(os.devnull, os.O_WRONLY)
@@ -121,8 +154,9 @@ def _child_main(fn: JobFunction, job: Any, q: Any, abort: Any, quiet: bool) -> N
     # loop brings the container upright and writes the trial instead of dying mid-pour.
     signal.signal(signal.SIGINT, lambda signum, frame: abort.set())
     send = _Sender(q)
+    extra = {} if keys is None else {"keys": KeyInbox(keys)}
     try:
-        final = JobFinished(value=fn(job, on_tick=send, abort=abort))
+        final = JobFinished(value=fn(job, on_tick=send, abort=abort, **extra))
     except BadInput as e:
         final = JobFinished(error=str(e), bad_input=True)
     except Exception as e:  # reported to the parent as one line, not a traceback on a torn screen
@@ -134,11 +168,13 @@ def _child_main(fn: JobFunction, job: Any, q: Any, abort: Any, quiet: bool) -> N
 class LiveJob:
     """A job running in a child process; the parent drains its records."""
 
-    def __init__(self, fn: JobFunction, job: Any, *, quiet: bool = False, queue_size: int = QUEUE_SIZE) -> None:
+    def __init__(self, fn: JobFunction, job: Any, *, quiet: bool = False, queue_size: int = QUEUE_SIZE,
+                 keys: bool = False) -> None:
         ctx = mp.get_context("spawn")
         self._queue = ctx.Queue(maxsize=queue_size)
         self._abort = ctx.Event()
-        self._process = ctx.Process(target=_child_main, args=(fn, job, self._queue, self._abort, quiet),
+        self._keys = ctx.Queue(maxsize=KEY_QUEUE_SIZE) if keys else None
+        self._process = ctx.Process(target=_child_main, args=(fn, job, self._queue, self._abort, quiet, self._keys),
                                     name="pour-loop", daemon=True)
         self.finished: JobFinished | None = None
         self._process.start()
@@ -155,6 +191,13 @@ class LiveJob:
     def abort(self) -> None:
         """Ask the loop to stop: it brings the container upright and writes the trial (aborted)."""
         self._abort.set()
+
+    def send_key(self, name: str) -> None:
+        """Forward a key press to the job's `keys()`; dropped if the job is not reading them."""
+        if self._keys is None:
+            raise RuntimeError("this job was started without a key channel (keys=True)")
+        with suppress(queue.Full):
+            self._keys.put_nowait(name)
 
     def drain(self, limit: int = 10_000) -> list[LiveRecord]:
         """Every record that has arrived (at most `limit`), without waiting."""
@@ -212,16 +255,20 @@ class LiveJob:
             if self._process.is_alive():
                 self._process.terminate()
         self._process.join(timeout=5)
-        self._queue.close()
-        self._queue.join_thread()
+        for q in (self._queue, self._keys):
+            if q is not None:
+                q.close()
+                q.join_thread()
 
 
-def start(fn: JobFunction, job: Any, *, quiet: bool = False, queue_size: int = QUEUE_SIZE) -> LiveJob:
+def start(fn: JobFunction, job: Any, *, quiet: bool = False, queue_size: int = QUEUE_SIZE,
+          keys: bool = False) -> LiveJob:
     """Run `fn(job, on_tick=..., abort=...)` in a child process and stream its records.
 
-    `quiet` sends the child's stdout/stderr to /dev/null (the dashboard owns the terminal).
+    `quiet` sends the child's stdout/stderr to /dev/null (the dashboard owns the terminal);
+    `keys` opens the key channel: the job is called with `keys=` too.
     """
-    return LiveJob(fn, job, quiet=quiet, queue_size=queue_size)
+    return LiveJob(fn, job, quiet=quiet, queue_size=queue_size, keys=keys)
 
 
 def pour_job(job: Any, *, on_tick: Callable[[LiveRecord], None], abort: threading.Event) -> Any:

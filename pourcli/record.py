@@ -25,7 +25,7 @@ from pourcli.control import LoopConfig, TickRecord, pour
 from pourcli.errors import BadInput
 from pourcli.policy.base import Observation, Policy
 from pourcli.policy.human import KeyboardHuman, SyntheticHuman, draw_people
-from pourcli.rig.base import Rig, RigReading
+from pourcli.rig.base import Rig
 from pourcli.rig.config import RigConfig
 from pourcli.sessions import Trial
 from pourcli.task import PourTask
@@ -356,58 +356,6 @@ def discard(path: Path) -> Path:
 # -- hardware: a person pours with the real container --------------------------------------
 
 
-class HandHeldRig:
-    """The real scale and an angle source (a Dynamixel with torque off, or an IMU) as a `Rig`.
-
-    The person's hand moves the container, so velocity commands have nothing to drive: they are
-    accepted and ignored, and the pour ends when the person has put the container back upright.
-    """
-
-    kind = "hardware"
-
-    def __init__(self, config: RigConfig) -> None:
-        from pourcli.rig.base import WallClock
-        from pourcli.rig.hardware.angle import open_angle_source
-        from pourcli.rig.hardware.scale import SerialScale
-
-        self.clock = WallClock()
-        self.angle = open_angle_source(config)
-        self.scale = SerialScale(config.require_scale(), config.calibration_for("hardware"), self.clock.now)
-
-    def connect(self) -> None:
-        self.angle.connect()
-        try:
-            self.scale.connect()
-        except BaseException:
-            self.angle.close()
-            raise
-
-    def read(self) -> RigReading:
-        t = self.clock.now()
-        angle = self.angle.read_angle_deg()
-        weight_t, weight_g = self.scale.drain()
-        return RigReading(t_s=t, angle_deg=angle, weight_t_s=weight_t, weight_g=weight_g)
-
-    def command_velocity(self, omega_deg_s: float) -> None:
-        """Nothing to drive: the demonstrator's hand moves the container."""
-
-    def stop(self) -> None:
-        """Nothing to stop."""
-
-    def close(self) -> None:
-        try:
-            self.angle.close()
-        finally:
-            self.scale.close()
-
-    def __enter__(self) -> HandHeldRig:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
 class HandPolicy:
     """The demonstrator's hand on a real container: the pour loop records it and commands nothing."""
 
@@ -423,18 +371,21 @@ class HandPolicy:
 
 @dataclass
 class HardwareDemonstrator:
-    """A person pouring with the real container on the real scale (see `HandHeldRig`)."""
+    """A person pouring with the real container on the real scale (see `rig.hardware.HandHeldRig`)."""
 
     config: RigConfig
     name: str = "hardware"
-    # A hand is never perfectly upright: the pour has started past 8 deg, it is over below 3 deg.
-    loop: LoopConfig = field(default_factory=lambda: LoopConfig(guard=False, timeout_s=60.0, started_deg=8.0,
-                                                                upright_deg=3.0))
+    # A hand is never perfectly upright: the pour has started past 8 deg, it is over below 3 deg. A person
+    # has neither guard, and the rig could not act on one: the recorded commands stay the hand's (zero).
+    loop: LoopConfig = field(default_factory=lambda: LoopConfig(guard=False, stall_guard=False, timeout_s=60.0,
+                                                                started_deg=8.0, upright_deg=3.0))
 
     def policy(self, plan: DemoPlan) -> Policy:
         return HandPolicy()
 
     def rig(self, plan: DemoPlan, task: PourTask) -> Rig:
+        from pourcli.rig.hardware import HandHeldRig
+
         return HandHeldRig(self.config)
 
 
@@ -483,3 +434,77 @@ def session_summary(trials: Sequence[Trial]) -> dict:
         "duration_s": _range([t.duration_s for t in demos]),
         "n_flagged": sum(1 for t in trials if trial_flags(t)),
     }
+
+
+# -- keyboard demos under the dashboard: the loop runs in the dashboard's child process ------
+
+KEY_WAIT_S = 0.02
+
+
+class PromptOperator:
+    """Asks the operator through the dashboard: sends a `live.Prompt`, reads the answer from `keys()`.
+
+    An abort while waiting is a stop.
+    """
+
+    def __init__(self, keys: Callable[[], list[str]], send: Callable, abort: threading.Event | None,
+                 total: int, unit: str) -> None:
+        self.keys, self.send, self.abort, self.total, self.unit = keys, send, abort, total, unit
+
+    def before(self, plan: DemoPlan, previous: DemoPlan | None) -> str:
+        lines = instructions(plan, previous, self.total, self.unit)
+        return self._ask(lines, "enter start · s skip · q stop", {"enter": "go", "s": "skip", "q": "stop"})
+
+    def after(self, result: DemoResult) -> str:
+        s = result.summary
+        poured = "—" if s["poured"] is None else f"{s['poured']:.1f}"
+        line = f"poured {poured} {self.unit} (target {s['target']:g}) — {s['status']}"
+        return self._ask([line], "enter keep · r redo · q stop", {"enter": "keep", "r": "redo", "q": "stop"})
+
+    def _ask(self, lines: list[str], choices: str, answers: dict[str, str]) -> str:
+        from pourcli.live import Prompt
+
+        self.keys()  # forget the keys pressed during the pour
+        self.send(Prompt(tuple(lines), choices))
+        while self.abort is None or not self.abort.is_set():
+            for key in self.keys():
+                if key in answers:
+                    return answers[key]
+            time.sleep(KEY_WAIT_S)
+        return "stop"
+
+
+@dataclass(frozen=True)
+class KeyboardRecordJob:
+    """Keyboard demos as plain data, for the dashboard's child process."""
+
+    plans: tuple[DemoPlan, ...]
+    session: str  # the session folder
+    config: str | None = None  # rig configuration file (the simulated scale's calibration)
+
+
+def keyboard_record_job(job: KeyboardRecordJob, *, on_tick: Callable, abort: threading.Event,
+                        keys: Callable[[], list[str]]) -> dict:
+    """Record the planned keyboard demos, each streamed to the dashboard; returns the report's document."""
+    from pourcli.calibration import load_calibration
+    from pourcli.live import context_for, result_of
+
+    lib = load_library()
+    unit = lib.material(job.plans[0].material).unit if job.plans else "mL"
+    demonstrator = KeyboardDemonstrator(keys, calibration=load_calibration("sim", job.config))
+    operator = PromptOperator(keys, on_tick, abort, len(job.plans), unit)
+    contexts = {}
+
+    def on_start(plan: DemoPlan) -> None:
+        redo = f" (redo {plan.attempt})" if plan.attempt else ""
+        ctx = context_for(task_for(plan, lib), "keyboard", label=f"demo {plan.index + 1} of {len(job.plans)}{redo}")
+        contexts[plan.index] = ctx
+        on_tick(ctx)
+
+    def on_demo(result: DemoResult) -> None:
+        ctx = contexts[result.plan.index]
+        on_tick(result_of(replace(result.trial, path=result.path), ctx.unit, ctx.density_g_per_ml))
+
+    report = record(job.plans, demonstrator, Path(job.session), operator=operator, on_tick=on_tick,
+                    on_start=on_start, on_demo=on_demo, abort=abort, library=lib)
+    return report.as_dict()

@@ -80,3 +80,12 @@ def test_containers_json(pour_cli):
     assert code == 0
     rows = {r["id"]: r for r in json.loads(out)}
     assert rows["wine-bottle"]["H_mm"] > 250 and rows["red-cup"]["capacity_ml"] > 300
+
+
+def test_a_pour_that_does_not_end_ok_exits_1(pour_cli):
+    # 5 s timeout on a pour the slow switch controller cannot finish in that time
+    code, out, err = pour_cli("run", "--target", "300", "--initial", "450", "--policy", "switch-slow", "--seed", "1",
+                              "--json", "--timeout", "5")
+    assert code == 1, err
+    doc = json.loads(out)
+    assert doc["status"] == "aborted" and "timeout" in doc["status_reason"]

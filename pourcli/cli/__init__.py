@@ -29,7 +29,10 @@ for module in (run, record, train, evaluation, gssp, view, library, trials, expo
 def main(argv: list[str] | None = None) -> None:
     logging.basicConfig(format="pour: %(levelname)s: %(message)s", level=logging.WARNING, stream=sys.stderr)
     try:
-        app(args=argv, prog_name="pour", standalone_mode=False)
+        # Outside standalone mode a command's `typer.Exit(n)` comes back as the return value.
+        code = app(args=argv, prog_name="pour", standalone_mode=False)
+        if isinstance(code, int) and code:
+            sys.exit(code)
     except typer.Exit as e:
         sys.exit(e.exit_code)
     except (typer.Abort, KeyboardInterrupt):

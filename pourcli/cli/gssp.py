@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import math
 import random
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -12,7 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.tree import Tree
 
 from pourcli import gssp, sessions
-from pourcli.cli.output import print_json, stderr, stdout
+from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
 
 
@@ -28,6 +29,14 @@ def _stamp(prefix: str) -> str:
 
 def _fmt(x: float | None, unit: str = "") -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.2f}{' ' + unit if unit else ''}"
+
+
+NoTuiOpt = Annotated[bool, typer.Option("--no-tui", help="No dashboard: a progress bar on stderr.")]
+
+
+def _watching(json: bool, no_tui: bool) -> bool:
+    """The dashboard shows the run when stdout is a terminal, unless --json or --no-tui."""
+    return is_interactive() and not json and not no_tui
 
 
 def _default_model() -> str:
@@ -50,6 +59,7 @@ def practice_cmd(
     session: Annotated[str | None, typer.Option(help="Session for the trials [default: practice-<time>].")] = None,
     seed: Annotated[int | None, typer.Option(help="Seed of the amounts and the rig [default: random].")] = None,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    no_tui: NoTuiOpt = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
     """Practice: pour N times with a model and log each pour as a kind=practice trial."""
@@ -62,24 +72,20 @@ def practice_cmd(
     model_id = model or _default_model()
     policy = registry.load_model(model_id).policy()
     folder = sessions.resolve_session(session or _stamp("practice"), create=True)
-    lines: list[str] = []
-    with _pour_progress() as progress:
-        task = progress.add_task(f"practising {c.id} · {m.id} with {model_id}", total=len(reqs))
+    if _watching(json, no_tui):
+        from pourcli.tui import run_with_dashboard
 
-        def on_pour(r: gssp.PourRecord) -> None:
-            progress.advance(task)
-            line = (f"practice {len(lines) + 1}: initial {r.initial:g} {m.unit}  target {r.target:g} {m.unit}  "
-                    f"poured {_fmt(r.poured, m.unit)}  error {_signed(r.error, m.unit)}  {r.status}")
-            lines.append(line)
-            if not json:
-                progress.console.print(line)
-
-        try:
-            records = gssp.practice(policy, c, m, reqs, session=folder, seed=seed, guard=not no_guard,
-                                    on_pour=on_pour)
-        except gssp.PracticeInterrupted as e:
-            stderr.print(f"stopped: {e}; the finished practices are in {folder}")
-            raise typer.Exit(130) from None
+        job = gssp.PracticeJob(model_id, c.id, m.id, tuple(reqs), str(folder), seed, guard=not no_guard)
+        outcome = run_with_dashboard(job, gssp.practice_job)
+        done = outcome.done if isinstance(outcome, gssp.Stopped) else outcome
+        for k, r in enumerate(done):
+            stderr.print(_practice_line(k, r, m.unit))
+        if isinstance(outcome, gssp.Stopped):
+            stderr.print(f"stopped: {outcome.reason}; the finished practices are in {folder}")
+            raise typer.Exit(130)
+        records = outcome
+    else:
+        records = _practice_with_progress(policy, c, m, reqs, folder, seed, guard=not no_guard, quiet=json)
     stats = gssp.error_stats(records, m.unit)
     if json:
         print_json({"session": folder.name, "model": model_id, "container": c.id, "material": m.id,
@@ -88,6 +94,31 @@ def practice_cmd(
         return
     stdout.print(f"mean error {_fmt(stats['mu_e'], m.unit)} (sd {_fmt(stats['sigma_e'], m.unit)}) over "
                  f"{stats['n']} practices; trials: {folder}")
+
+
+def _practice_with_progress(policy, c, m, reqs, folder: Path, seed: int, *, guard: bool,
+                            quiet: bool) -> list[gssp.PourRecord]:
+    """Practice with a progress bar and one line per practice on stderr."""
+    with _pour_progress() as progress:
+        task = progress.add_task(f"practising {c.id} · {m.id}", total=len(reqs))
+        done: list[gssp.PourRecord] = []
+
+        def on_pour(r: gssp.PourRecord) -> None:
+            progress.advance(task)
+            if not quiet:
+                progress.console.print(_practice_line(len(done), r, m.unit))
+            done.append(r)
+
+        try:
+            return gssp.practice(policy, c, m, reqs, session=folder, seed=seed, guard=guard, on_pour=on_pour)
+        except gssp.PracticeInterrupted as e:
+            stderr.print(f"stopped: {e}; the finished practices are in {folder}")
+            raise typer.Exit(130) from None
+
+
+def _practice_line(k: int, r: gssp.PourRecord, unit: str) -> str:
+    return (f"practice {k + 1}: initial {r.initial:g} {unit}  target {r.target:g} {unit}  "
+            f"poured {_fmt(r.poured, unit)}  error {_signed(r.error, unit)}  {r.status}")
 
 
 def _signed(x: float, unit: str) -> str:
@@ -114,8 +145,10 @@ class _Progress(gssp.Listener):
             self.progress.remove_task(self.task)
         self.task = self.progress.add_task(description, total=total)
 
-    def stage(self, text: str, total: int) -> None:
+    def stage(self, text: str, total: int, finished: Sequence[gssp.PourRecord] = (), kind: str = "practice") -> None:
         self._replace(text, total)
+        if self.task is not None:
+            self.progress.update(self.task, completed=len(finished))
 
     def pour_done(self, record: gssp.PourRecord, done: int, total: int) -> None:
         if self.task is not None:
@@ -164,6 +197,7 @@ def gssp_cmd(
     ] = None,
     resume: Annotated[str | None, typer.Option(help="Continue the GSSP run stored in this session.")] = None,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    no_tui: NoTuiOpt = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
     """Generalize a model to a container/material by self-supervised practicing (GSSP)."""
@@ -185,13 +219,22 @@ def gssp_cmd(
     if not json:
         c = state.config
         stderr.print(f"GSSP ({c.mode}) of {c.base_model} on {c.container} · {c.material}; session {folder}")
-    with _pour_progress() as progress:
-        try:
-            state = gssp.run(state, folder, _Progress(progress, json))
-        except (gssp.PracticeInterrupted, KeyboardInterrupt) as e:
-            progress.stop()
-            stderr.print(f"stopped ({e or 'Ctrl-C'}); continue with: pour gssp --resume {folder.name}")
-            raise typer.Exit(130) from None
+    if _watching(json, no_tui):
+        from pourcli.tui import run_with_dashboard
+
+        outcome = run_with_dashboard(gssp.GsspJob(str(folder)), gssp.gssp_job)
+        if isinstance(outcome, gssp.Stopped):
+            stderr.print(f"stopped ({outcome.reason}); continue with: pour gssp --resume {folder.name}")
+            raise typer.Exit(130)
+        state = outcome
+    else:
+        with _pour_progress() as progress:
+            try:
+                state = gssp.run(state, folder, _Progress(progress, json))
+            except (gssp.PracticeInterrupted, KeyboardInterrupt) as e:
+                progress.stop()
+                stderr.print(f"stopped ({e or 'Ctrl-C'}); continue with: pour gssp --resume {folder.name}")
+                raise typer.Exit(130) from None
     doc = gssp.report(state, folder)
     if json:
         print_json(doc)

@@ -17,7 +17,7 @@ from rich.text import Text
 from pourcli import calibration as cal
 from pourcli import record as rec
 from pourcli import sessions
-from pourcli.cli.output import print_json, stderr, stdout
+from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import TickRecord
 from pourcli.errors import BadInput
@@ -88,10 +88,7 @@ class TerminalOperator:
         return self._ask("[enter] start · s skip · q stop", {"enter": "go", "s": "skip", "q": "stop"})
 
     def after(self, result: rec.DemoResult) -> str:
-        s = result.summary
-        reason = f": {s['status_reason']}" if s["status_reason"] else ""
-        stderr.print(f"poured {_fmt(s['poured'])} {self.unit} (target {s['target']:g}, error {_signed(s['error'])}) "
-                     f"in {s['duration_s']:.1f} s — {s['status']}{reason}")
+        stderr.print(_demo_line(result.summary, self.unit))
         return self._ask("[enter] keep · r redo · q stop", {"enter": "keep", "r": "redo", "q": "stop"})
 
     def _ask(self, prompt: str, choices: dict[str, str]) -> str:
@@ -104,6 +101,28 @@ class TerminalOperator:
             time.sleep(0.02)
 
 
+class AnnouncingOperator:
+    """`--yes`: says what comes next and how each demo went, and records every demo without asking."""
+
+    def __init__(self, total: int, unit: str) -> None:
+        self.total, self.unit = total, unit
+
+    def before(self, plan: rec.DemoPlan, previous: rec.DemoPlan | None) -> str:
+        for line in rec.instructions(plan, previous, self.total, self.unit):
+            stderr.print(line)
+        return "go"
+
+    def after(self, result: rec.DemoResult) -> str:
+        stderr.print(_demo_line(result.summary, self.unit))
+        return "keep"
+
+
+def _demo_line(s: dict, unit: str) -> str:
+    reason = f": {s['status_reason']}" if s["status_reason"] else ""
+    return (f"poured {_fmt(s['poured'])} {unit} (target {s['target']:g}, error {_signed(s['error'])}) "
+            f"in {s['duration_s']:.1f} s — {s['status']}{reason}")
+
+
 def record(
     demonstrator: Annotated[str, typer.Option(help="synthetic, keyboard or hardware.")] = "synthetic",
     n: Annotated[int | None, typer.Option("--n", help="Demos to record [default: 284 synthetic, else 10].")] = None,
@@ -113,31 +132,55 @@ def record(
     session: Annotated[str, typer.Option(help="Session (name or folder) the demos are written to.")] = "demos",
     seed: Annotated[int | None, typer.Option(help="Seed of the plan, people and rig [default: random].")] = None,
     config: ConfigOpt = None,
+    yes: Annotated[bool, typer.Option("--yes", help="Hardware: start and keep every demo without asking, so no "
+                                                    "terminal is needed (scripted runs). Each demo tares the scale "
+                                                    "as soon as the one before is written: have the rig ready.")
+                   ] = False,
+    no_tui: Annotated[bool, typer.Option("--no-tui", help="Keyboard: no dashboard, a one-line display.")] = False,
     json: JsonOpt = False,
 ) -> None:
     """Record human demonstrations (kind=demo trials) for training."""
     if demonstrator not in DEMONSTRATORS:
         raise BadInput(f"--demonstrator must be one of {', '.join(DEMONSTRATORS)}, got {demonstrator!r}")
+    if yes and demonstrator == "keyboard":
+        raise BadInput("--yes does not apply to the keyboard demonstrator: it reads the pour's keys from a terminal")
     lib = load_library()
     mat = lib.material(material)
     count = n if n is not None else (284 if demonstrator == "synthetic" else 10)
     ids = [c.strip() for c in containers.split(",") if c.strip()] if containers else None
     seed = seed if seed is not None else random.SystemRandom().randrange(2**31)
     plans = rec.plan_demos(count, containers=ids, material=material, seed=seed, library=lib)
+    # Refuse what cannot run before the session folder is created.
+    if demonstrator != "synthetic" and not yes and not sys.stdin.isatty():
+        hint = " (or pass --yes to record without prompts)" if demonstrator == "hardware" else ""
+        raise BadInput(f"the {demonstrator} demonstrator needs a terminal: stdin is not a tty{hint}")
+    hardware = _hardware_demonstrator(config) if demonstrator == "hardware" else None
     folder = sessions.resolve_session(session, create=True)
     density = 1.0 if mat.is_granular else mat.density_g_per_ml
     stderr.print(f"recording {len(plans)} {demonstrator} demos into {folder} (seed {seed})", style="dim")
-    if demonstrator == "synthetic":
-        report = _record_synthetic(plans, folder, seed, mat.unit, config)
+    if demonstrator == "keyboard" and is_interactive() and not json and not no_tui:
+        doc = _record_with_dashboard(plans, folder, config)
+    elif demonstrator == "synthetic":
+        doc = _record_synthetic(plans, folder, seed, mat.unit, config).as_dict()
+    elif yes:
+        doc = rec.record(plans, hardware, folder, operator=AnnouncingOperator(len(plans), mat.unit)).as_dict()
     else:
-        report = _record_interactive(demonstrator, plans, folder, mat.unit, density, config)
-    doc = report.as_dict() | {"seed": seed}
+        doc = _record_interactive(plans, folder, mat.unit, density, config, hardware).as_dict()
+    doc |= {"seed": seed}
     if json:
         print_json(doc)
     else:
         _print_report(doc, mat.unit)
-    if report.stopped and not report.stopped.startswith("stopped by the operator"):
+    if doc["stopped"] and not doc["stopped"].startswith("stopped by the operator"):
         raise typer.Exit(1)
+
+
+def _record_with_dashboard(plans, folder, config: str | None) -> dict:
+    """Keyboard demos with the loop in a child process; the dashboard forwards the keys and answers prompts."""
+    from pourcli.tui import RecordDashboard, run_with_dashboard
+
+    job = rec.KeyboardRecordJob(tuple(plans), str(folder), config)
+    return run_with_dashboard(job, rec.keyboard_record_job, dashboard=RecordDashboard, keys=True)
 
 
 def _record_synthetic(plans, folder, seed: int, unit: str, config: str | None) -> rec.RecordReport:
@@ -149,16 +192,11 @@ def _record_synthetic(plans, folder, seed: int, unit: str, config: str | None) -
         return rec.record(plans, demonstrator, folder, on_demo=SyntheticProgress(progress, task_id, unit))
 
 
-def _record_interactive(kind: str, plans, folder, unit: str, density: float, config: str | None) -> rec.RecordReport:
-    if not sys.stdin.isatty():
-        raise BadInput(f"the {kind} demonstrator needs a terminal: stdin is not a tty")
+def _record_interactive(plans, folder, unit: str, density: float, config: str | None,
+                        hardware: rec.HardwareDemonstrator | None) -> rec.RecordReport:
+    """At the terminal: the keyboard demonstrator (`hardware` None), or a person at the real rig."""
     keys = TerminalKeys()
-    if kind == "keyboard":
-        demonstrator = rec.KeyboardDemonstrator(keys, calibration=cal.load_calibration("sim", config))
-    else:
-        rig_config = load_rig_config(config)
-        rig_config.require_scale()
-        demonstrator = rec.HardwareDemonstrator(rig_config)
+    demonstrator = hardware or rec.KeyboardDemonstrator(keys, calibration=cal.load_calibration("sim", config))
     with keys.cbreak(), Live(Text(""), console=stderr, transient=True, auto_refresh=False) as live:
         screen = PourScreen(live, unit, density)
 
@@ -168,6 +206,14 @@ def _record_interactive(kind: str, plans, folder, unit: str, density: float, con
 
         operator = TerminalOperator(keys, len(plans), unit, screen)
         return rec.record(plans, demonstrator, folder, operator=operator, on_tick=on_tick)
+
+
+def _hardware_demonstrator(config: str | None) -> rec.HardwareDemonstrator:
+    """Checks the configuration before any demo: a scale and an angle source are needed."""
+    rig_config = load_rig_config(config)
+    rig_config.require_scale()
+    rig_config.resolved_angle_source()
+    return rec.HardwareDemonstrator(rig_config)
 
 
 def _print_report(doc: dict, unit: str) -> None:
@@ -204,12 +250,27 @@ class SimPlacer:
         self.placed = mass_g
 
 
-def _operator_places(mass_g: float) -> None:
-    what = "take everything off the scale" if mass_g == 0 else f"put {mass_g:g} g on the scale (nothing else)"
-    stderr.print(f"{what}, keep it still, then press Enter", style="bold")
-    if not sys.stdin.isatty():
-        raise BadInput("calibrating a hardware scale needs a terminal to confirm each mass")
-    sys.stdin.readline()
+class OperatorPlacer:
+    """The operator puts each mass on the hardware scale and confirms it with Enter: one line on stdin.
+
+    A terminal or a pipe (a scripted bench) both work; stdin ending before a mass is confirmed is an
+    error. Taking the masses off at the end of a procedure needs no confirmation: nothing is measured
+    until the next placement, which is confirmed (the tare at the start always is).
+    """
+
+    def __init__(self) -> None:
+        self.placed: float | None = None  # None: nothing asked yet
+
+    def __call__(self, mass_g: float) -> None:
+        if mass_g == 0 and self.placed:
+            stderr.print("take the masses off the scale", style="bold")
+            self.placed = 0.0
+            return
+        what = "take everything off the scale" if mass_g == 0 else f"put {mass_g:g} g on the scale (nothing else)"
+        stderr.print(f"{what}, keep it still, then press Enter", style="bold")
+        if not sys.stdin.readline():
+            raise BadInput(f"stdin ended before the operator confirmed: {what}")
+        self.placed = mass_g
 
 
 class SerialScaleSource:
@@ -236,7 +297,10 @@ def calibrate(
     config: ConfigOpt = None,
     json: JsonOpt = False,
 ) -> None:
-    """Fit the scale's response to known masses (tare first), store it, optionally test drift."""
+    """Fit the scale's response to known masses (tare first), store it, optionally test drift.
+
+    On --rig hardware you put each mass on the scale and press Enter (one line on stdin: a pipe works too).
+    """
     if rig not in ("sim", "hardware"):
         raise BadInput(f"--rig must be sim or hardware, got {rig!r}")
     if not mass and drift is None:
@@ -292,7 +356,7 @@ def _scale_for(rig: str, rig_config, seed: int):
     clock = WallClock()
     scale = SerialScale(rig_config.require_scale(), ScaleCalibration(), clock.now)
     scale.connect()
-    return SerialScaleSource(scale, clock), _operator_places, _Closing(scale)
+    return SerialScaleSource(scale, clock), OperatorPlacer(), _Closing(scale)
 
 
 class _Closing(nullcontext):

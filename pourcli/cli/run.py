@@ -48,6 +48,7 @@ def run(
     rig: Annotated[str, typer.Option(help="sim (the simulated rig) or hardware (see `pour doctor`).")] = "sim",
     config: Annotated[str | None, typer.Option(help="Rig configuration file [default: per-user rig.toml].")] = None,
     realtime: Annotated[bool, typer.Option("--realtime", help="Pace the simulated rig in real time.")] = False,
+    timeout: Annotated[float, typer.Option(min=1.0, help="Bring the container back after this many seconds.")] = 30.0,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
     no_tui: Annotated[bool, typer.Option("--no-tui", help="No dashboard: a one-line progress display.")] = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document with the result.")] = False,
@@ -66,7 +67,7 @@ def run(
         rig=rig,
         config=config,
         realtime=realtime or watching,
-        loop=_loop_config(rig, config, guard=not no_guard),
+        loop=_loop_config(rig, config, guard=not no_guard, timeout_s=timeout),
     )
     if watching and not no_tui:
         from pourcli.tui import run_with_dashboard
@@ -88,13 +89,14 @@ def run(
         raise typer.Exit(1)
 
 
-def _loop_config(rig: str, config: str | None, *, guard: bool) -> LoopConfig:
+def _loop_config(rig: str, config: str | None, *, guard: bool, timeout_s: float) -> LoopConfig:
     """The loop's limits; a real rig's configuration may allow a later tick on a loaded host."""
     if rig != "hardware":
-        return LoopConfig(guard=guard)
+        return LoopConfig(guard=guard, timeout_s=timeout_s)
     from pourcli.rig.config import load_rig_config
 
-    return LoopConfig(guard=guard, overrun_s=load_rig_config(config).loop.overrun_ms / 1000)
+    overrun_s = load_rig_config(config).loop.overrun_ms / 1000
+    return LoopConfig(guard=guard, timeout_s=timeout_s, overrun_s=overrun_s)
 
 
 def _print_result(s: dict) -> None:

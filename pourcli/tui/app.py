@@ -3,6 +3,9 @@
 The app only reads a record source (`drain()` without waiting, `abort()`): a `live.LiveJob`
 running the loop in a child process, a `ReplaySource` of recorded trials, or a fixed list in
 tests. A timer drains the source and redraws at 30 Hz; nothing here ever paces the loop.
+A job of many pours (practice, GSSP, demos) sends a `PourContext` per pour (the plots start
+over), `JobStatus` lines between pours and `Prompt`s when it waits for the operator; the
+`RecordDashboard` forwards the demonstrator's keys to the job (`send_key`).
 """
 
 from __future__ import annotations
@@ -24,7 +27,17 @@ from textual.events import Resize
 from textual.widgets import Footer, Static
 
 from pourcli.control import TickRecord
-from pourcli.live import JobFinished, JobFunction, LiveRecord, PourContext, PourResult, pour_job, start
+from pourcli.live import (
+    JobFinished,
+    JobFunction,
+    JobStatus,
+    LiveRecord,
+    PourContext,
+    PourResult,
+    Prompt,
+    pour_job,
+    start,
+)
 from pourcli.tui.replay import ReplaySource
 from pourcli.tui.trace import PourTrace
 from pourcli.tui.widgets.plot import Series, TimePlot
@@ -76,6 +89,8 @@ class PourDashboard(App[JobFinished | None]):
         self.result: PourResult | None = None
         self.finished: JobFinished | None = None
         self.aborting = False
+        self.label: str | None = None  # what the job is doing between pours (JobStatus), over the context's
+        self.prompt: Prompt | None = None  # the job waits for the operator
         self._status_due = 0.0
 
     def compose(self) -> ComposeResult:
@@ -88,6 +103,7 @@ class PourDashboard(App[JobFinished | None]):
                                y_span=(0.0, 10.0), id="poured")
             yield StatusPanel(id="status")
         yield Static("", id="too-small")
+        yield Static("", id="prompt")
         yield Footer()
 
     def on_mount(self) -> None:
@@ -117,6 +133,10 @@ class PourDashboard(App[JobFinished | None]):
             return "failed" if self.finished.error else "done"
         if self.aborting:
             return "aborting: returning upright"
+        if self.prompt is not None:
+            return "waiting for you"
+        if self.label is not None:
+            return "working"
         return "pouring" if self.context is not None else "starting"
 
     # -- the stream ---------------------------------------------------------------------
@@ -137,12 +157,25 @@ class PourDashboard(App[JobFinished | None]):
         if isinstance(rec, TickRecord):
             self.trace.add(rec)
         elif isinstance(rec, PourContext):
-            self.context, self.result = rec, None
+            self.context, self.result, self.label = rec, None, None
             self.trace = PourTrace(rec.density_g_per_ml)
+            self.show_prompt(None)
         elif isinstance(rec, PourResult):
             self.result = rec
+        elif isinstance(rec, JobStatus):
+            self.label = rec.text
+        elif isinstance(rec, Prompt):
+            self.show_prompt(rec)
         elif isinstance(rec, JobFinished):
             self.finished = rec
+            self.show_prompt(None)
+
+    def show_prompt(self, prompt: Prompt | None) -> None:
+        self.prompt = prompt
+        widget = self.query_one("#prompt", Static)
+        widget.display = prompt is not None
+        if prompt is not None:
+            widget.update("\n".join([*prompt.lines, prompt.choices]))
 
     def redraw(self, *, status: bool = True) -> None:
         tr = self.trace
@@ -161,7 +194,7 @@ class PourDashboard(App[JobFinished | None]):
 
     def update_status(self) -> None:
         self.query_one(StatusPanel).show(self.context, self.trace, self.result, self.state,
-                                         self.finished.error if self.finished else "")
+                                         self.finished.error if self.finished else "", self.label)
         self._check_size(self.size.width, self.size.height)
 
     # -- keys ---------------------------------------------------------------------------
@@ -216,19 +249,48 @@ class ReplayDashboard(PourDashboard):
     ]
 
 
-def run_with_dashboard(job: Any, fn: JobFunction = pour_job) -> Any:
-    """Run `fn(job)` (a pour by default) in a child process while the dashboard shows it.
+class RecordDashboard(PourDashboard):
+    """`pour record --demonstrator keyboard`: the demonstrator's keys go to the job in the child.
+
+    The tilt keys are `KeyboardHuman`'s; between demos the same channel answers the job's
+    prompts (enter start/keep, s skip, r redo, q stop). Esc aborts the demo in progress.
+    """
+
+    BINDINGS: ClassVar[list[BindingType]] = [
+        Binding("right,d", "send_key('right')", "Faster"),
+        Binding("left,a", "send_key('left')", "Slower/back"),
+        Binding("space", "send_key('space')", "Hold"),
+        Binding("enter,b", "send_key('enter')", "Upright · start · keep"),
+        Binding("s", "send_key('s')", "Skip"),
+        Binding("r", "send_key('r')", "Redo"),
+        Binding("q", "send_key('q')", "Stop · quit"),
+        Binding("escape", "abort", "Abort"),
+        Binding("ctrl+c", "abort", "Abort", show=False, priority=True),
+    ]
+
+    def action_send_key(self, name: str) -> None:
+        if self.finished is not None:
+            if name == "q":
+                self.exit(self.finished)
+            return
+        self.source.send_key(name)  # type: ignore[attr-defined]  # a LiveJob started with keys=True
+
+
+def run_with_dashboard(job: Any, fn: JobFunction = pour_job, *, dashboard: type[PourDashboard] = PourDashboard,
+                       keys: bool = False) -> Any:
+    """Run `fn(job)` (a pour by default) in a child process while `dashboard` shows it.
 
     Returns the job's value (`PourOutcome` for a pour); raises BadInput or JobFailed as the job
     did. Closing the dashboard early aborts the pour and waits until the container is upright.
+    `keys` opens the key channel (the `RecordDashboard` forwards the operator's keys on it).
     """
     if isinstance(job, PourJob):
         build_task(job)  # bad input is a one-line error before the screen opens
         job = replace(job, realtime=True)  # the simulated rig runs in real time while watched
-    live = start(fn, job, quiet=True)
+    live = start(fn, job, quiet=True, keys=keys)
     yield_cpu_to_loop()
     try:
-        PourDashboard(live).run()
+        dashboard(live).run()
         if live.running:  # quit with ctrl+q mid-pour: abort, bring upright, keep the trial
             live.abort()
             live.wait()

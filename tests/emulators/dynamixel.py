@@ -109,6 +109,15 @@ class DynamixelEmulator(PtyDevice):
     def get(self, name: str) -> int:
         return self._get(name)
 
+    def turn_by_hand(self, position_deg: float) -> None:
+        """A hand turns the limp shaft to `position_deg` (motor degrees); a motor holding torque resists."""
+        with self._lock:
+            if self._get("torque"):
+                raise RuntimeError("the motor holds torque: a hand cannot turn it")
+            self._integrate(time.monotonic())
+            self._pos_counts = position_deg * 4096 / 360
+            self._integrate(time.monotonic())
+
     def inject_hardware_error(self, bits: int) -> None:
         """The motor latches a hardware error (e.g. 0x20 overload) and shuts down: torque off."""
         with self._lock:

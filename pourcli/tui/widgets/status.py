@@ -17,13 +17,14 @@ def _amount(x: float, unit: str) -> str:
 
 
 def status_rows(ctx: PourContext | None, trace: PourTrace, result: PourResult | None, state: str,
-                fault: str = "") -> list[tuple[str, Text]]:
-    """(name, value) rows of the panel."""
+                fault: str = "", label: str | None = None) -> list[tuple[str, Text]]:
+    """(name, value) rows of the panel; `label` (what a multi-pour job is doing) overrides the context's."""
     rows: list[tuple[str, Text | str]] = [
         ("state", Text(state, style="bold reverse" if state.startswith("abort") else "bold"))]
+    run = label if label is not None else (ctx.label if ctx is not None else "")
+    if run:
+        rows.append(("run", run))
     if ctx is not None:
-        if ctx.label:
-            rows.append(("run", ctx.label))
         rows += [("container", ctx.container), ("material", ctx.material), ("model", ctx.policy),
                  ("rig", ctx.rig), ("target", _amount(ctx.target, ctx.unit)),
                  ("poured", _amount(float(trace.poured()[-1]) if trace.n else math.nan, ctx.unit))]
@@ -53,8 +54,8 @@ class StatusPanel(Static):
     plain = ""  # what the panel shows, as "name value" lines
 
     def show(self, ctx: PourContext | None, trace: PourTrace, result: PourResult | None, state: str,
-             fault: str = "") -> None:
-        rows = status_rows(ctx, trace, result, state, fault)
+             fault: str = "", label: str | None = None) -> None:
+        rows = status_rows(ctx, trace, result, state, fault, label)
         table = Table.grid(padding=(0, 1))
         table.add_column(style="bold", no_wrap=True)
         table.add_column(overflow="fold")
