@@ -330,8 +330,8 @@ def _model_line(doc: dict) -> str:
 
 def _ranges_text(r: dict) -> str:
     def span(key: str, fmt: str) -> str:
-        lo, hi = r[key]
-        return f"{lo:{fmt}}-{hi:{fmt}}"
+        lo, hi = (f"{v:{fmt}}" for v in r[key])
+        return f"{lo.removeprefix('-') if float(lo) == 0 else lo}-{hi}"  # no "-0" for a noisy zero
 
     keys = ("H_mm", "kappa_per_mm", "f_total_g", "f_2pour_g")
     if not all(k in r for k in keys):

@@ -8,7 +8,7 @@ import sys
 from rich.console import Console
 
 stderr = Console(stderr=True, highlight=False, soft_wrap=True)
-stdout = Console(highlight=False, soft_wrap=True)
+stdout = Console(highlight=False)
 
 
 def print_json(doc: object) -> None:

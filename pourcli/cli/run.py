@@ -106,13 +106,14 @@ def _print_result(s: dict) -> None:
     status = "[green]ok[/]" if s["status"] == "ok" else f"[red]{s['status']}[/]: {s['status_reason']}"
     label = s["model"] or s["policy"]
     if poured is None:
-        stdout.print(f"{s['container']} · {s['material']} · {label}: no result — {status}")
+        stdout.print(f"{s['container']} · {s['material']} · {label}: no result — {status}", soft_wrap=True)
     else:
         stdout.print(
             f"{s['container']} · {s['material']} · {label}   target {s[f'target_{key}']:.1f} {unit}   "
-            f"poured {poured:.1f} {unit}   error {error:+.1f} {unit}   {s['duration_s']:.1f} s   {status}"
+            f"poured {poured:.1f} {unit}   error {error:+.1f} {unit}   {s['duration_s']:.1f} s   {status}",
+            soft_wrap=True,
         )
-    stdout.print(f"trial: {s['trial']}", style="dim")
+    stdout.print(f"trial: {s['trial']}", style="dim", soft_wrap=True)
 
 
 def register(app: typer.Typer) -> None:
