@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pourcli import sessions
-from pourcli.containers import Library, load_library
+from pourcli.containers import Library, Material, load_library
 from pourcli.control import LoopConfig, TickRecord, pour
 from pourcli.errors import BadInput
 from pourcli.policy.base import Policy
@@ -76,7 +76,7 @@ def build_task(job: PourJob, library: Library | None = None) -> PourTask:
     return PourTask(container, material, material.to_grams(initial), material.to_grams(job.target))
 
 
-def _default_fill(fill_ml: float, material) -> float:
+def _default_fill(fill_ml: float, material: Material) -> float:
     return fill_ml if material.unit == "mL" else round(fill_ml * material.density_g_per_ml, -1)
 
 
