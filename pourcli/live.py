@@ -116,7 +116,11 @@ def result_of(trial: Trial, unit: str, grams_per_unit: float) -> PourResult:
 
 
 class _Sender:
-    """The child's `on_tick`: a non-blocking put that counts what it had to drop."""
+    """The child's `on_tick`: a non-blocking put for ticks, counting what it had to drop.
+
+    Only ticks may be dropped (a screen frame less); a context, result or status record waits
+    for room, briefly, since the screen would otherwise show the wrong pour.
+    """
 
     def __init__(self, q: Any) -> None:
         self.q = q
@@ -124,7 +128,10 @@ class _Sender:
 
     def __call__(self, record: LiveRecord) -> None:
         try:
-            self.q.put_nowait(record)
+            if isinstance(record, TickRecord):
+                self.q.put_nowait(record)
+            else:
+                self.q.put(record, timeout=1.0)
         except queue.Full:
             self.dropped += 1
 

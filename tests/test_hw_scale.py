@@ -54,7 +54,8 @@ def test_mt_sics_streams_timestamped_samples_at_its_real_rate():
             assert scale.identity == "B421337731"
             time.sleep(0.5)
             t, g = scale.drain()
-            assert len(t) >= 8 and np.all(np.diff(t) > 0)
+            # Non-decreasing: lines that arrive in one read (a host stall) share their arrival time.
+            assert len(t) >= 8 and np.all(np.diff(t) >= 0)
             assert np.median(np.diff(t)) == pytest.approx(0.04, abs=0.01)  # stamped on arrival, not in batches
             assert np.allclose(g, 123.46)  # 0.01 g resolution
             assert scale.rate_hz() == pytest.approx(25, rel=0.2)
