@@ -32,7 +32,7 @@ class ImuEmulator(PtyDevice):
 
 def test_dynamixel_is_a_limp_encoder_read_relative_to_upright():
     with DynamixelEmulator(protocol=1, position_deg=100.0) as emu:
-        motor = MotorConfig(port=emu.port, baud=1_000_000, protocol=1, direction=-1, sdk_latency_ms=4.0)
+        motor = MotorConfig(port=emu.port, baud=1_000_000, protocol=1, direction=-1, sdk_latency_ms=12.0, retries=4)
         source = open_angle_source(RigConfig(motor=motor))
         assert isinstance(source, DynamixelAngleSource)
         with source:

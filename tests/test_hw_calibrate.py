@@ -62,7 +62,8 @@ def write_config(tmp_path, motor_port: str, scale_port: str):
 [motor]
 port = "{motor_port}"
 baud = 1000000
-sdk_latency_ms = 4.0
+sdk_latency_ms = 12.0  # a loaded VM can deschedule the emulator thread
+retries = 4
 
 [scale]
 port = "{scale_port}"

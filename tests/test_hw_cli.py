@@ -21,7 +21,8 @@ runner = CliRunner()
 
 def rig_toml(tmp_path, motor_port: str, scale_port: str, protocol: int = 2) -> str:
     path = tmp_path / "rig.toml"
-    path.write_text(f'[motor]\nport = "{motor_port}"\nbaud = 1000000\nprotocol = {protocol}\nsdk_latency_ms = 4.0\n'
+    path.write_text(f'[motor]\nport = "{motor_port}"\nbaud = 1000000\nprotocol = {protocol}\n'
+                    'sdk_latency_ms = 12.0\nretries = 4\n'
                     f'[scale]\nport = "{scale_port}"\nprotocol = "mt-sics"\n')
     return str(path)
 

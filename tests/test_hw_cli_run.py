@@ -18,9 +18,9 @@ def test_pour_run_on_emulated_hardware(pour_cli, tmp_path):
     with emulated_rig(2, task, tmp_path) as (config, motor, _, world):
         code, out, err = pour_cli("run", "--rig", "hardware", "--config", str(config.path), "--target", "60",
                                   "--initial", "400", "--policy", "switch-fast", "--json")
-        assert code == 0, err
         doc = json.loads(out)
         assert doc["status"] == "ok", doc["status_reason"]
+        assert code == 0, err
         trial = read_trial(doc["trial"])
         assert trial.rig == "hardware"
         assert doc["poured_g"] == pytest.approx(world.scale_g() - world.cup_g, abs=1.0)

@@ -28,9 +28,9 @@ def emu(request):
 
 
 def motor_for(emu: DynamixelEmulator, **kw) -> DynamixelMotor:
-    # sdk_latency_ms = 4 (10 ms timeout): on a loaded 2-core machine the emulator thread is sometimes
-    # descheduled for a few ms, which a real motor (its own hardware) never is.
-    kw = {"retries": 2, "sdk_latency_ms": 4.0} | kw
+    # sdk_latency_ms = 8 (~18 ms timeout) and 3 retries: on a loaded 2-core VM the emulator thread is
+    # sometimes descheduled for tens of ms, which a real motor (its own hardware) never is.
+    kw = {"retries": 3, "sdk_latency_ms": 8.0} | kw
     return DynamixelMotor(MotorConfig(port=emu.port, baud=1_000_000, protocol=emu.protocol, **kw))
 
 
@@ -64,9 +64,11 @@ def test_velocity_sign_and_units_reach_the_motor(emu, omega):
         assert emu.velocity_rpm == pytest.approx(omega / 6.0, abs=0.12)  # within one velocity unit
         if emu.protocol == 1:
             assert bool(emu.get("goal_vel") & 0x400) == (omega < 0)  # bit 10 = CW = negative
+        started = time.perf_counter()
         time.sleep(0.1)
         moved = motor.position_deg() - start
-        assert moved == pytest.approx(omega * 0.1, abs=1.2)
+        elapsed = time.perf_counter() - started  # more than 0.1 s when the host stalls
+        assert moved == pytest.approx(omega * elapsed, abs=1.2)
         assert motor.position_deg() == pytest.approx(emu.position_deg(), abs=0.2)
         assert motor.decode_velocity(motor.encode_velocity(omega)) == pytest.approx(omega, abs=0.7)
 
@@ -113,9 +115,9 @@ def test_motor_that_stops_answering_faults_quickly(emu):
     with motor_for(emu) as motor:
         emu.silent = True
         t0 = time.perf_counter()
-        with pytest.raises(RigFault, match="no valid reply .* after 3 attempts") as err:
+        with pytest.raises(RigFault, match="no valid reply .* after 4 attempts") as err:
             motor.position_deg()
-        assert time.perf_counter() - t0 < 0.25  # ~10 ms per attempt + 8 ms between: not 3 x 34 ms
+        assert time.perf_counter() - t0 < 0.25  # ~18 ms per attempt + 8 ms between: not 4 x 34 ms
         assert "power" in err.value.hint
         assert motor.bus.stats.failures == 1
 

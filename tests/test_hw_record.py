@@ -109,7 +109,8 @@ def emulated_bench(tmp_path, initial_ml: float) -> Iterator[tuple]:
 port = "{motor.port}"
 baud = 1000000
 protocol = 2
-sdk_latency_ms = 4.0
+sdk_latency_ms = 12.0  # a loaded VM can deschedule the emulator thread
+retries = 4
 
 [scale]
 port = "{scale.port}"

@@ -57,17 +57,17 @@ class HardwareRig:
 
     def read(self) -> RigReading:
         self._require_connected()
-        t = self.clock.now()
         angle = self.direction * (self.motor.position_deg() - self.upright_motor_deg)
         if self._scale_fault_reported:
             # The pour is already aborted: keep the angle coming so the loop can drive back upright.
-            return RigReading(t_s=t, angle_deg=angle, weight_t_s=np.zeros(0), weight_g=np.zeros(0))
+            return RigReading(t_s=self.clock.now(), angle_deg=angle, weight_t_s=np.zeros(0), weight_g=np.zeros(0))
         try:
             weight_t, weight_g = self.scale.drain()
         except RigFault:
             self._scale_fault_reported = True
             raise
-        return RigReading(t_s=t, angle_deg=angle, weight_t_s=weight_t, weight_g=weight_g)
+        # Stamped after the drain, so every sample it returns is at or before the reading's time.
+        return RigReading(t_s=self.clock.now(), angle_deg=angle, weight_t_s=weight_t, weight_g=weight_g)
 
     def command_velocity(self, omega_deg_s: float) -> None:
         self._require_connected()
