@@ -11,7 +11,7 @@ import torch
 from pourcli.containers import Container, Material
 from pourcli.learn.peephole import PeepholeLSTMFunction, PouringNet
 from pourcli.policy.base import Observation
-from pourcli.policy.lstm import FEATURES, LSTMPolicy, Normalization, PeepholeWeights, lstm_step
+from pourcli.policy.lstm import FEATURES, LSTMPolicy, Normalization, PeepholeWeights
 from pourcli.task import PourTask
 
 
@@ -42,33 +42,34 @@ def test_parameter_names_and_shapes() -> None:
     }
 
 
-def test_one_step_matches_the_equations_written_out() -> None:
-    net = _net()
-    sd = {k: v.double().numpy() for k, v in net.state_dict().items()}
-    rng = np.random.default_rng(1)
-    x, h, c = rng.normal(size=6), rng.normal(size=16), rng.normal(size=16)
-    W, R, b = sd["cell.weight_ih"], sd["cell.weight_hh"], sd["cell.bias"]
-    Wi, Wf, Wg, Wo = np.split(W, 4)  # gate order i, f, g, o
-    Ri, Rf, Rg, Ro = np.split(R, 4)
-    bi, bf, bg, bo = np.split(b, 4)
+def _equations(sd: dict, x: np.ndarray, h: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One peephole-LSTM step written out as in the paper (DESIGN.md names, gate order i, f, g, o)."""
+    Wi, Wf, Wg, Wo = np.split(sd["cell.weight_ih"], 4)
+    Ri, Rf, Rg, Ro = np.split(sd["cell.weight_hh"], 4)
+    bi, bf, bg, bo = np.split(sd["cell.bias"], 4)
     i = _sig(Wi @ x + Ri @ h + bi + sd["cell.peep_i"] * c)  # i and f see c(t-1)
     f = _sig(Wf @ x + Rf @ h + bf + sd["cell.peep_f"] * c)
     g = np.tanh(Wg @ x + Rg @ h + bg)
     c_new = f * c + i * g
     o = _sig(Wo @ x + Ro @ h + bo + sd["cell.peep_o"] * c_new)  # o sees c(t)
-    h_new = o * np.tanh(c_new)
+    return o * np.tanh(c_new), c_new
 
-    got_h, got_c = lstm_step(PeepholeWeights.from_state_dict(net.state_dict()), x, h, c)
-    np.testing.assert_allclose(got_c, c_new, atol=1e-6)
-    np.testing.assert_allclose(got_h, h_new, atol=1e-6)
 
-    # The torch Function starts from zero state: check its first two steps against the same equations.
-    xs = rng.normal(size=(2, 1, 6))
-    h1, c1 = lstm_step(PeepholeWeights.from_state_dict(net.state_dict()), xs[0, 0], np.zeros(16), np.zeros(16))
-    h2, _ = lstm_step(PeepholeWeights.from_state_dict(net.state_dict()), xs[1, 0], h1, c1)
+def test_steps_of_the_cell_match_the_equations_written_out() -> None:
+    net = _net()
+    sd = {k: v.double().numpy() for k, v in net.state_dict().items()}
+    rng = np.random.default_rng(1)
+    # The torch Function starts from zero state: its first three steps against the equations.
+    xs = rng.normal(size=(3, 1, 6))
+    h, c = np.zeros(16), np.zeros(16)
+    expected = []
+    for x in xs[:, 0]:
+        h, c = _equations(sd, x, h, c)
+        expected.append(h)
     with torch.no_grad():
         out = net.cell(torch.from_numpy(xs).float()).numpy()
-    np.testing.assert_allclose(out[:, 0], np.stack([h1, h2]), atol=1e-5)
+    np.testing.assert_allclose(out[:, 0], np.stack(expected), atol=1e-5)
+    assert np.abs(np.stack(expected)).max() > 0.01  # a real signal, not zeros matching zeros
 
 
 def test_gradcheck_float64() -> None:

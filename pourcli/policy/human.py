@@ -115,7 +115,6 @@ class SyntheticHuman:
         flow_s = tr.pace_s * float(np.exp(rng.normal(0.0, 0.2)))
         self._cruise_g_s = max(15.0, task.target_g / flow_s)
         self._aim_g = self._target + float(rng.normal(tr.aim_bias_g, tr.aim_sd_g))
-        self._delay_ticks = 1
         self._seen: deque[tuple[float, float]] = deque(maxlen=120)  # (t, display reading)
         self._flow_g_s = 0.0
         self._phase = "approach"

@@ -95,18 +95,6 @@ def sigmoid(z: np.ndarray) -> np.ndarray:
     return 0.5 * np.tanh(0.5 * z) + 0.5  # tanh form: no overflow warnings for large |z|
 
 
-def lstm_step(w: PeepholeWeights, x: np.ndarray, h: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One step of the cell on a normalized input x (6,): returns (h(t), c(t))."""
-    n = w.hidden_size
-    a = w.weight_ih @ x + w.weight_hh @ h + w.bias
-    i = sigmoid(a[:n] + w.peep_i * c)
-    f = sigmoid(a[n : 2 * n] + w.peep_f * c)
-    g = np.tanh(a[2 * n : 3 * n])
-    c_new = f * c + i * g
-    o = sigmoid(a[3 * n :] + w.peep_o * c_new)
-    return o * np.tanh(c_new), c_new
-
-
 class LSTMPolicy:
     """The learned pouring skill as a `Policy`: x(t) from the observation and the task, omega(t) out."""
 
