@@ -301,6 +301,7 @@ def _model_json(entry) -> dict:
         "gssp": {k: g.get(k) for k in ("mode", "container", "material", "base_model", "iteration", "with_demos")}
         if g else None,
         "evaluated": {"before": g.get("before"), "after": g.get("after")} if g.get("after") else None,
+        "evaluation": card.metrics.get("eval"),  # e.g. the shipped model's recorded `pour eval`
         "ranges": card.ranges,
         "training_sessions": [d.get("session") for d in card.training_data],
         "epochs_run": card.epochs_run,
@@ -322,6 +323,8 @@ def _model_line(doc: dict) -> str:
         a, b = ev["after"], ev["before"] or {}
         parts.append(f"μe {_fmt(a['mu_e'], a['unit'])} (was {_fmt(b.get('mu_e'), a['unit'])} with "
                      f"{b.get('model', '?')})")
+    elif (e := doc.get("evaluation")) is not None:
+        parts.append(f"μe {_fmt(e['mu_e'], e['unit'])} on {e['container']} · {e['material']}")
     r = doc["ranges"]
     if r:
         parts.append("[dim]" + _ranges_text(r) + "[/]")

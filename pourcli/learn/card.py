@@ -7,6 +7,7 @@ import math
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 from pourcli.errors import BadInput
 from pourcli.policy.lstm import FEATURES, Normalization
@@ -37,7 +38,7 @@ class ModelCard:
     epochs_run: int = 0  # done (fewer after Ctrl-C)
     best_epoch: int = 0
     best_val_loss: float = float("nan")  # per-trial MSE in normalized output units
-    metrics: dict[str, float | int | bool] = field(default_factory=dict)
+    metrics: dict[str, Any] = field(default_factory=dict)  # figures; "eval": a recorded evaluation
     parent: str | None = None
     created_at: str = ""
     seed: int = 0
