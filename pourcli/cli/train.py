@@ -10,7 +10,7 @@ from typing import Annotated
 import typer
 
 from pourcli.errors import BadInput
-from pourcli.learn.progress import epoch_progress
+from pourcli.cli.progress import epoch_progress
 from pourcli.learn.registry import update_card
 from pourcli.learn.train import TrainConfig, train_model
 from pourcli.sessions import KINDS, resolve_session
