@@ -9,8 +9,8 @@ from typing import Annotated
 
 import typer
 
-from pourcli.errors import BadInput
 from pourcli.cli.progress import epoch_progress
+from pourcli.errors import BadInput
 from pourcli.learn.registry import update_card
 from pourcli.learn.train import TrainConfig, train_model
 from pourcli.sessions import KINDS, resolve_session
