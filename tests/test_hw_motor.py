@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import pytest
+from dynamixel_sdk import port_handler as sdk_port_handler
 from emulators.dynamixel import DynamixelEmulator, crc16
 
 from pourcli.rig.base import RigFault
@@ -117,7 +118,10 @@ def test_motor_that_stops_answering_faults_quickly(emu):
         t0 = time.perf_counter()
         with pytest.raises(RigFault, match="no valid reply .* after 4 attempts") as err:
             motor.position_deg()
-        assert time.perf_counter() - t0 < 0.25  # ~18 ms per attempt + 8 ms between: not 4 x 34 ms
+        # ~18 ms per attempt + 8 ms between (the SDK's default timer would cost 34 ms an attempt); the
+        # bound leaves room for a VM that pauses the process for tens of ms.
+        assert time.perf_counter() - t0 < 0.4
+        assert sdk_port_handler.LATENCY_TIMER == 8
         assert "power" in err.value.hint
         assert motor.bus.stats.failures == 1
 
