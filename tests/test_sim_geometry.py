@@ -1,7 +1,6 @@
 """Tilt tables: capacity, critical-angle ordering, q ~ h^1.5..h^2, caching."""
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -71,7 +70,4 @@ def test_head_inverts_the_excess_volume(lib):
 
 def test_tables_are_cached_per_container(lib):
     c = lib.container("jar")
-    tilt_tables(c)
-    t0 = time.perf_counter()
-    assert tilt_tables(c) is tilt_tables(c)
-    assert time.perf_counter() - t0 < 0.01
+    assert tilt_tables(c) is tilt_tables(c)  # the same object: computed once
