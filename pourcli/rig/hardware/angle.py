@@ -18,6 +18,7 @@ import serial
 
 from pourcli.rig.base import RigFault
 from pourcli.rig.config import AngleSourceConfig, MotorConfig, RigConfig
+from pourcli.rig.hardware.lines import pump_lines
 from pourcli.rig.hardware.motor import DynamixelMotor
 
 
@@ -114,26 +115,18 @@ class SerialImuAngleSource:
         self.close()
 
     def _read_lines(self) -> None:
-        buffer = b""
-        while not self._stop.is_set():
-            try:
-                # Wait for one byte, then take what has arrived: a line is stamped as soon as it is complete.
-                chunk = self._serial.read(1)
-                if chunk:
-                    chunk += self._serial.read(self._serial.in_waiting)
-            except (serial.SerialException, OSError, TypeError, AttributeError) as e:
-                self._fault = RigFault(f"angle sensor port {self.config.port} vanished ({e})",
-                                       hint="check the sensor's USB cable")
-                return
-            buffer += chunk
-            *lines, buffer = buffer.split(b"\n")
-            for line in lines:
-                try:
-                    value = float(line.strip())
-                except ValueError:
-                    continue  # a partial or garbled line
-                if math.isfinite(value):
-                    self._latest = (value, time.monotonic())
+        error = pump_lines(self._serial, self._stop, time.monotonic, self._take)
+        if error is not None:
+            self._fault = RigFault(f"angle sensor port {self.config.port} vanished ({error})",
+                                   hint="check the sensor's USB cable")
+
+    def _take(self, line: bytes, t: float) -> None:
+        try:
+            value = float(line.strip())
+        except ValueError:
+            return  # a partial or garbled line
+        if math.isfinite(value):
+            self._latest = (value, t)
 
 
 def open_angle_source(config: RigConfig) -> DynamixelAngleSource | SerialImuAngleSource:

@@ -21,6 +21,7 @@ import serial
 
 from pourcli.rig.base import RigFault
 from pourcli.rig.config import ScaleCalibration, ScaleConfig
+from pourcli.rig.hardware.lines import pump_lines
 
 UNITS_TO_G = {"g": 1.0, "kg": 1000.0, "mg": 0.001}
 FIRST_SAMPLE_TIMEOUT_S = 2.0
@@ -176,24 +177,11 @@ class SerialScale:
                             f"({self.config.protocol})")
 
     def _read_lines(self) -> None:
-        buffer = b""
-        while not self._stop.is_set():
-            try:
-                # Wait for one byte, then take what has arrived: a line is stamped as soon as it is complete.
-                chunk = self._serial.read(1)
-                if chunk:
-                    chunk += self._serial.read(self._serial.in_waiting)
-            except (serial.SerialException, OSError, TypeError, AttributeError) as e:
-                self._set_fault(RigFault(f"scale port {self.config.port} vanished ({e})",
-                                         hint="check the scale's USB cable and power"))
-                return
-            if not chunk:
-                continue
-            t = self._now()
-            buffer += chunk
-            *lines, buffer = buffer.split(b"\n")
-            for line in lines:
-                self._take(line.decode("ascii", "replace").strip("\r "), t)
+        error = pump_lines(self._serial, self._stop, self._now,
+                           lambda line, t: self._take(line.decode("ascii", "replace").strip("\r "), t))
+        if error is not None:
+            self._set_fault(RigFault(f"scale port {self.config.port} vanished ({error})",
+                                     hint="check the scale's USB cable and power"))
 
     def _take(self, line: str, t: float) -> None:
         parsed = self._parse(line)
