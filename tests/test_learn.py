@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 from pourcli import sessions, workspace
 from pourcli.learn import card as card_mod
 from pourcli.learn.dataset import fit_normalization, pad, split, static_ranges, trial_sequence, unusable_reason
+from pourcli.learn.peephole import PouringNet
 from pourcli.learn.registry import DEFAULT_MODEL_ID, ModelError, list_models, load_model, save_model
 from pourcli.learn.train import TrainConfig, fine_tune, train_model
 
@@ -154,19 +155,7 @@ def test_train_write_load_and_fine_tune(home: Path) -> None:
 
 
 def test_a_card_that_does_not_match_its_weights_is_a_clear_error(home: Path) -> None:
-    net_state = {
-        k: torch.zeros(s)
-        for k, s in {
-            "cell.weight_ih": (64, 6),
-            "cell.weight_hh": (64, 16),
-            "cell.bias": (64,),
-            "cell.peep_i": (16,),
-            "cell.peep_f": (16,),
-            "cell.peep_o": (16,),
-            "head.weight": (1, 16),
-            "head.bias": (1,),
-        }.items()
-    }
+    net_state = PouringNet().state_dict()  # the DESIGN.md names and shapes (test_lstm checks them)
     norm = fit_normalization([trial_sequence(pour_trial(np.random.default_rng(0)))])
     save_model(card_mod.ModelCard(id="ok", normalization=norm), net_state)
     folder = home / "models" / "ok"
