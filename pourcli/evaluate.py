@@ -22,6 +22,10 @@ from pourcli.policy.base import Policy
 from pourcli.task import PourTask
 from pourcli.workflow import PourJob, pour_and_write
 
+FILL_RANGE = (0.45, 0.9)  # initial amount, fraction of the container's capacity
+TARGET_RANGE = (0.15, 0.7)  # target, fraction of the initial amount
+MIN_TARGET = 20.0  # mL or g
+
 
 @dataclass(frozen=True)
 class Amounts:
@@ -99,8 +103,8 @@ def draw_amounts(container: Container, material: Material, n: int, seed: int) ->
     capacity = container.capacity_ml if not material.is_granular else container.capacity_ml * material.density_g_per_ml
     out = []
     for _ in range(n):
-        initial = float(np.round(rng.uniform(0.45, 0.9) * capacity))
-        target = float(np.round(max(20.0, rng.uniform(0.15, 0.7) * initial)))
+        initial = float(np.round(rng.uniform(*FILL_RANGE) * capacity))
+        target = float(np.round(max(MIN_TARGET, rng.uniform(*TARGET_RANGE) * initial)))
         out.append(Amounts(initial, target))
     return out
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -87,6 +88,31 @@ def test_sequence_uses_the_outcome_and_only_the_pour_ticks() -> None:
     np.testing.assert_array_equal(seq.x[:, 0], trial.angle_deg[: ticks - 1])
     del trial.extra["pour_ticks"]
     assert len(trial_sequence(trial)) == trial.n_ticks - 1  # without the attribute: all ticks
+
+
+def test_a_practice_teaches_the_commands_sent_a_demo_the_motion() -> None:
+    """A robot pour's outcome was produced by its commands; the motion lags them (it would teach waiting)."""
+    practice = pour_trial(np.random.default_rng(0), kind="practice")
+    ticks = practice.extra["pour_ticks"]
+    practice.omega_cmd_deg_s = np.roll(practice.omega_cmd_deg_s, -3)  # commands lead the motion
+    np.testing.assert_array_equal(trial_sequence(practice).y, practice.omega_cmd_deg_s[: ticks - 1])
+    demo = replace(practice, kind="demo")
+    np.testing.assert_allclose(trial_sequence(demo).y, np.diff(demo.angle_deg[:ticks]) * 60)
+    practice.omega_cmd_deg_s[5] = np.nan  # no usable command record: the motion
+    np.testing.assert_allclose(trial_sequence(practice).y, np.diff(practice.angle_deg[:ticks]) * 60)
+
+
+def test_the_stall_guards_hover_window_is_not_taught() -> None:
+    trial = pour_trial(np.random.default_rng(0), kind="practice")
+    full = trial_sequence(trial)
+    trial.extra["stall_tripped_s"] = 200 / 60  # tripped at tick 200 after 90 ticks (1.5 s) without progress
+    cut = trial_sequence(trial)
+    assert len(cut) == len(full) - 90
+    np.testing.assert_array_equal(cut.x[:110], full.x[:110])
+    np.testing.assert_array_equal(cut.x[110:], full.x[200:])
+    np.testing.assert_array_equal(cut.y[110:], full.y[200:])
+    trial.extra["stall_tripped_s"] = float("nan")  # the guard did not trip
+    assert len(trial_sequence(trial)) == len(full)
 
 
 def test_unusable_trials_are_named() -> None:

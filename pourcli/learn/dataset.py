@@ -4,6 +4,21 @@ Self-supervision (the paper's key step): f_2pour is the trial's actual outcome `
 the intended `target_g`. Only the pour itself is used, ticks [0, pour_ticks) (the loop records
 `pour_ticks`: from the pour start until the container is upright again); the settle tail after it
 would teach the model to wait at 0 deg.
+
+What omega(t) a trial teaches depends on who moved the container:
+
+- a demonstration: the motion of the container, (theta(t+1) - theta(t)) * 60, as in the paper (a
+  hand sends no command);
+- a robot pour (practice): the command the loop sent, `omega_cmd_deg_s`. That command, not the
+  motion, is what produced the outcome, and it is what the model's output becomes. The motion
+  lags the command by the motor's response (2-3 ticks on an MX-64), so a model fine-tuned on the
+  motion of its own practices learns to act that much later than it did, at the start and at the
+  turn back, and more so with every round of GSSP; at the start, where the container has not
+  moved yet, it learns to stand still.
+
+A pour the stall guard ended hovered for the guard's window before it was brought back; those
+ticks (no progress, the angle still) are cut out, so the practice teaches turning back where the
+flow stopped, not hovering.
 """
 
 from __future__ import annotations
@@ -17,9 +32,11 @@ import torch
 
 from pourcli.policy.lstm import N_FEATURES, RATE_HZ, Normalization
 from pourcli.sessions import Trial, TrialError
+from pourcli.stall import StallDetector
 
 STATIC_FEATURES = ("f_total_g", "f_2pour_g", "H_mm", "kappa_per_mm")  # their ranges go in the card
 VAL_FRACTION = 63 / 284  # the paper's split: 221 training and 63 validation demos
+COMMANDED_KINDS = ("practice", "eval")  # robot pours: omega(t) is the command that was sent
 
 
 @dataclass(frozen=True)
@@ -55,7 +72,7 @@ def _pour_ticks(trial: Trial) -> int:
 
 
 def trial_sequence(trial: Trial) -> TrialSequence:
-    """x(t) = [theta, f, f_total, f_2pour = poured_g, H, kappa] and omega(t) = (theta(t+1) - theta(t)) * 60."""
+    """x(t) = [theta, f, f_total, f_2pour = poured_g, H, kappa] and omega(t) (see the module doc)."""
     ticks = _pour_ticks(trial)
     theta = np.asarray(trial.angle_deg[:ticks], dtype=np.float64)
     f = np.asarray(trial.weight_g[:ticks], dtype=np.float64)
@@ -63,7 +80,28 @@ def trial_sequence(trial: Trial) -> TrialSequence:
     x[:, 0] = theta[:-1]
     x[:, 1] = f[:-1]
     x[:, 2:] = (trial.initial_g, trial.poured_g, trial.H_mm, 2.0 / trial.D_mm)
-    return TrialSequence(x=x, y=np.diff(theta) * RATE_HZ)
+    keep = _without_stall(trial, ticks - 1)
+    return TrialSequence(x=x[keep], y=omega_labels(trial, ticks)[keep])
+
+
+def omega_labels(trial: Trial, ticks: int) -> np.ndarray:
+    """omega(t) for t in [0, ticks - 1): the command sent for a robot pour, else the container's motion."""
+    if trial.kind in COMMANDED_KINDS:
+        cmd = np.asarray(trial.omega_cmd_deg_s[: ticks - 1], dtype=np.float64)
+        if len(cmd) == ticks - 1 and np.all(np.isfinite(cmd)):
+            return cmd
+    return np.diff(np.asarray(trial.angle_deg[:ticks], dtype=np.float64)) * RATE_HZ
+
+
+def _without_stall(trial: Trial, n: int) -> np.ndarray:
+    """Mask of the ticks to train on: all but the stall guard's hover window before it tripped."""
+    keep = np.ones(n, dtype=bool)
+    tripped_s = trial.extra.get("stall_tripped_s")
+    if tripped_s is not None and math.isfinite(tripped_s):
+        trip = round(float(tripped_s) * RATE_HZ)
+        window = round(StallDetector.window_s * RATE_HZ)
+        keep[max(1, trip - window): min(trip, n)] = False
+    return keep
 
 
 def fit_normalization(sequences: Sequence[TrialSequence]) -> Normalization:
