@@ -13,10 +13,12 @@ from typer.testing import CliRunner
 
 from pourcli import sessions, workspace
 from pourcli.learn import card as card_mod
+from pourcli.learn.card import ModelCard
 from pourcli.learn.dataset import fit_normalization, pad, split, static_ranges, trial_sequence, unusable_reason
 from pourcli.learn.peephole import PouringNet
 from pourcli.learn.registry import DEFAULT_MODEL_ID, ModelError, list_models, load_model, save_model
-from pourcli.learn.train import TrainConfig, fine_tune, train_model
+from pourcli.learn.rehearsal import demo_files, rehearsal_demos
+from pourcli.learn.train import TrainConfig, fine_tune, provenance, train_model
 
 
 def pour_trial(rng: np.random.Generator, *, H: float = 120.0, D: float = 80.0, kind: str = "demo") -> sessions.Trial:
@@ -260,3 +262,39 @@ def test_ctrl_c_keeps_the_best_model_so_far(home: Path) -> None:
     assert trained.card.metrics["interrupted"] is True
     assert trained.card.epochs_run == 2 and 1 <= trained.card.best_epoch <= 3
     assert load_model("I1").card.epochs == 50
+
+
+# -- rehearsal: the base model's demos mixed into a fine-tune ------------------------------
+
+
+def card_for(tmp: Path, n: int = 6) -> ModelCard:
+    folder = tmp / "sessions" / "demos"
+    rng = np.random.default_rng(0)
+    trials = [sessions.read_trial(sessions.write_trial(folder, pour_trial(rng))) for _ in range(n)]
+    sessions.write_trial(folder, pour_trial(rng, kind="practice"))  # not a demo: never rehearsed
+    return ModelCard.from_json({**_MINIMAL, "training_data": provenance(trials)})
+
+
+_MINIMAL = {
+    "schema": "pourcli.model/1", "id": "M0", "hidden_size": 16, "dropout": 0.5,
+    "normalization": {"mean": [0] * 6, "std": [1] * 6, "y_mean": 0, "y_std": 1}, "ranges": {},
+}
+
+
+def test_the_demos_the_card_lists_are_found_in_the_workspace(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("POUR_HOME", str(tmp_path))
+    card = card_for(tmp_path)
+    assert [p.name for p in demo_files(card)] == [f"{k:04d}-demo.h5" for k in range(1, 7)]
+    picked = rehearsal_demos(card, 3, seed=1)
+    assert len(picked) == 3 and all(t.kind == "demo" for t in picked)
+    assert [t.path for t in picked] == [t.path for t in rehearsal_demos(card, 3, seed=1)]
+    assert len({tuple(t.path.name for t in rehearsal_demos(card, 3, seed=s)) for s in range(6)}) > 1
+    assert len(rehearsal_demos(card, 50, seed=1)) == 6  # all there are
+    assert len(rehearsal_demos(card, 6, seed=1, exclude=demo_files(card)[:4])) == 2
+
+
+def test_without_the_demos_there_is_nothing_to_rehearse(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("POUR_HOME", str(tmp_path))
+    card = card_for(tmp_path)
+    (tmp_path / "sessions" / "demos").rename(tmp_path / "moved")
+    assert demo_files(card) == [] and rehearsal_demos(card, 3, seed=0) == []

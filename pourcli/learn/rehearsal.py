@@ -1,0 +1,56 @@
+"""Rehearsal: demonstrations the base model learned from, mixed into a GSSP fine-tune.
+
+Practice shows the model only the amounts it practised, and only what it already does: what it
+does between and beyond them drifts freely during fine-tuning. On the bottles that drift leaves
+pours hanging: M0 starts its pours more slowly the smaller the amount (an out-of-range habit),
+the practices relabel that habit as correct, and the fine-tuned model extends it past the
+smallest amount practised until it no longer starts at all. Demonstrations start every pour,
+whatever the amount; as many of them as there are practices keep that in the fine-tuned model.
+
+The demos are the ones the base model's card lists (`training_data`), read from the workspace;
+when they are not there, fine-tuning goes on with the practices alone, and says so.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from pourcli import sessions, workspace
+from pourcli.learn.card import ModelCard
+from pourcli.sessions import Trial
+
+
+def demo_files(card: ModelCard) -> list[Path]:
+    """The demo trial files of the card's training data that are in the workspace."""
+    out = []
+    for entry in card.training_data:
+        folder = _folder(entry)
+        names = entry.get("trials")
+        if folder is None or not isinstance(names, list):
+            continue
+        out += [folder / name for name in names if name.endswith("-demo.h5") and (folder / name).is_file()]
+    return out
+
+
+def _folder(entry: dict) -> Path | None:
+    for candidate in (entry.get("path"), entry.get("session")):
+        if not candidate:
+            continue
+        path = Path(candidate)
+        for folder in (path, workspace.home() / path, workspace.sessions_dir() / path.name):
+            if folder.is_dir():
+                return folder
+    return None
+
+
+def rehearsal_demos(card: ModelCard, n: int, seed: int, exclude: Sequence[Path] = ()) -> list[Trial]:
+    """n of the card's demos (all when fewer), a seeded choice; `exclude` are already in the mix."""
+    skip = {p.resolve() for p in exclude}
+    files = [p for p in demo_files(card) if p.resolve() not in skip]
+    if n <= 0 or not files:
+        return []
+    pick = np.sort(np.random.default_rng([seed, 0xDE305]).permutation(len(files))[:n])
+    return [sessions.read_trial(files[k]) for k in pick]
