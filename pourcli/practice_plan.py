@@ -22,8 +22,9 @@ deterministic and a resumed run plans exactly what the first one would have.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -47,6 +48,19 @@ class Practised:
     poured: float  # NaN when the pour gave no result
     usable: bool  # finished normally: fine-tuning learns from it
     age: int = 0  # iterations since it was poured (0: by the model practising now)
+
+
+class _Result(Protocol):
+    initial: float
+    target: float
+    poured: float
+    status: object  # "ok" when the pour finished normally
+
+
+def practised(results: Iterable[_Result], age: int = 0) -> list[Practised]:
+    """Finished practices (pour results) as the planner sees them; `age` as in `Practised`."""
+    return [Practised(r.initial, r.target, r.poured, str(r.status) == "ok" and math.isfinite(r.poured), age)
+            for r in results]
 
 
 @dataclass(frozen=True)

@@ -110,3 +110,13 @@ def test_outcomes_cover_the_range_better_than_random_draws() -> None:
         history.append(pp.Practised(a.initial, a.target, poured(a.initial, a.target), True))
         active.append((a.initial, history[-1].poured))
     assert fill_distance(SPAN, active) < 0.75 * fill_distance(SPAN, random_outcomes)
+
+
+def test_pour_results_become_the_planners_history() -> None:
+    from types import SimpleNamespace as R
+
+    got = pp.practised([R(initial=500, target=100, poured=130.0, status="ok"),
+                        R(initial=600, target=90, poured=0.0, status="aborted"),
+                        R(initial=600, target=90, poured=math.nan, status="ok")], age=2)
+    assert [(p.usable, p.age) for p in got] == [(True, 2), (False, 2), (False, 2)]
+    assert got[0] == pp.Practised(500, 100, 130.0, True, 2)
