@@ -117,6 +117,13 @@ def test_the_stall_guards_hover_window_is_not_taught() -> None:
     assert len(trial_sequence(trial)) == len(full)
 
 
+def test_a_practice_that_timed_out_teaches_nothing() -> None:
+    """Standing still until the timeout (never started, or hovering) is no outcome to learn from."""
+    trial = pour_trial(np.random.default_rng(0), kind="practice")
+    trial.status, trial.status_reason = "aborted", "timeout: not back upright after 30 s"
+    assert unusable_reason(trial) == "status aborted"
+
+
 def test_unusable_trials_are_named() -> None:
     trial = pour_trial(np.random.default_rng(0))
     assert unusable_reason(trial) is None
