@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from pourcli.control import TickRecord
-from pourcli.errors import BadInput
+from pourcli.errors import BadInput, JobFailed
 from pourcli.sessions import Trial
 from pourcli.task import PourTask
 
@@ -90,10 +90,6 @@ class Prompt:
 
 LiveRecord = TickRecord | PourContext | PourResult | JobStatus | Prompt | JobFinished
 JobFunction = Callable[..., Any]  # fn(job, *, on_tick, abort) -> value
-
-
-class JobFailed(RuntimeError):
-    """The job in the child process failed (exit code 1)."""
 
 
 def shown_unit(material_unit: str, density_g_per_ml: float) -> tuple[str, float]:

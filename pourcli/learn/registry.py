@@ -1,7 +1,8 @@
 """The model registry: `models/<id>/{weights.pt, card.json}` in the workspace, then the shipped ones.
 
-A workspace model shadows a shipped model of the same id. Weights are loaded only with
-`torch.load(weights_only=True)` and checked against the card before anything runs them.
+A workspace model shadows a shipped model of the same id. Weights are read by a restricted
+reader that needs no torch (`ptfile`), or else only with `torch.load(weights_only=True)`, and
+checked against the card before anything runs them.
 """
 
 from __future__ import annotations
@@ -13,12 +14,17 @@ import shutil
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
+import numpy as np
 
 from pourcli import workspace
 from pourcli.learn.card import ModelCard, ModelError
+from pourcli.learn.ptfile import UnsupportedWeights, read_state_dict
 from pourcli.policy.lstm import PARAMETER_NAMES, LSTMPolicy, PeepholeWeights
+
+if TYPE_CHECKING:
+    import torch
 
 DEFAULT_MODEL_ID = "M0"
 WEIGHTS = "weights.pt"
@@ -43,7 +49,7 @@ class Model:
     path: Path
     source: str
     card: ModelCard
-    state_dict: dict[str, torch.Tensor]
+    state_dict: dict[str, np.ndarray]  # float64; training turns it into tensors
 
     def policy(self) -> LSTMPolicy:
         """The numpy policy for the pour loop."""
@@ -96,7 +102,7 @@ def expected_shapes(card: ModelCard) -> dict[str, tuple[int, ...]]:
     return dict(zip(PARAMETER_NAMES, shapes, strict=True))
 
 
-def check_weights(card: ModelCard, state: Mapping[str, torch.Tensor], source: Path | str) -> None:
+def check_weights(card: ModelCard, state: Mapping[str, torch.Tensor | np.ndarray], source: Path | str) -> None:
     """A ModelError with one line when the weights do not have the card's shapes."""
     expected = expected_shapes(card)
     if set(state) != set(expected):
@@ -113,16 +119,32 @@ def check_weights(card: ModelCard, state: Mapping[str, torch.Tensor], source: Pa
 def load_model(model_id: str = DEFAULT_MODEL_ID) -> Model:
     source, folder = find_model(model_id)
     card = ModelCard.read(folder / CARD)
-    try:
-        state = torch.load(folder / WEIGHTS, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise ModelError(f"{folder}: no {WEIGHTS}") from None
-    except Exception as e:  # torch raises several types for a damaged or unsafe file
-        raise ModelError(f"{folder / WEIGHTS}: unreadable weights ({type(e).__name__}: {e})") from None
-    if not isinstance(state, dict):
-        raise ModelError(f"{folder / WEIGHTS}: not a state_dict")
+    state = read_weights(folder / WEIGHTS)
     check_weights(card, state, folder / WEIGHTS)
-    return Model(model_id, folder, source, card, {k: v.float() for k, v in state.items()})
+    # As float32, the precision training stores: inference sees the same numbers whichever reader ran.
+    return Model(model_id, folder, source, card, {k: v.astype(np.float32).astype(np.float64) for k, v in state.items()})
+
+
+def read_weights(path: Path) -> dict[str, np.ndarray]:
+    """A weights file as float64 arrays: read without torch when it is the plain state_dict that
+    `save_model` writes, else by `torch.load(weights_only=True)`, which loads or refuses the rest."""
+    try:
+        return read_state_dict(path)
+    except FileNotFoundError:
+        raise ModelError(f"{path.parent}: no {path.name}") from None
+    except OSError as e:
+        raise ModelError(f"{path}: unreadable weights ({e.strerror or e})") from None
+    except UnsupportedWeights:
+        pass
+    import torch
+
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises several types for a damaged or unsafe file
+        raise ModelError(f"{path}: unreadable weights ({type(e).__name__}: {e})") from None
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise ModelError(f"{path}: not a state_dict")
+    return {k: v.detach().cpu().double().numpy() for k, v in state.items()}
 
 
 def next_model_id() -> str:
@@ -144,8 +166,10 @@ def check_new_model_id(model_id: str) -> str:
     return model_id
 
 
-def save_model(card: ModelCard, state: Mapping[str, torch.Tensor]) -> Path:
+def save_model(card: ModelCard, state: Mapping[str, torch.Tensor | np.ndarray]) -> Path:
     """Write `models/<card.id>/` in the workspace, all at once (a new folder renamed into place)."""
+    import torch
+
     check_new_model_id(card.id)
     check_weights(card, state, card.id)
     root = workspace.models_dir()
@@ -155,7 +179,8 @@ def save_model(card: ModelCard, state: Mapping[str, torch.Tensor]) -> Path:
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     try:
-        torch.save({k: v.detach().cpu().clone() for k, v in state.items()}, tmp / WEIGHTS)
+        tensors = {k: torch.as_tensor(v).detach().cpu().float().clone() for k, v in state.items()}
+        torch.save(tensors, tmp / WEIGHTS)
         card.write(tmp / CARD)
         os.rename(tmp, final)  # fails if another process created the id meanwhile
     except OSError as e:

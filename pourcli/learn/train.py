@@ -11,10 +11,11 @@ import copy
 import hashlib
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from pourcli import sessions
@@ -73,7 +74,7 @@ def fit(
     norm: Normalization,
     config: TrainConfig,
     *,
-    init_state: dict[str, torch.Tensor] | None = None,
+    init_state: Mapping[str, torch.Tensor | np.ndarray] | None = None,
     on_epoch: Callable[[EpochReport], None] | None = None,
 ) -> FitResult:
     """Full-batch Adam on the padded, masked training set; keeps the model with the lowest validation loss."""
@@ -83,7 +84,7 @@ def fit(
         torch.manual_seed(config.seed)
         net = PouringNet(config.hidden_size, config.dropout)
         if init_state is not None:
-            net.load_state_dict(init_state)
+            net.load_state_dict({k: torch.as_tensor(v) for k, v in init_state.items()})
         train_batch, val_batch = pad(train_seqs, norm), pad(val_seqs, norm)
         opt = torch.optim.Adam(net.parameters(), lr=config.lr)
         best = (math.inf, 0, math.nan)  # (val loss, epoch, train loss)

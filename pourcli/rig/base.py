@@ -13,16 +13,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-
-class RigFault(RuntimeError):
-    """A device failed during operation (port gone, no reply, motor hardware error).
-
-    `hint` tells the operator what to check.
-    """
-
-    def __init__(self, message: str, hint: str = "") -> None:
-        super().__init__(message)
-        self.hint = hint
+from pourcli.errors import RigFault  # noqa: F401  (defined with the other errors the CLI maps)
 
 
 @dataclass(frozen=True)
