@@ -11,11 +11,13 @@ import tomllib
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
-
-import numpy as np
+from typing import TYPE_CHECKING
 
 from pourcli import workspace
 from pourcli.errors import BadInput
+
+if TYPE_CHECKING:
+    import numpy as np
 
 DATA_DIR = Path(__file__).parent / "data"
 
@@ -56,15 +58,24 @@ class Container:
         return self.lip_radius_mm < 0.6 * self.body_radius_mm
 
     def radius_at(self, z_mm: np.ndarray | float) -> np.ndarray:
+        import numpy as np  # here, not at the top: listing the library needs no numpy
+
         z, r = np.array(self.profile_mm, dtype=float).T
         return np.interp(z_mm, z, r)
 
     @property
     def capacity_ml(self) -> float:
-        """Brim-full volume of the inner profile (1 mL = 1000 mm^3)."""
-        z = np.linspace(0.0, self.H_mm, 2001)
-        r = self.radius_at(z)
-        return float(np.trapezoid(math.pi * r**2, z) / 1000.0)
+        """Brim-full volume of the inner profile (1 mL = 1000 mm^3), exact for its linear pieces.
+
+        The profile is clamped to [0, H] as `radius_at` is (np.interp holds the end radii).
+        """
+        points = [(min(max(z, 0.0), self.H_mm), r) for z, r in self.profile_mm]
+        points = [(0.0, points[0][1]), *points, (self.H_mm, points[-1][1])]
+        volume = sum(
+            math.pi * (z1 - z0) * (r0 * r0 + r0 * r1 + r1 * r1) / 3.0  # a frustum
+            for (z0, r0), (z1, r1) in zip(points, points[1:], strict=False)
+        )
+        return volume / 1000.0
 
     @property
     def default_fill_ml(self) -> float:

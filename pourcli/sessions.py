@@ -8,17 +8,22 @@ damaged trial and a finished trial is never overwritten.
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from dataclasses import dataclass, field, fields
 from datetime import UTC, datetime
 from pathlib import Path
-
-import h5py
-import numpy as np
+from typing import TYPE_CHECKING
 
 from pourcli import workspace
 from pourcli.errors import BadInput
+
+if TYPE_CHECKING:
+    import numpy as np
+
+# h5py and numpy are imported where trial data is read or written: a listing served from the
+# session index (`session_index`) needs neither.
 
 SCHEMA = "pourcli.trial/1"
 KINDS = ("demo", "practice", "eval", "calibration")
@@ -32,7 +37,7 @@ TICK_DATASETS = (
     "omega_cmd_deg_s",
 )
 RAW_DATASETS = ("weight_raw_g", "weight_raw_t_s")
-_TRIAL_NAME = re.compile(r"^(\d{4})-([a-z]+)\.h5$")
+_TRIAL_NAME = re.compile(r"^(\d{4,})-([a-z]+)\.h5$")  # 0001 ... 9999, 10000, ...
 
 
 class TrialError(BadInput):
@@ -74,6 +79,48 @@ class Trial:
     def n_ticks(self) -> int:
         return len(self.t_s)
 
+    @property
+    def final_weight_g(self) -> float:
+        """The last filtered weight the policy saw (NaN without ticks)."""
+        return float(self.weight_g[-1]) if len(self.weight_g) else math.nan
+
+
+@dataclass(frozen=True)
+class TrialSummary:
+    """A trial's root attributes and a few figures of its data: what listings show, without the arrays."""
+
+    kind: str
+    rig: str
+    container: str
+    H_mm: float
+    D_mm: float
+    material: str
+    density_g_per_ml: float
+    initial_g: float
+    target_g: float
+    poured_g: float
+    policy: str
+    model: str
+    seed: int
+    started_at: str
+    duration_s: float
+    status: str
+    status_reason: str
+    n_ticks: int
+    final_weight_g: float
+    max_angle_deg: float  # NaN without ticks
+    raw_samples: int
+    extra: dict = field(default_factory=dict)
+    path: Path | None = None
+
+
+@dataclass(frozen=True)
+class UnreadableTrial:
+    """A file named like a trial that cannot be read as one, and why."""
+
+    path: Path
+    reason: str
+
 
 _ATTRS = [f.name for f in fields(Trial) if f.name not in (*TICK_DATASETS, *RAW_DATASETS, "extra", "path")]
 
@@ -112,8 +159,19 @@ def list_sessions() -> list[Path]:
 
 
 def list_trials(session: Path) -> list[Path]:
-    """Finished trial files of a session, in order (temporary files are ignored)."""
-    return sorted(p for p in session.iterdir() if _TRIAL_NAME.match(p.name))
+    """Finished trial files of a session, in trial-number order (temporary files are ignored)."""
+    return sorted((p for p in session.iterdir() if _TRIAL_NAME.match(p.name)), key=trial_sort_key)
+
+
+def is_trial_name(name: str) -> bool:
+    return _TRIAL_NAME.match(name) is not None
+
+
+def trial_sort_key(path: Path | str) -> tuple[int, str]:
+    """9999 before 10000."""
+    name = Path(path).name
+    m = _TRIAL_NAME.match(name)
+    return (int(m[1]), name) if m else (-1, name)
 
 
 def write_trial(session: Path, trial: Trial) -> Path:
@@ -122,6 +180,9 @@ def write_trial(session: Path, trial: Trial) -> Path:
         raise TrialError(f"unknown trial kind {trial.kind!r}")
     if trial.status not in STATUSES:
         raise TrialError(f"unknown trial status {trial.status!r}")
+    import h5py
+    import numpy as np
+
     session.mkdir(parents=True, exist_ok=True)
     tmp = session / f".tmp-{os.getpid()}-{id(trial)}.h5"
     try:
@@ -152,6 +213,9 @@ def write_trial(session: Path, trial: Trial) -> Path:
 
 
 def read_trial(path: str | Path) -> Trial:
+    import h5py
+    import numpy as np
+
     path = Path(path)
     try:
         with h5py.File(path, "r") as f:
@@ -171,8 +235,40 @@ def read_trial(path: str | Path) -> Trial:
     return Trial(**core, **data, extra=attrs, path=path)
 
 
+def read_trial_summary(path: str | Path) -> TrialSummary:
+    """The summary of one trial file: root attributes, tick count, last weight, largest angle."""
+    import h5py
+    import numpy as np
+
+    path = Path(path)
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("schema") != SCHEMA:
+                raise TrialError(f"{path}: not a pourcli trial (schema {f.attrs.get('schema')!r})")
+            attrs = {k: _plain(v) for k, v in f.attrs.items()}
+            shapes = {name: f[name].shape for name in (*TICK_DATASETS, *RAW_DATASETS)}
+            n_ticks = shapes["t_s"][0] if shapes["t_s"] else 0
+            final = float(f["weight_g"][-1]) if n_ticks and shapes["weight_g"][0] else math.nan
+            angle = np.asarray(f["angle_deg"][()], dtype=np.float64) if n_ticks else np.empty(0)
+            raw = shapes["weight_raw_g"][0] if shapes["weight_raw_g"] else 0
+    except TrialError:
+        raise
+    except (OSError, KeyError, ValueError, IndexError) as e:
+        raise TrialError(f"{path}: unreadable trial ({e})") from None
+    try:
+        core = {name: attrs.pop(name) for name in _ATTRS}
+    except KeyError as e:
+        raise TrialError(f"{path}: missing attribute {e}") from None
+    attrs.pop("schema")
+    max_angle = float(angle.max()) if len(angle) else math.nan
+    return TrialSummary(**core, n_ticks=int(n_ticks), final_weight_g=final, max_angle_deg=max_angle,
+                        raw_samples=int(raw), extra=attrs, path=path)
+
+
 def _plain(value: object) -> object:
     """h5py attribute values as plain Python (numpy scalars and bytes unwrapped)."""
+    import numpy as np
+
     if isinstance(value, bytes):
         return value.decode()
     if isinstance(value, np.generic):
@@ -185,15 +281,40 @@ def session_trials(session: Path, kind: str | None = None) -> list[Trial]:
     return [t for t in trials if kind is None or t.kind == kind]
 
 
+def readable_trials(session: Path, kind: str | None = None) -> tuple[list[Trial], list[UnreadableTrial]]:
+    """The session's trials (of `kind`), and the files among them that cannot be read, with why."""
+    trials, unreadable = [], []
+    for path in list_trials(session):
+        try:
+            trial = read_trial(path)
+        except TrialError as e:
+            unreadable.append(UnreadableTrial(path, str(e)))
+            continue
+        if kind is None or trial.kind == kind:
+            trials.append(trial)
+    return trials, unreadable
 
-def export_session(session: Path, out: Path) -> int:
-    """Copy every finished trial of `session` into one HDF5 file (a group per trial). Returns the count.
 
-    Each group keeps the trial's attributes and datasets unchanged; the root says where it came from.
+
+def export_session(session: Path, out: Path) -> tuple[int, list[UnreadableTrial]]:
+    """Copy every readable trial of `session` into one HDF5 file (a group per trial).
+
+    Returns the count and the files left out as unreadable. Each group keeps the trial's
+    attributes and datasets unchanged; the root says where it came from.
     """
-    trials = list_trials(session) if session.is_dir() else []
+    import h5py
+
+    paths = list_trials(session) if session.is_dir() else []
+    unreadable, trials = [], []
+    for path in paths:
+        try:
+            read_trial(path)  # validates before copying
+            trials.append(path)
+        except TrialError as e:
+            unreadable.append(UnreadableTrial(path, str(e)))
     if not trials:
-        raise TrialError(f"session {session} has no trials to export")
+        why = f" ({len(unreadable)} unreadable: {unreadable[0].reason})" if unreadable else ""
+        raise TrialError(f"session {session} has no trials to export{why}")
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     try:
         with h5py.File(tmp, "w") as dst:
@@ -201,7 +322,6 @@ def export_session(session: Path, out: Path) -> int:
             dst.attrs["session"] = session.name
             dst.attrs["exported_at"] = now_iso()
             for path in trials:
-                read_trial(path)  # validates before copying
                 with h5py.File(path, "r") as src:
                     group = dst.create_group(path.stem)
                     for key, value in src.attrs.items():
@@ -211,4 +331,4 @@ def export_session(session: Path, out: Path) -> int:
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
-    return len(trials)
+    return len(trials), unreadable

@@ -1,22 +1,29 @@
-"""`pour sessions` and `pour show`: what has been recorded."""
+"""`pour sessions` and `pour show`: what has been recorded.
+
+Both read trial summaries through the session index (`session_index`), so they open no HDF5
+file for trials listed before, and a file that cannot be read is listed as unreadable.
+"""
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from pourcli import sessions
 from pourcli.cli.output import print_json, stdout
-from pourcli.record import session_summary, trial_flags
-from pourcli.sessions import Trial
+from pourcli.session_index import session_listing, trial_summary
+from pourcli.sessions import TrialError, TrialSummary, UnreadableTrial
+from pourcli.trial_quality import session_summary, trial_flags
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON document.")]
 
 
-def _trial_row(t: Trial) -> dict:
+def _trial_row(t: TrialSummary) -> dict:
     return {
         "trial": str(t.path),
         "kind": t.kind,
@@ -39,9 +46,12 @@ def sessions_cmd(json: JsonOpt = False) -> None:
     """List sessions and their trials."""
     docs = []
     for folder in sessions.list_sessions():
-        trials = [sessions.read_trial(p) for p in sessions.list_trials(folder)]
+        listing = session_listing(folder)
+        trials = [t for t in listing if isinstance(t, TrialSummary)]
+        unreadable = [{"trial": str(u.path), "error": u.reason} for u in listing if isinstance(u, UnreadableTrial)]
         docs.append({"session": folder.name, "path": str(folder)} | session_summary(trials)
-                    | {"trials": [_trial_row(t) for t in trials]})
+                    | {"n_unreadable": len(unreadable), "trials": [_trial_row(t) for t in trials],
+                       "unreadable": unreadable})
     if json:
         print_json(docs)
         return
@@ -61,11 +71,16 @@ def sessions_cmd(json: JsonOpt = False) -> None:
                          f"durations {_span(doc['duration_s'])} s")
         if doc["n_flagged"]:
             stdout.print(f"  {doc['n_flagged']} trial(s) flagged: see `pour show TRIAL`", style="yellow")
+        for u in doc["unreadable"]:
+            stdout.print(f"  unreadable: {escape(u['error'])}", style="red", soft_wrap=True)
 
 
 def show(trial: Annotated[str, typer.Argument(help="Path of a trial file.")], json: JsonOpt = False) -> None:
     """Print a trial's summary."""
-    t = sessions.read_trial(trial)
+    path = Path(trial)
+    if not path.is_file():
+        raise TrialError(f"no trial file {trial!r}")
+    t = trial_summary(path)
     row = _trial_row(t) | {
         "rig": t.rig,
         "H_mm": t.H_mm,
@@ -74,8 +89,8 @@ def show(trial: Annotated[str, typer.Argument(help="Path of a trial file.")], js
         "seed": t.seed,
         "started_at": t.started_at,
         "n_ticks": t.n_ticks,
-        "max_angle_deg": round(float(t.angle_deg.max()), 2) if t.n_ticks else None,
-        "raw_samples": len(t.weight_raw_g),
+        "max_angle_deg": round(t.max_angle_deg, 2) if t.n_ticks else None,
+        "raw_samples": t.raw_samples,
         "extra": {k: _finite_or_none(v) for k, v in t.extra.items()},
     }
     if json:
