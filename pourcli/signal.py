@@ -8,6 +8,9 @@
    sigma=2)[-1] with scipy.ndimage defaults (mode "reflect", truncate 4), computed in O(1)
    per tick. Only the last ticks matter because of the reflection at the end, so the
    filter keeps a short history and folds the Gaussian weights over the reflected samples.
+   The first ticks, while the start of the series is still within reach, apply the same two
+   filters to the whole short history directly (`_short_filter`): scipy itself is only the
+   test's reference (importing scipy.ndimage takes ~0.4 s, longer than a simulated pour).
 """
 
 from __future__ import annotations
@@ -15,7 +18,6 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d, median_filter
 
 MEDIAN_SIZE = 5
 SIGMA = 2.0
@@ -41,8 +43,29 @@ _FOLDED = _folded_weights()
 _WARMUP = 2 * RADIUS + MEDIAN_SIZE
 
 
+def _reflected(n: int, reach: int) -> np.ndarray:
+    """Indices of x[-reach .. n-1+reach] under scipy's "reflect" extension (d c b a | a b c d | d c b a),
+    repeated for a series shorter than the reach."""
+    i = np.arange(-reach, n + reach) % (2 * n)
+    return np.where(i < n, i, 2 * n - 1 - i)
+
+
+_GAUSSIAN = _gaussian_weights()
+
+
+def _short_filter(ticks: np.ndarray) -> float:
+    """gaussian_filter1d(median_filter(ticks, size=5), sigma=2)[-1], as scipy.ndimage computes it."""
+    n = len(ticks)
+    half = MEDIAN_SIZE // 2
+    windows = ticks[_reflected(n, half)][np.arange(n)[:, None] + np.arange(MEDIAN_SIZE)]
+    medians = np.median(windows, axis=1)
+    return float(_GAUSSIAN @ medians[_reflected(n, RADIUS)[n - 1 : n + 2 * RADIUS]])
+
+
 def offline_filter(ticks: np.ndarray) -> np.ndarray:
     """f(t) for every t, each from ticks[0..t] only (the reference: O(n) per tick)."""
+    from scipy.ndimage import gaussian_filter1d, median_filter
+
     ticks = np.asarray(ticks, dtype=float)
     return np.array(
         [gaussian_filter1d(median_filter(ticks[: t + 1], size=MEDIAN_SIZE), SIGMA)[-1] for t in range(len(ticks))]
@@ -65,7 +88,7 @@ class CausalWeightFilter:
             # m[t-2] is final once x[t] is known: median of x[t-4..t].
             self._medians.append(float(np.median([x[-5], x[-4], x[-3], x[-2], x[-1]])))
         if self._n < _WARMUP:
-            return float(gaussian_filter1d(median_filter(np.array(x), size=MEDIAN_SIZE), SIGMA)[-1])
+            return _short_filter(np.array(x))
         # The two edge medians see the end reflected: x[t+1] = x[t], x[t+2] = x[t-1].
         m_t = _median5(x[-3], x[-2], x[-1], x[-1], x[-2])
         m_t1 = _median5(x[-4], x[-3], x[-2], x[-1], x[-1])

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from pourcli import sessions
-from pourcli.cli.output import print_json, stdout
+from pourcli.cli.output import print_json, stderr, stdout
 
 
 def export(
@@ -18,9 +18,12 @@ def export(
 ) -> None:
     """Write every trial of SESSION into OUT (one group per trial, the trial schema unchanged)."""
     folder = sessions.resolve_session(session)
-    count = sessions.export_session(folder, out)
+    count, unreadable = sessions.export_session(folder, out)
+    for bad in unreadable:
+        stderr.print(f"pour: warning: left out {bad.reason}", markup=False)
     if json:
-        print_json({"session": folder.name, "out": str(out), "trials": count})
+        print_json({"session": folder.name, "out": str(out), "trials": count,
+                    "unreadable": [{"trial": str(u.path), "error": u.reason} for u in unreadable]})
     else:
         stdout.print(f"exported {count} trials of {folder.name} to {out}")
 

@@ -29,6 +29,9 @@ def train(
         str | None, typer.Option("--from", help="Fine-tune this model (its weights and normalization).")
     ] = None,
     kind: Annotated[list[str] | None, typer.Option(help="Trial kinds to use (repeatable; default: demo).")] = None,
+    strict: Annotated[
+        bool, typer.Option("--strict", help="Refuse to train when a trial file cannot be read (default: skip it).")
+    ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON document on stdout.")] = False,
 ) -> None:
     """Train the peephole LSTM on SESSION... and write models/<id>/ (weights.pt, card.json)."""
@@ -39,7 +42,8 @@ def train(
     paths = [resolve_session(s) for s in sessions]
     try:
         with epoch_progress(f"training {out or 'model'}", epochs) as on_epoch:
-            trained = train_model(paths, kinds=kinds, model_id=out, config=config, parent_id=parent, on_epoch=on_epoch)
+            trained = train_model(paths, kinds=kinds, model_id=out, config=config, parent_id=parent,
+                                  on_epoch=on_epoch, strict=strict)
     except KeyboardInterrupt:
         typer.echo("interrupted before the first epoch finished: no model written", err=True)
         raise typer.Exit(130) from None

@@ -7,12 +7,12 @@ file for trials listed before, and a file that cannot be read is listed as unrea
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.markup import escape
-from rich.table import Table
 
 from pourcli import sessions
 from pourcli.cli.output import print_json, stdout
@@ -59,12 +59,11 @@ def sessions_cmd(json: JsonOpt = False) -> None:
         stdout.print("no sessions yet: `pour run --target 150` writes the first one")
         return
     for doc in docs:
-        table = Table("trial", "kind", "container", "material", "policy", "target (g)", "poured (g)", "status",
-                      title=f"{doc['session']} ({doc['n_trials']} trials)")
-        for r in doc["trials"]:
-            table.add_row(r["trial"].rsplit("/", 1)[-1], r["kind"], r["container"], r["material"],
-                          r["model"] or r["policy"], _fmt(r["target_g"]), _fmt(r["poured_g"]), r["status"])
-        stdout.print(table)
+        rows = [(r["trial"].rsplit("/", 1)[-1], r["kind"], r["container"], r["material"], r["model"] or r["policy"],
+                 _fmt(r["target_g"]), _fmt(r["poured_g"]), r["status"]) for r in doc["trials"]]
+        stdout.print(f"[bold]{escape(doc['session'])}[/] ({doc['n_trials']} trials)")
+        _print_columns(("trial", "kind", "container", "material", "policy", "target (g)", "poured (g)", "status"),
+                       rows, numeric=(5, 6))
         if doc["n_demos"]:
             stdout.print(f"  {doc['n_demos']} demos · containers {', '.join(doc['containers'])} · initial "
                          f"{_span(doc['initial_g'])} g · poured {_span(doc['poured_g'])} g · "
@@ -101,6 +100,19 @@ def show(trial: Annotated[str, typer.Argument(help="Path of a trial file.")], js
             stdout.print(f"[bold]{key:>18}[/]  {value}")
     for flag in row["flags"]:
         stdout.print(f"[yellow]flag:[/] {flag}")
+
+
+def _print_columns(header: tuple[str, ...], rows: list[tuple[str, ...]], numeric: tuple[int, ...]) -> None:
+    """Aligned plain columns: a rich table costs ~2 ms a row, too slow for a session of 10,000 trials."""
+    widths = [max([len(h), *(len(r[k]) for r in rows)]) for k, h in enumerate(header)]
+
+    def line(cells: tuple[str, ...]) -> str:
+        return "  ".join(c.rjust(w) if k in numeric else c.ljust(w)
+                         for k, (c, w) in enumerate(zip(cells, widths, strict=True))).rstrip()
+
+    stdout.print(line(header), style="bold", markup=False, highlight=False)
+    sys.stdout.write("".join(line(r) + "\n" for r in rows))
+    sys.stdout.flush()
 
 
 def _finite_or_none(value: object) -> object:

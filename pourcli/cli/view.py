@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -12,14 +13,21 @@ from pourcli.errors import BadInput
 
 
 def trial_paths(target: str) -> list[Path]:
-    """The trial files named by TARGET: one trial file, or every trial of a session (name or folder)."""
+    """The trial files named by TARGET: one trial file, or every readable trial of a session (name or
+    folder); the session's unreadable files are named on stderr and left out."""
+    from pourcli.session_index import session_listing
+
     p = Path(target)
     if p.is_file():
         return [p]
     folder = sessions.resolve_session(target)
-    paths = sessions.list_trials(folder)
+    listing = session_listing(folder)
+    paths = [t.path for t in listing if not isinstance(t, sessions.UnreadableTrial)]
+    for bad in (t for t in listing if isinstance(t, sessions.UnreadableTrial)):
+        print(f"pour: warning: left out {bad.reason}", file=sys.stderr)
     if not paths:
-        raise BadInput(f"session {folder.name!r} has no trials yet")
+        raise BadInput(f"session {folder.name!r} has no readable trials" if listing else
+                       f"session {folder.name!r} has no trials yet")
     return paths
 
 

@@ -226,14 +226,26 @@ def train_model(
     config: TrainConfig = TrainConfig(),
     parent_id: str | None = None,
     on_epoch: Callable[[EpochReport], None] | None = None,
+    strict: bool = False,
 ) -> Trained:
-    """Train on the sessions' trials of the given kinds; from scratch, or from `parent_id`'s weights."""
-    trials = [t for p in session_paths for t in sessions.session_trials(p) if t.kind in kinds]
+    """Train on the sessions' trials of the given kinds; from scratch, or from `parent_id`'s weights.
+
+    A trial file that cannot be read is skipped (and named in `Trained.skipped`), or with `strict`
+    refused before anything is trained.
+    """
+    trials, unreadable = [], []
+    for p in session_paths:
+        readable, bad = sessions.readable_trials(p)
+        trials += [t for t in readable if t.kind in kinds]
+        unreadable += bad
+    if strict and unreadable:
+        raise TrialError(f"{unreadable[0].reason} (--strict: {len(unreadable)} unreadable trial file(s))")
     if not trials:
         names = ", ".join(str(p) for p in session_paths)
         raise TrialError(f"no {'/'.join(kinds)} trials in {names}")
     parent = load_model(parent_id) if parent_id else None
-    return _train_and_save(trials, model_id=model_id, config=config, parent=parent, on_epoch=on_epoch)
+    trained = _train_and_save(trials, model_id=model_id, config=config, parent=parent, on_epoch=on_epoch)
+    return replace(trained, skipped=[f"{u.path.name}: unreadable ({u.reason})" for u in unreadable] + trained.skipped)
 
 
 def fine_tune(
