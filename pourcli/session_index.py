@@ -1,11 +1,16 @@
-"""The per-session listing cache `sessions/<name>/.index.json`: trial summaries keyed by file state.
+"""The per-session listing cache `sessions/<name>/.index.jsonl`: trial summaries keyed by file state.
 
 The trial files are the only source of truth. The index remembers, per trial file, its size,
 modification and change times and inode together with its `TrialSummary` (or why it could not
-be read); a listing scans the folder, takes the entry of every file whose state still matches,
+be read). A listing scans the folder, takes the entry of every file whose state still matches,
 reads the others (h5py only then) and rewrites the index when anything changed. A missing,
 damaged or stale index therefore costs time, never a trial: every file the scan finds is
 listed, and a file that cannot be read is listed as unreadable with the reason.
+
+The index is one line per trial, `<file name>\\t<JSON>`, in trial-number order, after a header
+line. A listing walks it alongside the sorted folder scan and writes the new index as it goes,
+so its memory does not grow with the number of trials (beyond the file names); `pour show`
+finds its line without parsing the others.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import os
 from collections.abc import Iterator
 from dataclasses import asdict, fields
 from pathlib import Path
+from typing import IO
 
 from pourcli.sessions import (
     TrialError,
@@ -25,9 +31,11 @@ from pourcli.sessions import (
     trial_sort_key,
 )
 
-INDEX_NAME = ".index.json"
-INDEX_SCHEMA = "pourcli.session-index/1"
+INDEX_NAME = ".index.jsonl"
+INDEX_HEADER = "pourcli.session-index/1"
 _FIELDS = [f.name for f in fields(TrialSummary) if f.name != "path"]
+
+Entry = TrialSummary | UnreadableTrial
 
 
 def _file_state(entry: os.DirEntry | Path) -> list[int]:
@@ -35,86 +43,147 @@ def _file_state(entry: os.DirEntry | Path) -> list[int]:
     return [st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino]  # ctime: a chmod counts as a change
 
 
-def _load(session: Path) -> dict[str, dict]:
-    """The cached entries by file name; {} for a missing or damaged index."""
+def _index_lines(session: Path) -> Iterator[tuple[str, str]]:
+    """(file name, JSON text) of every line of the index; nothing for a missing or foreign one."""
     try:
-        raw = json.loads((session / INDEX_NAME).read_text())
-    except (OSError, ValueError):
-        return {}
-    if not isinstance(raw, dict) or raw.get("schema") != INDEX_SCHEMA or not isinstance(raw.get("trials"), dict):
-        return {}
-    return raw["trials"]
+        f = open(session / INDEX_NAME, encoding="utf-8", errors="replace")  # noqa: SIM115 (a generator owns it)
+    except OSError:
+        return
+    with f:
+        if f.readline().rstrip("\n") != INDEX_HEADER:
+            return
+        for line in f:
+            name, tab, text = line.partition("\t")
+            if tab:
+                yield name, text
 
 
-def _save(session: Path, entries: dict[str, dict]) -> None:
-    """Replace the index atomically; a session we may not write to simply stays unindexed."""
-    tmp = session / f"{INDEX_NAME}.tmp-{os.getpid()}"
+def _decode(text: str, state: list[int], path: Path) -> Entry | None:
+    """The cached entry when it is for the file as it is now (and well formed), else None."""
     try:
-        tmp.write_text(json.dumps({"schema": INDEX_SCHEMA, "trials": entries}, separators=(",", ":")))
-        os.replace(tmp, session / INDEX_NAME)
-    except (OSError, TypeError, ValueError):  # read-only folder, or an attribute JSON cannot hold
-        tmp.unlink(missing_ok=True)
-
-
-def _from_cache(cached: object, state: list[int], path: Path) -> TrialSummary | UnreadableTrial | None:
-    """The cached entry when it is for the file as it is now, else None."""
+        cached = json.loads(text)
+    except ValueError:
+        return None
     if not isinstance(cached, dict) or cached.get("state") != state:
         return None
     if isinstance(cached.get("unreadable"), str):
         return UnreadableTrial(path, cached["unreadable"])
-    if not isinstance(cached.get("summary"), dict):
+    summary = cached.get("summary")
+    if not isinstance(summary, dict):
         return None
     try:
-        return TrialSummary(**{name: cached["summary"][name] for name in _FIELDS}, path=path)
+        return TrialSummary(**{name: summary[name] for name in _FIELDS}, path=path)
     except (KeyError, TypeError):
         return None
 
 
-def session_listing(session: Path) -> list[TrialSummary | UnreadableTrial]:
+def _encode(entry: Entry, state: list[int]) -> str | None:
+    """The index line of an entry; None when an attribute is not JSON (that file is then read each time)."""
+    if isinstance(entry, UnreadableTrial):
+        return json.dumps({"state": state, "unreadable": entry.reason})
+    try:
+        return json.dumps({"state": state, "summary": {k: v for k, v in asdict(entry).items() if k != "path"}})
+    except (TypeError, ValueError):
+        return None
+
+
+class _IndexWriter:
+    """The new index, written to a temporary file and put in place only when complete and changed."""
+
+    def __init__(self, session: Path) -> None:
+        self.final = session / INDEX_NAME
+        self.tmp = session / f"{INDEX_NAME}.tmp-{os.getpid()}"
+        self.file: IO[str] | None = None
+        try:
+            self.file = open(self.tmp, "w", encoding="utf-8")  # noqa: SIM115 (closed in finish/abandon)
+            self.file.write(INDEX_HEADER + "\n")
+        except OSError:  # a session we may not write to simply stays unindexed
+            self.abandon()
+
+    def add(self, name: str, line: str) -> None:
+        if self.file is not None:
+            try:
+                self.file.write(f"{name}\t{line.rstrip()}\n")
+            except (OSError, ValueError):
+                self.abandon()
+
+    def finish(self, changed: bool) -> None:
+        if self.file is None:
+            return
+        try:
+            self.file.close()
+            self.file = None
+            if changed:
+                os.replace(self.tmp, self.final)
+        except OSError:
+            pass
+        self.abandon()
+
+    def abandon(self) -> None:
+        if self.file is not None:
+            self.file.close()
+            self.file = None
+        self.tmp.unlink(missing_ok=True)
+
+
+def session_listing(session: Path) -> Iterator[Entry]:
     """Every trial file of `session` in trial-number order: its summary, or why it cannot be read."""
-    cached = _load(session)
-    fresh: dict[str, dict] = {}
-    out: list[TrialSummary | UnreadableTrial] = []
+    cached = _index_lines(session)
+    pending = next(cached, None)
+    writer = _IndexWriter(session)
     changed = False
-    for entry in _trial_entries(session):
-        path = Path(session, entry.name)
-        try:
-            state = _file_state(entry)
-        except OSError as e:  # vanished since the scan, or not stat-able
-            out.append(UnreadableTrial(path, f"{path}: {e.strerror or e}"))
-            continue
-        old = cached.get(entry.name)
-        known = _from_cache(old, state, path)
-        if known is not None:
-            fresh[entry.name] = old
-            out.append(known)
-            continue
-        changed = True
-        try:
-            summary = read_trial_summary(path)
-        except TrialError as e:
-            fresh[entry.name] = {"state": state, "unreadable": str(e)}
-            out.append(UnreadableTrial(path, str(e)))
-            continue
-        fresh[entry.name] = {"state": state, "summary": {k: v for k, v in asdict(summary).items() if k != "path"}}
-        out.append(summary)
-    if changed or fresh.keys() != cached.keys():
-        _save(session, fresh)
-    return out
+    try:
+        for entry in _trial_entries(session):
+            key = trial_sort_key(entry.name)
+            while pending is not None and trial_sort_key(pending[0]) < key:
+                changed = True  # an indexed file that is gone
+                pending = next(cached, None)
+            text = pending[1] if pending is not None and pending[0] == entry.name else None
+            if text is not None:
+                pending = next(cached, None)
+            path = Path(session, entry.name)
+            try:
+                state = _file_state(entry)
+            except OSError as e:  # vanished since the scan, or not stat-able
+                changed = True
+                yield UnreadableTrial(path, f"{path}: {e.strerror or e}")
+                continue
+            known = _decode(text, state, path) if text is not None else None
+            if known is None:
+                changed = True
+                try:
+                    known = read_trial_summary(path)
+                except TrialError as e:
+                    known = UnreadableTrial(path, str(e))
+                text = _encode(known, state)
+            if text is not None:
+                writer.add(entry.name, text)
+            yield known
+        changed = changed or pending is not None
+        writer.finish(changed)
+    finally:
+        writer.abandon()
+        cached.close()
 
 
 def trial_summary(path: Path) -> TrialSummary:
     """One trial's summary: from its session's index when that is current for the file, else read."""
+    known = None
+    lines = _index_lines(path.parent)
     try:
-        known = _from_cache(_load(path.parent).get(path.name), _file_state(path), path)
+        state = _file_state(path)
+        text = next((text for name, text in lines if name == path.name), None)
+        known = _decode(text, state, path) if text is not None else None
     except OSError:
-        known = None
+        pass
+    finally:
+        lines.close()
     if isinstance(known, UnreadableTrial):
         raise TrialError(known.reason)
     return known if known is not None else read_trial_summary(path)
 
 
-def _trial_entries(session: Path) -> Iterator[os.DirEntry]:
+def _trial_entries(session: Path) -> list[os.DirEntry]:
     with os.scandir(session) as it:
         entries = [e for e in it if is_trial_name(e.name)]
-    return iter(sorted(entries, key=lambda e: trial_sort_key(e.name)))
+    return sorted(entries, key=lambda e: trial_sort_key(e.name))

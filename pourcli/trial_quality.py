@@ -30,26 +30,55 @@ def trial_flags(trial: Trial | TrialSummary) -> list[str]:
     return flags
 
 
-def _range(values: list[float]) -> list[float] | None:
-    finite = [v for v in values if math.isfinite(v)]
-    return [round(min(finite), 2), round(max(finite), 2)] if finite else None
+class SessionSummary:
+    """Per session: counts, containers, and the ranges of amounts and durations of its demos.
+
+    Accumulated one trial at a time, so a listing never holds a session's trials all at once.
+    """
+
+    _RANGED = ("initial_g", "target_g", "poured_g", "duration_s")
+
+    def __init__(self) -> None:
+        self.n_trials = self.n_demos = self.n_flagged = 0
+        self.kinds: dict[str, int] = {}
+        self.containers: set[str] = set()
+        self.materials: set[str] = set()
+        self.ranges: dict[str, list[float]] = {}
+
+    def add(self, t: Trial | TrialSummary) -> None:
+        self.n_trials += 1
+        self.kinds[t.kind] = self.kinds.get(t.kind, 0) + 1
+        self.n_flagged += bool(trial_flags(t))
+        if t.kind != "demo":
+            return
+        self.n_demos += 1
+        self.containers.add(t.container)
+        self.materials.add(t.material)
+        for name in self._RANGED:
+            value = getattr(t, name)
+            if math.isfinite(value):
+                lo, hi = self.ranges.get(name, (value, value))
+                self.ranges[name] = [min(lo, value), max(hi, value)]
+
+    def as_dict(self) -> dict:
+        return {
+            "n_trials": self.n_trials,
+            "kinds": self.kinds,
+            "n_demos": self.n_demos,
+            "containers": sorted(self.containers),
+            "materials": sorted(self.materials),
+            **{name: _rounded(self.ranges.get(name)) for name in self._RANGED},
+            "n_flagged": self.n_flagged,
+        }
+
+
+def _rounded(span: list[float] | None) -> list[float] | None:
+    return None if span is None else [round(span[0], 2), round(span[1], 2)]
 
 
 def session_summary(trials: Sequence[Trial | TrialSummary]) -> dict:
     """Per session: counts, containers, and the ranges of amounts and durations of its demos."""
-    demos = [t for t in trials if t.kind == "demo"]
-    kinds: dict[str, int] = {}
+    summary = SessionSummary()
     for t in trials:
-        kinds[t.kind] = kinds.get(t.kind, 0) + 1
-    return {
-        "n_trials": len(trials),
-        "kinds": kinds,
-        "n_demos": len(demos),
-        "containers": sorted({t.container for t in demos}),
-        "materials": sorted({t.material for t in demos}),
-        "initial_g": _range([t.initial_g for t in demos]),
-        "target_g": _range([t.target_g for t in demos]),
-        "poured_g": _range([t.poured_g for t in demos]),
-        "duration_s": _range([t.duration_s for t in demos]),
-        "n_flagged": sum(1 for t in trials if trial_flags(t)),
-    }
+        summary.add(t)
+    return summary.as_dict()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import sys
+from json import dumps
 from pathlib import Path
 from typing import Annotated
 
@@ -17,8 +18,8 @@ from rich.markup import escape
 from pourcli import sessions
 from pourcli.cli.output import print_json, stdout
 from pourcli.session_index import session_listing, trial_summary
-from pourcli.sessions import TrialError, TrialSummary, UnreadableTrial
-from pourcli.trial_quality import session_summary, trial_flags
+from pourcli.sessions import TrialSummary, UnreadableTrial
+from pourcli.trial_quality import SessionSummary, trial_flags
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON document.")]
 
@@ -44,42 +45,87 @@ def _trial_row(t: TrialSummary) -> dict:
 
 def sessions_cmd(json: JsonOpt = False) -> None:
     """List sessions and their trials."""
-    docs = []
-    for folder in sessions.list_sessions():
-        listing = session_listing(folder)
-        trials = [t for t in listing if isinstance(t, TrialSummary)]
-        unreadable = [{"trial": str(u.path), "error": u.reason} for u in listing if isinstance(u, UnreadableTrial)]
-        docs.append({"session": folder.name, "path": str(folder)} | session_summary(trials)
-                    | {"n_unreadable": len(unreadable), "trials": [_trial_row(t) for t in trials],
-                       "unreadable": unreadable})
+    folders = sessions.list_sessions()
     if json:
-        print_json(docs)
+        _print_sessions_json(folders)
         return
-    if not docs:
+    if not folders:
         stdout.print("no sessions yet: `pour run --target 150` writes the first one")
         return
-    for doc in docs:
-        rows = [(r["trial"].rsplit("/", 1)[-1], r["kind"], r["container"], r["material"], r["model"] or r["policy"],
-                 _fmt(r["target_g"]), _fmt(r["poured_g"]), r["status"]) for r in doc["trials"]]
-        stdout.print(f"[bold]{escape(doc['session'])}[/] ({doc['n_trials']} trials)")
-        _print_columns(("trial", "kind", "container", "material", "policy", "target (g)", "poured (g)", "status"),
-                       rows, numeric=(5, 6))
-        if doc["n_demos"]:
-            stdout.print(f"  {doc['n_demos']} demos · containers {', '.join(doc['containers'])} · initial "
-                         f"{_span(doc['initial_g'])} g · poured {_span(doc['poured_g'])} g · "
-                         f"durations {_span(doc['duration_s'])} s")
-        if doc["n_flagged"]:
-            stdout.print(f"  {doc['n_flagged']} trial(s) flagged: see `pour show TRIAL`", style="yellow")
-        for u in doc["unreadable"]:
-            stdout.print(f"  unreadable: {escape(u['error'])}", style="red", soft_wrap=True)
+    for folder in folders:
+        _print_session(folder)
+
+
+def _unreadable_row(u: UnreadableTrial) -> dict:
+    return {"trial": str(u.path), "error": u.reason}
+
+
+def _print_sessions_json(folders: list[Path]) -> None:
+    """One JSON document, written as the trials are read: one line per trial, memory flat in their number."""
+    out = sys.stdout
+    out.write("[")
+    for k, folder in enumerate(folders):
+        out.write(("," if k else "") + "\n  {" + f'"session": {_dumps(folder.name)}, "path": {_dumps(str(folder))},')
+        summary, unreadable, first = SessionSummary(), [], True
+        out.write('\n   "trials": [')
+        for t in session_listing(folder):
+            if isinstance(t, UnreadableTrial):
+                unreadable.append(_unreadable_row(t))
+                continue
+            summary.add(t)
+            out.write(("," if not first else "") + "\n    " + _dumps(_trial_row(t)))
+            first = False
+        out.write("],\n   " + f'"unreadable": {_dumps(unreadable)}, "n_unreadable": {len(unreadable)}')
+        for key, value in summary.as_dict().items():
+            out.write(f", {_dumps(key)}: {_dumps(value)}")
+        out.write("}")
+    out.write("\n]\n" if folders else "]\n")
+    out.flush()
+
+
+def _dumps(value: object) -> str:
+    return dumps(value, allow_nan=False, default=str)
+
+
+# Column widths that fit the shipped ids; a longer value shifts its line rather than being cut.
+_COLUMNS = (("trial", 13), ("kind", 8), ("container", 13), ("material", 9), ("policy", 11),
+            ("target (g)", 10), ("poured (g)", 10), ("status", 6))
+_NUMERIC = (5, 6)
+
+
+def _print_session(folder: Path) -> None:
+    """A session as aligned plain columns, line by line (a rich table costs ~2 ms a row)."""
+    def line(cells: tuple[str, ...]) -> str:
+        return "  ".join(c.rjust(w) if k in _NUMERIC else c.ljust(w)
+                         for k, (c, (_, w)) in enumerate(zip(cells, _COLUMNS, strict=True))).rstrip()
+
+    stdout.print(f"[bold]{escape(folder.name)}[/]")
+    stdout.print(line(tuple(name for name, _ in _COLUMNS)), style="bold", markup=False, highlight=False, soft_wrap=True)
+    summary, unreadable = SessionSummary(), []
+    for t in session_listing(folder):
+        if isinstance(t, UnreadableTrial):
+            unreadable.append(t)
+            continue
+        summary.add(t)
+        r = _trial_row(t)
+        sys.stdout.write(line((t.path.name, r["kind"], r["container"], r["material"], r["model"] or r["policy"],
+                               _fmt(r["target_g"]), _fmt(r["poured_g"]), r["status"])) + "\n")
+    sys.stdout.flush()
+    doc = summary.as_dict()
+    stdout.print(f"  {doc['n_trials']} trials" + (f", {len(unreadable)} unreadable" if unreadable else ""))
+    if doc["n_demos"]:
+        stdout.print(f"  {doc['n_demos']} demos · containers {', '.join(doc['containers'])} · initial "
+                     f"{_span(doc['initial_g'])} g · poured {_span(doc['poured_g'])} g · "
+                     f"durations {_span(doc['duration_s'])} s")
+    if doc["n_flagged"]:
+        stdout.print(f"  {doc['n_flagged']} trial(s) flagged: see `pour show TRIAL`", style="yellow")
+    for u in unreadable:
+        stdout.print(f"  unreadable: {escape(u.reason)}", style="red", soft_wrap=True)
 
 
 def show(trial: Annotated[str, typer.Argument(help="Path of a trial file.")], json: JsonOpt = False) -> None:
     """Print a trial's summary."""
-    path = Path(trial)
-    if not path.is_file():
-        raise TrialError(f"no trial file {trial!r}")
-    t = trial_summary(path)
+    t = trial_summary(Path(trial))
     row = _trial_row(t) | {
         "rig": t.rig,
         "H_mm": t.H_mm,
@@ -100,19 +146,6 @@ def show(trial: Annotated[str, typer.Argument(help="Path of a trial file.")], js
             stdout.print(f"[bold]{key:>18}[/]  {value}")
     for flag in row["flags"]:
         stdout.print(f"[yellow]flag:[/] {flag}")
-
-
-def _print_columns(header: tuple[str, ...], rows: list[tuple[str, ...]], numeric: tuple[int, ...]) -> None:
-    """Aligned plain columns: a rich table costs ~2 ms a row, too slow for a session of 10,000 trials."""
-    widths = [max([len(h), *(len(r[k]) for r in rows)]) for k, h in enumerate(header)]
-
-    def line(cells: tuple[str, ...]) -> str:
-        return "  ".join(c.rjust(w) if k in numeric else c.ljust(w)
-                         for k, (c, w) in enumerate(zip(cells, widths, strict=True))).rstrip()
-
-    stdout.print(line(header), style="bold", markup=False, highlight=False)
-    sys.stdout.write("".join(line(r) + "\n" for r in rows))
-    sys.stdout.flush()
 
 
 def _finite_or_none(value: object) -> object:

@@ -21,7 +21,7 @@ def trial_paths(target: str) -> list[Path]:
     if p.is_file():
         return [p]
     folder = sessions.resolve_session(target)
-    listing = session_listing(folder)
+    listing = list(session_listing(folder))
     paths = [t.path for t in listing if not isinstance(t, sessions.UnreadableTrial)]
     for bad in (t for t in listing if isinstance(t, sessions.UnreadableTrial)):
         print(f"pour: warning: left out {bad.reason}", file=sys.stderr)

@@ -121,6 +121,8 @@ def load_model(model_id: str = DEFAULT_MODEL_ID) -> Model:
     card = ModelCard.read(folder / CARD)
     state = read_weights(folder / WEIGHTS)
     check_weights(card, state, folder / WEIGHTS)
+    if bad := [name for name, v in state.items() if not np.isfinite(v).all()]:
+        raise ModelError(f"{folder / WEIGHTS}: {bad[0]} holds NaN or infinite values (a diverged training?); refused")
     # As float32, the precision training stores: inference sees the same numbers whichever reader ran.
     return Model(model_id, folder, source, card, {k: v.astype(np.float32).astype(np.float64) for k, v in state.items()})
 
@@ -140,8 +142,8 @@ def read_weights(path: Path) -> dict[str, np.ndarray]:
 
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises several types for a damaged or unsafe file
-        raise ModelError(f"{path}: unreadable weights ({type(e).__name__}: {e})") from None
+    except Exception:  # torch raises several types (with pages of advice) for a damaged or unsafe file
+        raise ModelError(f"{path}: not a weights file of this program (damaged or tampered with); refused") from None
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise ModelError(f"{path}: not a state_dict")
     return {k: v.detach().cpu().double().numpy() for k, v in state.items()}
