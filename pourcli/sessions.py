@@ -169,7 +169,7 @@ def is_trial_name(name: str) -> bool:
 
 def trial_sort_key(path: Path | str) -> tuple[int, str]:
     """9999 before 10000."""
-    name = Path(path).name
+    name = path if isinstance(path, str) else path.name
     m = _TRIAL_NAME.match(name)
     return (int(m[1]), name) if m else (-1, name)
 
