@@ -234,3 +234,19 @@ def test_ctrl_c_keeps_the_best_model_so_far(home: Path) -> None:
     assert trained.card.metrics["interrupted"] is True
     assert trained.card.epochs_run == 2 and 1 <= trained.card.best_epoch <= 3
     assert load_model("I1").card.epochs == 50
+
+
+def test_training_skips_an_unreadable_trial_or_refuses_with_strict(home: Path, pour_cli) -> None:
+    folder = demo_session(home, n=5)
+    bad = sorted(folder.glob("*.h5"))[2]
+    bad.write_bytes(b"damaged")
+    trained = train_model([folder], model_id="U1", config=TrainConfig(epochs=2))
+    assert trained.card.metrics["n_train"] + trained.card.metrics["n_val"] == 4
+    assert any(note.startswith(f"{bad.name}: unreadable") for note in trained.skipped)
+    assert bad.name not in json.dumps(trained.card.training_data)
+    code, out, err = pour_cli("train", "demos", "--epochs", "1", "--out", "U2", "--json")
+    assert code == 0, err
+    assert json.loads(out)["n_skipped"] == 1 and f"skipped {bad.name}: unreadable" in err
+    code, _, err = pour_cli("train", "demos", "--epochs", "1", "--out", "U3", "--strict")
+    assert code == 2 and "--strict" in err and bad.name in err and len(err.strip().splitlines()) == 1
+    assert not (home / "models" / "U3").exists()
