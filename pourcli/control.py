@@ -3,9 +3,11 @@
 Each tick: sleep until the tick time on the rig's clock, read the angle and the raw scale
 samples, bring them to one tick value (`signal.tick_mean`), filter causally exactly as in
 training, step the policy, apply the safety limits and the overshoot guard, command the
-velocity. The loop only ends with the container back upright: a fault, Ctrl-C, SIGTERM, an
-abort request, an overrun or a timeout all go through `_return_upright` before the rig is
-closed. The caller writes the returned `Trial` (its `status` says how the pour ended).
+velocity. On a rig that knows the truth (the simulated one) the mass really received is
+recorded at every tick too. The loop only ends with the container back upright: a fault,
+Ctrl-C, SIGTERM, an abort request, an overrun or a timeout all go through `_return_upright`
+before the rig is closed. The caller writes the returned `Trial` (its `status` says how the
+pour ended).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pourcli.policy.base import Observation, Policy
-from pourcli.rig.base import Rig, RigFault
+from pourcli.rig.base import KnowsTruth, Rig, RigFault
 from pourcli.sessions import Trial, now_iso
 from pourcli.signal import CausalWeightFilter, tick_mean
 from pourcli.stall import StallDetector
@@ -48,7 +50,9 @@ class LoopConfig:
     settle_tolerance_g: float = 0.5  # peak-to-peak of the tick values over the window
     settle_timeout_s: float = 15.0
     overrun_s: float = 0.1  # a tick later than this is a fault on a real-time clock
-    guard: bool = True  # overshoot guard: turn back once the target is passed
+    # Overshoot guard: once the target is passed, a policy that still tilts forward is overruled
+    # and the container brought back; a policy already turning back (omega <= 0) is left alone.
+    guard: bool = True
     stall_guard: bool = True  # hover detector: turn back when the pour stalls near the target
 
 
@@ -80,6 +84,7 @@ class _Log:
     omega_model_deg_s: list[float] = field(default_factory=list)
     omega_cmd_deg_s: list[float] = field(default_factory=list)
     lateness_s: list[float] = field(default_factory=list)
+    true_poured_g: list[float] = field(default_factory=list)  # only on a rig that knows the truth
     raw_t: list[np.ndarray] = field(default_factory=list)
     raw_g: list[np.ndarray] = field(default_factory=list)
 
@@ -102,6 +107,8 @@ class _Loop:
         self.log = _Log()
         self.filter = CausalWeightFilter()
         self.tare_g = math.nan
+        self.truth: KnowsTruth | None = rig if isinstance(rig, KnowsTruth) else None
+        self.truth0_g = 0.0  # received before the pour (the truth is relative to the start)
         self.tick_g = 0.0
         self.t0 = 0.0
         self.slip = 0.0  # schedule shift after an overrun
@@ -122,6 +129,8 @@ class _Loop:
         lateness = clock.lateness(scheduled)  # the host's lateness: recorded and shown
         uncontrolled = clock.now() - scheduled  # how long the rig ran on past its tick
         reading = self.rig.read()
+        # What the receiver really holds at the same instant (NaN where only the scale knows).
+        true_g = self.truth.truth().received_g - self.truth0_g if self.truth is not None else math.nan
         self._keep_raw(reading.weight_t_s, reading.weight_g)
         self.tick_g = tick_mean(reading.weight_g, self.tick_g + self.tare_g) - self.tare_g
         weight = self.filter.update(self.tick_g)
@@ -137,6 +146,8 @@ class _Loop:
                            hint="close other programs, or check the rig connection latency")
         rec = TickRecord(self.i, scheduled - self.t0, phase, self.angle, self.tick_g, weight,
                          omega_model, omega_cmd, lateness)
+        if self.truth is not None:
+            self.log.true_poured_g.append(true_g)
         self._keep_tick(rec)
         self.i += 1
 
@@ -175,6 +186,8 @@ class _Loop:
         reading = self.rig.read()
         self.t0 = clock.now()
         self._keep_raw(reading.weight_t_s, reading.weight_g)
+        if self.truth is not None:
+            self.truth0_g = self.truth.truth().received_g
         if len(reading.weight_g) == 0:
             raise RigFault("the scale sent no reading", hint="check the scale cable, port and baud rate")
         window = reading.weight_t_s >= reading.weight_t_s[-1] - self.cfg.tare_s
@@ -191,10 +204,13 @@ class _Loop:
         def choose(angle: float, weight: float) -> tuple[float, float]:
             t = self.i * self.dt
             omega = float(self.policy.step(Observation(t_s=t, angle_deg=angle, weight_g=weight)))
-            # The guards latch: once tripped, the container only turns back, whatever the policy says.
+            # The guards protect, they do not pour: the overshoot guard trips only on a policy that
+            # still tilts forward past the target, the stall guard only on one that hovers (the
+            # detector sees the angle standing still). A policy turning back at its own speed is
+            # never overruled. Once tripped they latch: the container only turns back.
             if stall is not None and stall.update(angle, weight) and math.isnan(self.stall_tripped_at):
                 self.stall_tripped_at = t
-            if self.cfg.guard and weight >= target and math.isnan(self.guard_tripped_at):
+            if self.cfg.guard and weight >= target and omega > 0 and math.isnan(self.guard_tripped_at):
                 self.guard_tripped_at = t
             if math.isnan(self.stall_tripped_at) and math.isnan(self.guard_tripped_at):
                 return omega, omega
@@ -349,6 +365,8 @@ def _trial(
     raw_t = np.concatenate(log.raw_t) if log.raw_t else np.zeros(0)
     raw_g = np.concatenate(log.raw_g) if log.raw_g else np.zeros(0)
     poured = loop.final_weight() if (log.t_s and not math.isnan(loop.tare_g)) else math.nan
+    # The truth at the last tick, which is the end of the settle window on a finished pour.
+    true_poured = log.true_poured_g[-1] if log.true_poured_g else math.nan
     lateness = np.asarray(log.lateness_s) if log.lateness_s else np.zeros(1)
     c = task.container
     return Trial(
@@ -377,6 +395,8 @@ def _trial(
         omega_cmd_deg_s=np.asarray(log.omega_cmd_deg_s),
         weight_raw_g=raw_g,
         weight_raw_t_s=raw_t,
+        true_poured_g=true_poured,
+        true_poured_tick_g=np.asarray(log.true_poured_g, dtype=float),
         extra={
             "pour_ticks": loop.pour_ticks,
             "tare_g": loop.tare_g,

@@ -4,6 +4,11 @@ The amounts of every pour (initial > target) are drawn from the seed and the con
 material only, so every model and policy compared sees exactly the same set, as the paper
 does for a fair comparison. mu_e and sigma_e are the mean and standard deviation of the
 absolute error |poured - target|, in mL for liquids and g for grains.
+
+On the simulated rig "poured" is the truth, the mass that really landed in the receiver: the
+scale is an instrument with its own delay and noise, and a figure read by the very scale the
+policy trained on would flatter it. The scale's reading is scored beside it (`mu_e_scale`,
+`sigma_e_scale`). On hardware the scale is the only measurement, and both are its figure.
 """
 
 from __future__ import annotations
@@ -33,14 +38,24 @@ class Amounts:
 class PourResult:
     initial: float
     target: float
-    poured: float
+    poured: float  # read by the scale
     duration_s: float
     status: str
     trial: str
+    true_poured: float = math.nan  # really received (simulated rig only)
 
     @property
     def error(self) -> float:
         return self.poured - self.target
+
+    @property
+    def true_error(self) -> float:
+        return self.true_poured - self.target
+
+    @property
+    def actual(self) -> float:
+        """The pour's outcome as scored: the truth where the rig knows it, else the scale's reading."""
+        return self.poured if math.isnan(self.true_poured) else self.true_poured
 
 
 @dataclass
@@ -52,18 +67,35 @@ class EvalRow:
     pours: list[PourResult] = field(default_factory=list)
 
     @property
+    def scored_against(self) -> str:
+        """"truth" on a rig that knows what the receiver got (the simulated one), else "scale"."""
+        return "truth" if any(not math.isnan(p.true_poured) for p in self.pours) else "scale"
+
+    @property
     def abs_errors(self) -> np.ndarray:
-        return np.array([abs(p.error) for p in self.pours if not math.isnan(p.poured)])
+        """|actual - target| of the pours with a result: against the truth where known."""
+        return _abs_errors([p.actual for p in self.pours], [p.target for p in self.pours])
+
+    @property
+    def abs_errors_scale(self) -> np.ndarray:
+        """|poured - target| as read by the scale."""
+        return _abs_errors([p.poured for p in self.pours], [p.target for p in self.pours])
 
     @property
     def mu_e(self) -> float:
-        e = self.abs_errors
-        return float(e.mean()) if len(e) else math.nan
+        return _mean(self.abs_errors)
 
     @property
     def sigma_e(self) -> float:
-        e = self.abs_errors
-        return float(e.std(ddof=1)) if len(e) > 1 else math.nan
+        return _sd(self.abs_errors)
+
+    @property
+    def mu_e_scale(self) -> float:
+        return _mean(self.abs_errors_scale)
+
+    @property
+    def sigma_e_scale(self) -> float:
+        return _sd(self.abs_errors_scale)
 
     @property
     def mean_duration_s(self) -> float:
@@ -76,16 +108,32 @@ class EvalRow:
             "policy": self.label,
             "unit": self.unit,
             "n": len(self.pours),
+            "scored_against": self.scored_against,
             "mu_e": _r(self.mu_e),
             "sigma_e": _r(self.sigma_e),
+            "mu_e_scale": _r(self.mu_e_scale),
+            "sigma_e_scale": _r(self.sigma_e_scale),
             "mean_duration_s": _r(self.mean_duration_s),
             "n_not_ok": sum(p.status != "ok" for p in self.pours),
             "pours": [
                 {"initial": p.initial, "target": p.target, "poured": _r(p.poured), "error": _r(p.error),
+                 "true_poured": _r(p.true_poured), "true_error": _r(p.true_error),
                  "duration_s": _r(p.duration_s), "status": p.status, "trial": p.trial}
                 for p in self.pours
             ],
         }
+
+
+def _abs_errors(actual: Sequence[float], target: Sequence[float]) -> np.ndarray:
+    return np.array([abs(a - t) for a, t in zip(actual, target, strict=True) if not math.isnan(a)])
+
+
+def _mean(e: np.ndarray) -> float:
+    return float(e.mean()) if len(e) else math.nan
+
+
+def _sd(e: np.ndarray) -> float:
+    return float(e.std(ddof=1)) if len(e) > 1 else math.nan
 
 
 def _r(x: float) -> float | None:
@@ -132,7 +180,8 @@ def evaluate(
                 pour_job = replace(job, container=container.id, material=material.id, kind="eval")
                 trial, path = pour_and_write(pour_job, task, policy, session, seed=seed * 1000 + k)
                 row.pours.append(PourResult(a.initial, a.target, material.from_grams(trial.poured_g),
-                                            trial.duration_s, trial.status, str(path)))
+                                            trial.duration_s, trial.status, str(path),
+                                            true_poured=material.from_grams(trial.true_poured_g)))
                 done += 1
                 if on_pour is not None:
                     on_pour(f"{container.id} · {material.id} · {label}", done, total)
@@ -145,7 +194,10 @@ def eval_session_name() -> str:
 
 
 def plot(rows: Sequence[EvalRow], path: Path) -> None:
-    """Actual-vs-target scatter per container/material with the zero-error line, as in the paper."""
+    """Actual-vs-target scatter per container/material with the zero-error line, as in the paper.
+
+    "Actual" is the truth on the simulated rig and the scale's reading on hardware.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -157,15 +209,15 @@ def plot(rows: Sequence[EvalRow], path: Path) -> None:
     fig, axes = plt.subplots(nrows, cols, figsize=(4.2 * cols, 4.0 * nrows), squeeze=False)
     for ax, (container, material) in zip(axes.flat, cases, strict=False):
         case_rows = [r for r in rows if (r.container, r.material) == (container, material)]
-        hi = max(max(p.target, p.poured if not math.isnan(p.poured) else 0) for r in case_rows for p in r.pours)
+        hi = max(max(p.target, p.actual if not math.isnan(p.actual) else 0) for r in case_rows for p in r.pours)
         ax.plot([0, hi * 1.05], [0, hi * 1.05], "k--", lw=1, label="zero error")
         for r in case_rows:
-            ax.scatter([p.target for p in r.pours], [p.poured for p in r.pours], s=22,
+            ax.scatter([p.target for p in r.pours], [p.actual for p in r.pours], s=22,
                        label=f"{r.label}: μe={r.mu_e:.2f}, σe={r.sigma_e:.2f} {r.unit}")
         unit = case_rows[0].unit
         ax.set_title(f"{container} · {material}")
         ax.set_xlabel(f"target ({unit})")
-        ax.set_ylabel(f"actual ({unit})")
+        ax.set_ylabel(f"actual ({unit}, {case_rows[0].scored_against})")
         ax.legend(fontsize=7, loc="upper left")
         ax.set_aspect("equal", adjustable="box")
     for ax in list(axes.flat)[len(cases):]:

@@ -1,13 +1,18 @@
 """The HDF5 trial store: one file per trial, written atomically, in `sessions/<name>/`.
 
 Layout (`pourcli.trial/1`, see DESIGN.md): root attributes describe the trial, float64
-datasets hold the 60 Hz ticks and the raw scale stream. A trial is written to a hidden
+datasets hold the 60 Hz ticks and the raw scale stream. A simulated trial also holds the truth:
+what the receiving container really got, per tick (dataset `true_poured_g`) and at the end
+(attribute `true_poured_g`). A hardware rig has no truth apart from its scale: its trials write
+the attribute as NaN and no dataset, and trials written before the truth existed read the same
+way. A trial is written to a hidden
 temporary file, flushed, closed and then linked to its final name, so a crash never leaves a
 damaged trial and a finished trial is never overwritten.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from dataclasses import dataclass, field, fields
@@ -32,6 +37,8 @@ TICK_DATASETS = (
     "omega_cmd_deg_s",
 )
 RAW_DATASETS = ("weight_raw_g", "weight_raw_t_s")
+TRUTH_DATASET = "true_poured_g"  # per tick, relative to the start; the field `true_poured_tick_g`
+OPTIONAL_ATTRS = {"true_poured_g": math.nan}  # absent from older trials: read as these defaults
 _TRIAL_NAME = re.compile(r"^(\d{4})-([a-z]+)\.h5$")
 
 
@@ -66,6 +73,10 @@ class Trial:
     omega_cmd_deg_s: np.ndarray
     weight_raw_g: np.ndarray
     weight_raw_t_s: np.ndarray
+    # The truth (simulated rig only; NaN / empty on hardware and in older trials): the mass that
+    # really landed in the receiver, at the end of the trial and at every tick, relative to the start.
+    true_poured_g: float = math.nan
+    true_poured_tick_g: np.ndarray = field(default_factory=lambda: np.zeros(0))
     # Further root attributes (guard used, loop timing, ...): str, float, int or bool.
     extra: dict = field(default_factory=dict)
     path: Path | None = None
@@ -75,7 +86,8 @@ class Trial:
         return len(self.t_s)
 
 
-_ATTRS = [f.name for f in fields(Trial) if f.name not in (*TICK_DATASETS, *RAW_DATASETS, "extra", "path")]
+_NOT_ATTRS = (*TICK_DATASETS, *RAW_DATASETS, "true_poured_tick_g", "extra", "path")
+_ATTRS = [f.name for f in fields(Trial) if f.name not in _NOT_ATTRS and f.name not in OPTIONAL_ATTRS]
 
 
 def now_iso() -> str:
@@ -127,13 +139,16 @@ def write_trial(session: Path, trial: Trial) -> Path:
     try:
         with h5py.File(tmp, "w") as f:
             f.attrs["schema"] = SCHEMA
-            for name in _ATTRS:
+            for name in (*_ATTRS, *OPTIONAL_ATTRS):
                 f.attrs[name] = getattr(trial, name)
             for name, value in trial.extra.items():
                 f.attrs[name] = value
             for name in (*TICK_DATASETS, *RAW_DATASETS):
                 data = np.asarray(getattr(trial, name), dtype=np.float64)
                 f.create_dataset(name, data=data, compression="gzip", compression_opts=4)
+            if len(trial.true_poured_tick_g):
+                data = np.asarray(trial.true_poured_tick_g, dtype=np.float64)
+                f.create_dataset(TRUTH_DATASET, data=data, compression="gzip", compression_opts=4)
             f.flush()
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
@@ -159,6 +174,8 @@ def read_trial(path: str | Path) -> Trial:
                 raise TrialError(f"{path}: not a pourcli trial (schema {f.attrs.get('schema')!r})")
             attrs = {k: _plain(v) for k, v in f.attrs.items()}
             data = {name: np.asarray(f[name][()], dtype=np.float64) for name in (*TICK_DATASETS, *RAW_DATASETS)}
+            if TRUTH_DATASET in f:
+                data["true_poured_tick_g"] = np.asarray(f[TRUTH_DATASET][()], dtype=np.float64)
     except TrialError:
         raise
     except (OSError, KeyError) as e:
@@ -167,6 +184,7 @@ def read_trial(path: str | Path) -> Trial:
         core = {name: attrs.pop(name) for name in _ATTRS}
     except KeyError as e:
         raise TrialError(f"{path}: missing attribute {e}") from None
+    core.update({name: attrs.pop(name, default) for name, default in OPTIONAL_ATTRS.items()})
     attrs.pop("schema")
     return Trial(**core, **data, extra=attrs, path=path)
 

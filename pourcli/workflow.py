@@ -160,10 +160,16 @@ def pour_and_write(
 
 
 def summarize(trial: Trial, session: Path, task: PourTask) -> dict:
-    """The `pour run --json` document (DESIGN.md "Machine-readable output")."""
+    """The `pour run --json` document (DESIGN.md "Machine-readable output").
+
+    `poured_*` and `error_*` are what the scale read; `true_poured_*` and `true_error_*` what the
+    receiver really got, known on the simulated rig only: null on hardware, whose scale is the
+    only measurement there is.
+    """
     m = task.material
     density = m.density_g_per_ml
     error_g = trial.poured_g - trial.target_g
+    true_error_g = trial.true_poured_g - trial.target_g
     return {
         "session": session.name,
         "trial": str(trial.path),
@@ -178,6 +184,10 @@ def summarize(trial: Trial, session: Path, task: PourTask) -> dict:
         "target_g": round(trial.target_g, 2),
         "poured_g": _round(trial.poured_g),
         "error_g": _round(error_g),
+        "true_poured_ml": _round(trial.true_poured_g / density),
+        "true_error_ml": _round(true_error_g / density),
+        "true_poured_g": _round(trial.true_poured_g),
+        "true_error_g": _round(true_error_g),
         "duration_s": round(trial.duration_s, 3),
         "policy": trial.policy,
         "model": trial.model,

@@ -38,10 +38,17 @@ def eval_cmd(
     seed: Annotated[int, typer.Option(help="Seed of the amounts and of the simulated rig.")] = 0,
     plot: Annotated[Path | None, typer.Option(help="Write actual-vs-target scatter plots to this PNG.")] = None,
     session: Annotated[str | None, typer.Option(help="Session for the eval trials [default: eval-<time>].")] = None,
-    no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    guard: Annotated[bool, typer.Option(
+        "--guard/--no-guard",
+        help="Measure with the overshoot guard on; off by default, the paper's protocol (the policy alone).",
+    )] = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
-    """Pour N times per container/material with random amounts and report mu_e, sigma_e, duration."""
+    """Pour N times per container/material with random amounts and report mu_e, sigma_e, duration.
+
+    On the simulated rig the errors are scored against the mass really received, with the
+    scale's reading beside them; on hardware the scale is the only measurement.
+    """
     lib = load_library()
     cases = [(lib.container(c), lib.material(m)) for c in _split(containers) for m in _split(materials)]
     if not cases:
@@ -50,7 +57,6 @@ def eval_cmd(
         PourJob(target=1.0, policy=p) for p in _split(policy)
     ]
     policies = [build_policy(job) for job in (specs or [_default_spec()])]
-    guard = not no_guard
     base_job = PourJob(target=1.0, loop=LoopConfig(guard=guard))
     folder = sessions.resolve_session(session or evaluate.eval_session_name(), create=True)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
@@ -64,16 +70,31 @@ def eval_cmd(
     if plot is not None:
         evaluate.plot(rows, plot)
     if json:
-        print_json({"session": folder.name, "seed": seed, "pours": pours, "guard": guard,
+        scored = "truth" if any(r.scored_against == "truth" for r in rows) else "scale"
+        print_json({"session": folder.name, "seed": seed, "pours": pours, "guard": guard, "scored_against": scored,
                     "plot": str(plot) if plot else None, "results": [r.to_json() for r in rows]})
         return
-    table = Table("container", "material", "policy / model", "n", "μe", "σe", "mean duration (s)",
-                  title=f"Errors of pouring (guard {'on' if guard else 'off'}, seed {seed})")
-    for r in rows:
-        table.add_row(r.container, r.material, r.label, str(len(r.pours)), f"{r.mu_e:.2f} {r.unit}",
-                      f"{r.sigma_e:.2f} {r.unit}", f"{r.mean_duration_s:.2f}")
-    stdout.print(table)
+    stdout.print(_table(rows, guard=guard, seed=seed))
     stdout.print(f"trials: {folder}" + (f"   plot: {plot}" if plot else ""), style="dim")
+
+
+def _table(rows: list[evaluate.EvalRow], *, guard: bool, seed: int) -> Table:
+    """μe and σe as scored (the truth on the sim) and, where that is the truth, as the scale read them."""
+    truth = any(r.scored_against == "truth" for r in rows)
+    scored = "against the truth, scale reading beside" if truth else "by the scale"
+    table = Table("container", "material", "policy / model", "n", "μe", "σe",
+                  title=f"Errors of pouring (guard {'on' if guard else 'off'}, scored {scored}, seed {seed})")
+    if truth:
+        table.add_column("μe (scale)")
+        table.add_column("σe (scale)")
+    table.add_column("mean duration (s)")
+    for r in rows:
+        cells = [r.container, r.material, r.label, str(len(r.pours)), f"{r.mu_e:.2f} {r.unit}",
+                 f"{r.sigma_e:.2f} {r.unit}"]
+        if truth:
+            cells += [f"{r.mu_e_scale:.2f} {r.unit}", f"{r.sigma_e_scale:.2f} {r.unit}"]
+        table.add_row(*cells, f"{r.mean_duration_s:.2f}")
+    return table
 
 
 def register(app: typer.Typer) -> None:

@@ -103,14 +103,19 @@ def _print_result(s: dict) -> None:
     unit = s["unit"]
     key = "g" if unit == "g" else "ml"
     poured, error = s[f"poured_{key}"], s[f"error_{key}"]
+    true_poured, true_error = s[f"true_poured_{key}"], s[f"true_error_{key}"]
     status = "[green]ok[/]" if s["status"] == "ok" else f"[red]{s['status']}[/]: {s['status_reason']}"
     label = s["model"] or s["policy"]
     if poured is None:
         stdout.print(f"{s['container']} · {s['material']} · {label}: no result — {status}", soft_wrap=True)
     else:
+        # On the simulated rig the truth comes first: the scale is an instrument with its own delay.
+        measured = (f"poured {poured:.1f} {unit}   error {error:+.1f} {unit}" if true_poured is None else
+                    f"poured {true_poured:.1f} {unit}   error {true_error:+.1f} {unit}   "
+                    f"(scale read {poured:.1f} {unit}, {error:+.1f})")
         stdout.print(
             f"{s['container']} · {s['material']} · {label}   target {s[f'target_{key}']:.1f} {unit}   "
-            f"poured {poured:.1f} {unit}   error {error:+.1f} {unit}   {s['duration_s']:.1f} s   {status}",
+            f"{measured}   {s['duration_s']:.1f} s   {status}",
             soft_wrap=True,
         )
     stdout.print(f"trial: {s['trial']}", style="dim", soft_wrap=True)

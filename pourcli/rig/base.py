@@ -147,3 +147,18 @@ class Rig(Protocol):
     def __enter__(self) -> Rig: ...
 
     def __exit__(self, *exc: object) -> None: ...
+
+
+class ReceivedMass(Protocol):
+    received_g: float  # mass landed in the receiving container so far
+
+
+@runtime_checkable
+class KnowsTruth(Protocol):
+    """A rig that knows what the receiving container really holds, apart from its scale.
+
+    The simulated rig does (`SimRig.truth()`); a hardware rig does not: there the scale is the
+    only measurement of the poured mass. The pour loop records the truth when the rig has it.
+    """
+
+    def truth(self) -> ReceivedMass: ...

@@ -1,0 +1,74 @@
+"""`pour eval`: scored against the truth on the sim with the scale's figure beside it; guard off by default."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from pourcli.evaluate import EvalRow, PourResult
+from pourcli.sessions import read_trial
+
+
+def result(target: float, poured: float, true_poured: float = math.nan) -> PourResult:
+    return PourResult(initial=400.0, target=target, poured=poured, duration_s=5.0, status="ok", trial="t",
+                      true_poured=true_poured)
+
+
+def test_a_row_is_scored_against_the_truth_with_the_scale_beside_it() -> None:
+    row = EvalRow("red-cup", "water", "pid", "mL",
+                  [result(100, 103, 101), result(150, 146, 149), result(80, 80.5, 83)])
+    assert row.scored_against == "truth"
+    assert row.mu_e == pytest.approx(np.mean([1, 1, 3]))
+    assert row.sigma_e == pytest.approx(np.std([1, 1, 3], ddof=1))
+    assert row.mu_e_scale == pytest.approx(np.mean([3, 4, 0.5]))
+    assert row.sigma_e_scale == pytest.approx(np.std([3, 4, 0.5], ddof=1))
+    doc = row.to_json()
+    assert doc["scored_against"] == "truth" and doc["mu_e"] == pytest.approx(5 / 3, abs=1e-3)
+    assert doc["mu_e_scale"] == pytest.approx(2.5, abs=1e-3)
+    assert doc["pours"][0]["true_error"] == 1 and doc["pours"][0]["error"] == 3
+
+
+def test_without_truth_the_scale_is_the_score() -> None:
+    row = EvalRow("red-cup", "water", "pid", "mL", [result(100, 103), result(150, 146)])
+    assert row.scored_against == "scale"
+    assert row.mu_e == row.mu_e_scale == pytest.approx(3.5)
+    assert row.to_json()["pours"][0]["true_poured"] is None
+
+
+def eval_json(pour_cli, *flags: str) -> dict:
+    code, out, err = pour_cli("eval", "--policy", "switch-fast", "--pours", "2", "--json", *flags)
+    assert code == 0, err
+    return json.loads(out)
+
+
+def test_eval_scores_the_truth_and_measures_without_the_guard_by_default(pour_cli, tmp_path) -> None:
+    doc = eval_json(pour_cli, "--plot", str(tmp_path / "eval.png"))
+    assert doc["guard"] is False and doc["scored_against"] == "truth"
+    assert (tmp_path / "eval.png").stat().st_size > 0
+    (row,) = doc["results"]
+    trials = [read_trial(p["trial"]) for p in row["pours"]]
+    assert all(t.extra["guard"] is False for t in trials)
+    targets = [p["target"] for p in row["pours"]]
+    true_errors = [abs(t.true_poured_g / t.density_g_per_ml - x) for t, x in zip(trials, targets, strict=True)]
+    scale_errors = [abs(t.poured_g / t.density_g_per_ml - x) for t, x in zip(trials, targets, strict=True)]
+    assert row["mu_e"] == pytest.approx(np.mean(true_errors), abs=1e-3)
+    assert row["mu_e_scale"] == pytest.approx(np.mean(scale_errors), abs=1e-3)
+    assert row["mu_e"] != row["mu_e_scale"]
+
+
+def test_eval_guard_flag_measures_with_the_guard(pour_cli) -> None:
+    doc = eval_json(pour_cli, "--guard")
+    assert doc["guard"] is True
+    assert all(read_trial(p["trial"]).extra["guard"] is True for p in doc["results"][0]["pours"])
+    assert eval_json(pour_cli, "--no-guard")["guard"] is False  # the old spelling still works
+
+
+def test_eval_table_says_how_it_measured(pour_cli, monkeypatch) -> None:
+    monkeypatch.setenv("COLUMNS", "200")
+    code, out, err = pour_cli("eval", "--policy", "switch-fast", "--pours", "2")
+    assert code == 0, err
+    assert "guard off" in out and "against the truth" in out
+    assert "μe (scale)" in out and "σe (scale)" in out
