@@ -68,7 +68,7 @@ class EvalRow:
 
     @property
     def scored_against(self) -> str:
-        """"truth" on a rig that knows what the receiver got (the simulated one), else "scale"."""
+        """What the errors are scored against: "truth" on the simulated rig, else "scale"."""
         return "truth" if any(not math.isnan(p.true_poured) for p in self.pours) else "scale"
 
     @property
