@@ -82,7 +82,7 @@ def test_export_copies_every_trial(tmp_path):
     write_trial(session, make_trial("demo"))
     write_trial(session, make_trial("practice"))
     out = tmp_path / "all.h5"
-    assert sessions.export_session(session, out) == 2
+    assert sessions.export_session(session, out) == (2, [])  # (copied, left out as unreadable)
     with h5py.File(out) as f:
         assert set(f) == {"0001-demo", "0002-practice"}
         assert f["0002-practice"].attrs["kind"] == "practice"
