@@ -27,7 +27,7 @@ POUR = [sys.executable, "-m", "pourcli"]
 def timed(argv: list[str], env: dict[str, str]) -> tuple[float, float]:
     """(wall seconds, peak RSS MB) of one fresh process."""
     start = time.perf_counter()
-    proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(argv, env=env, cwd=env["POUR_HOME"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - start
     if os.waitstatus_to_exitcode(status):
@@ -62,7 +62,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as home:
         env = {**os.environ, "POUR_HOME": home, "POUR_RIG_CONFIG": str(Path(home) / "rig.toml")}
         subprocess.run([*POUR, "run", "--target", "150", "--json", "--seed", "1", "--session", "big"],
-                       env=env, check=True, capture_output=True)
+                       env=env, cwd=home, check=True, capture_output=True)
         session = Path(home, "sessions", "big")
         print(f"pour sessions over one session, fresh processes (median of {args.repeat}; ratio to os.listdir)")
         for n in sorted(args.trials):

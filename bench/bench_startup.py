@@ -4,6 +4,7 @@ Times `pour --help`, `pour containers`, `pour sessions` and `pour show TRIAL` on
 and one `pour run --target 150 --json` on the simulated rig, with wall time and peak RSS, against
 two baselines measured in the same run: `python -c pass` and `python -c "import numpy"`. Also says
 whether a pour imported torch or scipy. Run: .venv/bin/python bench/bench_startup.py [--repeat 3]
+(the commands run in a temporary workspace: set PYTHONPATH to measure a checkout other than the installed one).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ def timed(argv: list[str], env: dict[str, str]) -> tuple[float, float, str]:
     """(wall seconds, peak RSS in MB, stdout) of one fresh process."""
     start = time.perf_counter()
     with tempfile.TemporaryFile("w+") as err:
-        proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=err, text=True)
+        proc = subprocess.Popen(argv, env=env, cwd=env["POUR_HOME"], stdout=subprocess.PIPE, stderr=err, text=True)
         out = proc.stdout.read()
         _, status, usage = os.wait4(proc.pid, 0)
         wall = time.perf_counter() - start
@@ -62,7 +63,7 @@ def main() -> None:
                  "try:\n    runpy.run_module('pourcli', run_name='__main__')\nexcept SystemExit:\n    pass\n"
                  "print(sorted(m for m in ('torch', 'scipy', 'h5py', 'textual', 'matplotlib') if m in sys.modules),"
                  " file=sys.stderr)")
-        heavy = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True).stderr
+        heavy = subprocess.run([sys.executable, "-c", probe], env=env, cwd=home, capture_output=True, text=True).stderr
     base_pass, base_numpy = results["python -c pass"][0], results["python -c 'import numpy'"][0]
     print(f"start-up, median of {args.repeat} fresh processes (wall s, peak RSS MB, ratio to the baselines)")
     for label, (wall, rss) in results.items():
