@@ -127,13 +127,17 @@ class _IndexWriter:
 
 
 def session_listing(session: Path) -> Iterator[Entry]:
-    """Every trial file of `session` in trial-number order: its summary, or why it cannot be read."""
+    """Every trial file of `session` in trial-number order: its summary, or why it cannot be read.
+
+    Raises TrialError (before yielding anything) when the folder itself cannot be read.
+    """
+    entries = _trial_entries(session)
     cached = _index_lines(session)
     pending = next(cached, None)
     writer = _IndexWriter(session)
     changed = False
     try:
-        for entry in _trial_entries(session):
+        for entry in entries:
             key = trial_sort_key(entry.name)
             while pending is not None and trial_sort_key(pending[0]) < key:
                 changed = True  # an indexed file that is gone
@@ -184,6 +188,9 @@ def trial_summary(path: Path) -> TrialSummary:
 
 
 def _trial_entries(session: Path) -> list[os.DirEntry]:
-    with os.scandir(session) as it:
-        entries = [e for e in it if is_trial_name(e.name)]
+    try:
+        with os.scandir(session) as it:
+            entries = [e for e in it if is_trial_name(e.name)]
+    except OSError as e:
+        raise TrialError(f"{session}: unreadable session folder ({e.strerror or e})") from None
     return sorted(entries, key=lambda e: trial_sort_key(e.name))

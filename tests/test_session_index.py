@@ -211,3 +211,23 @@ def test_pour_export_leaves_out_an_unreadable_file(workspace: Path, pour_cli, tm
     doc = json.loads(out)
     assert doc["trials"] == 2 and doc["unreadable"][0]["trial"] == str(bad)
     assert bad.name in err
+
+
+def test_a_session_folder_that_cannot_be_read_is_listed_as_such(workspace: Path, pour_cli, monkeypatch) -> None:
+    for name in ("a", "b"):
+        write_trial(workspace / "sessions" / name, make_trial())
+    real_scandir = os.scandir
+
+    def scandir(path):
+        if Path(path).name == "a":
+            raise PermissionError(13, "Permission denied")
+        return real_scandir(path)
+
+    monkeypatch.setattr(os, "scandir", scandir)
+    code, out, _ = pour_cli("sessions", "--json")
+    assert code == 0
+    a, b = json.loads(out)
+    assert a["n_trials"] == 0 and "unreadable session folder (Permission denied)" in a["unreadable"][0]["error"]
+    assert b["n_trials"] == 1
+    code, out, _ = pour_cli("sessions")
+    assert code == 0 and "unreadable session folder" in out and "0001-eval.h5" in out

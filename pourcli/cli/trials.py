@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import sys
+from collections.abc import Iterator
 from json import dumps
 from pathlib import Path
 from typing import Annotated
@@ -18,7 +19,7 @@ from rich.markup import escape
 from pourcli import sessions
 from pourcli.cli.output import print_json, stdout
 from pourcli.session_index import session_listing, trial_summary
-from pourcli.sessions import TrialSummary, UnreadableTrial
+from pourcli.sessions import TrialError, TrialSummary, UnreadableTrial
 from pourcli.trial_quality import SessionSummary, trial_flags
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON document.")]
@@ -56,6 +57,14 @@ def sessions_cmd(json: JsonOpt = False) -> None:
         _print_session(folder)
 
 
+def _listing(folder: Path) -> Iterator[TrialSummary | UnreadableTrial]:
+    """The session's listing; a folder that cannot be read lists as one unreadable entry."""
+    try:
+        yield from session_listing(folder)
+    except TrialError as e:
+        yield UnreadableTrial(folder, str(e))
+
+
 def _unreadable_row(u: UnreadableTrial) -> dict:
     return {"trial": str(u.path), "error": u.reason}
 
@@ -68,7 +77,7 @@ def _print_sessions_json(folders: list[Path]) -> None:
         out.write(("," if k else "") + "\n  {" + f'"session": {_dumps(folder.name)}, "path": {_dumps(str(folder))},')
         summary, unreadable, first = SessionSummary(), [], True
         out.write('\n   "trials": [')
-        for t in session_listing(folder):
+        for t in _listing(folder):
             if isinstance(t, UnreadableTrial):
                 unreadable.append(_unreadable_row(t))
                 continue
@@ -102,7 +111,7 @@ def _print_session(folder: Path) -> None:
     stdout.print(f"[bold]{escape(folder.name)}[/]")
     stdout.print(line(tuple(name for name, _ in _COLUMNS)), style="bold", markup=False, highlight=False, soft_wrap=True)
     summary, unreadable = SessionSummary(), []
-    for t in session_listing(folder):
+    for t in _listing(folder):
         if isinstance(t, UnreadableTrial):
             unreadable.append(t)
             continue
