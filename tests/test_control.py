@@ -80,7 +80,9 @@ def test_speed_and_angle_limits():
     trial, rig = run(ScriptedPolicy(omega=1000.0), config=cfg)
     assert np.nanmax(trial.omega_model_deg_s) == 1000.0
     assert trial.omega_cmd_deg_s.max() <= 50.0
-    assert trial.angle_deg.max() < 40.0 + 50.0 / 60 * 3  # stops at the limit (motor lag adds a little)
+    # Stops at the limit: the motor lag and the bus latency (angle read 2 ms late, command in effect
+    # 2 ms late) add a little.
+    assert trial.angle_deg.max() < 40.0 + 50.0 * (3 / 60 + 0.004)
     assert trial.status == "aborted" and "timeout" in trial.status_reason
     assert abs(rig.truth().angle_deg) < 1.5
 

@@ -15,6 +15,7 @@ from pourcli.containers import load_library
 from pourcli.control import LoopConfig
 from pourcli.evaluate import Amounts, draw_amounts
 from pourcli.learn import registry
+from pourcli.learn.dataset import unusable_reason
 from pourcli.learn.train import TrainConfig, train_model
 from pourcli.policy.baselines import make_baseline
 from pourcli.workflow import PourJob, build_task, pour_and_write
@@ -67,6 +68,11 @@ def practice_files(folder: Path) -> list[str]:
     return [p.name for p in sessions.list_trials(folder) if p.name.endswith("-practice.h5")]
 
 
+def usable_practice_files(folder: Path) -> list[str]:
+    """The practices fine-tuning can learn from (the tiny model may time out on one)."""
+    return [name for name in practice_files(folder) if unusable_reason(sessions.read_trial(folder / name)) is None]
+
+
 def test_batch_fine_tunes_once_and_compares_on_the_same_amounts(base: str) -> None:
     state, folder = run("b", mode="batch", n=4)
     doc = gssp.report(state, folder)
@@ -80,7 +86,7 @@ def test_batch_fine_tunes_once_and_compares_on_the_same_amounts(base: str) -> No
     assert card.gssp["mode"] == "batch" and card.gssp["container"] == "red-cup" and card.gssp["n_practices"] == 4
     assert card.gssp["after"]["mu_e"] == pytest.approx(doc["after"]["mu_e"])
     assert [d["session"] for d in card.training_data] == ["b"]
-    assert sorted(card.training_data[0]["trials"]) == practice_files(folder)
+    assert sorted(card.training_data[0]["trials"]) == usable_practice_files(folder)
     trial = sessions.read_trial(folder / practice_files(folder)[0])
     assert trial.kind == "practice" and trial.model == "M0" and trial.extra["guard"] is True
     json.dumps(doc, allow_nan=False)
@@ -158,7 +164,7 @@ def test_fine_tuning_with_demos_records_them(base: str, tiny_model: Path) -> Non
     card = registry.load_model(state.new_model).card
     assert card.gssp["with_demos"] == [str(demos)]
     assert {d["session"] for d in card.training_data} == {"d", "demos"}
-    assert card.metrics["n_train"] + card.metrics["n_val"] == 3 + 5
+    assert card.metrics["n_train"] + card.metrics["n_val"] == len(usable_practice_files(folder)) + 5
 
 
 def test_practice_amounts_are_seeded_and_apart_from_the_evaluation_amounts() -> None:

@@ -51,7 +51,7 @@ def test_read_before_connect_is_a_fault_and_exit_stops_the_motor():
     assert rig.truth().omega_deg_s == pytest.approx(0.0, abs=1e-3)  # exit commanded zero velocity
 
 
-def test_readings_carry_every_1_khz_sample_with_timestamps():
+def test_readings_carry_every_1_khz_sample_stamped_on_arrival():
     rig = SimRig(task())
     with rig:
         first = rig.read()
@@ -62,7 +62,10 @@ def test_readings_carry_every_1_khz_sample_with_timestamps():
     assert len(first.weight_g) == 0
     t = np.concatenate([r1.weight_t_s, r2.weight_t_s])
     assert np.allclose(np.diff(t), 0.001)
-    assert t[-1] <= r2.t_s + 1e-12 and len(t) == 33
+    # The default ft-sensor's samples reach the host 1-2 ms after they were measured (DAQ buffer,
+    # USB frame): of the 33 measured by 2/60 s, the last two are still on their way.
+    assert t[-1] <= r2.t_s + 1e-12 and len(t) == 31
+    assert 0.002 < t[0] <= 0.003
     assert 150.0 < r1.weight_g.mean() < 255.0  # an empty receiving container stands on the scale
 
 

@@ -33,6 +33,7 @@ class RigReading:
     angle_deg: float  # 0 = upright, positive = tilted toward pouring
     weight_t_s: np.ndarray  # timestamps of the raw samples (clock seconds), ascending
     weight_g: np.ndarray  # raw scale samples in grams (calibration applied)
+    weight_stable: np.ndarray | None = None  # the scale's stability flag per sample; None: it sends none
 
 
 class Clock(Protocol):

@@ -4,12 +4,19 @@ Model: the velocity follows the command through a first-order lag (`lag_s`, the 
 loop under the container's inertia) bounded by an acceleration limit, and saturates at the no-load
 speed (63 rpm = 378 deg/s at 12 V). The true angle integrates the velocity; the reported angle is
 quantized by the 12-bit encoder (4096 counts/rev = 0.088 deg). Mechanical end stops bound the tilt.
-Sources: /work/shared/research/lerobot-and-dynamixel.md, section 3 (MX-64 control table).
+
+The bus is part of the rig: a velocity command takes effect `command_delay_s` after it is sent
+(the next 1 ms USB frame, the packet on the 1 Mbps wire, the servo's next control cycle), and the
+angle the host reads is the one the servo sampled `read_delay_s` earlier (its reply waits in the
+USB adapter for the latency timer, 1 ms once set as advised, then for a USB frame).
+Sources: ROBOTIS e-Manual, MX-64 control table (Protocol 1.0 and 2.0) and U2D2 (FTDI FT232H:
+latency timer; ROBOTIS advises 1 ms); FTDI AN232B-04 (latency timer, default 16 ms).
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 
@@ -21,6 +28,8 @@ class MotorSpec:
     counts_per_rev: int = 4096
     min_deg: float = -10.0  # end stops of the tilting arm
     max_deg: float = 180.0
+    command_delay_s: float = 0.002  # a command takes effect this long after it is sent
+    read_delay_s: float = 0.002  # the angle read is this old when the host gets it
 
     @property
     def resolution_deg(self) -> float:
@@ -34,15 +43,27 @@ class SimMotor:
         self.spec = spec
         self.true_angle_deg = angle_deg
         self.velocity_deg_s = 0.0
-        self.command_deg_s = 0.0
+        self.command_deg_s = 0.0  # the command in effect
+        self._t = 0.0  # time the motor has been stepped to
+        self._sent: deque[tuple[float, float]] = deque()  # (takes effect at, command) on the bus
+        self._angles: deque[float] | None = None  # true angles of the last steps, for the late read
 
     def command(self, omega_deg_s: float) -> None:
+        """Send a velocity command: it takes effect `command_delay_s` from now."""
         if not math.isfinite(omega_deg_s):
             raise ValueError(f"velocity command must be finite, got {omega_deg_s}")
-        self.command_deg_s = max(-self.spec.max_speed_deg_s, min(self.spec.max_speed_deg_s, omega_deg_s))
+        omega = max(-self.spec.max_speed_deg_s, min(self.spec.max_speed_deg_s, omega_deg_s))
+        if self.spec.command_delay_s <= 0.0:
+            self.command_deg_s = omega
+        else:
+            self._sent.append((self._t + self.spec.command_delay_s - 1e-9, omega))
 
     def step(self, dt: float) -> None:
         spec = self.spec
+        self._t += dt
+        sent = self._sent
+        while sent and sent[0][0] <= self._t:
+            self.command_deg_s = sent.popleft()[1]
         want = (self.command_deg_s - self.velocity_deg_s) * (1.0 - math.exp(-dt / spec.lag_s))
         limit = spec.accel_deg_s2 * dt
         self.velocity_deg_s += max(-limit, min(limit, want))
@@ -51,9 +72,13 @@ class SimMotor:
             angle = max(spec.min_deg, min(spec.max_deg, angle))
             self.velocity_deg_s = 0.0  # against an end stop
         self.true_angle_deg = angle
+        if self._angles is None:
+            self._angles = deque(maxlen=max(0, round(spec.read_delay_s / dt)) + 1)
+        self._angles.append(angle)
 
     @property
     def angle_deg(self) -> float:
-        """The encoder reading: the true angle rounded to whole counts."""
+        """The encoder reading the host gets: the angle `read_delay_s` ago, rounded to whole counts."""
         res = self.spec.resolution_deg
-        return round(self.true_angle_deg / res) * res
+        angle = self._angles[0] if self._angles else self.true_angle_deg
+        return round(angle / res) * res

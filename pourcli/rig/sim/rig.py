@@ -25,7 +25,7 @@ from pourcli.rig.sim.geometry import tilt_tables
 from pourcli.rig.sim.granular import GrainPile
 from pourcli.rig.sim.liquid import LiquidPool
 from pourcli.rig.sim.motor import MotorSpec, SimMotor
-from pourcli.rig.sim.scale import ScaleSpec, SimScale
+from pourcli.rig.sim.scale import DEFAULT_SCALE_CLASS, SCALE_CLASSES, ScaleSpec, SimScale, scale_spec
 from pourcli.rig.sim.stream import Stream
 from pourcli.task import PourTask
 
@@ -38,7 +38,7 @@ class SimRigConfig:
     drop_mm: float = 110.0  # lip to receiver: ~0.15 s of fall
     tare_range_g: tuple[float, float] = (150.0, 250.0)  # the empty receiving container, drawn per seed
     motor: MotorSpec = field(default_factory=MotorSpec)
-    scale: ScaleSpec = field(default_factory=ScaleSpec)
+    scale: ScaleSpec = SCALE_CLASSES[DEFAULT_SCALE_CLASS]  # `SimRig(scale=...)` picks a class by name
 
 
 @dataclass(frozen=True)
@@ -74,9 +74,13 @@ class SimRig:
         realtime: bool = False,
         calibration: Callable[[np.ndarray], np.ndarray] | None = None,
         config: SimRigConfig | None = None,
+        scale: str | None = None,
     ) -> None:
+        """`scale`: a class of `SCALE_CLASSES` by name (UnknownScaleClass otherwise); None: `config.scale`."""
         self.task = task
         self.config = config or SimRigConfig()
+        scale_kind = self.config.scale if scale is None else scale_spec(scale)
+        self.scale_class = scale_kind.name
         self.clock: Clock = PacedClock() if realtime else VirtualClock()
         self._calibration = calibration
         material, container = task.material, task.container
@@ -101,10 +105,9 @@ class SimRig:
         self._received_g = 0.0
         self._spilled_g = 0.0
         self._impact_g = 0.0
-        self._scale = SimScale(self.config.scale, np.random.default_rng(seeds[1]), self._load_g)
+        self._scale = SimScale(scale_kind, np.random.default_rng(seeds[1]), self._load_g, self.config.substep_s)
         self._steps = 0
         self._pending_load: list[float] = []
-        self._pending_steps_from = 0
         self._connected = False
         self._closed = False
 
@@ -118,13 +121,13 @@ class SimRig:
     def read(self) -> RigReading:
         self._require_connected()
         self._advance()
-        raw = self._scale.sample(np.array(self._pending_load))
-        dt = self.config.substep_s
-        t = (self._pending_steps_from + 1 + np.arange(len(raw))) * dt
+        now = self.clock.now()
+        # The scale takes the substeps' loads and hands back what reached the host by now, stamped on arrival.
+        t, raw, stable = self._scale.sample(self._pending_load, now)
         self._pending_load.clear()
-        self._pending_steps_from = self._steps
         weight = self._calibration(raw) if self._calibration is not None and len(raw) else raw
-        return RigReading(t_s=self.clock.now(), angle_deg=self._motor.angle_deg, weight_t_s=t, weight_g=weight)
+        return RigReading(t_s=now, angle_deg=self._motor.angle_deg, weight_t_s=t, weight_g=weight,
+                          weight_stable=stable)
 
     def command_velocity(self, omega_deg_s: float) -> None:
         self._require_connected()
