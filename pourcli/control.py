@@ -379,6 +379,7 @@ def _trial(
         weight_raw_t_s=raw_t,
         extra={
             "pour_ticks": loop.pour_ticks,
+            "scale": getattr(rig, "scale_class", ""),  # sim: the scale class; hardware: its wire protocol
             "tare_g": loop.tare_g,
             "settled": settled,
             "guard": loop.cfg.guard,

@@ -127,16 +127,18 @@ def pour_amounts(
     session: Path,
     kind: str = "practice",
     guard: bool = True,
+    scale: str | None = None,
     on_pour: Callable[[PourRecord], None] | None = None,
     watch: Watch | None = None,
 ) -> list[PourRecord]:
     """Pour each requirement once with `policy`, writing `kind` trials to `session`.
 
+    `scale`: the simulated scale's class (None: the rig configuration's).
     A pour stopped by the operator (Ctrl-C, SIGTERM, abort) raises PracticeInterrupted: its trial
     is on disk (status aborted) but is not part of the result, so a resumed run pours it again.
     """
     job = PourJob(target=1.0, container=container.id, material=material.id, kind=kind, loop=LoopConfig(guard=guard),
-                  realtime=watch is not None and watch.realtime)
+                  realtime=watch is not None and watch.realtime, scale=scale)
     out = []
     for a, seed in zip(amounts, seeds, strict=True):
         task = PourTask(container, material, material.to_grams(a.initial), material.to_grams(a.target))
@@ -166,13 +168,14 @@ def practice(
     session: Path,
     seed: int = 0,
     guard: bool = True,
+    scale: str | None = None,
     on_pour: Callable[[PourRecord], None] | None = None,
     watch: Watch | None = None,
 ) -> list[PourRecord]:
     """`pour practice`: pour each requirement once as a practice (rig seeds fixed by `seed`)."""
     seeds = [practice_seed(seed, 0, k) for k in range(len(amounts))]
-    return pour_amounts(policy, container, material, amounts, seeds, session=session, guard=guard, on_pour=on_pour,
-                        watch=watch)
+    return pour_amounts(policy, container, material, amounts, seeds, session=session, guard=guard, scale=scale,
+                        on_pour=on_pour, watch=watch)
 
 
 def parse_amounts(text: str, container: Container, material: Material) -> list[Amounts]:
@@ -210,6 +213,7 @@ class GsspConfig:
     seed: int = 0
     with_demos: tuple[str, ...] = ()  # session folders whose demos are added to the practices
     guard: bool = True
+    scale: str | None = None  # the simulated scale's class, fixed when the run starts (None: the default)
 
     def check(self) -> GsspConfig:
         if self.mode not in MODES:
@@ -481,7 +485,7 @@ def _evaluate(
         listen.pour_done(record, len(ev.pours), len(amounts))
 
     pour_amounts(policy, container, material, amounts[done:], seeds[done:], session=session, kind="eval",
-                 guard=cfg.guard, on_pour=keep, watch=listen.watch)
+                 guard=cfg.guard, scale=cfg.scale, on_pour=keep, watch=listen.watch)
 
 
 def _practice(
@@ -505,7 +509,7 @@ def _practice(
 
         seeds = [practice_seed(cfg.seed, it.index, k) for k in range(done, total)]
         pour_amounts(_policy(it.model), container, material, it.requirements[done:], seeds, session=session,
-                     kind="practice", guard=cfg.guard, on_pour=keep, watch=listen.watch)
+                     kind="practice", guard=cfg.guard, scale=cfg.scale, on_pour=keep, watch=listen.watch)
     if it.mean_error is None:
         it.mean_error = error_stats(it.pours, material.unit)["mu_e"]
         save(None)
@@ -713,6 +717,7 @@ class PracticeJob:
     seed: int
     guard: bool = True
     realtime: bool = True
+    scale: str | None = None
 
 
 def practice_job(job: PracticeJob, *, on_tick: Callable[[LiveRecord], None],
@@ -728,7 +733,7 @@ def practice_job(job: PracticeJob, *, on_tick: Callable[[LiveRecord], None],
     watch = replace(listener.watch, realtime=job.realtime)
     try:
         return practice(policy, container, material, job.amounts, session=Path(job.session), seed=job.seed,
-                        guard=job.guard, on_pour=lambda r: listener.pour_done(r, 0, 0), watch=watch)
+                        guard=job.guard, scale=job.scale, on_pour=lambda r: listener.pour_done(r, 0, 0), watch=watch)
     except PracticeInterrupted as e:
         return Stopped(str(e), tuple(listener.finished))
 

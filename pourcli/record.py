@@ -135,6 +135,7 @@ class SyntheticDemonstrator:
 
     seed: int = 0
     calibration: Calibration = None
+    scale: str | None = None  # the simulated scale's class (None: the default)
     name: str = "synthetic"
     loop: LoopConfig = field(default_factory=lambda: LoopConfig(guard=False))
 
@@ -147,7 +148,7 @@ class SyntheticDemonstrator:
     def rig(self, plan: DemoPlan, task: PourTask) -> Rig:
         from pourcli.rig.sim import SimRig
 
-        return SimRig(task, seed=plan.seed, realtime=False, calibration=self.calibration)
+        return SimRig(task, seed=plan.seed, realtime=False, calibration=self.calibration, scale=self.scale)
 
 
 @dataclass
@@ -156,6 +157,7 @@ class KeyboardDemonstrator:
 
     keys: Callable[[], list[str]]
     calibration: Calibration = None
+    scale: str | None = None  # the simulated scale's class (None: the default)
     name: str = "keyboard"
     loop: LoopConfig = field(default_factory=lambda: LoopConfig(guard=False, timeout_s=60.0))
 
@@ -165,7 +167,7 @@ class KeyboardDemonstrator:
     def rig(self, plan: DemoPlan, task: PourTask) -> Rig:
         from pourcli.rig.sim import SimRig
 
-        return SimRig(task, seed=plan.seed, realtime=True, calibration=self.calibration)
+        return SimRig(task, seed=plan.seed, realtime=True, calibration=self.calibration, scale=self.scale)
 
 
 # -- operator --------------------------------------------------------------------------------
@@ -481,6 +483,7 @@ class KeyboardRecordJob:
     plans: tuple[DemoPlan, ...]
     session: str  # the session folder
     config: str | None = None  # rig configuration file (the simulated scale's calibration)
+    scale: str | None = None  # the simulated scale's class
 
 
 def keyboard_record_job(job: KeyboardRecordJob, *, on_tick: Callable, abort: threading.Event,
@@ -491,7 +494,7 @@ def keyboard_record_job(job: KeyboardRecordJob, *, on_tick: Callable, abort: thr
 
     lib = load_library()
     unit = lib.material(job.plans[0].material).unit if job.plans else "mL"
-    demonstrator = KeyboardDemonstrator(keys, calibration=load_calibration("sim", job.config))
+    demonstrator = KeyboardDemonstrator(keys, calibration=load_calibration("sim", job.config), scale=job.scale)
     operator = PromptOperator(keys, on_tick, abort, len(job.plans), unit)
     contexts = {}
 

@@ -46,6 +46,7 @@ class PourJob:
     rig: str = "sim"  # "sim" | "hardware"
     config: str | None = None  # rig configuration file (default: $POUR_RIG_CONFIG or the per-user file)
     realtime: bool = False
+    scale: str | None = None  # the simulated scale's class; None = [sim] scale of the rig configuration
     kind: str = "eval"
     loop: LoopConfig = field(default_factory=LoopConfig)
 
@@ -112,9 +113,11 @@ def build_rig(job: PourJob, task: PourTask, seed: int) -> Rig:
     """The job's rig, with the stored scale calibration applied to every reading."""
     if job.rig == "sim":
         from pourcli.calibration import load_calibration
+        from pourcli.rig.config import resolve_scale_class
         from pourcli.rig.sim import SimRig
 
-        return SimRig(task, seed=seed, realtime=job.realtime, calibration=load_calibration("sim", job.config))
+        return SimRig(task, seed=seed, realtime=job.realtime, calibration=load_calibration("sim", job.config),
+                      scale=resolve_scale_class("sim", job.scale, job.config))
     if job.rig == "hardware":
         from pourcli.rig.config import load_rig_config
         from pourcli.rig.hardware import HardwareRig

@@ -10,6 +10,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from pourcli import evaluate, sessions
+from pourcli.cli.options import ScaleOpt
 from pourcli.cli.output import print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig
@@ -39,9 +40,13 @@ def eval_cmd(
     plot: Annotated[Path | None, typer.Option(help="Write actual-vs-target scatter plots to this PNG.")] = None,
     session: Annotated[str | None, typer.Option(help="Session for the eval trials [default: eval-<time>].")] = None,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    scale: ScaleOpt = None,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
     """Pour N times per container/material with random amounts and report mu_e, sigma_e, duration."""
+    from pourcli.rig.config import resolve_scale_class
+
+    scale_class = resolve_scale_class("sim", scale)
     lib = load_library()
     cases = [(lib.container(c), lib.material(m)) for c in _split(containers) for m in _split(materials)]
     if not cases:
@@ -51,7 +56,7 @@ def eval_cmd(
     ]
     policies = [build_policy(job) for job in (specs or [_default_spec()])]
     guard = not no_guard
-    base_job = PourJob(target=1.0, loop=LoopConfig(guard=guard))
+    base_job = PourJob(target=1.0, loop=LoopConfig(guard=guard), scale=scale_class)
     folder = sessions.resolve_session(session or evaluate.eval_session_name(), create=True)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     with Progress(*columns, console=stderr, transient=True) as progress:
@@ -64,11 +69,11 @@ def eval_cmd(
     if plot is not None:
         evaluate.plot(rows, plot)
     if json:
-        print_json({"session": folder.name, "seed": seed, "pours": pours, "guard": guard,
+        print_json({"session": folder.name, "seed": seed, "pours": pours, "guard": guard, "scale": scale_class,
                     "plot": str(plot) if plot else None, "results": [r.to_json() for r in rows]})
         return
     table = Table("container", "material", "policy / model", "n", "μe", "σe", "mean duration (s)",
-                  title=f"Errors of pouring (guard {'on' if guard else 'off'}, seed {seed})")
+                  title=f"Errors of pouring (guard {'on' if guard else 'off'}, scale {scale_class}, seed {seed})")
     for r in rows:
         table.add_row(r.container, r.material, r.label, str(len(r.pours)), f"{r.mu_e:.2f} {r.unit}",
                       f"{r.sigma_e:.2f} {r.unit}", f"{r.mean_duration_s:.2f}")

@@ -13,6 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.tree import Tree
 
 from pourcli import gssp, sessions
+from pourcli.cli.options import ScaleOpt
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
 
@@ -59,11 +60,15 @@ def practice_cmd(
     session: Annotated[str | None, typer.Option(help="Session for the trials [default: practice-<time>].")] = None,
     seed: Annotated[int | None, typer.Option(help="Seed of the amounts and the rig [default: random].")] = None,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    scale: ScaleOpt = None,
     no_tui: NoTuiOpt = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
     """Practice: pour N times with a model and log each pour as a kind=practice trial."""
     from pourcli.learn import registry
+    from pourcli.rig.config import resolve_scale_class
+
+    scale_class = resolve_scale_class("sim", scale)
 
     lib = load_library()
     c, m = lib.container(container), lib.material(material)
@@ -75,7 +80,8 @@ def practice_cmd(
     if _watching(json, no_tui):
         from pourcli.tui import run_with_dashboard
 
-        job = gssp.PracticeJob(model_id, c.id, m.id, tuple(reqs), str(folder), seed, guard=not no_guard)
+        job = gssp.PracticeJob(model_id, c.id, m.id, tuple(reqs), str(folder), seed, guard=not no_guard,
+                               scale=scale_class)
         outcome = run_with_dashboard(job, gssp.practice_job)
         done = outcome.done if isinstance(outcome, gssp.Stopped) else outcome
         for k, r in enumerate(done):
@@ -85,18 +91,19 @@ def practice_cmd(
             raise typer.Exit(130)
         records = outcome
     else:
-        records = _practice_with_progress(policy, c, m, reqs, folder, seed, guard=not no_guard, quiet=json)
+        records = _practice_with_progress(policy, c, m, reqs, folder, seed, guard=not no_guard, scale=scale_class,
+                                          quiet=json)
     stats = gssp.error_stats(records, m.unit)
     if json:
         print_json({"session": folder.name, "model": model_id, "container": c.id, "material": m.id,
-                    "unit": m.unit, "seed": seed, "guard": not no_guard, **stats,
+                    "unit": m.unit, "seed": seed, "guard": not no_guard, "scale": scale_class, **stats,
                     "practices": [r.to_json() for r in records]})
         return
     stdout.print(f"mean error {_fmt(stats['mu_e'], m.unit)} (sd {_fmt(stats['sigma_e'], m.unit)}) over "
                  f"{stats['n']} practices; trials: {folder}")
 
 
-def _practice_with_progress(policy, c, m, reqs, folder: Path, seed: int, *, guard: bool,
+def _practice_with_progress(policy, c, m, reqs, folder: Path, seed: int, *, guard: bool, scale: str | None,
                             quiet: bool) -> list[gssp.PourRecord]:
     """Practice with a progress bar and one line per practice on stderr."""
     with _pour_progress() as progress:
@@ -110,7 +117,8 @@ def _practice_with_progress(policy, c, m, reqs, folder: Path, seed: int, *, guar
             done.append(r)
 
         try:
-            return gssp.practice(policy, c, m, reqs, session=folder, seed=seed, guard=guard, on_pour=on_pour)
+            return gssp.practice(policy, c, m, reqs, session=folder, seed=seed, guard=guard, scale=scale,
+                                 on_pour=on_pour)
         except gssp.PracticeInterrupted as e:
             stderr.print(f"stopped: {e}; the finished practices are in {folder}")
             raise typer.Exit(130) from None
@@ -197,11 +205,16 @@ def gssp_cmd(
     ] = None,
     resume: Annotated[str | None, typer.Option(help="Continue the GSSP run stored in this session.")] = None,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    scale: ScaleOpt = None,
     no_tui: NoTuiOpt = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
     """Generalize a model to a container/material by self-supervised practicing (GSSP)."""
+    from pourcli.rig.config import resolve_scale_class
+
     if resume is not None:
+        if scale is not None:
+            raise gssp.GsspError("--scale cannot change a run being resumed: it keeps the scale it started with")
         folder = sessions.resolve_session(resume)
         state = gssp.resume(folder)
     else:
@@ -212,7 +225,7 @@ def gssp_cmd(
             mode=mode, container=container, material=material, base_model=model or _default_model(),
             n=n if n is not None else gssp.DEFAULT_N.get(mode, 10), threshold=threshold,
             max_iterations=max_iterations, epochs=epochs, eval_pours=eval_pours, eval_seed=eval_seed,
-            seed=seed, with_demos=demos, guard=not no_guard,
+            seed=seed, with_demos=demos, guard=not no_guard, scale=resolve_scale_class("sim", scale),
         ).check()
         folder = sessions.resolve_session(session or _stamp("gssp"), create=True)
         state = gssp.start(config, folder)

@@ -17,12 +17,13 @@ from rich.text import Text
 from pourcli import calibration as cal
 from pourcli import record as rec
 from pourcli import sessions
+from pourcli.cli.options import ScaleOpt
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import TickRecord
 from pourcli.errors import BadInput
 from pourcli.policy.human import KEY_HELP, TerminalKeys
-from pourcli.rig.config import load_rig_config
+from pourcli.rig.config import load_rig_config, resolve_scale_class
 from pourcli.task import PourTask
 
 DEMONSTRATORS = ("synthetic", "keyboard", "hardware")
@@ -137,11 +138,13 @@ def record(
                                                     "as soon as the one before is written: have the rig ready.")
                    ] = False,
     no_tui: Annotated[bool, typer.Option("--no-tui", help="Keyboard: no dashboard, a one-line display.")] = False,
+    scale: ScaleOpt = None,
     json: JsonOpt = False,
 ) -> None:
     """Record human demonstrations (kind=demo trials) for training."""
     if demonstrator not in DEMONSTRATORS:
         raise BadInput(f"--demonstrator must be one of {', '.join(DEMONSTRATORS)}, got {demonstrator!r}")
+    scale_class = resolve_scale_class("hardware" if demonstrator == "hardware" else "sim", scale, config)
     if yes and demonstrator == "keyboard":
         raise BadInput("--yes does not apply to the keyboard demonstrator: it reads the pour's keys from a terminal")
     lib = load_library()
@@ -159,13 +162,13 @@ def record(
     density = 1.0 if mat.is_granular else mat.density_g_per_ml
     stderr.print(f"recording {len(plans)} {demonstrator} demos into {folder} (seed {seed})", style="dim")
     if demonstrator == "keyboard" and is_interactive() and not json and not no_tui:
-        doc = _record_with_dashboard(plans, folder, config)
+        doc = _record_with_dashboard(plans, folder, config, scale_class)
     elif demonstrator == "synthetic":
-        doc = _record_synthetic(plans, folder, seed, mat.unit, config).as_dict()
+        doc = _record_synthetic(plans, folder, seed, mat.unit, config, scale_class).as_dict()
     elif yes:
         doc = rec.record(plans, hardware, folder, operator=AnnouncingOperator(len(plans), mat.unit)).as_dict()
     else:
-        doc = _record_interactive(plans, folder, mat.unit, density, config, hardware).as_dict()
+        doc = _record_interactive(plans, folder, mat.unit, density, config, hardware, scale_class).as_dict()
     doc |= {"seed": seed}
     if json:
         print_json(doc)
@@ -175,16 +178,16 @@ def record(
         raise typer.Exit(1)
 
 
-def _record_with_dashboard(plans, folder, config: str | None) -> dict:
+def _record_with_dashboard(plans, folder, config: str | None, scale: str | None) -> dict:
     """Keyboard demos with the loop in a child process; the dashboard forwards the keys and answers prompts."""
     from pourcli.tui import RecordDashboard, run_with_dashboard
 
-    job = rec.KeyboardRecordJob(tuple(plans), str(folder), config)
+    job = rec.KeyboardRecordJob(tuple(plans), str(folder), config, scale)
     return run_with_dashboard(job, rec.keyboard_record_job, dashboard=RecordDashboard, keys=True)
 
 
-def _record_synthetic(plans, folder, seed: int, unit: str, config: str | None) -> rec.RecordReport:
-    demonstrator = rec.SyntheticDemonstrator(seed=seed, calibration=cal.load_calibration("sim", config))
+def _record_synthetic(plans, folder, seed: int, unit: str, config: str | None, scale: str | None) -> rec.RecordReport:
+    demonstrator = rec.SyntheticDemonstrator(seed=seed, calibration=cal.load_calibration("sim", config), scale=scale)
     columns = (TextColumn("demos"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
                TextColumn("{task.fields[info]}"))
     with Progress(*columns, console=stderr, transient=False, disable=not stderr.is_terminal) as progress:
@@ -193,10 +196,11 @@ def _record_synthetic(plans, folder, seed: int, unit: str, config: str | None) -
 
 
 def _record_interactive(plans, folder, unit: str, density: float, config: str | None,
-                        hardware: rec.HardwareDemonstrator | None) -> rec.RecordReport:
+                        hardware: rec.HardwareDemonstrator | None, scale: str | None) -> rec.RecordReport:
     """At the terminal: the keyboard demonstrator (`hardware` None), or a person at the real rig."""
     keys = TerminalKeys()
-    demonstrator = hardware or rec.KeyboardDemonstrator(keys, calibration=cal.load_calibration("sim", config))
+    demonstrator = hardware or rec.KeyboardDemonstrator(keys, calibration=cal.load_calibration("sim", config),
+                                                        scale=scale)
     with keys.cbreak(), Live(Text(""), console=stderr, transient=True, auto_refresh=False) as live:
         screen = PourScreen(live, unit, density)
 
@@ -294,6 +298,7 @@ def calibrate(
     drift_mass: Annotated[float, typer.Option(help="Load for --drift in grams [default: 1 lbf].")] = cal.LBF_G,
     store: Annotated[bool, typer.Option(help="Store the fit with the rig configuration.")] = True,
     seed: Annotated[int, typer.Option(help="Seed of the simulated scale.")] = 0,
+    scale: ScaleOpt = None,
     config: ConfigOpt = None,
     json: JsonOpt = False,
 ) -> None:
@@ -313,11 +318,12 @@ def calibrate(
             raise BadInput(f"--drift needs at least 10 seconds, got {drift:g}")
         if not math.isfinite(drift_mass) or drift_mass <= 0:
             raise BadInput(f"--drift-mass must be a positive number of grams, got {drift_mass:g}")
+    scale_class = resolve_scale_class(rig, scale, config)
     rig_config = load_rig_config(config)
     current = rig_config.calibration_for(rig)
     rule = cal.SettleRule(tolerance_g=tolerance, timeout_s=settle_timeout)
-    source, place, closer = _scale_for(rig, rig_config, seed)
-    doc: dict = {"rig": rig}
+    source, place, closer = _scale_for(rig, rig_config, seed, scale_class)
+    doc: dict = {"rig": rig, "scale": scale_class if rig == "sim" else rig_config.require_scale().protocol}
     with closer:
         if masses:
             report = cal.calibrate(source, masses, place, current=current, model=model, rule=rule,
@@ -339,14 +345,14 @@ def calibrate(
         _print_calibration(doc)
 
 
-def _scale_for(rig: str, rig_config, seed: int):
+def _scale_for(rig: str, rig_config, seed: int, scale: str | None):
     """(source of raw samples, how masses get placed, context that closes the scale)."""
     if rig == "sim":
         from pourcli.rig.sim import SimRig
 
         lib = load_library()
         empty = PourTask(lib.container("red-cup"), lib.material("water"), 1.0, math.nan)
-        sim = SimRig(empty, seed=seed, calibration=None)  # raw readings: the fit is what we are after
+        sim = SimRig(empty, seed=seed, calibration=None, scale=scale)  # raw readings: the fit is what we are after
         sim.connect()
         return cal.RigScale(sim), SimPlacer(sim), _Closing(sim)
     from pourcli.rig.base import WallClock

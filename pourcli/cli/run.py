@@ -9,6 +9,7 @@ import typer
 from rich.live import Live
 from rich.text import Text
 
+from pourcli.cli.options import ScaleOpt
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig, TickRecord
@@ -48,12 +49,16 @@ def run(
     rig: Annotated[str, typer.Option(help="sim (the simulated rig) or hardware (see `pour doctor`).")] = "sim",
     config: Annotated[str | None, typer.Option(help="Rig configuration file [default: per-user rig.toml].")] = None,
     realtime: Annotated[bool, typer.Option("--realtime", help="Pace the simulated rig in real time.")] = False,
+    scale: ScaleOpt = None,
     timeout: Annotated[float, typer.Option(min=1.0, help="Bring the container back after this many seconds.")] = 30.0,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
     no_tui: Annotated[bool, typer.Option("--no-tui", help="No dashboard: a one-line progress display.")] = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document with the result.")] = False,
 ) -> None:
     """Pour TARGET on the rig (the simulated rig by default) and write the trial."""
+    from pourcli.rig.config import resolve_scale_class
+
+    scale_class = resolve_scale_class(rig, scale, config) if rig in ("sim", "hardware") else None
     watching = is_interactive() and not json
     job = PourJob(
         target=target,
@@ -67,6 +72,7 @@ def run(
         rig=rig,
         config=config,
         realtime=realtime or watching,
+        scale=scale_class,
         loop=_loop_config(rig, config, guard=not no_guard, timeout_s=timeout),
     )
     if watching and not no_tui:

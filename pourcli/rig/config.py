@@ -23,6 +23,9 @@ One TOML file, given with `--config FILE` or found at the default per user
     [loop]
     overrun_ms = 100      # a control tick later than this ends the pour as a fault
 
+    [sim]                 # the simulated rig
+    scale = "ft-sensor"   # its scale class: ft-sensor, lab-balance, load-cell (10/s), load-cell-80
+
     [calibration.hardware]  # raw reading -> grams: c0 + c1*raw + c2*raw^2 ...
     coefficients = [0.0, 1.0]
 
@@ -40,6 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from pourcli.errors import BadInput
+from pourcli.rig.sim.scale import DEFAULT_SCALE_CLASS, SCALE_CLASSES
 
 SCALE_PROTOCOLS = ("mt-sics", "stream")
 ANGLE_SOURCE_KINDS = ("dynamixel", "imu")
@@ -105,6 +109,11 @@ class LoopSettings:
 
 
 @dataclass(frozen=True)
+class SimSettings:
+    scale: str = DEFAULT_SCALE_CLASS  # a class of rig.sim.scale.SCALE_CLASSES; `--scale` overrides it
+
+
+@dataclass(frozen=True)
 class RigConfig:
     motor: MotorConfig | None = None
     scale: ScaleConfig | None = None
@@ -112,6 +121,7 @@ class RigConfig:
     calibration: dict[str, ScaleCalibration] = field(default_factory=dict)
     path: Path | None = None  # the file it was read from (None: no file)
     loop: LoopSettings = field(default_factory=LoopSettings)
+    sim: SimSettings = field(default_factory=SimSettings)
 
     def calibration_for(self, rig_kind: str) -> ScaleCalibration:
         """The stored calibration of a rig kind, identity when none is stored."""
@@ -177,7 +187,7 @@ def load_rig_config(path: str | Path | None = None) -> RigConfig:
 
 
 def _parse(data: dict[str, Any], path: Path) -> RigConfig:
-    unknown = set(data) - {"motor", "scale", "angle_source", "calibration", "loop"}
+    unknown = set(data) - {"motor", "scale", "angle_source", "calibration", "loop", "sim"}
     if unknown:
         raise RigConfigError(f"{path}: unknown section(s) {', '.join(sorted(unknown))}")
     motor = _section(MotorConfig, data.get("motor"), "motor", path)
@@ -200,7 +210,10 @@ def _parse(data: dict[str, Any], path: Path) -> RigConfig:
         _check(angle.direction in (0, 1, -1), path, "[angle_source] direction must be 1 or -1")
     loop = _section(LoopSettings, data.get("loop"), "loop", path) or LoopSettings()
     _check(loop.overrun_ms > 0, path, "[loop] overrun_ms must be > 0")
-    return RigConfig(motor, scale, angle, _calibrations(data.get("calibration", {}), path), path, loop)
+    sim = _section(SimSettings, data.get("sim"), "sim", path) or SimSettings()
+    _check(sim.scale in SCALE_CLASSES, path,
+           f"[sim] scale {sim.scale!r} is not a scale class (known: {', '.join(SCALE_CLASSES)})")
+    return RigConfig(motor, scale, angle, _calibrations(data.get("calibration", {}), path), path, loop, sim)
 
 
 def _section(cls: type, raw: Any, name: str, path: Path) -> Any:
@@ -258,6 +271,27 @@ def _calibrations(raw: Any, path: Path) -> dict[str, ScaleCalibration]:
 def _check(ok: bool, path: Path, message: str) -> None:
     if not ok:
         raise RigConfigError(f"{path}: {message}")
+
+
+# -- the simulated scale's class ----------------------------------------------------------------
+
+
+def resolve_scale_class(rig_kind: str, flag: str | None, path: str | Path | None = None) -> str | None:
+    """The scale class a pour on `rig_kind` uses: `--scale`, else `[sim] scale`, else the default.
+
+    None on hardware, whose scale is the one on the bench ([scale] of the rig configuration);
+    `--scale` there is bad input. An unknown class is bad input too (RigConfigError, exit 2).
+    """
+    if rig_kind == "hardware":
+        if flag is not None:
+            raise RigConfigError("--scale picks the simulated scale; with --rig hardware the scale is the one "
+                                 "in [scale] of the rig configuration")
+        return None
+    if flag is not None:
+        if flag not in SCALE_CLASSES:
+            raise RigConfigError(f"unknown scale class {flag!r} (known: {', '.join(SCALE_CLASSES)})")
+        return flag
+    return load_rig_config(path).sim.scale
 
 
 # -- the stored calibration -------------------------------------------------------------------

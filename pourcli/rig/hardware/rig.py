@@ -31,6 +31,11 @@ class HardwareRig:
         self._connected = False
         self._scale_fault_reported = False
 
+    @property
+    def scale_class(self) -> str:
+        """What the trial's `scale` attribute records on hardware: the scale's wire protocol."""
+        return self.config.scale.protocol if self.config.scale is not None else ""
+
     def connect(self) -> None:
         if self._connected:
             return

@@ -9,8 +9,8 @@ stream's impact), which the rig hands over once per physics substep:
 3. Conversion at the output rate `rate_hz`: each output is the mean of the filtered signal over
    the last `average_updates` update periods (an integrating converter; an HX711 settles in 4
    conversions). A class as fast as the substep gives one output per substep.
-4. ~`nonlinearity` quadratic error at `full_scale_g`, drift (a per-seed linear rate plus a random
-   walk), white noise, quantization to `resolution_g`.
+4. The span `gain`, ~`nonlinearity` quadratic error at `full_scale_g`, drift (a per-seed linear
+   rate plus a random walk), white noise, quantization to `resolution_g`.
 5. Optionally a stability flag, MT-SICS style ("S S" / "S D"): stable while the outputs of the
    last `stability_window_s` span at most `stability_band_g`.
 6. The link to the host (`LinkSpec`): wire time of the line at the baud rate, the USB-serial
@@ -30,13 +30,15 @@ Figures and their sources (README.md "Scale classes" has the measured step respo
   balance's digital weighing filter, which takes a few hundred ms to settle in its fast setting
   (MT-SICS reference manual, `SIR` and the "weighing mode/environment" filter settings; balance
   data sheets give 0.2-2.5 s stabilization depending on the filter); 0.01 g readability; the
-  stability flag of the `S S`/`S D` replies; an 18-character line at 9600 bps (18.75 ms) through
+  stability flag of the `S S`/`S D` replies; a span error of 0.2% until adjusted on site (gravity
+  differs by up to 0.5% between places on Earth, which is why balances are adjusted where they stand); an 18-character line at 9600 bps (18.75 ms) through
   an FTDI USB-serial adapter (FTDI AN232B-04: latency timer default 16 ms) and 1 ms USB frames.
 - `load-cell` and `load-cell-80` (an HX711 24-bit load-cell ADC read by a microcontroller that
   prints one number per line at 115200 bps): 10 or 80 samples/s set by the RATE pin, output
   settling time 400 ms / 50 ms (4 conversions) and input noise 50 / 90 nV rms (Avia
   Semiconductor HX711 data sheet); on a 1 kg kitchen-scale cell that is ~0.15 / 0.27 g; cell
-  creep and temperature drift make it drift more than the F/T sensor.
+  creep and temperature drift make it drift more than the F/T sensor; the board's nominal
+  grams-per-count (from the cell's rated output, whose tolerance is several %) reads 3% low.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ from __future__ import annotations
 import functools
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -82,6 +84,7 @@ class ScaleSpec:
     damping: float = 0.35
     filter_tau_s: tuple[float, ...] = ()  # the instrument's low-pass: first-order lags in cascade
     average_updates: int = 1  # an output is the mean over this many update periods
+    gain: float = 1.0  # raw grams per gram of load before `pour calibrate` (an unadjusted scale's span error)
     nonlinearity: float = 0.01  # fraction of the reading at full scale
     full_scale_g: float = 453.6  # 1 lbf
     drift_g_s: float = 0.005  # bound of the per-seed linear drift rate
@@ -99,17 +102,17 @@ SCALE_CLASSES: dict[str, ScaleSpec] = {
     ),
     "lab-balance": ScaleSpec(
         name="lab-balance", rate_hz=20.0, natural_hz=15.0, damping=0.35, filter_tau_s=(0.06, 0.06, 0.06),
-        nonlinearity=1e-5, full_scale_g=2200.0, drift_g_s=0.0005, drift_walk_g_sqrt_s=0.003, noise_g=0.01,
+        gain=1.002, nonlinearity=1e-5, full_scale_g=2200.0, drift_g_s=0.0005, drift_walk_g_sqrt_s=0.003, noise_g=0.01,
         resolution_g=0.01, stability_band_g=0.05, stability_window_s=0.3,
         link=LinkSpec(line_bytes=18, baud=9600, latency_timer_s=0.016),
     ),
     "load-cell": ScaleSpec(
-        name="load-cell", rate_hz=10.0, average_updates=4, nonlinearity=0.0005, full_scale_g=1000.0,
+        name="load-cell", rate_hz=10.0, average_updates=4, gain=0.97, nonlinearity=0.0005, full_scale_g=1000.0,
         drift_g_s=0.01, drift_walk_g_sqrt_s=0.1, noise_g=0.15, resolution_g=0.01,
         link=LinkSpec(line_bytes=10, baud=115200, latency_timer_s=0.016),
     ),
     "load-cell-80": ScaleSpec(
-        name="load-cell-80", rate_hz=80.0, average_updates=4, nonlinearity=0.0005, full_scale_g=1000.0,
+        name="load-cell-80", rate_hz=80.0, average_updates=4, gain=0.97, nonlinearity=0.0005, full_scale_g=1000.0,
         drift_g_s=0.01, drift_walk_g_sqrt_s=0.1, noise_g=0.27, resolution_g=0.01,
         link=LinkSpec(line_bytes=10, baud=115200, latency_timer_s=0.016),
     ),
@@ -142,7 +145,7 @@ def _linear_chain(spec: ScaleSpec, dt: float) -> tuple[np.ndarray, np.ndarray, n
     for i, tau in enumerate(spec.filter_tau_s, start=2):
         a[i, i - 1 if i > 2 else 0], a[i, i] = 1.0 / tau, -1.0 / tau
     c = np.zeros(p)
-    c[-1 if spec.filter_tau_s else 0] = 1.0
+    c[-1 if spec.filter_tau_s else 0] = spec.gain
     m = np.zeros((p + 1, p + 1))
     m[:p, :p], m[:p, p] = a * dt, b * dt
     e = expm(m)
@@ -367,3 +370,34 @@ class SimScale:
             full = len(self._recent) == self._recent.maxlen
             buf[3, i] = full and max(self._recent) - min(self._recent) <= spec.stability_band_g + 1e-9
         self._n_out += 1
+
+
+@dataclass(frozen=True)
+class StepResponse:
+    """How a class answers a load step, by the samples' arrival stamps (the host's view)."""
+
+    dead_time_s: float  # step to the first sample that moved by 2% of it
+    rise_s: float  # 10% to 90% of the step
+    settle_s: float  # step to the last sample outside +-1% of the step
+    rate_hz: float  # samples reaching the host per second
+
+
+def step_response(spec: ScaleSpec, step_g: float = 100.0, at_s: float = 1.0, dt_s: float = 0.001) -> StepResponse:
+    """Measure a class's step response: a noise-free, linear copy of it under a load step at `at_s`."""
+    quiet = replace(spec, noise_g=0.0, drift_g_s=0.0, drift_walk_g_sqrt_s=0.0, nonlinearity=0.0, gain=1.0,
+                    resolution_g=1e-6)
+    base = 200.0
+    scale = SimScale(quiet, np.random.default_rng(0), base, dt_s)
+    n = int(round((at_s + 3.0) / dt_s))
+    load = np.where(np.arange(1, n + 1) * dt_s > at_s + 1e-12, base + step_g, base)
+    t, g, _ = scale.sample(load, n * dt_s)
+    frac = (g - base) / step_g
+    after = t > at_s
+
+    def first(level: float) -> float:
+        hit = np.flatnonzero(after & (frac >= level))
+        return float(t[hit[0]]) - at_s if len(hit) else math.nan
+
+    outside = np.flatnonzero(after & (np.abs(frac - 1.0) > 0.01))
+    settle = float(t[outside[-1] + 1]) - at_s if len(outside) and outside[-1] + 1 < len(t) else 0.0
+    return StepResponse(first(0.02), first(0.9) - first(0.1), settle, (len(t) - 1) / float(t[-1] - t[0]))
