@@ -1,4 +1,4 @@
-"""The MX-64-like motor: lag, acceleration limit, top speed, encoder quantization, end stops."""
+"""The MX-64-like motor: lag, acceleration limit, top speed, encoder quantization, end stops, bus latency."""
 
 import numpy as np
 import pytest
@@ -36,7 +36,7 @@ def test_acceleration_is_limited_and_speed_saturates():
 
 
 def test_reported_angle_is_encoder_quantized_and_true_angle_is_not():
-    m = SimMotor()
+    m = SimMotor(MotorSpec(read_delay_s=0.0))
     m.command(7.0)
     run(m, 0.5)
     res = 360.0 / 4096
@@ -55,3 +55,29 @@ def test_end_stops_hold_the_arm():
 def test_rejects_non_finite_commands():
     with pytest.raises(ValueError):
         SimMotor().command(float("nan"))
+
+
+def test_a_command_takes_effect_after_the_bus_delay():
+    m = SimMotor(MotorSpec(command_delay_s=0.005))
+    m.command(20.0)
+    v = run(m, 0.02)
+    assert np.all(v[:4] == 0.0) and v[4] > 0.0  # in effect from the 5th millisecond
+
+
+def test_the_angle_is_read_late_by_the_bus_delay():
+    m = SimMotor(MotorSpec(command_delay_s=0.0, read_delay_s=0.004))
+    m.command(100.0)
+    angles = []
+    for _ in range(300):
+        m.step(DT)
+        angles.append(m.true_angle_deg)
+    res = MotorSpec().resolution_deg
+    assert m.angle_deg == pytest.approx(angles[-5], abs=res / 2)  # 4 ms old
+    assert m.true_angle_deg - m.angle_deg > 0.3  # 100 deg/s x 4 ms
+
+
+def test_no_bus_delay_is_the_old_behaviour():
+    m = SimMotor(MotorSpec(command_delay_s=0.0, read_delay_s=0.0))
+    m.command(20.0)
+    v = run(m, 0.003)
+    assert v[0] > 0.0 and abs(m.angle_deg - m.true_angle_deg) <= MotorSpec().resolution_deg / 2

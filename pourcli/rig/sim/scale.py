@@ -366,9 +366,8 @@ class SimScale:
         y = round(x * (1.0 + self._k_scale * x) * self._inv_res + self._add_list[i]) * spec.resolution_g
         buf[2, i] = y
         if spec.stability_band_g is not None:
-            self._recent.append(y)
-            full = len(self._recent) == self._recent.maxlen
-            buf[3, i] = full and max(self._recent) - min(self._recent) <= spec.stability_band_g + 1e-9
+            self._recent.append(y)  # the scale stood still before the first output
+            buf[3, i] = max(self._recent) - min(self._recent) <= spec.stability_band_g + 1e-9
         self._n_out += 1
 
 
