@@ -31,8 +31,9 @@ Figures and their sources (README.md "Scale classes" has the measured step respo
   (MT-SICS reference manual, `SIR` and the "weighing mode/environment" filter settings; balance
   data sheets give 0.2-2.5 s stabilization depending on the filter); 0.01 g readability; the
   stability flag of the `S S`/`S D` replies; a span error of 0.2% until adjusted on site (gravity
-  differs by up to 0.5% between places on Earth, which is why balances are adjusted where they stand); an 18-character line at 9600 bps (18.75 ms) through
-  an FTDI USB-serial adapter (FTDI AN232B-04: latency timer default 16 ms) and 1 ms USB frames.
+  differs by up to 0.5% between places on Earth, which is why balances are adjusted where they
+  stand); an 18-character line at 9600 bps (18.75 ms) through an FTDI USB-serial adapter (FTDI
+  AN232B-04: latency timer default 16 ms) and 1 ms USB frames.
 - `load-cell` and `load-cell-80` (an HX711 24-bit load-cell ADC read by a microcontroller that
   prints one number per line at 115200 bps): 10 or 80 samples/s set by the RATE pin, output
   settling time 400 ms / 50 ms (4 conversions) and input noise 50 / 90 nV rms (Avia
