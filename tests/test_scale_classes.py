@@ -161,3 +161,13 @@ def test_a_bad_class_in_the_rig_configuration_is_exit_2_before_anything_is_writt
     code, out, err = pour_cli("run", "--target", "100", "--policy", "pid")
     assert code == 2 and "[sim] scale 'kitchen' is not a scale class" in err and len(err.strip().splitlines()) == 1
     assert not (workspace / "sessions").exists() or not any((workspace / "sessions").iterdir())
+
+
+@pytest.mark.parametrize("protocol", ["mt-sics", "stream"])
+def test_a_hardware_trial_records_the_scale_protocol(protocol):
+    from pourcli.rig.config import MotorConfig, RigConfig, ScaleConfig
+    from pourcli.rig.hardware import HardwareRig
+
+    rig = HardwareRig(RigConfig(motor=MotorConfig(port="/dev/null"), scale=ScaleConfig(port="/dev/null",
+                                                                                       protocol=protocol)))
+    assert rig.scale_class == protocol  # nothing is opened before connect()
