@@ -147,7 +147,8 @@ def test_abort_mid_gssp_leaves_the_run_resumable(base: str) -> None:  # noqa: F8
 
 def test_fine_tuning_progress_is_streamed_and_abort_stops_it(base: str) -> None:  # noqa: F811
     folder = sessions.resolve_session("ft", create=True)
-    gssp.start(gssp.GsspConfig(**{**SMALL, "epochs": 50}, mode="batch", n=2), folder)
+    # n=4: the tiny model times out on a practice now and then (fine-tuning skips it), and two must remain.
+    gssp.start(gssp.GsspConfig(**{**SMALL, "epochs": 50}, mode="batch", n=4), folder)
     abort = threading.Event()
     sent: list[LiveRecord] = []
 
