@@ -47,6 +47,7 @@ from __future__ import annotations
 import functools
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -276,8 +277,12 @@ class SimScale:
 
     # -- feeding and reading ------------------------------------------------------------
 
-    def sample(self, load_g: np.ndarray, now_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """Feed the loads of the next substeps; return (stamps, raw grams, stable flags) arrived by `now_s`."""
+    def sample(self, load_g: Sequence[float] | np.ndarray,
+               now_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Feed the loads of the next substeps; return (stamps, raw grams, stable flags) arrived by `now_s`.
+
+        The returned arrays are views that stay valid (they are never written again).
+        """
         n = len(load_g)
         if n <= _MAX_CHUNK:
             self._feed(load_g, n)
