@@ -1,7 +1,15 @@
-"""Shared fixtures: every test gets its own empty workspace ($POUR_HOME) and rig config."""
+"""Shared fixtures: every test gets its own empty workspace ($POUR_HOME) and rig config.
+
+Helpers that are not fixtures (fake record streams, small GSSP settings) are in helpers.py;
+the emulated devices in emulators/.
+"""
 
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+
+import numpy as np
 import pytest
 
 
@@ -12,6 +20,15 @@ def workspace(tmp_path, monkeypatch):
     monkeypatch.setenv("POUR_HOME", str(home))
     monkeypatch.setenv("POUR_RIG_CONFIG", str(home / "rig.toml"))  # never the user's own rig config
     return home
+
+
+@pytest.fixture
+def home(workspace: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """The workspace with no shipped models: only the models a test saves are found."""
+    from pourcli import workspace as workspace_paths
+
+    monkeypatch.setattr(workspace_paths, "shipped_models_dir", lambda: workspace / "shipped")
+    return workspace
 
 
 @pytest.fixture
@@ -29,3 +46,32 @@ def pour_cli(capsys):
         return code, out, err
 
     return run
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A base model trained once: 5 switch-fast demos on cups, 12 epochs (it tilts, pours and returns)."""
+    from pourcli import sessions
+    from pourcli.learn.train import TrainConfig, train_model
+    from pourcli.policy.baselines import make_baseline
+    from pourcli.workflow import PourJob, build_task, pour_and_write
+
+    home = tmp_path_factory.mktemp("base")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("POUR_HOME", str(home))
+        demos = sessions.resolve_session("demos", create=True)
+        rng = np.random.default_rng(0)
+        for k, container in enumerate(["red-cup", "mug", "jar", "tall-glass", "paper-cup"]):
+            initial = float(rng.uniform(250, 400))
+            job = PourJob(target=float(rng.uniform(50, 0.6 * initial)), container=container, initial=initial,
+                          kind="demo")
+            pour_and_write(job, build_task(job), make_baseline("switch-fast"), demos, k)
+        train_model([demos], config=TrainConfig(epochs=12, lr=2e-2), model_id="M0")
+    return home / "models" / "M0"
+
+
+@pytest.fixture
+def base(tiny_model: Path, home: Path) -> str:
+    """The tiny model as M0 in the test's workspace (no shipped models)."""
+    shutil.copytree(tiny_model, home / "models" / "M0")
+    return "M0"

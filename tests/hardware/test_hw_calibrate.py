@@ -13,6 +13,7 @@ import sys
 import numpy as np
 import pytest
 from emulators.dynamixel import DynamixelEmulator
+from emulators.rig import rig_toml
 from emulators.scale import MtSicsEmulator
 
 from pourcli.rig.config import load_rig_config
@@ -56,26 +57,10 @@ class OperatorAtStdin:
         return False
 
 
-def write_config(tmp_path, motor_port: str, scale_port: str):
-    path = tmp_path / "rig.toml"
-    path.write_text(f"""# the lab's rig
-[motor]
-port = "{motor_port}"
-baud = 1000000
-sdk_latency_ms = 12.0  # a loaded VM can deschedule the emulator thread
-retries = 4
-
-[scale]
-port = "{scale_port}"
-protocol = "mt-sics"
-""")
-    return path
-
-
 def test_hardware_calibration_takes_out_the_load_cells_curvature(pour_cli, tmp_path, monkeypatch):
     platform = Platform()
     with DynamixelEmulator(protocol=2) as motor, MtSicsEmulator(platform, rate_hz=50) as scale:
-        config = write_config(tmp_path, motor.port, scale.port)
+        config = rig_toml(tmp_path, motor.port, scale.port)
         operator = OperatorAtStdin(platform, [0.0, *MASSES_G])
         monkeypatch.setattr(sys, "stdin", operator)
         args = ["calibrate", "--rig", "hardware", "--config", str(config), "--json"]
@@ -110,7 +95,7 @@ def test_hardware_calibration_takes_out_the_load_cells_curvature(pour_cli, tmp_p
 def test_hardware_calibration_stops_when_stdin_ends_before_a_mass_is_confirmed(pour_cli, tmp_path, monkeypatch):
     platform = Platform()
     with MtSicsEmulator(platform, rate_hz=50) as scale:
-        config = write_config(tmp_path, "/dev/null", scale.port)
+        config = rig_toml(tmp_path, "/dev/null", scale.port)
         monkeypatch.setattr(sys, "stdin", OperatorAtStdin(platform, [0.0]))
         code, out, err = pour_cli("calibrate", "--rig", "hardware", "--config", str(config), "--mass", "100")
         assert code == 2

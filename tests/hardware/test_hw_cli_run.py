@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from test_hw_rig import emulated_rig
+from emulators.rig import emulated_rig
 
 from pourcli.containers import load_library
 from pourcli.sessions import read_trial

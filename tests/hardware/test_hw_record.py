@@ -17,6 +17,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from emulators.dynamixel import DynamixelEmulator
+from emulators.rig import rig_toml
 from emulators.scale import MtSicsEmulator
 from emulators.world import PouringWorld
 
@@ -103,22 +104,7 @@ def emulated_bench(tmp_path, initial_ml: float) -> Iterator[tuple]:
     with DynamixelEmulator(protocol=2, position_deg=UPRIGHT_MOTOR_DEG) as motor:
         world = PouringWorld(motor, lib.container("red-cup"), lib.material("water"), initial_ml)
         with MtSicsEmulator(world.scale_g, rate_hz=50) as scale:
-            path = tmp_path / "rig.toml"
-            path.write_text(f"""
-[motor]
-port = "{motor.port}"
-baud = 1000000
-protocol = 2
-sdk_latency_ms = 12.0  # a loaded VM can deschedule the emulator thread
-retries = 4
-
-[scale]
-port = "{scale.port}"
-protocol = "mt-sics"
-
-[angle_source]
-kind = "dynamixel"
-""")
+            path = rig_toml(tmp_path, motor.port, scale.port, more='[angle_source]\nkind = "dynamixel"\n')
             yield path, motor, scale, world
 
 

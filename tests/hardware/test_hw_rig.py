@@ -7,12 +7,12 @@ loop (`pourcli.control.pour`) closes a real feedback loop over two pseudo-termin
 from __future__ import annotations
 
 import math
-from contextlib import contextmanager
 
 import numpy as np
 import pytest
 from emulators.dynamixel import DynamixelEmulator
-from emulators.scale import MtSicsEmulator, NumberStreamEmulator
+from emulators.rig import emulated_rig, write_config
+from emulators.scale import NumberStreamEmulator
 from emulators.world import PouringWorld
 
 from pourcli import sessions
@@ -20,53 +20,17 @@ from pourcli.containers import load_library
 from pourcli.control import LoopConfig, pour
 from pourcli.policy.baselines import SwitchPolicy
 from pourcli.rig.base import Rig
-from pourcli.rig.config import load_rig_config
 from pourcli.rig.hardware import HardwareRig
 from pourcli.task import PourTask
 
 INITIAL_ML = 400.0
-# The emulators share two cores with the driver's busy-wait and other engineers' jobs: allow late
-# ticks that a real rig on its own machine would treat as an overrun fault.
-LOOP = LoopConfig(overrun_s=0.5)
-
-
-def write_config(tmp_path, motor: DynamixelEmulator, scale_port: str, scale_protocol: str, direction: int = 1,
-                 calibration: str = ""):
-    path = tmp_path / "rig.toml"
-    path.write_text(f"""
-[motor]
-port = "{motor.port}"
-baud = 1000000
-protocol = {motor.protocol}
-direction = {direction}
-sdk_latency_ms = 12.0  # a loaded VM can deschedule the emulator thread
-retries = 4
-
-[scale]
-port = "{scale_port}"
-protocol = "{scale_protocol}"
-
-[loop]
-overrun_ms = 500
-{calibration}
-""")
-    return load_rig_config(path)
+LOOP = LoopConfig(overrun_s=0.5)  # as the emulated rig.toml's [loop] (emulators.rig.LOOP_TOML)
 
 
 @pytest.fixture
 def task():
     lib = load_library()
     return PourTask(lib.container("red-cup"), lib.material("water"), initial_g=INITIAL_ML, target_g=60.0)
-
-
-@contextmanager
-def emulated_rig(protocol: int, task: PourTask, tmp_path):
-    """(config, motor emulator, scale emulator, world) with an MT-SICS balance at 50 Hz."""
-    with DynamixelEmulator(protocol=protocol, position_deg=200.0) as motor:
-        direction = -1 if protocol == 1 else 1  # one rig mounted the other way round
-        world = PouringWorld(motor, task.container, task.material, INITIAL_ML, direction=direction)
-        with MtSicsEmulator(world.scale_g, rate_hz=50) as scale:
-            yield write_config(tmp_path, motor, scale.port, "mt-sics", direction), motor, scale, world
 
 
 @pytest.fixture(params=[2, 1], ids=["protocol2", "protocol1"])

@@ -10,7 +10,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from pourcli import sessions, workspace
+from pourcli import sessions
 from pourcli.learn import card as card_mod
 from pourcli.learn.dataset import fit_normalization, pad, split, static_ranges, trial_sequence, unusable_reason
 from pourcli.learn.peephole import PouringNet
@@ -59,13 +59,6 @@ def pour_trial(rng: np.random.Generator, *, H: float = 120.0, D: float = 80.0, k
         weight_raw_t_s=np.arange(n) / 60,
         extra={"pour_ticks": n - settle},
     )
-
-
-@pytest.fixture()
-def home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    monkeypatch.setenv("POUR_HOME", str(tmp_path))
-    monkeypatch.setattr(workspace, "shipped_models_dir", lambda: tmp_path / "shipped")
-    return tmp_path
 
 
 def demo_session(home: Path, n: int = 12, seed: int = 0, name: str = "demos", **kw: float) -> Path:

@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
 
-from pourcli import workspace as workspace_paths
 from pourcli.containers import load_library
 from pourcli.learn import registry
 from pourcli.learn.card import ModelCard, range_warning
@@ -20,9 +18,7 @@ CUP_RANGES = {"f_total_g": [150.0, 450.0], "f_2pour_g": [30.0, 300.0], "H_mm": [
               "kappa_per_mm": [0.022, 0.032]}
 
 
-@pytest.fixture(autouse=True)
-def no_shipped(workspace: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(workspace_paths, "shipped_models_dir", lambda: workspace / "shipped")
+pytestmark = pytest.mark.usefixtures("home")  # no shipped models: only those saved here
 
 
 def save(model_id: str, parent: str | None = None, gssp: dict | None = None, created: str = "2025-01-01") -> None:
@@ -41,16 +37,6 @@ def specialized(container: str, before: float, after: float | None, base: str = 
     return g
 
 
-@pytest.fixture()
-def cli(pour_cli):
-    from pourcli.cli import app
-    from pourcli.cli import gssp as gssp_cli
-
-    if "models" not in {c.name for c in app.registered_commands}:
-        gssp_cli.register(app)
-    return pour_cli
-
-
 def test_lineage_is_a_tree_in_the_papers_order() -> None:
     save("M0")
     save("M1", "M0", specialized("wine-bottle", 51.2, 15.8), created="2025-01-02")
@@ -62,17 +48,17 @@ def test_lineage_is_a_tree_in_the_papers_order() -> None:
     assert tree == [(0, "M0"), (1, "M1"), (1, "M2"), (2, "M3"), (1, "M10"), (0, "X")]
 
 
-def test_pour_models_json_and_tree(cli) -> None:
+def test_pour_models_json_and_tree(pour_cli) -> None:
     save("M0")
     save("M1", "M0", specialized("wine-bottle", 51.2, 15.8), created="2025-01-02")
-    code, out, err = cli("models", "--json")
+    code, out, err = pour_cli("models", "--json")
     assert code == 0, err
     models = {m["id"]: m for m in json.loads(out)["models"]}
     assert models["M1"]["parent"] == "M0" and models["M1"]["depth"] == 1
     assert models["M1"]["gssp"]["container"] == "wine-bottle"
     assert models["M1"]["evaluated"]["after"]["mu_e"] == 15.8
     assert models["M0"]["ranges"] == CUP_RANGES
-    code, out, err = cli("models")
+    code, out, err = pour_cli("models")
     assert code == 0
     lines = out.splitlines()
     m1 = next(line for line in lines if "M1" in line)

@@ -3,68 +3,25 @@
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import SMALL, practice_files
 
 from pourcli import gssp, sessions
-from pourcli import workspace as workspace_paths
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig
 from pourcli.evaluate import Amounts, draw_amounts
 from pourcli.learn import registry
-from pourcli.learn.train import TrainConfig, train_model
 from pourcli.policy.baselines import make_baseline
 from pourcli.workflow import PourJob, build_task, pour_and_write
-
-SMALL = {"container": "red-cup", "material": "water", "base_model": "M0", "epochs": 3, "eval_pours": 2}
-
-
-@pytest.fixture(scope="module")
-def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A base model trained once: 5 switch-fast demos on cups, 12 epochs (it tilts, pours and returns)."""
-    home = tmp_path_factory.mktemp("base")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("POUR_HOME", str(home))
-        demos = sessions.resolve_session("demos", create=True)
-        rng = np.random.default_rng(0)
-        for k, container in enumerate(["red-cup", "mug", "jar", "tall-glass", "paper-cup"]):
-            initial = float(rng.uniform(250, 400))
-            job = PourJob(target=float(rng.uniform(50, 0.6 * initial)), container=container, initial=initial,
-                          kind="demo")
-            pour_and_write(job, build_task(job), make_baseline("switch-fast"), demos, k)
-        train_model([demos], config=TrainConfig(epochs=12, lr=2e-2), model_id="M0")
-    return home / "models" / "M0"
-
-
-@pytest.fixture()
-def base(tiny_model: Path, workspace: Path, monkeypatch: pytest.MonkeyPatch) -> str:
-    monkeypatch.setattr(workspace_paths, "shipped_models_dir", lambda: workspace / "shipped")
-    shutil.copytree(tiny_model, workspace / "models" / "M0")
-    return "M0"
-
-
-@pytest.fixture()
-def cli(pour_cli):
-    """`pour` with the GSSP commands (registered here until `pourcli/cli/__init__.py` does it)."""
-    from pourcli.cli import app
-    from pourcli.cli import gssp as gssp_cli
-
-    if "gssp" not in {c.name for c in app.registered_commands}:
-        gssp_cli.register(app)
-    return pour_cli
 
 
 def run(session: str, **kw) -> tuple[gssp.RunState, Path]:
     folder = sessions.resolve_session(session, create=True)
     state = gssp.run(gssp.start(gssp.GsspConfig(**{**SMALL, **kw}), folder), folder)
     return state, folder
-
-
-def practice_files(folder: Path) -> list[str]:
-    return [p.name for p in sessions.list_trials(folder) if p.name.endswith("-practice.h5")]
 
 
 def test_batch_fine_tunes_once_and_compares_on_the_same_amounts(base: str) -> None:
@@ -197,21 +154,21 @@ def test_a_base_model_that_cannot_pour_is_a_clear_error(base: str) -> None:
         gssp.run(gssp.resume(folder), folder)
 
 
-def test_cli_gssp_json_and_practice(base: str, cli) -> None:
-    code, out, err = cli("gssp", "--mode", "batch", "--container", "red-cup", "--n", "3", "--epochs", "2",
+def test_cli_gssp_json_and_practice(base: str, pour_cli) -> None:
+    code, out, err = pour_cli("gssp", "--mode", "batch", "--container", "red-cup", "--n", "3", "--epochs", "2",
                               "--eval-pours", "2", "--session", "cli", "--json")
     assert code == 0, err
     doc = json.loads(out)
     assert doc.keys() >= {"base_model", "new_model", "before", "after"}
     assert doc["before"].keys() >= {"mu_e", "sigma_e", "n"} and doc["after"]["n"] == 2
-    code, out, err = cli("gssp", "--resume", "cli", "--json")
+    code, out, err = pour_cli("gssp", "--resume", "cli", "--json")
     assert code == 0 and json.loads(out)["new_model"] == doc["new_model"]
-    code, out, err = cli("practice", "--n", "2", "--container", "red-cup", "--seed", "3", "--json")
+    code, out, err = pour_cli("practice", "--n", "2", "--container", "red-cup", "--seed", "3", "--json")
     assert code == 0, err
     doc = json.loads(out)
     assert doc["n"] == 2 and len(doc["practices"]) == 2 and doc["model"] == "M0"
     assert doc["mu_e"] == pytest.approx(np.mean([abs(p["error"]) for p in doc["practices"]]))
-    code, out, err = cli("practice", "--amounts", "300:100", "--container", "red-cup")
+    code, out, err = pour_cli("practice", "--amounts", "300:100", "--container", "red-cup")
     assert code == 0 and "mean error" in out and "practice 1: initial 300" in err
 
 
@@ -221,8 +178,8 @@ def test_cli_gssp_json_and_practice(base: str, cli) -> None:
      (["gssp", "--resume", "nowhere"], "no session"), (["practice", "--amounts", "100:300"], "below"),
      (["practice", "--amounts", "abc"], "INITIAL:TARGET"), (["practice", "--model", "M9"], "no model")],
 )
-def test_cli_bad_input_is_one_line_and_exit_2(cli, args: list[str], words: str) -> None:
-    code, out, err = cli(*args)
+def test_cli_bad_input_is_one_line_and_exit_2(pour_cli, args: list[str], words: str) -> None:
+    code, out, err = pour_cli(*args)
     assert code == 2, err
     assert words in err and len(err.strip().splitlines()) == 1 and out == ""
 

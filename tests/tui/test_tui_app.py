@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from test_tui_stream import TARGET_ML, FakeSource, pour_records, write_session
+from helpers import TARGET_ML, FakeSource, pour_records, write_session
 from textual.widgets import Static
 
 from pourcli.live import JobFinished

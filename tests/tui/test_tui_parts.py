@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import typer
-from test_tui_stream import synthetic_trial, write_session
+from helpers import synthetic_trial, write_session
 
 from pourcli import sessions
 from pourcli.control import TickRecord

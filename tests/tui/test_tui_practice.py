@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 
 import pytest
-from test_gssp import SMALL, base, practice_files, tiny_model  # noqa: F401  (fixtures)
+from helpers import SMALL, practice_files
 
 from pourcli import gssp, sessions
 from pourcli.containers import load_library

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from test_tui_stream import FakeSource, pour_records, write_session
+from helpers import FakeSource, pour_records, write_session
 
 from pourcli.tui.app import PourDashboard, ReplayDashboard
 from pourcli.tui.replay import ReplaySource

@@ -12,7 +12,7 @@ import uuid
 from pathlib import Path
 
 import pytest
-from test_tui_stream import write_session
+from helpers import write_session
 
 pytestmark = pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed")
 

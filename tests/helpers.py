@@ -1,8 +1,9 @@
-"""Fake record streams and recorded trials for the dashboard tests (no child process, no clock)."""
+"""Shared test helpers: fake record streams and recorded trials for the dashboard tests (no child
+process, no clock), and the small GSSP settings the practice tests share. Fixtures are in conftest.py."""
 
 from __future__ import annotations
 
-import math
+from pathlib import Path
 
 import numpy as np
 
@@ -70,6 +71,11 @@ def write_session(name: str = "demo", n: int = 2) -> list:
     return [sessions.write_trial(folder, synthetic_trial(seed)) for seed in range(1, n + 1)]
 
 
-def poured_ml(trial_path) -> float:
-    value = sessions.read_trial(trial_path).poured_g
-    return value if math.isfinite(value) else math.nan
+
+# -- practice and GSSP ------------------------------------------------------------------------
+
+SMALL = {"container": "red-cup", "material": "water", "base_model": "M0", "epochs": 3, "eval_pours": 2}
+
+
+def practice_files(folder: Path) -> list[str]:
+    return [p.name for p in sessions.list_trials(folder) if p.name.endswith("-practice.h5")]
