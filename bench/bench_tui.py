@@ -31,8 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pourcli.control import TICK_HZ, TickRecord
+from pourcli.control import TickRecord
 from pourcli.live import JobFinished, pour_job, start
+from pourcli.rate import TICK_HZ
 from pourcli.rig.base import WallClock
 from pourcli.tui.app import PourDashboard, yield_cpu_to_loop
 from pourcli.tui.widgets.plot import Series, TimePlot

@@ -20,13 +20,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pourcli.policy.base import Observation, Policy
+from pourcli.rate import TICK_HZ
 from pourcli.rig.base import Rig, RigFault
-from pourcli.sessions import Trial, now_iso
+from pourcli.sessions import TIMEOUT_PREFIX, Status, Trial, now_iso
 from pourcli.signal import CausalWeightFilter, tick_mean
 from pourcli.stall import StallDetector
 from pourcli.task import PourTask
-
-TICK_HZ = 60.0
 
 
 @dataclass(frozen=True)
@@ -208,7 +207,7 @@ class _Loop:
                 return ""
             if self.i * self.dt >= self.cfg.timeout_s:
                 self.pour_ticks = self.i
-                return f"timeout: not back upright after {self.cfg.timeout_s:g} s"
+                return f"{TIMEOUT_PREFIX}: not back upright after {self.cfg.timeout_s:g} s"
 
     def return_upright(self) -> None:
         """Drive back to upright at the return speed, slowing in the last degrees."""
@@ -286,27 +285,27 @@ def pour(
     cfg = config or LoopConfig()
     loop = _Loop(rig, policy, task, cfg, on_tick, abort)
     started_at = now_iso()
-    status, reason, settled = "ok", "", False
+    status, reason, settled, timed_out = Status.OK, "", False, False
     with _sigterm_interrupts():
         try:
             loop.tare()
             reason = loop.pour()
             if reason:
-                status = "aborted"
+                status, timed_out = Status.ABORTED, True
             loop.return_upright()
             settled = loop.settle()
         except (PourInterrupted, KeyboardInterrupt) as e:
-            status, reason = "aborted", str(e) or "interrupted (Ctrl-C)"
+            status, reason, timed_out = Status.ABORTED, str(e) or "interrupted (Ctrl-C)", False
             _recover(loop, cfg)
         except RigFault as e:
-            status, reason = "fault", f"{e}" + (f" — {e.hint}" if e.hint else "")
+            status, reason, timed_out = Status.FAULT, f"{e}" + (f" — {e.hint}" if e.hint else ""), False
             _recover(loop, cfg)
         except Exception as e:  # a policy or driver bug must still leave the container upright
-            status, reason = "fault", f"{type(e).__name__}: {e}"
+            status, reason, timed_out = Status.FAULT, f"{type(e).__name__}: {e}", False
             _recover(loop, cfg)
         finally:
             _safe_stop(rig)
-    return _trial(loop, task, policy, rig, kind, seed, started_at, status, reason, settled)
+    return _trial(loop, task, policy, rig, kind, seed, started_at, status, reason, settled, timed_out)
 
 
 def _recover(loop: _Loop, cfg: LoopConfig) -> None:
@@ -341,9 +340,10 @@ def _trial(
     kind: str,
     seed: int,
     started_at: str,
-    status: str,
+    status: Status,
     reason: str,
     settled: bool,
+    timed_out: bool,
 ) -> Trial:
     log = loop.log
     raw_t = np.concatenate(log.raw_t) if log.raw_t else np.zeros(0)
@@ -377,15 +377,14 @@ def _trial(
         omega_cmd_deg_s=np.asarray(log.omega_cmd_deg_s),
         weight_raw_g=raw_g,
         weight_raw_t_s=raw_t,
-        extra={
-            "pour_ticks": loop.pour_ticks,
-            "tare_g": loop.tare_g,
-            "settled": settled,
-            "guard": loop.cfg.guard,
-            "guard_tripped_s": loop.guard_tripped_at,
-            "stall_guard": loop.cfg.stall_guard,
-            "stall_tripped_s": loop.stall_tripped_at,
-            "tick_late_p99_ms": float(np.percentile(lateness, 99) * 1000),
-            "tick_late_max_ms": float(lateness.max() * 1000),
-        },
+        pour_ticks=loop.pour_ticks,
+        tare_g=loop.tare_g,
+        settled=settled,
+        guard=loop.cfg.guard,
+        guard_tripped_s=loop.guard_tripped_at,
+        stall_guard=loop.cfg.stall_guard,
+        stall_tripped_s=loop.stall_tripped_at,
+        tick_late_p99_ms=float(np.percentile(lateness, 99) * 1000),
+        tick_late_max_ms=float(lateness.max() * 1000),
+        timed_out=timed_out,
     )

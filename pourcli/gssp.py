@@ -147,7 +147,7 @@ def pour_amounts(
             watch.send(ctx)
             trial, path = pour_and_write(job, task, policy, session, seed, on_tick=watch.send, abort=watch.abort)
             watch.send(result_of(replace(trial, path=path), ctx.unit, ctx.density_g_per_ml))
-        if trial.status == "aborted" and not trial.status_reason.startswith("timeout"):
+        if trial.interrupted:
             raise PracticeInterrupted(trial.status_reason)
         record = PourRecord(a.initial, a.target, material.from_grams(trial.poured_g), trial.status, path.name, seed,
                             trial.status_reason)

@@ -260,15 +260,10 @@ def summarize_demo(trial: Trial, plan: DemoPlan, unit: str) -> dict:
         "poured": _r(poured),
         "error": _r(poured - plan.target),
         "duration_s": round(trial.duration_s, 3),
-        "settled": bool(trial.extra.get("settled", False)),
+        "settled": trial.settled,
         "status": trial.status,
         "status_reason": trial.status_reason,
     }
-
-
-def _interrupted(trial: Trial) -> bool:
-    """The operator (Ctrl-C, SIGTERM, abort) ended the pour, not its own timeout."""
-    return trial.status == "aborted" and not trial.status_reason.startswith("timeout")
 
 
 def record(
@@ -306,7 +301,7 @@ def record(
         previous = plan
         if on_demo:
             on_demo(result)
-        if _interrupted(result.trial):
+        if result.trial.interrupted:
             report.stopped = result.trial.status_reason
             break
         decision = op.after(result)
@@ -400,7 +395,7 @@ def trial_flags(trial: Trial) -> list[str]:
     flags = []
     if trial.status != "ok":
         flags.append(f"status {trial.status}: {trial.status_reason}")
-    if not trial.extra.get("settled", True):
+    if not trial.settled:
         flags.append("the scale never settled after the pour")
     if not math.isfinite(trial.poured_g):
         flags.append("no poured amount")

@@ -1,17 +1,20 @@
 """The HDF5 trial store: one file per trial, written atomically, in `sessions/<name>/`.
 
-Layout (`pourcli.trial/1`, see DESIGN.md): root attributes describe the trial, float64
-datasets hold the 60 Hz ticks and the raw scale stream. A trial is written to a hidden
+Layout (`pourcli.trial/1`, see ARCHITECTURE.md "The trial file"): root attributes describe the
+trial, float64 datasets hold the 60 Hz ticks and the raw scale stream. A trial is written to a hidden
 temporary file, flushed, closed and then linked to its final name, so a crash never leaves a
 damaged trial and a finished trial is never overwritten.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
 import re
 from dataclasses import dataclass, field, fields
 from datetime import UTC, datetime
+from enum import StrEnum
 from pathlib import Path
 
 import h5py
@@ -22,7 +25,18 @@ from pourcli.errors import BadInput
 
 SCHEMA = "pourcli.trial/1"
 KINDS = ("demo", "practice", "eval", "calibration")
-STATUSES = ("ok", "aborted", "fault")
+
+
+class Status(StrEnum):
+    """How a pour ended (the trial's `status` attribute)."""
+
+    OK = "ok"
+    ABORTED = "aborted"  # the operator (Ctrl-C, SIGTERM, abort) or the pour's timeout stopped it
+    FAULT = "fault"  # a device or the policy failed
+
+
+STATUSES = tuple(s.value for s in Status)
+TIMEOUT_PREFIX = "timeout"  # an aborted trial's status_reason starts with this when the pour ran out of time
 TICK_DATASETS = (
     "t_s",
     "angle_deg",
@@ -56,7 +70,7 @@ class Trial:
     seed: int
     started_at: str
     duration_s: float
-    status: str
+    status: Status
     status_reason: str
     t_s: np.ndarray
     angle_deg: np.ndarray
@@ -66,16 +80,46 @@ class Trial:
     omega_cmd_deg_s: np.ndarray
     weight_raw_g: np.ndarray
     weight_raw_t_s: np.ndarray
-    # Further root attributes (guard used, loop timing, ...): str, float, int or bool.
+    # What the pour loop records about itself (root attributes too; a trial made elsewhere has the defaults).
+    pour_ticks: int | None = None  # ticks of the pour phase (None: not recorded, every tick counts)
+    tare_g: float = math.nan
+    settled: bool = True  # the scale settled after the pour
+    guard: bool = False  # the overshoot guard was on
+    guard_tripped_s: float = math.nan
+    stall_guard: bool = False
+    stall_tripped_s: float = math.nan
+    tick_late_p99_ms: float = math.nan
+    tick_late_max_ms: float = math.nan
+    # Further root attributes (a demo's demonstrator and plan, ...): str, float, int or bool.
     extra: dict = field(default_factory=dict)
     path: Path | None = None
+    timed_out: bool = False  # aborted by the pour's own timeout (kept in the file as the status_reason)
 
     @property
     def n_ticks(self) -> int:
         return len(self.t_s)
 
+    @property
+    def pour_tick_count(self) -> int:
+        """The ticks of the pour phase (all of them when the loop did not record it)."""
+        return self.n_ticks if self.pour_ticks is None else min(int(self.pour_ticks), self.n_ticks)
 
-_ATTRS = [f.name for f in fields(Trial) if f.name not in (*TICK_DATASETS, *RAW_DATASETS, "extra", "path")]
+    def loop_attributes(self) -> dict:
+        """The pour loop's attributes as stored (those not recorded left out), then the further ones."""
+        recorded = {name: getattr(self, name) for name in LOOP_ATTRS if getattr(self, name) is not None}
+        return recorded | self.extra
+
+    @property
+    def interrupted(self) -> bool:
+        """The operator ended the pour (Ctrl-C, SIGTERM, abort), not its own timeout."""
+        return self.status == Status.ABORTED and not self.timed_out
+
+
+LOOP_ATTRS = ("pour_ticks", "tare_g", "settled", "guard", "guard_tripped_s", "stall_guard", "stall_tripped_s",
+              "tick_late_p99_ms", "tick_late_max_ms")  # the typed attributes the pour loop records
+_NOT_ATTRS = (*TICK_DATASETS, *RAW_DATASETS, "extra", "path", "timed_out")
+_ATTRS = [f.name for f in fields(Trial) if f.name not in _NOT_ATTRS]
+_REQUIRED = [f.name for f in fields(Trial) if f.name in _ATTRS and f.default is dataclasses.MISSING]
 
 
 def now_iso() -> str:
@@ -128,7 +172,9 @@ def write_trial(session: Path, trial: Trial) -> Path:
         with h5py.File(tmp, "w") as f:
             f.attrs["schema"] = SCHEMA
             for name in _ATTRS:
-                f.attrs[name] = getattr(trial, name)
+                value = getattr(trial, name)
+                if value is not None:
+                    f.attrs[name] = str(value) if isinstance(value, StrEnum) else value
             for name, value in trial.extra.items():
                 f.attrs[name] = value
             for name in (*TICK_DATASETS, *RAW_DATASETS):
@@ -163,12 +209,16 @@ def read_trial(path: str | Path) -> Trial:
         raise
     except (OSError, KeyError) as e:
         raise TrialError(f"{path}: unreadable trial ({e})") from None
-    try:
-        core = {name: attrs.pop(name) for name in _ATTRS}
-    except KeyError as e:
-        raise TrialError(f"{path}: missing attribute {e}") from None
+    missing = [name for name in _REQUIRED if name not in attrs]
+    if missing:
+        raise TrialError(f"{path}: missing attribute {missing[0]!r}")
+    core = {name: attrs.pop(name) for name in _ATTRS if name in attrs}
     attrs.pop("schema")
-    return Trial(**core, **data, extra=attrs, path=path)
+    if core["status"] not in STATUSES:
+        raise TrialError(f"{path}: unknown trial status {core['status']!r}")
+    core["status"] = Status(core["status"])
+    timed_out = core["status"] == Status.ABORTED and core["status_reason"].startswith(TIMEOUT_PREFIX)
+    return Trial(**core, **data, extra=attrs, path=path, timed_out=timed_out)
 
 
 def _plain(value: object) -> object:

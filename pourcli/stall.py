@@ -14,13 +14,15 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
+from pourcli.rate import TICK_HZ
+
 
 @dataclass
 class StallDetector:
     """Feed it every pour tick; `update` turns True (and stays True) once the pour is hovering."""
 
     target_g: float
-    rate_hz: float = 60.0
+    rate_hz: float = TICK_HZ
     window_s: float = 1.5  # no progress for this long = hovering
     near_fraction: float = 0.5  # only once this fraction of the target is in (not a slow start)
     min_gain_g: float = 1.0  # poured less than this over the window = no progress

@@ -182,7 +182,7 @@ def summarize(trial: Trial, session: Path, task: PourTask) -> dict:
         "policy": trial.policy,
         "model": trial.model,
         "seed": trial.seed,
-        "guard": bool(trial.extra.get("guard", False)),
+        "guard": trial.guard,
         "status": trial.status,
         "status_reason": trial.status_reason,
     }

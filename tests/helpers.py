@@ -63,7 +63,7 @@ def synthetic_trial(seed: int, target_g: float = 100.0) -> Trial:
                  policy="switch-slow", model="", seed=seed, started_at="2026-01-01T00:00:00+00:00",
                  duration_s=9.0, status="ok", status_reason="", t_s=t, angle_deg=angle,
                  weight_tick_g=w + rng.normal(0, 0.1, n), weight_g=w, omega_model_deg_s=omega,
-                 omega_cmd_deg_s=omega, weight_raw_g=w, weight_raw_t_s=t, extra={"pour_ticks": 400})
+                 omega_cmd_deg_s=omega, weight_raw_g=w, weight_raw_t_s=t, pour_ticks=400)
 
 
 def write_session(name: str = "demo", n: int = 2) -> list:

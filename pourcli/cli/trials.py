@@ -30,7 +30,7 @@ def _trial_row(t: Trial) -> dict:
         "duration_s": round(t.duration_s, 3),
         "status": t.status,
         "status_reason": t.status_reason,
-        "settled": bool(t.extra.get("settled", True)),
+        "settled": t.settled,
         "flags": trial_flags(t),
     }
 
@@ -76,7 +76,7 @@ def show(trial: Annotated[str, typer.Argument(help="Path of a trial file.")], js
         "n_ticks": t.n_ticks,
         "max_angle_deg": round(float(t.angle_deg.max()), 2) if t.n_ticks else None,
         "raw_samples": len(t.weight_raw_g),
-        "extra": {k: _finite_or_none(v) for k, v in t.extra.items()},
+        "extra": {k: _finite_or_none(v) for k, v in t.loop_attributes().items()},
     }
     if json:
         print_json(row)

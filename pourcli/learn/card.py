@@ -11,6 +11,7 @@ from typing import Any
 
 from pourcli.errors import BadInput
 from pourcli.policy.lstm import FEATURES, Normalization
+from pourcli.rate import TICK_HZ
 from pourcli.task import PourTask
 
 CARD_SCHEMA = "pourcli.model/1"
@@ -29,7 +30,7 @@ class ModelCard:
     features: tuple[str, ...] = FEATURES
     architecture: str = "peephole-lstm"
     layers: int = 1
-    rate_hz: float = 60.0
+    rate_hz: float = TICK_HZ
     # [min, max] of the static features (f_total_g, f_2pour_g, H_mm, kappa_per_mm) trained on.
     ranges: dict[str, list[float]] = field(default_factory=dict)
     # One entry per session: {"session", "path", "trials": [file names], "sha256"}.

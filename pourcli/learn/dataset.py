@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from pourcli.policy.lstm import N_FEATURES, RATE_HZ, Normalization
+from pourcli.policy.lstm import N_FEATURES, Normalization
+from pourcli.rate import TICK_HZ
 from pourcli.sessions import Trial, TrialError
 
 STATIC_FEATURES = ("f_total_g", "f_2pour_g", "H_mm", "kappa_per_mm")  # their ranges go in the card
@@ -41,7 +42,7 @@ def unusable_reason(trial: Trial) -> str | None:
         return "no finite poured_g / initial_g"
     if trial.D_mm <= 0 or not math.isfinite(trial.H_mm):
         return "bad container geometry"
-    ticks = _pour_ticks(trial)
+    ticks = trial.pour_tick_count
     if ticks < 2:
         return f"only {ticks} pour ticks"
     if not (np.all(np.isfinite(trial.angle_deg[:ticks])) and np.all(np.isfinite(trial.weight_g[:ticks]))):
@@ -49,21 +50,16 @@ def unusable_reason(trial: Trial) -> str | None:
     return None
 
 
-def _pour_ticks(trial: Trial) -> int:
-    ticks = trial.extra.get("pour_ticks")
-    return trial.n_ticks if ticks is None else min(int(ticks), trial.n_ticks)
-
-
 def trial_sequence(trial: Trial) -> TrialSequence:
     """x(t) = [theta, f, f_total, f_2pour = poured_g, H, kappa] and omega(t) = (theta(t+1) - theta(t)) * 60."""
-    ticks = _pour_ticks(trial)
+    ticks = trial.pour_tick_count
     theta = np.asarray(trial.angle_deg[:ticks], dtype=np.float64)
     f = np.asarray(trial.weight_g[:ticks], dtype=np.float64)
     x = np.empty((ticks - 1, N_FEATURES))
     x[:, 0] = theta[:-1]
     x[:, 1] = f[:-1]
     x[:, 2:] = (trial.initial_g, trial.poured_g, trial.H_mm, 2.0 / trial.D_mm)
-    return TrialSequence(x=x, y=np.diff(theta) * RATE_HZ)
+    return TrialSequence(x=x, y=np.diff(theta) * TICK_HZ)
 
 
 def fit_normalization(sequences: Sequence[TrialSequence]) -> Normalization:

@@ -27,6 +27,7 @@ import numpy as np
 
 from pourcli.containers import Container
 from pourcli.policy.base import Observation
+from pourcli.rate import TICK_HZ
 from pourcli.task import PourTask
 
 
@@ -125,7 +126,7 @@ class SyntheticHuman:
 
     def step(self, obs: Observation) -> float:
         tr = self.traits
-        dt = max(obs.t_s - self._last_t, 1.0 / 60.0) if self._seen else 1.0 / 60.0
+        dt = max(obs.t_s - self._last_t, 1.0 / TICK_HZ) if self._seen else 1.0 / TICK_HZ
         self._last_t = obs.t_s
         self._seen.append((obs.t_s, obs.weight_g + float(self._rng.normal(0.0, 0.4))))
         shown = self._perceived(obs.t_s - tr.reaction_s)

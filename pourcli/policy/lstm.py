@@ -26,7 +26,6 @@ from pourcli.task import PourTask
 FEATURES = ("theta_deg", "f_g", "f_total_g", "f_2pour_g", "H_mm", "kappa_per_mm")
 N_FEATURES = len(FEATURES)
 N_DYNAMIC = 2  # theta and f change every tick; the other four are fixed for a pour
-RATE_HZ = 60.0
 PARAMETER_NAMES = (
     "cell.weight_ih",
     "cell.weight_hh",

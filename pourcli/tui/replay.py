@@ -8,8 +8,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from pourcli.containers import LibraryError, load_library
-from pourcli.control import TICK_HZ, TickRecord
+from pourcli.control import TickRecord
 from pourcli.live import LiveRecord, PourContext, result_of, shown_unit
+from pourcli.rate import TICK_HZ
 from pourcli.sessions import Trial, read_trial
 
 STEP_TICKS = 6  # one step = 0.1 s of the pour
@@ -24,8 +25,7 @@ def _unit_of(trial: Trial) -> tuple[str, float]:
 
 
 def _phase(trial: Trial, i: int) -> str:
-    pour_ticks = int(trial.extra.get("pour_ticks", trial.n_ticks))
-    if i < pour_ticks:
+    if i < trial.pour_tick_count:
         return "pour"
     return "return" if trial.angle_deg[i] > 1.0 else "settle"
 

@@ -58,13 +58,13 @@ def run(policy, task=None, config=None, rig=None, **kw):
 def test_switch_pour_ends_upright_settled_and_close_to_target():
     trial, rig = run(make_baseline("switch-slow"))
     assert trial.status == "ok", trial.status_reason
-    assert trial.extra["settled"]
+    assert trial.settled
     assert abs(rig.truth().angle_deg) < 1.5
     assert trial.angle_deg.max() > 20
     assert abs(trial.poured_g - 150 * 0.997) < 20
     # the scale's poured amount agrees with what really landed in the receiver
     assert abs(trial.poured_g - rig.truth().received_g) < 3.0
-    assert 0 < trial.extra["pour_ticks"] < trial.n_ticks
+    assert 0 < trial.pour_ticks < trial.n_ticks
 
 
 def test_trial_signal_path_is_the_training_one():
@@ -96,7 +96,7 @@ def test_never_tilts_back_past_upright():
 def test_guard_turns_back_once_the_target_is_passed():
     trial, rig = run(ScriptedPolicy(omega=20.0))
     assert trial.status == "ok"
-    tripped = trial.extra["guard_tripped_s"]
+    tripped = trial.guard_tripped_s
     assert tripped > 0
     after = trial.t_s > tripped + 0.05
     pouring = after & ~np.isnan(trial.omega_model_deg_s)
@@ -184,6 +184,6 @@ def test_a_stall_pauses_the_simulated_world_watched_in_real_time():
     paced, _ = run(ScriptedPolicy(omega=30.0, hook=hook), task=task, rig=SimRig(task, seed=2, realtime=True))
     fast, _ = run(ScriptedPolicy(omega=30.0), task=task, rig=SimRig(task, seed=2))
     assert paced.status == "ok", paced.status_reason
-    assert paced.extra["tick_late_max_ms"] > 200  # the stall is recorded
+    assert paced.tick_late_max_ms > 200  # the stall is recorded
     np.testing.assert_array_equal(paced.angle_deg, fast.angle_deg)
     assert paced.poured_g == fast.poured_g

@@ -17,7 +17,7 @@ def make_trial(kind="eval", n=10) -> Trial:
         model="", seed=3, started_at=sessions.now_iso(), duration_s=n / 60, status="ok", status_reason="",
         t_s=t, angle_deg=t * 10, weight_tick_g=t, weight_g=t, omega_model_deg_s=np.full(n, np.nan),
         omega_cmd_deg_s=np.ones(n), weight_raw_g=np.linspace(0, 1, 5 * n), weight_raw_t_s=np.linspace(0, 1, 5 * n),
-        extra={"pour_ticks": n, "settled": True},
+        pour_ticks=n, settled=True,
     )
 
 
@@ -30,7 +30,7 @@ def test_roundtrip_keeps_every_attribute_and_dataset(tmp_path):
         assert getattr(back, name) == getattr(trial, name)
     np.testing.assert_array_equal(back.angle_deg, trial.angle_deg)
     assert np.isnan(back.omega_model_deg_s).all()
-    assert back.extra == {"pour_ticks": 10, "settled": True}
+    assert (back.pour_ticks, back.settled, back.extra) == (10, True, {})
     with h5py.File(path) as f:
         assert f.attrs["schema"] == SCHEMA
         assert f["weight_raw_g"].dtype == np.float64

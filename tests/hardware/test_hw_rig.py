@@ -128,7 +128,7 @@ def check_full_pour(protocol: int, task: PourTask, tmp_path) -> None:
         assert trial.poured_g == pytest.approx(poured_true, abs=1.0)  # the scale path measured what flowed
         assert trial.poured_g == pytest.approx(task.target_g, abs=40.0)  # switch-fast overshoots, but pours
         assert world.tilt_deg() < 1.5 and not motor.torque_on
-        assert math.isfinite(trial.extra["tick_late_p99_ms"])
+        assert math.isfinite(trial.tick_late_p99_ms)
 
 
 def test_full_pour_on_emulated_protocol2_hardware(task, tmp_path):

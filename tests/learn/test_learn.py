@@ -57,7 +57,7 @@ def pour_trial(rng: np.random.Generator, *, H: float = 120.0, D: float = 80.0, k
         omega_cmd_deg_s=np.gradient(angle) * 60,
         weight_raw_g=weight,
         weight_raw_t_s=np.arange(n) / 60,
-        extra={"pour_ticks": n - settle},
+        pour_ticks=n - settle,
     )
 
 
@@ -72,13 +72,13 @@ def demo_session(home: Path, n: int = 12, seed: int = 0, name: str = "demos", **
 def test_sequence_uses_the_outcome_and_only_the_pour_ticks() -> None:
     trial = pour_trial(np.random.default_rng(0))
     seq = trial_sequence(trial)
-    ticks = trial.extra["pour_ticks"]
+    ticks = trial.pour_ticks
     assert seq.x.shape == (ticks - 1, 6)
     assert np.all(seq.x[:, 3] == trial.poured_g) and trial.poured_g != trial.target_g
     np.testing.assert_array_equal(seq.x[:, 2:], np.tile([400.0, trial.poured_g, 120.0, 2 / 80.0], (ticks - 1, 1)))
     np.testing.assert_allclose(seq.y, (trial.angle_deg[1:ticks] - trial.angle_deg[: ticks - 1]) * 60)
     np.testing.assert_array_equal(seq.x[:, 0], trial.angle_deg[: ticks - 1])
-    del trial.extra["pour_ticks"]
+    trial.pour_ticks = None
     assert len(trial_sequence(trial)) == trial.n_ticks - 1  # without the attribute: all ticks
 
 

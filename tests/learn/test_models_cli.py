@@ -149,7 +149,7 @@ def test_the_loop_brings_a_hovering_policy_back() -> None:
         rig.connect()
         trial = pour(rig, Hover(), task, config=LoopConfig())
     assert trial.status == "ok", trial.status_reason
-    assert trial.extra["stall_tripped_s"] > 0 and trial.duration_s < 29
+    assert trial.stall_tripped_s > 0 and trial.duration_s < 29
     with SimRig(task, seed=0) as rig:
         rig.connect()
         trial = pour(rig, Hover(), task, config=LoopConfig(stall_guard=False))

@@ -39,7 +39,7 @@ def test_batch_fine_tunes_once_and_compares_on_the_same_amounts(base: str) -> No
     assert [d["session"] for d in card.training_data] == ["b"]
     assert sorted(card.training_data[0]["trials"]) == practice_files(folder)
     trial = sessions.read_trial(folder / practice_files(folder)[0])
-    assert trial.kind == "practice" and trial.model == "M0" and trial.extra["guard"] is True
+    assert trial.kind == "practice" and trial.model == "M0" and trial.guard is True
     json.dumps(doc, allow_nan=False)
 
 

@@ -59,7 +59,7 @@ def test_synthetic_human_is_human_like_not_a_controller():
     human = SyntheticHuman(draw_people(1, 3)[0], seed=7)
     with SimRig(task, seed=7) as rig:
         trial = pour(rig, human, task, config=LoopConfig(guard=False), kind="demo")
-    omega = trial.omega_model_deg_s[: trial.extra["pour_ticks"]]
+    omega = trial.omega_model_deg_s[: trial.pour_ticks]
     forward = omega[omega > 0]
     assert forward.max() > 2 * np.median(forward)  # speeds up, then slows down
     assert omega.min() < -30  # a brisk backward rotation

@@ -66,7 +66,7 @@ def test_recording_writes_demo_trials_and_is_deterministic():
     ta, tb = sessions.session_trials(a.session), sessions.session_trials(b.session)
     assert len(ta) == 3 and [t.path.name for t in ta] == ["0001-demo.h5", "0002-demo.h5", "0003-demo.h5"]
     for x, y in zip(ta, tb, strict=True):
-        assert x.kind == "demo" and x.status == "ok" and x.extra["guard"] is False
+        assert x.kind == "demo" and x.status == "ok" and x.guard is False
         assert x.initial_g > x.poured_g > 0 and np.isfinite(x.target_g)
         assert len(x.weight_raw_g) > 10 * x.n_ticks  # the 1 kHz raw stream is kept
         assert x.poured_g == y.poured_g and x.target_g == y.target_g
@@ -127,7 +127,7 @@ def test_flags_and_session_summary():
     trials = sessions.session_trials(report.session)
     assert all(trial_flags(t) == [] for t in trials)
     bad = trials[0]
-    bad.extra["settled"] = False
+    bad.settled = False
     bad.poured_g += 25.0
     flags = trial_flags(bad)
     assert any("never settled" in f for f in flags) and any("disagrees" in f for f in flags)

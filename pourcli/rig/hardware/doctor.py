@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from pourcli.rate import TICK_HZ
 from pourcli.rig.base import RigFault, WallClock
 from pourcli.rig.config import RigConfig
 from pourcli.rig.hardware.angle import SerialImuAngleSource
@@ -19,7 +20,6 @@ from pourcli.rig.hardware.motor import DynamixelMotor
 from pourcli.rig.hardware.scale import SerialScale
 from pourcli.rig.hardware.tables import decode_errors
 
-TICK_HZ = 60.0
 SLOW_EXCHANGE_MS = 2.0  # a tick needs two exchanges (read angle, command velocity) in 16.7 ms
 NOISY_SCALE_G = 0.5
 

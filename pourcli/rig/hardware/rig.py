@@ -7,12 +7,11 @@ import math
 
 import numpy as np
 
+from pourcli.rate import TICK_HZ
 from pourcli.rig.base import RigFault, RigReading, WallClock
 from pourcli.rig.config import RigConfig
 from pourcli.rig.hardware.motor import DynamixelMotor, MotorInfo
 from pourcli.rig.hardware.scale import SerialScale
-
-TICK_HZ = 60.0
 
 
 class HardwareRig:

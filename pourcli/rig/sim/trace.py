@@ -7,6 +7,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from pourcli.rate import TICK_HZ
 from pourcli.rig.sim.rig import SimRig, SimTruth
 
 
@@ -34,7 +35,7 @@ def drive(
     rig: SimRig,
     omega: Callable[[SimTruth], float],
     duration_s: float,
-    tick_s: float = 1.0 / 60.0,
+    tick_s: float = 1.0 / TICK_HZ,
 ) -> SimTrace:
     """Each tick: sleep, read, then command `omega(truth)` (the pour loop's order). The rig must be connected."""
     rows: list[SimTruth] = []
