@@ -16,7 +16,7 @@ from typing import Protocol
 
 import serial
 
-from pourcli.rig.base import RigFault
+from pourcli.rig.base import Device, RigFault
 from pourcli.rig.config import AngleSourceConfig, MotorConfig, RigConfig
 from pourcli.rig.hardware.lines import pump_lines
 from pourcli.rig.hardware.motor import DynamixelMotor
@@ -30,7 +30,7 @@ class AngleSource(Protocol):
     def close(self) -> None: ...
 
 
-class DynamixelAngleSource:
+class DynamixelAngleSource(Device):
     def __init__(self, config: AngleSourceConfig, motor: MotorConfig | None = None) -> None:
         base = motor or MotorConfig(port=config.port)
         self.config = config
@@ -52,15 +52,8 @@ class DynamixelAngleSource:
     def close(self) -> None:
         self.motor.close()
 
-    def __enter__(self) -> DynamixelAngleSource:
-        self.connect()
-        return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-class SerialImuAngleSource:
+class SerialImuAngleSource(Device):
     """The latest angle of a line stream; `read_angle_deg()` faults if it is older than `stale_s`."""
 
     def __init__(self, config: AngleSourceConfig, stale_s: float = 0.25) -> None:
@@ -106,13 +99,6 @@ class SerialImuAngleSource:
             with contextlib.suppress(serial.SerialException, OSError):
                 self._serial.close()
             self._serial = None
-
-    def __enter__(self) -> SerialImuAngleSource:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def _read_lines(self) -> None:
         error = pump_lines(self._serial, self._stop, time.monotonic, self._take)

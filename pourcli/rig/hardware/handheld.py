@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from pourcli.rig.base import RigReading, WallClock
+from pourcli.rig.base import Device, RigReading, WallClock
 from pourcli.rig.config import RigConfig
 from pourcli.rig.hardware.angle import open_angle_source
 from pourcli.rig.hardware.scale import SerialScale
 
 
-class HandHeldRig:
+class HandHeldRig(Device):
     """The real scale and an angle source (a Dynamixel with torque off, or an IMU) as a `Rig`.
 
     The person's hand moves the container, so velocity commands have nothing to drive: they are
@@ -48,9 +48,3 @@ class HandHeldRig:
         finally:
             self.scale.close()
 
-    def __enter__(self) -> HandHeldRig:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

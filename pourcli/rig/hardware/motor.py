@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
-from pourcli.rig.base import RigFault
+from pourcli.rig.base import Device, RigFault
 from pourcli.rig.config import MotorConfig
 from pourcli.rig.hardware.bus import DynamixelBus, StatusError, set_sdk_latency_timer
 from pourcli.rig.hardware.ports import usb_latency_timer_ms
@@ -35,7 +35,7 @@ class MotorInfo:
     sdk_latency_ms: float
 
 
-class DynamixelMotor:
+class DynamixelMotor(Device):
     def __init__(self, config: MotorConfig) -> None:
         self.config = config
         self.model: MotorModel = model_for_protocol(config.protocol)
@@ -76,13 +76,6 @@ class DynamixelMotor:
             except RigFault as e:
                 log.warning("motor close: %s failed: %s", name, e)
         self.bus.close()
-
-    def __enter__(self) -> DynamixelMotor:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # -- pour -----------------------------------------------------------------------------
     def set_velocity_deg_s(self, omega_deg_s: float) -> None:

@@ -8,13 +8,13 @@ import math
 import numpy as np
 
 from pourcli.rate import TICK_HZ
-from pourcli.rig.base import RigFault, RigReading, WallClock
+from pourcli.rig.base import Device, RigFault, RigReading, WallClock
 from pourcli.rig.config import RigConfig
 from pourcli.rig.hardware.motor import DynamixelMotor, MotorInfo
 from pourcli.rig.hardware.scale import SerialScale
 
 
-class HardwareRig:
+class HardwareRig(Device):
     """Angle 0 = upright (the config's `upright_deg`, else the angle at connect), positive toward pouring."""
 
     kind = "hardware"
@@ -82,13 +82,6 @@ class HardwareRig:
             self.motor.close()
         finally:
             self.scale.close()
-
-    def __enter__(self) -> HardwareRig:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def _require_connected(self) -> None:
         if not self._connected:

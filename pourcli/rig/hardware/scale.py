@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import serial
 
-from pourcli.rig.base import RigFault
+from pourcli.rig.base import Device, RigFault
 from pourcli.rig.config import ScaleCalibration, ScaleConfig
 from pourcli.rig.hardware.lines import pump_lines
 
@@ -76,7 +76,7 @@ def parse_number_line(line: str) -> Parsed:
 PARSERS: dict[str, Callable[[str], Parsed]] = {"mt-sics": parse_mt_sics, "stream": parse_number_line}
 
 
-class SerialScale:
+class SerialScale(Device):
     """Streams samples from the scale into a buffer that `drain()` empties."""
 
     def __init__(self, config: ScaleConfig, calibration: ScaleCalibration, now: Callable[[], float],
@@ -123,13 +123,6 @@ class SerialScale:
         with contextlib.suppress(serial.SerialException, OSError):
             self._serial.close()
         self._serial = None
-
-    def __enter__(self) -> SerialScale:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # -- reading --------------------------------------------------------------------------
     def drain(self) -> tuple[np.ndarray, np.ndarray]:
