@@ -22,7 +22,9 @@ def main() -> None:
     from pourcli.containers import load_library
     from pourcli.control import LoopConfig, pour
     from pourcli.policy.human import SyntheticHuman, draw_people
-    from pourcli.record import SyntheticDemonstrator, plan_demos, record
+    from pourcli.record.demonstrators import SyntheticDemonstrator
+    from pourcli.record.loop import record
+    from pourcli.record.plans import plan_demos
     from pourcli.rig.sim import SimRig
     from pourcli.task import PourTask
 

@@ -1,6 +1,6 @@
 """Does the dashboard disturb the 60 Hz loop? And how fast do its plots redraw at 160x50?
 
-Runs the real pour (simulated rig in real time, `live.pour_job` in a child process) several
+Runs the real pour (simulated rig in real time, `jobs.pour_job` in a child process) several
 times per case, interleaved, and prints the loop's period jitter |period - 16.67 ms| (p50, p99,
 max over every tick, measured in the child from when each tick really started):
 
@@ -32,12 +32,15 @@ from pathlib import Path
 import numpy as np
 
 from pourcli.control import TickRecord
-from pourcli.live import JobFinished, pour_job, start
+from pourcli.jobs import pour_job
+from pourcli.live import start
 from pourcli.rate import TICK_HZ
 from pourcli.rig.base import WallClock
+from pourcli.rig.factory import RigSettings
+from pourcli.stream import JobFinished
 from pourcli.tui.app import PourDashboard, yield_cpu_to_loop
 from pourcli.tui.widgets.plot import Series, TimePlot
-from pourcli.workflow import PourJob, run_job
+from pourcli.workflow import PourJob, PourRequest, run_job
 
 SIZE = (160, 50)
 DT = 1.0 / TICK_HZ
@@ -71,7 +74,7 @@ def jitter_ms(starts: list[float]) -> np.ndarray:
 
 
 def the_job(seed: int) -> PourJob:
-    return PourJob(target=100, seed=seed, realtime=True, session="bench-tui-runs")
+    return PourJob(PourRequest(100), seed=seed, rig=RigSettings(realtime=True), session="bench-tui-runs")
 
 
 # -- cases ----------------------------------------------------------------------------------

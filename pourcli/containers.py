@@ -201,3 +201,8 @@ def load_library() -> Library:
     user_files = (home / "containers.toml", home / "materials.toml")
     stamps = tuple(p.stat().st_mtime_ns if p.exists() else 0 for p in user_files)
     return _load(home, stamps)
+
+
+def capacity_in_unit(container: Container, material: Material) -> float:
+    """The container's capacity in the material's unit: mL for liquids, g of that material for grains."""
+    return container.capacity_ml if material.unit == "mL" else container.capacity_ml * material.density_g_per_ml

@@ -11,36 +11,17 @@ from __future__ import annotations
 import math
 import zlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from pourcli import sessions
-from pourcli.containers import Container, Material
+from pourcli.containers import Container, Material, capacity_in_unit
+from pourcli.control import LoopConfig
 from pourcli.policy.base import Policy
-from pourcli.task import PourTask
-from pourcli.workflow import PourJob, pour_and_write
-
-
-@dataclass(frozen=True)
-class Amounts:
-    initial: float  # mL or g
-    target: float
-
-
-@dataclass
-class PourResult:
-    initial: float
-    target: float
-    poured: float
-    duration_s: float
-    status: str
-    trial: str
-
-    @property
-    def error(self) -> float:
-        return self.poured - self.target
+from pourcli.pouring import Amounts, PourResult, error_stats, pour_amounts
+from pourcli.rig.factory import RigSettings
 
 
 @dataclass
@@ -52,18 +33,14 @@ class EvalRow:
     pours: list[PourResult] = field(default_factory=list)
 
     @property
-    def abs_errors(self) -> np.ndarray:
-        return np.array([abs(p.error) for p in self.pours if not math.isnan(p.poured)])
-
-    @property
     def mu_e(self) -> float:
-        e = self.abs_errors
-        return float(e.mean()) if len(e) else math.nan
+        mu = error_stats(self.pours).mu_e
+        return math.nan if mu is None else mu
 
     @property
     def sigma_e(self) -> float:
-        e = self.abs_errors
-        return float(e.std(ddof=1)) if len(e) > 1 else math.nan
+        sigma = error_stats(self.pours).sigma_e
+        return math.nan if sigma is None else sigma
 
     @property
     def mean_duration_s(self) -> float:
@@ -96,7 +73,7 @@ def draw_amounts(container: Container, material: Material, n: int, seed: int) ->
     """n random (initial, target) pairs with initial > target, fixed by seed, container and material."""
     key = zlib.crc32(f"{container.id}/{material.id}".encode())
     rng = np.random.default_rng([seed, key])
-    capacity = container.capacity_ml if not material.is_granular else container.capacity_ml * material.density_g_per_ml
+    capacity = capacity_in_unit(container, material)
     out = []
     for _ in range(n):
         initial = float(np.round(rng.uniform(0.45, 0.9) * capacity))
@@ -105,14 +82,20 @@ def draw_amounts(container: Container, material: Material, n: int, seed: int) ->
     return out
 
 
+def eval_seeds(seed: int, n: int) -> list[int]:
+    """The rig seeds of the n pours of `pour eval --seed SEED` (GSSP's evaluations use the same)."""
+    return [seed * 1000 + k for k in range(n)]
+
+
 Progress = Callable[[str, int, int], None]  # (label, done, total)
 
 
 def evaluate(
     cases: Sequence[tuple[Container, Material]],
     policies: Sequence[Policy],
-    job: PourJob,
     *,
+    rig: RigSettings | None = None,
+    loop: LoopConfig | None = None,
     pours: int = 15,
     seed: int = 0,
     session: Path,
@@ -127,15 +110,16 @@ def evaluate(
         for policy in policies:
             label = policy.model_id or policy.name
             row = EvalRow(container.id, material.id, label, material.unit)
-            for k, a in enumerate(amounts):
-                task = PourTask(container, material, material.to_grams(a.initial), material.to_grams(a.target))
-                pour_job = replace(job, container=container.id, material=material.id, kind="eval")
-                trial, path = pour_and_write(pour_job, task, policy, session, seed=seed * 1000 + k)
-                row.pours.append(PourResult(a.initial, a.target, material.from_grams(trial.poured_g),
-                                            trial.duration_s, trial.status, str(path)))
+
+            def keep(result: PourResult, row: EvalRow = row) -> None:
+                nonlocal done
+                row.pours.append(result)
                 done += 1
                 if on_pour is not None:
-                    on_pour(f"{container.id} · {material.id} · {label}", done, total)
+                    on_pour(f"{row.container} · {row.material} · {row.label}", done, total)
+
+            pour_amounts(policy, container, material, amounts, eval_seeds(seed, pours), session=session, kind="eval",
+                         rig=rig, loop=loop, on_pour=keep)
             rows.append(row)
     return rows
 

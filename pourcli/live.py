@@ -7,112 +7,37 @@ or absent reader drops frames and never stalls a tick. The reader drains the que
 likes (`LiveJob.drain`), sets the abort event (`LiveJob.abort`) and finally gets the job's
 return value or its error.
 
-A job function has the shape `fn(job, *, on_tick, abort) -> value` (like `workflow.run_job`);
-`on_tick` takes any `LiveRecord`, so practice and GSSP loops announce each pour with a
-`PourContext` and end it with a `PourResult`. A job started with `keys=True` also gets
+A job function has the shape `fn(job, *, on_tick, abort) -> value` (the jobs are in `pourcli.jobs`);
+`on_tick` takes any `LiveRecord` (`pourcli.stream`), so every pour is announced with a
+`PourContext` and ends with its `PourResult`. A job started with `keys=True` also gets
 `keys=` (a `KeyInbox`): the operator's key presses, forwarded by the dashboard (`LiveJob.send_key`).
 """
 
 from __future__ import annotations
 
-import math
 import multiprocessing as mp
 import os
 import queue
 import signal
-import threading
 import time
 from collections.abc import Callable
 from contextlib import suppress
-from dataclasses import dataclass
 from typing import Any
 
 from pourcli.control import TickRecord
 from pourcli.errors import BadInput
-from pourcli.sessions import Trial
-from pourcli.task import PourTask
+from pourcli.stream import JobFinished, LiveRecord
 
 QUEUE_SIZE = 1024  # ~17 s of ticks: the reader may pause for that long before frames drop
 KEY_QUEUE_SIZE = 256  # key presses waiting for the child; more than a person types between two ticks
 _FINAL_PUT_TIMEOUT_S = 30.0
 
 
-@dataclass(frozen=True)
-class PourContext:
-    """Announces a pour: what the following ticks belong to."""
-
-    container: str
-    material: str
-    unit: str  # "mL" for liquids, "g" for grains: how amounts are shown
-    density_g_per_ml: float  # grams per shown unit (1.0 for grains)
-    target: float  # in `unit`
-    policy: str  # model id or policy name
-    rig: str = "sim"
-    label: str = ""  # e.g. "practice 3 of 10 · iteration 2 · mean |e| 4.1 mL"
-
-
-@dataclass(frozen=True)
-class PourResult:
-    """How one pour ended, in the shown unit."""
-
-    status: str  # ok | aborted | fault
-    reason: str
-    poured: float  # NaN when there is no result
-    error: float
-    duration_s: float
-    unit: str
-    trial: str  # path of the written trial ("" if none)
-
-
-@dataclass(frozen=True)
-class JobFinished:
-    """The last record of a job: its return value, or the error that ended it."""
-
-    value: Any = None
-    error: str = ""
-    bad_input: bool = False  # the error is bad input (exit code 2), not a failure
-
-
-@dataclass(frozen=True)
-class JobStatus:
-    """What a multi-pour job is doing between pours (e.g. "fine-tuning M0 -> M3 · epoch 120 of 300")."""
-
-    text: str
-
-
-@dataclass(frozen=True)
-class Prompt:
-    """The job waits for the operator: instructions, and the keys that answer (e.g. "enter start · s skip")."""
-
-    lines: tuple[str, ...]
-    choices: str
-
-
-LiveRecord = TickRecord | PourContext | PourResult | JobStatus | Prompt | JobFinished
 JobFunction = Callable[..., Any]  # fn(job, *, on_tick, abort) -> value
 
 
 class JobFailed(RuntimeError):
     """The job in the child process failed (exit code 1)."""
-
-
-def shown_unit(material_unit: str, density_g_per_ml: float) -> tuple[str, float]:
-    """(unit, grams per unit) for display: mL for liquids, grams for grains."""
-    return material_unit, (density_g_per_ml if material_unit == "mL" else 1.0)
-
-
-def context_for(task: PourTask, policy: str, *, rig: str = "sim", label: str = "") -> PourContext:
-    """The `PourContext` announcing a pour of `task` (practice and GSSP loops send one per pour)."""
-    unit, per_unit = shown_unit(task.material.unit, task.material.density_g_per_ml)
-    return PourContext(task.container.id, task.material.id, unit, per_unit, task.target_g / per_unit, policy,
-                       rig=rig, label=label)
-
-
-def result_of(trial: Trial, unit: str, grams_per_unit: float) -> PourResult:
-    poured = trial.poured_g / grams_per_unit
-    error = (trial.poured_g - trial.target_g) / grams_per_unit
-    return PourResult(trial.status, trial.status_reason, poured, error if math.isfinite(error) else math.nan,
-                      trial.duration_s, unit, str(trial.path or ""))
 
 
 class _Sender:
@@ -276,17 +201,3 @@ def start(fn: JobFunction, job: Any, *, quiet: bool = False, queue_size: int = Q
     `keys` opens the key channel: the job is called with `keys=` too.
     """
     return LiveJob(fn, job, quiet=quiet, queue_size=queue_size, keys=keys)
-
-
-def pour_job(job: Any, *, on_tick: Callable[[LiveRecord], None], abort: threading.Event) -> Any:
-    """`workflow.run_job` for the child: announces the pour, runs it, reports its result."""
-    from pourcli.containers import load_library
-    from pourcli.workflow import build_policy, build_task, run_job
-
-    task = build_task(job, load_library())
-    policy = build_policy(job)
-    ctx = context_for(task, policy.model_id or policy.name, rig=job.rig)
-    on_tick(ctx)
-    outcome = run_job(job, on_tick=on_tick, abort=abort)
-    on_tick(result_of(outcome.trial, ctx.unit, ctx.density_g_per_ml))
-    return outcome

@@ -1,12 +1,13 @@
-"""One robot pour as a job: validate the request, build rig and policy, pour, write the trial.
+"""One robot pour as a job (`pour run`): validate the request, choose the policy, pour, write the trial.
 
-A `PourJob` is plain data (picklable), so the same job runs in-process (`--no-tui`, `--json`,
-tests) or in a child process that streams tick records to the dashboard.
+A `PourRequest` says what to pour (validated into a `PourTask` by `build_task`); a `PourJob` adds
+the policy, the rig, the loop limits and where the trial goes. Both are plain data (picklable), so
+the same job runs in-process (`--no-tui`, `--json`, tests) or in a child process that streams
+its records to the dashboard (`pourcli.jobs.pour_job`).
 """
 
 from __future__ import annotations
 
-import logging
 import math
 import random
 import threading
@@ -15,16 +16,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pourcli import sessions
-from pourcli.containers import Library, Material, load_library
-from pourcli.control import LoopConfig, TickRecord, pour
+from pourcli.containers import Library, Material, capacity_in_unit, load_library
+from pourcli.control import LoopConfig, TickRecord
 from pourcli.errors import BadInput
 from pourcli.policy.base import Policy
 from pourcli.policy.baselines import BASELINES, make_baseline
-from pourcli.rig.base import Rig
+from pourcli.pouring import PourResult, pour_and_write, result_of
+from pourcli.rig.factory import RigSettings, make_rig
 from pourcli.sessions import Trial
 from pourcli.task import PourTask
-
-log = logging.getLogger("pourcli")
 
 DEFAULT_BASELINE = "switch-slow"  # used until a learned model is available
 
@@ -34,93 +34,96 @@ class JobError(BadInput):
 
 
 @dataclass(frozen=True)
-class PourJob:
-    target: float  # mL for liquids, g for grains
+class PourRequest:
+    """What to pour: the amounts in the material's unit (mL for liquids, g for grains)."""
+
+    target: float
     container: str = "red-cup"
     material: str = "water"
-    initial: float | None = None  # mL / g; None = the container's default fill
+    initial: float | None = None  # None = the container's default fill
+
+
+@dataclass(frozen=True)
+class PourJob:
+    """`pour run`: one request, the policy that pours it, on which rig, and where the trial goes."""
+
+    request: PourRequest
     policy: str | None = None  # a baseline name; None = the learned model
     model: str | None = None  # model id; None or "auto" = the model selected for the container and material
     session: str = "runs"
     seed: int | None = None  # None = a fresh random seed (recorded in the trial)
-    rig: str = "sim"  # "sim" | "hardware"
-    config: str | None = None  # rig configuration file (default: $POUR_RIG_CONFIG or the per-user file)
-    realtime: bool = False
     kind: str = "eval"
+    rig: RigSettings = field(default_factory=RigSettings)
     loop: LoopConfig = field(default_factory=LoopConfig)
 
 
 @dataclass(frozen=True)
 class PourOutcome:
+    """A finished `pour run`: its result, the trial, the `--json` document and the notes on the policy."""
+
+    result: PourResult
     trial: Trial
-    path: Path
     summary: dict
     notes: list[str] = field(default_factory=list)  # which model was picked and why, range warnings
 
 
-def build_task(job: PourJob, library: Library | None = None) -> PourTask:
-    """The validated task of a job; raises JobError (or LibraryError) for bad input."""
+def build_task(request: PourRequest, library: Library | None = None) -> PourTask:
+    """The validated task of a request; raises JobError (or LibraryError) for bad input."""
     lib = library or load_library()
-    container = lib.container(job.container)
-    material = lib.material(job.material)
+    container = lib.container(request.container)
+    material = lib.material(request.material)
     unit = material.unit
-    capacity = container.capacity_ml if unit == "mL" else container.capacity_ml * material.density_g_per_ml
-    initial = job.initial if job.initial is not None else _default_fill(container.default_fill_ml, material)
-    for name, value in (("target", job.target), ("initial", initial)):
+    capacity = capacity_in_unit(container, material)
+    initial = request.initial if request.initial is not None else _default_fill(container.default_fill_ml, material)
+    for name, value in (("target", request.target), ("initial", initial)):
         if not math.isfinite(value) or value <= 0:
             raise JobError(f"--{name} must be a positive number of {unit}, got {value:g}")
     if initial > capacity:
         raise JobError(f"--initial {initial:g} {unit} does not fit the {container.id} ({capacity:.0f} {unit})")
-    if job.target >= initial:
-        raise JobError(f"--target {job.target:g} {unit} must be below the initial amount ({initial:g} {unit})")
-    return PourTask(container, material, material.to_grams(initial), material.to_grams(job.target))
+    if request.target >= initial:
+        raise JobError(f"--target {request.target:g} {unit} must be below the initial amount ({initial:g} {unit})")
+    return PourTask(container, material, material.to_grams(initial), material.to_grams(request.target))
 
 
 def _default_fill(fill_ml: float, material: Material) -> float:
     return fill_ml if material.unit == "mL" else round(fill_ml * material.density_g_per_ml, -1)
 
 
-def build_policy(job: PourJob, notes: list[str] | None = None) -> Policy:
+def named_policy(policy: str | None = None, model: str | None = None) -> Policy:
+    """The baseline named `policy`, else the learned model `model` (an id: no selection here)."""
+    if policy is not None:
+        if policy not in BASELINES:
+            raise JobError(f"unknown policy {policy!r} (known: {', '.join(BASELINES)})")
+        return make_baseline(policy)
+    from pourcli.learn import registry  # torch is imported only when a model is used
+
+    return registry.load_model(model).policy()
+
+
+def build_policy(job: PourJob, task: PourTask, notes: list[str] | None = None) -> Policy:
     """A baseline when one is named, else a learned model: the one named, or with none (or "auto")
     the one `registry.select_model` picks for the container and material (the GSSP-specialized
     model, else the default). Until a learned model exists, the default is a baseline.
     Appends to `notes` which model was picked and why, and a warning when the task is outside
-    the ranges the model was trained on.
+    the ranges the model was trained on. The model is loaded once.
     """
     if job.policy is not None:
-        if job.policy not in BASELINES:
-            raise JobError(f"unknown policy {job.policy!r} (known: {', '.join(BASELINES)})")
-        return make_baseline(job.policy)
+        return named_policy(job.policy)
     from pourcli.learn import registry  # torch is imported only when a model is used
     from pourcli.learn.card import range_warning
 
     notes = notes if notes is not None else []
     model_id = job.model
     if model_id in (None, "auto"):
-        model_id, why = registry.select_model(job.container, job.material)
+        model_id, why = registry.select_model(task.container.id, task.material.id)
         if model_id is None:
             notes.append(f"{why}: pouring with the baseline {DEFAULT_BASELINE}")
             return make_baseline(DEFAULT_BASELINE)
         notes.append(f"model {why}")
     model = registry.load_model(model_id)
-    if (warning := range_warning(model.card, build_task(job))) is not None:
+    if (warning := range_warning(model.card, task)) is not None:
         notes.append(f"warning: {warning}")
     return model.policy()
-
-
-def build_rig(job: PourJob, task: PourTask, seed: int) -> Rig:
-    """The job's rig, with the stored scale calibration applied to every reading."""
-    if job.rig == "sim":
-        from pourcli.calibration import load_calibration
-        from pourcli.rig.sim import SimRig
-
-        return SimRig(task, seed=seed, realtime=job.realtime, calibration=load_calibration("sim", job.config))
-    if job.rig == "hardware":
-        from pourcli.rig.config import load_rig_config
-        from pourcli.rig.hardware import HardwareRig
-
-        return HardwareRig(load_rig_config(job.config))
-    raise JobError(f"unknown rig {job.rig!r} (known: sim, hardware)")
 
 
 def run_job(
@@ -128,39 +131,29 @@ def run_job(
     *,
     on_tick: Callable[[TickRecord], None] | None = None,
     abort: threading.Event | None = None,
+    on_start: Callable[[PourTask, Policy], None] | None = None,
 ) -> PourOutcome:
-    """Validate, pour and write the trial. Bad input raises before anything moves."""
-    task = build_task(job)
+    """Validate, pour and write the trial. Bad input raises before anything moves.
+
+    `on_start` hears the validated task and the chosen policy just before the pour (the
+    dashboard's job announces the pour with them: the model is loaded once).
+    """
+    task = build_task(job.request)
+    job.rig.check()
     notes: list[str] = []
-    policy = build_policy(job, notes)
+    policy = build_policy(job, task, notes)
     session = sessions.resolve_session(job.session, create=True)
     seed = job.seed if job.seed is not None else random.SystemRandom().randrange(2**31)
-    trial, path = pour_and_write(job, task, policy, session, seed, on_tick=on_tick, abort=abort)
-    return PourOutcome(trial, path, {**summarize(trial, session, task), "notes": notes}, notes)
-
-
-def pour_and_write(
-    job: PourJob,
-    task: PourTask,
-    policy: Policy,
-    session: Path,
-    seed: int,
-    *,
-    on_tick: Callable[[TickRecord], None] | None = None,
-    abort: threading.Event | None = None,
-) -> tuple[Trial, Path]:
-    """One pour of `task` on the job's rig; the trial is written whatever the outcome."""
-    rig = build_rig(job, task, seed)
-    with rig:
-        rig.connect()
-        for warning in getattr(rig, "warnings", ()):
-            log.warning("%s", warning)
-        trial = pour(rig, policy, task, config=job.loop, on_tick=on_tick, abort=abort, kind=job.kind, seed=seed)
-    return trial, sessions.write_trial(session, trial)
+    if on_start is not None:
+        on_start(task, policy)
+    trial = pour_and_write(make_rig(job.rig, task, seed), policy, task, session, loop=job.loop, kind=job.kind,
+                           seed=seed, on_tick=on_tick, abort=abort)
+    result = result_of(trial, task.material.unit)
+    return PourOutcome(result, trial, {**summarize(trial, session, task), "notes": notes}, notes)
 
 
 def summarize(trial: Trial, session: Path, task: PourTask) -> dict:
-    """The `pour run --json` document (DESIGN.md "Machine-readable output")."""
+    """The `pour run --json` document (ARCHITECTURE.md "Machine-readable output")."""
     m = task.material
     density = m.density_g_per_ml
     error_g = trial.poured_g - trial.target_g

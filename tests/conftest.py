@@ -52,9 +52,12 @@ def pour_cli(capsys):
 def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A base model trained once: 5 switch-fast demos on cups, 12 epochs (it tilts, pours and returns)."""
     from pourcli import sessions
+    from pourcli.control import LoopConfig
     from pourcli.learn.train import TrainConfig, train_model
     from pourcli.policy.baselines import make_baseline
-    from pourcli.workflow import PourJob, build_task, pour_and_write
+    from pourcli.pouring import pour_and_write
+    from pourcli.rig.factory import RigSettings, make_rig
+    from pourcli.workflow import PourRequest, build_task
 
     home = tmp_path_factory.mktemp("base")
     with pytest.MonkeyPatch.context() as mp:
@@ -63,9 +66,9 @@ def tiny_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
         rng = np.random.default_rng(0)
         for k, container in enumerate(["red-cup", "mug", "jar", "tall-glass", "paper-cup"]):
             initial = float(rng.uniform(250, 400))
-            job = PourJob(target=float(rng.uniform(50, 0.6 * initial)), container=container, initial=initial,
-                          kind="demo")
-            pour_and_write(job, build_task(job), make_baseline("switch-fast"), demos, k)
+            task = build_task(PourRequest(float(rng.uniform(50, 0.6 * initial)), container, initial=initial))
+            pour_and_write(make_rig(RigSettings(), task, k), make_baseline("switch-fast"), task, demos,
+                           loop=LoopConfig(), kind="demo", seed=k)
         train_model([demos], config=TrainConfig(epochs=12, lr=2e-2), model_id="M0")
     return home / "models" / "M0"
 

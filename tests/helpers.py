@@ -9,8 +9,9 @@ import numpy as np
 
 from pourcli import sessions
 from pourcli.control import TickRecord
-from pourcli.live import JobFinished, LiveRecord, PourContext, PourResult
-from pourcli.sessions import Trial
+from pourcli.pouring import PourResult
+from pourcli.sessions import Status, Trial
+from pourcli.stream import JobFinished, LiveRecord, PourContext
 
 TARGET_ML = 100.0
 
@@ -40,8 +41,9 @@ class FakeSource:
     def drain(self) -> list[LiveRecord]:
         out, self.records = self.records[: self.per_poll], self.records[self.per_poll:]
         if not self.records and self.finish and (out or self.aborts):
-            out += [PourResult("aborted" if self.aborts else "ok", "aborted by the operator" if self.aborts else "",
-                               103.0, 3.0, 9.5, "mL", "/x/0001-eval.h5"), JobFinished(value="outcome")]
+            out += [PourResult(400.0, 100.0, 103.0, 9.5, Status.ABORTED if self.aborts else Status.OK,
+                               "aborted by the operator" if self.aborts else "", "mL", 0, "/x/0001-eval.h5"),
+                    JobFinished(value="outcome")]
             self.finish = False
         return out
 

@@ -13,20 +13,20 @@ from pourcli import evaluate, sessions
 from pourcli.cli.output import print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig
-from pourcli.workflow import DEFAULT_BASELINE, JobError, PourJob, build_policy
+from pourcli.workflow import DEFAULT_BASELINE, JobError, named_policy
 
 
 def _split(value: str | None) -> list[str]:
     return [v.strip() for v in value.split(",") if v.strip()] if value else []
 
 
-def _default_spec() -> PourJob:
+def _default_spec() -> dict:
     """The default model when one exists (shipped or in the workspace), else the default baseline."""
     from pourcli.learn import registry
 
     if registry.model_exists(registry.DEFAULT_MODEL_ID):
-        return PourJob(target=1.0, model=registry.DEFAULT_MODEL_ID)
-    return PourJob(target=1.0, policy=DEFAULT_BASELINE)
+        return {"model": registry.DEFAULT_MODEL_ID}
+    return {"policy": DEFAULT_BASELINE}
 
 
 def eval_cmd(
@@ -46,12 +46,9 @@ def eval_cmd(
     cases = [(lib.container(c), lib.material(m)) for c in _split(containers) for m in _split(materials)]
     if not cases:
         raise JobError("give at least one container and one material")
-    specs = [PourJob(target=1.0, model=m) for m in _split(model)] + [
-        PourJob(target=1.0, policy=p) for p in _split(policy)
-    ]
-    policies = [build_policy(job) for job in (specs or [_default_spec()])]
+    specs = [{"model": m} for m in _split(model)] + [{"policy": p} for p in _split(policy)]
+    policies = [named_policy(**spec) for spec in (specs or [_default_spec()])]
     guard = not no_guard
-    base_job = PourJob(target=1.0, loop=LoopConfig(guard=guard))
     folder = sessions.resolve_session(session or evaluate.eval_session_name(), create=True)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     with Progress(*columns, console=stderr, transient=True) as progress:
@@ -60,7 +57,8 @@ def eval_cmd(
         def on_pour(label: str, done: int, total: int) -> None:
             progress.update(task_id, completed=done, description=label)
 
-        rows = evaluate.evaluate(cases, policies, base_job, pours=pours, seed=seed, session=folder, on_pour=on_pour)
+        rows = evaluate.evaluate(cases, policies, loop=LoopConfig(guard=guard), pours=pours, seed=seed,
+                                 session=folder, on_pour=on_pour)
     if plot is not None:
         evaluate.plot(rows, plot)
     if json:

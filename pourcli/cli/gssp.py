@@ -12,9 +12,22 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.tree import Tree
 
-from pourcli import gssp, sessions
+from pourcli import sessions
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
+from pourcli.gssp import algorithm as gssp
+from pourcli.gssp.practice import parse_amounts, practice, practice_amounts
+from pourcli.gssp.state import (
+    DEFAULT_EPOCHS,
+    DEFAULT_MAX_ITERATIONS,
+    DEFAULT_N,
+    DEFAULT_THRESHOLD,
+    GsspConfig,
+    Iteration,
+    result_json,
+)
+from pourcli.jobs import GsspJob, PracticeJob, Stopped, gssp_job, practice_job
+from pourcli.pouring import PourResult, PourStopped, error_stats
 
 
 def register(app: typer.Typer) -> None:
@@ -68,55 +81,55 @@ def practice_cmd(
     lib = load_library()
     c, m = lib.container(container), lib.material(material)
     seed = seed if seed is not None else random.SystemRandom().randrange(2**20)
-    reqs = gssp.parse_amounts(amounts, c, m) if amounts else gssp.practice_amounts(c, m, n, seed)
+    reqs = parse_amounts(amounts, c, m) if amounts else practice_amounts(c, m, n, seed)
     model_id = model or _default_model()
-    policy = registry.load_model(model_id).policy()
+    policy = registry.load_model(model_id).policy()  # a missing model fails before the session is made
     folder = sessions.resolve_session(session or _stamp("practice"), create=True)
     if _watching(json, no_tui):
         from pourcli.tui import run_with_dashboard
 
-        job = gssp.PracticeJob(model_id, c.id, m.id, tuple(reqs), str(folder), seed, guard=not no_guard)
-        outcome = run_with_dashboard(job, gssp.practice_job)
-        done = outcome.done if isinstance(outcome, gssp.Stopped) else outcome
+        job = PracticeJob(model_id, c.id, m.id, tuple(reqs), str(folder), seed, guard=not no_guard)
+        outcome = run_with_dashboard(job, practice_job)
+        done = outcome.done if isinstance(outcome, Stopped) else outcome
         for k, r in enumerate(done):
             stderr.print(_practice_line(k, r, m.unit))
-        if isinstance(outcome, gssp.Stopped):
+        if isinstance(outcome, Stopped):
             stderr.print(f"stopped: {outcome.reason}; the finished practices are in {folder}")
             raise typer.Exit(130)
         records = outcome
     else:
         records = _practice_with_progress(policy, c, m, reqs, folder, seed, guard=not no_guard, quiet=json)
-    stats = gssp.error_stats(records, m.unit)
+    stats = error_stats(records).to_json(m.unit)
     if json:
         print_json({"session": folder.name, "model": model_id, "container": c.id, "material": m.id,
                     "unit": m.unit, "seed": seed, "guard": not no_guard, **stats,
-                    "practices": [r.to_json() for r in records]})
+                    "practices": [result_json(r) for r in records]})
         return
     stdout.print(f"mean error {_fmt(stats['mu_e'], m.unit)} (sd {_fmt(stats['sigma_e'], m.unit)}) over "
                  f"{stats['n']} practices; trials: {folder}")
 
 
 def _practice_with_progress(policy, c, m, reqs, folder: Path, seed: int, *, guard: bool,
-                            quiet: bool) -> list[gssp.PourRecord]:
+                            quiet: bool) -> list[PourResult]:
     """Practice with a progress bar and one line per practice on stderr."""
     with _pour_progress() as progress:
         task = progress.add_task(f"practising {c.id} · {m.id}", total=len(reqs))
-        done: list[gssp.PourRecord] = []
+        done: list[PourResult] = []
 
-        def on_pour(r: gssp.PourRecord) -> None:
+        def on_pour(r: PourResult) -> None:
             progress.advance(task)
             if not quiet:
                 progress.console.print(_practice_line(len(done), r, m.unit))
             done.append(r)
 
         try:
-            return gssp.practice(policy, c, m, reqs, session=folder, seed=seed, guard=guard, on_pour=on_pour)
-        except gssp.PracticeInterrupted as e:
+            return practice(policy, c, m, reqs, session=folder, seed=seed, guard=guard, on_pour=on_pour)
+        except PourStopped as e:
             stderr.print(f"stopped: {e}; the finished practices are in {folder}")
             raise typer.Exit(130) from None
 
 
-def _practice_line(k: int, r: gssp.PourRecord, unit: str) -> str:
+def _practice_line(k: int, r: PourResult, unit: str) -> str:
     return (f"practice {k + 1}: initial {r.initial:g} {unit}  target {r.target:g} {unit}  "
             f"poured {_fmt(r.poured, unit)}  error {_signed(r.error, unit)}  {r.status}")
 
@@ -145,16 +158,16 @@ class _Progress(gssp.Listener):
             self.progress.remove_task(self.task)
         self.task = self.progress.add_task(description, total=total)
 
-    def stage(self, text: str, total: int, finished: Sequence[gssp.PourRecord] = (), kind: str = "practice") -> None:
+    def stage(self, text: str, total: int, finished: Sequence[PourResult] = (), kind: str = "practice") -> None:
         self._replace(text, total)
         if self.task is not None:
             self.progress.update(self.task, completed=len(finished))
 
-    def pour_done(self, record: gssp.PourRecord, done: int, total: int) -> None:
+    def pour_done(self, record: PourResult, done: int, total: int) -> None:
         if self.task is not None:
             self.progress.update(self.task, completed=done)
 
-    def iteration_done(self, iteration: gssp.Iteration, threshold: float | None, unit: str) -> None:
+    def iteration_done(self, iteration: Iteration, threshold: float | None, unit: str) -> None:
         verdict = ""
         if threshold is not None and iteration.mean_error is not None:
             verdict = "  under the threshold: done" if iteration.mean_error < threshold else "  fine-tuning"
@@ -181,11 +194,11 @@ def gssp_cmd(
     ] = None,
     threshold: Annotated[
         float, typer.Option(help="Gradual: stop once the practices' mean error is under this (mL or g).")
-    ] = gssp.DEFAULT_THRESHOLD,
+    ] = DEFAULT_THRESHOLD,
     max_iterations: Annotated[int, typer.Option(help="Gradual: at most this many iterations.")] = (
-        gssp.DEFAULT_MAX_ITERATIONS
+        DEFAULT_MAX_ITERATIONS
     ),
-    epochs: Annotated[int, typer.Option(help="Fine-tuning epochs per model.")] = gssp.DEFAULT_EPOCHS,
+    epochs: Annotated[int, typer.Option(help="Fine-tuning epochs per model.")] = DEFAULT_EPOCHS,
     with_demos: Annotated[
         list[str] | None, typer.Option(help="Also fine-tune on this session's demonstrations (repeatable).")
     ] = None,
@@ -208,9 +221,9 @@ def gssp_cmd(
         lib = load_library()
         lib.container(container), lib.material(material)  # unknown ids fail before a session is made
         demos = tuple(str(sessions.resolve_session(s).resolve()) for s in (with_demos or []))
-        config = gssp.GsspConfig(
+        config = GsspConfig(
             mode=mode, container=container, material=material, base_model=model or _default_model(),
-            n=n if n is not None else gssp.DEFAULT_N.get(mode, 10), threshold=threshold,
+            n=n if n is not None else DEFAULT_N.get(mode, 10), threshold=threshold,
             max_iterations=max_iterations, epochs=epochs, eval_pours=eval_pours, eval_seed=eval_seed,
             seed=seed, with_demos=demos, guard=not no_guard,
         ).check()
@@ -222,8 +235,8 @@ def gssp_cmd(
     if _watching(json, no_tui):
         from pourcli.tui import run_with_dashboard
 
-        outcome = run_with_dashboard(gssp.GsspJob(str(folder)), gssp.gssp_job)
-        if isinstance(outcome, gssp.Stopped):
+        outcome = run_with_dashboard(GsspJob(str(folder)), gssp_job)
+        if isinstance(outcome, Stopped):
             stderr.print(f"stopped ({outcome.reason}); continue with: pour gssp --resume {folder.name}")
             raise typer.Exit(130)
         state = outcome
@@ -231,7 +244,7 @@ def gssp_cmd(
         with _pour_progress() as progress:
             try:
                 state = gssp.run(state, folder, _Progress(progress, json))
-            except (gssp.PracticeInterrupted, KeyboardInterrupt) as e:
+            except (PourStopped, KeyboardInterrupt) as e:
                 progress.stop()
                 stderr.print(f"stopped ({e or 'Ctrl-C'}); continue with: pour gssp --resume {folder.name}")
                 raise typer.Exit(130) from None

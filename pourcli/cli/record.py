@@ -6,7 +6,6 @@ import math
 import random
 import sys
 import time
-from contextlib import nullcontext
 from typing import Annotated
 
 import typer
@@ -15,15 +14,21 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.text import Text
 
 from pourcli import calibration as cal
-from pourcli import record as rec
 from pourcli import sessions
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import TickRecord
 from pourcli.errors import BadInput
+from pourcli.jobs import KeyboardRecordJob, keyboard_record_job
 from pourcli.policy.human import KEY_HELP, TerminalKeys
+from pourcli.pouring import PourResult
+from pourcli.record.demonstrators import KeyboardDemonstrator, SyntheticDemonstrator
+from pourcli.record.hardware import HardwareDemonstrator
+from pourcli.record.loop import DemoResult, RecordReport
+from pourcli.record.loop import record as record_demos
+from pourcli.record.plans import DemoPlan, instructions, plan_demos
 from pourcli.rig.config import load_rig_config
-from pourcli.task import PourTask
+from pourcli.rig.factory import RIG_KINDS, calibration_scale
 
 DEMONSTRATORS = ("synthetic", "keyboard", "hardware")
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON document with the result.")]
@@ -40,13 +45,13 @@ class SyntheticProgress:
         self.progress, self.task_id, self.unit = progress, task_id, unit
         self.errors: list[float] = []
 
-    def __call__(self, result: rec.DemoResult) -> None:
-        s = result.summary
-        if s["error"] is not None:
-            self.errors.append(abs(s["error"]))
+    def __call__(self, demo: DemoResult) -> None:
+        error = demo.result.error
+        if math.isfinite(error):
+            self.errors.append(abs(error))
         mae = sum(self.errors) / len(self.errors) if self.errors else math.nan
         self.progress.update(self.task_id, advance=1,
-                             info=f"{s['container']:<14} last {_signed(s['error'])} {self.unit}  "
+                             info=f"{demo.plan.container:<14} last {_signed(error)} {self.unit}  "
                                   f"mean |error| {mae:5.1f} {self.unit}")
 
 
@@ -80,15 +85,15 @@ class TerminalOperator:
     def __init__(self, keys: TerminalKeys, total: int, unit: str, screen: PourScreen | None = None) -> None:
         self.keys, self.total, self.unit, self.screen = keys, total, unit, screen
 
-    def before(self, plan: rec.DemoPlan, previous: rec.DemoPlan | None) -> str:
-        for line in rec.instructions(plan, previous, self.total, self.unit):
+    def before(self, plan: DemoPlan, previous: DemoPlan | None) -> str:
+        for line in instructions(plan, previous, self.total, self.unit):
             stderr.print(line)
         if self.screen is not None:
             self.screen.target = plan.target
         return self._ask("[enter] start · s skip · q stop", {"enter": "go", "s": "skip", "q": "stop"})
 
-    def after(self, result: rec.DemoResult) -> str:
-        stderr.print(_demo_line(result.summary, self.unit))
+    def after(self, demo: DemoResult) -> str:
+        stderr.print(_demo_line(demo.result))
         return self._ask("[enter] keep · r redo · q stop", {"enter": "keep", "r": "redo", "q": "stop"})
 
     def _ask(self, prompt: str, choices: dict[str, str]) -> str:
@@ -107,20 +112,20 @@ class AnnouncingOperator:
     def __init__(self, total: int, unit: str) -> None:
         self.total, self.unit = total, unit
 
-    def before(self, plan: rec.DemoPlan, previous: rec.DemoPlan | None) -> str:
-        for line in rec.instructions(plan, previous, self.total, self.unit):
+    def before(self, plan: DemoPlan, previous: DemoPlan | None) -> str:
+        for line in instructions(plan, previous, self.total, self.unit):
             stderr.print(line)
         return "go"
 
-    def after(self, result: rec.DemoResult) -> str:
-        stderr.print(_demo_line(result.summary, self.unit))
+    def after(self, demo: DemoResult) -> str:
+        stderr.print(_demo_line(demo.result))
         return "keep"
 
 
-def _demo_line(s: dict, unit: str) -> str:
-    reason = f": {s['status_reason']}" if s["status_reason"] else ""
-    return (f"poured {_fmt(s['poured'])} {unit} (target {s['target']:g}, error {_signed(s['error'])}) "
-            f"in {s['duration_s']:.1f} s — {s['status']}{reason}")
+def _demo_line(r: PourResult) -> str:
+    reason = f": {r.status_reason}" if r.status_reason else ""
+    return (f"poured {_fmt(r.poured)} {r.unit} (target {r.target:g}, error {_signed(r.error)}) "
+            f"in {r.duration_s:.1f} s — {r.status}{reason}")
 
 
 def record(
@@ -149,7 +154,7 @@ def record(
     count = n if n is not None else (284 if demonstrator == "synthetic" else 10)
     ids = [c.strip() for c in containers.split(",") if c.strip()] if containers else None
     seed = seed if seed is not None else random.SystemRandom().randrange(2**31)
-    plans = rec.plan_demos(count, containers=ids, material=material, seed=seed, library=lib)
+    plans = plan_demos(count, containers=ids, material=material, seed=seed, library=lib)
     # Refuse what cannot run before the session folder is created.
     if demonstrator != "synthetic" and not yes and not sys.stdin.isatty():
         hint = " (or pass --yes to record without prompts)" if demonstrator == "hardware" else ""
@@ -163,7 +168,7 @@ def record(
     elif demonstrator == "synthetic":
         doc = _record_synthetic(plans, folder, seed, mat.unit, config).as_dict()
     elif yes:
-        doc = rec.record(plans, hardware, folder, operator=AnnouncingOperator(len(plans), mat.unit)).as_dict()
+        doc = record_demos(plans, hardware, folder, operator=AnnouncingOperator(len(plans), mat.unit)).as_dict()
     else:
         doc = _record_interactive(plans, folder, mat.unit, density, config, hardware).as_dict()
     doc |= {"seed": seed}
@@ -179,24 +184,24 @@ def _record_with_dashboard(plans, folder, config: str | None) -> dict:
     """Keyboard demos with the loop in a child process; the dashboard forwards the keys and answers prompts."""
     from pourcli.tui import RecordDashboard, run_with_dashboard
 
-    job = rec.KeyboardRecordJob(tuple(plans), str(folder), config)
-    return run_with_dashboard(job, rec.keyboard_record_job, dashboard=RecordDashboard, keys=True)
+    job = KeyboardRecordJob(tuple(plans), str(folder), config)
+    return run_with_dashboard(job, keyboard_record_job, dashboard=RecordDashboard, keys=True)
 
 
-def _record_synthetic(plans, folder, seed: int, unit: str, config: str | None) -> rec.RecordReport:
-    demonstrator = rec.SyntheticDemonstrator(seed=seed, calibration=cal.load_calibration("sim", config))
+def _record_synthetic(plans, folder, seed: int, unit: str, config: str | None) -> RecordReport:
+    demonstrator = SyntheticDemonstrator(seed=seed, calibration=cal.load_calibration("sim", config))
     columns = (TextColumn("demos"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
                TextColumn("{task.fields[info]}"))
     with Progress(*columns, console=stderr, transient=False, disable=not stderr.is_terminal) as progress:
         task_id = progress.add_task("demos", total=len(plans), info="")
-        return rec.record(plans, demonstrator, folder, on_demo=SyntheticProgress(progress, task_id, unit))
+        return record_demos(plans, demonstrator, folder, on_demo=SyntheticProgress(progress, task_id, unit))
 
 
 def _record_interactive(plans, folder, unit: str, density: float, config: str | None,
-                        hardware: rec.HardwareDemonstrator | None) -> rec.RecordReport:
+                        hardware: HardwareDemonstrator | None) -> RecordReport:
     """At the terminal: the keyboard demonstrator (`hardware` None), or a person at the real rig."""
     keys = TerminalKeys()
-    demonstrator = hardware or rec.KeyboardDemonstrator(keys, calibration=cal.load_calibration("sim", config))
+    demonstrator = hardware or KeyboardDemonstrator(keys, calibration=cal.load_calibration("sim", config))
     with keys.cbreak(), Live(Text(""), console=stderr, transient=True, auto_refresh=False) as live:
         screen = PourScreen(live, unit, density)
 
@@ -205,15 +210,15 @@ def _record_interactive(plans, folder, unit: str, density: float, config: str | 
             live.refresh()
 
         operator = TerminalOperator(keys, len(plans), unit, screen)
-        return rec.record(plans, demonstrator, folder, operator=operator, on_tick=on_tick)
+        return record_demos(plans, demonstrator, folder, operator=operator, on_tick=on_tick)
 
 
-def _hardware_demonstrator(config: str | None) -> rec.HardwareDemonstrator:
+def _hardware_demonstrator(config: str | None) -> HardwareDemonstrator:
     """Checks the configuration before any demo: a scale and an angle source are needed."""
     rig_config = load_rig_config(config)
     rig_config.require_scale()
     rig_config.resolved_angle_source()
-    return rec.HardwareDemonstrator(rig_config)
+    return HardwareDemonstrator(rig_config)
 
 
 def _print_report(doc: dict, unit: str) -> None:
@@ -229,25 +234,14 @@ def _print_report(doc: dict, unit: str) -> None:
 
 
 def _fmt(x: float | None) -> str:
-    return "—" if x is None else f"{x:.1f}"
+    return "—" if x is None or not math.isfinite(x) else f"{x:.1f}"
 
 
 def _signed(x: float | None) -> str:
-    return "   —  " if x is None else f"{x:+6.1f}"
+    return "   —  " if x is None or not math.isfinite(x) else f"{x:+6.1f}"
 
 
 # -- pour calibrate --------------------------------------------------------------------------
-
-
-class SimPlacer:
-    """Puts known masses on the simulated scale: `place(m)` leaves exactly m grams placed."""
-
-    def __init__(self, rig) -> None:
-        self.rig, self.placed = rig, 0.0
-
-    def __call__(self, mass_g: float) -> None:
-        self.rig.place_on_scale(mass_g - self.placed)
-        self.placed = mass_g
 
 
 class OperatorPlacer:
@@ -273,16 +267,6 @@ class OperatorPlacer:
         self.placed = mass_g
 
 
-class SerialScaleSource:
-    """The hardware scale read with no calibration applied."""
-
-    def __init__(self, scale, clock) -> None:
-        self.scale, self.clock = scale, clock
-
-    def samples(self):
-        return self.scale.drain()
-
-
 def calibrate(
     mass: Annotated[list[float] | None, typer.Option("--mass", help="A known mass in grams (repeatable).")] = None,
     rig: Annotated[str, typer.Option(help="sim or hardware.")] = "sim",
@@ -301,8 +285,8 @@ def calibrate(
 
     On --rig hardware you put each mass on the scale and press Enter (one line on stdin: a pipe works too).
     """
-    if rig not in ("sim", "hardware"):
-        raise BadInput(f"--rig must be sim or hardware, got {rig!r}")
+    if rig not in RIG_KINDS:
+        raise BadInput(f"--rig must be {' or '.join(RIG_KINDS)}, got {rig!r}")
     if not mass and drift is None:
         raise BadInput("give at least one known mass (--mass GRAMS, repeatable), or --drift SECONDS")
     if not (math.isfinite(tolerance) and tolerance > 0 and math.isfinite(settle_timeout) and settle_timeout > 0):
@@ -316,9 +300,8 @@ def calibrate(
     rig_config = load_rig_config(config)
     current = rig_config.calibration_for(rig)
     rule = cal.SettleRule(tolerance_g=tolerance, timeout_s=settle_timeout)
-    source, place, closer = _scale_for(rig, rig_config, seed)
     doc: dict = {"rig": rig}
-    with closer:
+    with calibration_scale(rig, rig_config, seed, OperatorPlacer()) as (source, place):
         if masses:
             report = cal.calibrate(source, masses, place, current=current, model=model, rule=rule,
                                    on_point=lambda p: stderr.print(f"{p.mass_g:8.1f} g  raw {p.raw.mean:10.3f}"
@@ -337,35 +320,6 @@ def calibrate(
         print_json(doc)
     else:
         _print_calibration(doc)
-
-
-def _scale_for(rig: str, rig_config, seed: int):
-    """(source of raw samples, how masses get placed, context that closes the scale)."""
-    if rig == "sim":
-        from pourcli.rig.sim import SimRig
-
-        lib = load_library()
-        empty = PourTask(lib.container("red-cup"), lib.material("water"), 1.0, math.nan)
-        sim = SimRig(empty, seed=seed, calibration=None)  # raw readings: the fit is what we are after
-        sim.connect()
-        return cal.RigScale(sim), SimPlacer(sim), _Closing(sim)
-    from pourcli.rig.base import WallClock
-    from pourcli.rig.config import ScaleCalibration
-    from pourcli.rig.hardware.scale import SerialScale
-
-    clock = WallClock()
-    scale = SerialScale(rig_config.require_scale(), ScaleCalibration(), clock.now)
-    scale.connect()
-    return SerialScaleSource(scale, clock), OperatorPlacer(), _Closing(scale)
-
-
-class _Closing(nullcontext):
-    def __init__(self, thing) -> None:
-        super().__init__(thing)
-        self.thing = thing
-
-    def __exit__(self, *exc) -> None:
-        self.thing.close()
 
 
 def _fit_doc(fit: cal.Fit | None) -> dict | None:

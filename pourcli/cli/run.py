@@ -12,7 +12,8 @@ from rich.text import Text
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig, TickRecord
-from pourcli.workflow import PourJob, run_job
+from pourcli.rig.factory import RigSettings
+from pourcli.workflow import PourJob, PourRequest, run_job
 
 
 class TickLine:
@@ -56,17 +57,12 @@ def run(
     """Pour TARGET on the rig (the simulated rig by default) and write the trial."""
     watching = is_interactive() and not json
     job = PourJob(
-        target=target,
-        container=container,
-        material=material,
-        initial=initial,
+        PourRequest(target, container, material, initial),
         policy=policy,
         model=model,
         session=session,
         seed=seed,
-        rig=rig,
-        config=config,
-        realtime=realtime or watching,
+        rig=RigSettings(rig, config, realtime=realtime or watching),
         loop=_loop_config(rig, config, guard=not no_guard, timeout_s=timeout),
     )
     if watching and not no_tui:

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import shlex
 from dataclasses import replace
 from typing import Annotated
 
 import typer
 
+from pourcli.cli.output import print_json
 from pourcli.cli.progress import epoch_progress
 from pourcli.errors import BadInput
 from pourcli.learn.registry import update_card
@@ -66,7 +66,7 @@ def train(
         "train_seconds": card.metrics["train_seconds"],
     }
     if as_json:
-        typer.echo(json.dumps(result))
+        print_json(result)
         return
     stopped = " (interrupted: best model so far)" if card.metrics["interrupted"] else ""
     typer.echo(

@@ -10,7 +10,7 @@ from rich.table import Table
 
 from pourcli import sessions
 from pourcli.cli.output import print_json, stdout
-from pourcli.record import session_summary, trial_flags
+from pourcli.record.quality import session_summary, trial_flags
 from pourcli.sessions import Trial
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON document.")]

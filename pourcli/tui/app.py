@@ -27,17 +27,10 @@ from textual.events import Resize
 from textual.widgets import Footer, Static
 
 from pourcli.control import TickRecord
-from pourcli.live import (
-    JobFinished,
-    JobFunction,
-    JobStatus,
-    LiveRecord,
-    PourContext,
-    PourResult,
-    Prompt,
-    pour_job,
-    start,
-)
+from pourcli.jobs import pour_job
+from pourcli.live import JobFunction, start
+from pourcli.pouring import PourResult
+from pourcli.stream import JobFinished, JobStatus, LiveRecord, PourContext, Prompt
 from pourcli.tui.replay import ReplaySource
 from pourcli.tui.trace import PourTrace
 from pourcli.tui.widgets.plot import Series, TimePlot
@@ -285,8 +278,8 @@ def run_with_dashboard(job: Any, fn: JobFunction = pour_job, *, dashboard: type[
     `keys` opens the key channel (the `RecordDashboard` forwards the operator's keys on it).
     """
     if isinstance(job, PourJob):
-        build_task(job)  # bad input is a one-line error before the screen opens
-        job = replace(job, realtime=True)  # the simulated rig runs in real time while watched
+        build_task(job.request)  # bad input is a one-line error before the screen opens
+        job = replace(job, rig=replace(job.rig, realtime=True))  # the simulated rig runs in real time while watched
     live = start(fn, job, quiet=True, keys=keys)
     yield_cpu_to_loop()
     try:

@@ -9,9 +9,10 @@ from pathlib import Path
 
 from pourcli.containers import LibraryError, load_library
 from pourcli.control import TickRecord
-from pourcli.live import LiveRecord, PourContext, result_of, shown_unit
+from pourcli.pouring import result_of, shown_unit
 from pourcli.rate import TICK_HZ
 from pourcli.sessions import Trial, read_trial
+from pourcli.stream import LiveRecord, PourContext
 
 STEP_TICKS = 6  # one step = 0.1 s of the pour
 
@@ -76,7 +77,7 @@ class ReplaySource:
         ]
         self.sent = max(self.sent, end)
         if self.at_end and not self._result_sent:  # also for a trial that ended before its first tick
-            out.append(result_of(t, self.unit, self.per_unit))
+            out.append(result_of(t, self.unit))
             self._result_sent = True
             self.playing = False
         return out

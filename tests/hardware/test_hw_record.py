@@ -21,8 +21,10 @@ from emulators.rig import rig_toml
 from emulators.scale import MtSicsEmulator
 from emulators.world import PouringWorld
 
-from pourcli import record as rec
+from pourcli.cli import record as record_cli
 from pourcli.containers import load_library
+from pourcli.record.hardware import HardwareDemonstrator
+from pourcli.record.plans import plan_demos
 from pourcli.rig.config import RigConfig
 from pourcli.sessions import read_trial
 
@@ -77,10 +79,7 @@ class Hand(threading.Thread):
         return np.interp(t, times, tilts, left=0.0, right=0.0)
 
 
-HardwareDemonstrator = rec.HardwareDemonstrator
-
-
-def tolerant_demonstrator(config: RigConfig) -> rec.HardwareDemonstrator:
+def tolerant_demonstrator(config: RigConfig) -> HardwareDemonstrator:
     """The hardware demonstrator, allowing the late ticks of emulators sharing two busy cores (as test_hw_rig)."""
     demonstrator = HardwareDemonstrator(config)
     demonstrator.loop = replace(demonstrator.loop, overrun_s=0.5)
@@ -109,8 +108,8 @@ def emulated_bench(tmp_path, initial_ml: float) -> Iterator[tuple]:
 
 
 def test_hardware_demo_is_recorded_from_a_hand_turned_motor_and_the_scale(pour_cli, tmp_path, monkeypatch):
-    monkeypatch.setattr(rec, "HardwareDemonstrator", tolerant_demonstrator)
-    plan = rec.plan_demos(1, containers=["red-cup"], seed=SEED)[0]
+    monkeypatch.setattr(record_cli, "HardwareDemonstrator", tolerant_demonstrator)
+    plan = plan_demos(1, containers=["red-cup"], seed=SEED)[0]
     with emulated_bench(tmp_path, plan.initial) as (config, motor, scale, world):
         hand = Hand(motor, scale)
         hand.start()

@@ -9,18 +9,23 @@ import numpy as np
 import pytest
 from helpers import SMALL, practice_files
 
-from pourcli import gssp, sessions
+from pourcli import sessions
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig
-from pourcli.evaluate import Amounts, draw_amounts
+from pourcli.evaluate import draw_amounts
+from pourcli.gssp import algorithm as gssp
+from pourcli.gssp.practice import GsspError, practice_amounts
+from pourcli.gssp.state import STATE_FILE, GsspConfig, Iteration, RunState
 from pourcli.learn import registry
 from pourcli.policy.baselines import make_baseline
-from pourcli.workflow import PourJob, build_task, pour_and_write
+from pourcli.pouring import Amounts, PourResult, PourStopped, pour_and_write, result_of
+from pourcli.rig.factory import RigSettings, make_rig
+from pourcli.workflow import PourRequest, build_task
 
 
-def run(session: str, **kw) -> tuple[gssp.RunState, Path]:
+def run(session: str, **kw) -> tuple[RunState, Path]:
     folder = sessions.resolve_session(session, create=True)
-    state = gssp.run(gssp.start(gssp.GsspConfig(**{**SMALL, **kw}), folder), folder)
+    state = gssp.run(gssp.start(GsspConfig(**{**SMALL, **kw}), folder), folder)
     return state, folder
 
 
@@ -69,16 +74,16 @@ class StopAfter(gssp.Listener):
     def __init__(self, pours: int) -> None:
         self.left = pours
 
-    def pour_done(self, record: gssp.PourRecord, done: int, total: int) -> None:
+    def pour_done(self, record: PourResult, done: int, total: int) -> None:
         self.left -= 1
         if self.left == 0:
-            raise gssp.PracticeInterrupted("test: stop")
+            raise PourStopped("test: stop")
 
 
 def test_an_interrupted_run_resumes_without_pouring_again(base: str) -> None:
     folder = sessions.resolve_session("r", create=True)
-    config = gssp.GsspConfig(**SMALL, mode="batch", n=4)
-    with pytest.raises(gssp.PracticeInterrupted):
+    config = GsspConfig(**SMALL, mode="batch", n=4)
+    with pytest.raises(PourStopped):
         gssp.run(gssp.start(config, folder), folder, StopAfter(2 + 2))  # before-eval (2) + 2 practices
     assert len(practice_files(folder)) == 2
     stored = gssp.resume(folder)
@@ -94,19 +99,19 @@ def test_an_interrupted_run_resumes_without_pouring_again(base: str) -> None:
 
 def test_a_model_trained_before_the_state_said_so_is_not_trained_again(base: str) -> None:
     state, folder = run("t", mode="batch", n=3)
-    raw = json.loads((folder / gssp.STATE_FILE).read_text())
+    raw = json.loads((folder / STATE_FILE).read_text())
     raw["iterations"][0]["fine_tune_done"] = False  # as if killed between saving M1 and the state
     raw["after"], raw["done"] = None, False
-    (folder / gssp.STATE_FILE).write_text(json.dumps(raw))
+    (folder / STATE_FILE).write_text(json.dumps(raw))
     again = gssp.run(gssp.resume(folder), folder)
     assert again.new_model == "M1" and not registry.model_exists("M2")
 
 
 def test_a_session_with_another_run_is_refused(base: str) -> None:
     folder = sessions.resolve_session("x", create=True)
-    gssp.start(gssp.GsspConfig(**SMALL, mode="batch", n=4), folder)
-    with pytest.raises(gssp.GsspError, match="another GSSP run"):
-        gssp.start(gssp.GsspConfig(**{**SMALL, "container": "mug"}, mode="batch", n=4), folder)
+    gssp.start(GsspConfig(**SMALL, mode="batch", n=4), folder)
+    with pytest.raises(GsspError, match="another GSSP run"):
+        gssp.start(GsspConfig(**{**SMALL, "container": "mug"}, mode="batch", n=4), folder)
 
 
 def test_fine_tuning_with_demos_records_them(base: str, tiny_model: Path) -> None:
@@ -121,9 +126,9 @@ def test_fine_tuning_with_demos_records_them(base: str, tiny_model: Path) -> Non
 def test_practice_amounts_are_seeded_and_apart_from_the_evaluation_amounts() -> None:
     lib = load_library()
     c, m = lib.container("wine-bottle"), lib.material("water")
-    a = gssp.practice_amounts(c, m, 10, seed=0, iteration=1)
-    assert a == gssp.practice_amounts(c, m, 10, seed=0, iteration=1)
-    assert a != gssp.practice_amounts(c, m, 10, seed=0, iteration=2)
+    a = practice_amounts(c, m, 10, seed=0, iteration=1)
+    assert a == practice_amounts(c, m, 10, seed=0, iteration=1)
+    assert a != practice_amounts(c, m, 10, seed=0, iteration=2)
     assert all(x.initial > x.target > 0 for x in a)
     assert not set(a) & set(draw_amounts(c, m, 10, 0))
 
@@ -134,23 +139,24 @@ def test_practice_amounts_are_seeded_and_apart_from_the_evaluation_amounts() -> 
      ({"threshold": -1.0}, "--threshold"), ({"epochs": 0}, "--epochs")],
 )
 def test_bad_configs_are_bad_input(kw: dict, message: str) -> None:
-    with pytest.raises(gssp.GsspError, match=message):
-        gssp.GsspConfig(**{**SMALL, "mode": "batch", "n": 4, **kw}).check()
+    with pytest.raises(GsspError, match=message):
+        GsspConfig(**{**SMALL, "mode": "batch", "n": 4, **kw}).check()
 
 
 def test_a_base_model_that_cannot_pour_is_a_clear_error(base: str) -> None:
     """Practices that all timed out leave nothing to fine-tune on: one clear error, not a crash."""
     folder = sessions.resolve_session("z", create=True)
-    job = PourJob(target=100, initial=300, kind="practice", loop=LoopConfig(timeout_s=0.3))
+    task = build_task(PourRequest(100, initial=300))
     records = []
     for k in range(2):
-        trial, path = pour_and_write(job, build_task(job), make_baseline("switch-slow"), folder, k)
-        assert trial.status == "aborted"
-        records.append(gssp.PourRecord(300, 100, trial.poured_g, trial.status, path.name, k, trial.status_reason))
-    state = gssp.start(gssp.GsspConfig(**{**SMALL, "eval_pours": 0}, mode="batch", n=2), folder)
-    state.iterations.append(gssp.Iteration(1, "M0", [Amounts(300, 100)] * 2, records))
+        trial = pour_and_write(make_rig(RigSettings(), task, k), make_baseline("switch-slow"), task, folder,
+                               loop=LoopConfig(timeout_s=0.3), kind="practice", seed=k)
+        assert trial.status == "aborted" and trial.timed_out
+        records.append(result_of(trial, "mL", Amounts(300, 100)))
+    state = gssp.start(GsspConfig(**{**SMALL, "eval_pours": 0}, mode="batch", n=2), folder)
+    state.iterations.append(Iteration(1, "M0", [Amounts(300, 100)] * 2, records))
     state.save(folder)
-    with pytest.raises(gssp.GsspError, match="only 0 of 2 practices finished normally"):
+    with pytest.raises(GsspError, match="only 0 of 2 practices finished normally"):
         gssp.run(gssp.resume(folder), folder)
 
 

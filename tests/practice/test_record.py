@@ -21,15 +21,10 @@ from pourcli.cli import record as record_cli
 from pourcli.cli import trials as trials_cli
 from pourcli.containers import load_library
 from pourcli.errors import BadInput
-from pourcli.record import (
-    DemoPlan,
-    DemoResult,
-    SyntheticDemonstrator,
-    plan_demos,
-    record,
-    session_summary,
-    trial_flags,
-)
+from pourcli.record.demonstrators import SyntheticDemonstrator
+from pourcli.record.loop import DemoResult, record
+from pourcli.record.plans import DemoPlan, plan_demos
+from pourcli.record.quality import session_summary, trial_flags
 
 
 def test_plan_has_the_paper_dataset_shape():
@@ -106,7 +101,9 @@ def test_operator_can_skip_redo_and_stop():
 def test_a_killed_session_keeps_every_finished_demo(workspace):
     script = textwrap.dedent("""
         from pourcli import sessions
-        from pourcli.record import SyntheticDemonstrator, plan_demos, record
+        from pourcli.record.demonstrators import SyntheticDemonstrator
+        from pourcli.record.loop import record
+        from pourcli.record.plans import plan_demos
         record(plan_demos(400, seed=2), SyntheticDemonstrator(seed=2), sessions.resolve_session("crash", create=True))
     """)
     proc = subprocess.Popen([sys.executable, "-c", script], env=os.environ | {"POUR_HOME": str(workspace)})

@@ -7,7 +7,7 @@ import math
 from helpers import TARGET_ML, FakeSource, pour_records, write_session
 from textual.widgets import Static
 
-from pourcli.live import JobFinished
+from pourcli.stream import JobFinished
 from pourcli.tui.app import PourDashboard, ReplayDashboard
 from pourcli.tui.replay import STEP_TICKS, ReplaySource
 from pourcli.tui.widgets.plot import TimePlot

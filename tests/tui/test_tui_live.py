@@ -10,8 +10,9 @@ import pytest
 
 from pourcli.control import TickRecord
 from pourcli.errors import BadInput
-from pourcli.live import JobFailed, JobFinished, PourContext, start
+from pourcli.live import JobFailed, start
 from pourcli.rig.base import WallClock
+from pourcli.stream import JobFinished, PourContext
 
 
 def ticking_job(n: int, *, on_tick, abort) -> dict:

@@ -13,13 +13,16 @@ from helpers import synthetic_trial, write_session
 from pourcli import sessions
 from pourcli.control import TickRecord
 from pourcli.errors import BadInput
-from pourcli.live import JobFinished, PourContext, PourResult, pour_job, start
+from pourcli.jobs import pour_job
+from pourcli.live import start
+from pourcli.pouring import PourResult
 from pourcli.sessions import read_trial
+from pourcli.stream import JobFinished, PourContext
 from pourcli.tui.replay import ReplaySource
 from pourcli.tui.trace import PourTrace
 from pourcli.tui.widgets.braille import BLANK, BrailleCanvas
 from pourcli.tui.widgets.plot import nice_step
-from pourcli.workflow import PourJob, run_job
+from pourcli.workflow import PourJob, PourRequest, run_job
 
 
 def test_braille_dots_land_in_the_right_cell_and_bit() -> None:
@@ -72,22 +75,22 @@ def test_trace_counts_dropped_frames_and_measures_the_loop_rate() -> None:
 
 
 def test_replay_of_a_real_trial_streams_every_tick_then_its_result(workspace) -> None:
-    outcome = run_job(PourJob(target=40, seed=3, session="replay"))
+    outcome = run_job(PourJob(PourRequest(40), seed=3, session="replay"))
     now = [0.0]
-    source = ReplaySource([outcome.path], clock=lambda: now[0])
+    source = ReplaySource([outcome.trial.path], clock=lambda: now[0])
     first = source.drain()
     assert isinstance(first[0], PourContext) and first[0].target == pytest.approx(40.0, abs=0.01)
     now[0] = 1000.0
     records = source.drain()
     ticks = [r for r in records if isinstance(r, TickRecord)]
-    trial = read_trial(outcome.path)
+    trial = read_trial(outcome.trial.path)
     assert len(ticks) == trial.n_ticks and ticks[-1].phase == "settle" and ticks[0].phase == "pour"
     result = records[-1]
     assert isinstance(result, PourResult) and result.poured == pytest.approx(outcome.summary["poured_ml"], abs=0.01)
 
 
 def test_pour_job_in_a_child_streams_the_real_loop(workspace) -> None:
-    live = start(pour_job, PourJob(target=40, seed=2, session="child"))
+    live = start(pour_job, PourJob(PourRequest(40), seed=2, session="child"))
     records: list = []
     outcome = live.wait(records.append)
     live.close()
@@ -95,11 +98,11 @@ def test_pour_job_in_a_child_streams_the_real_loop(workspace) -> None:
     assert kinds[0] is PourContext and kinds[-2:] == [PourResult, JobFinished]
     assert sum(k is TickRecord for k in kinds) == outcome.trial.n_ticks
     assert records[-2].poured == pytest.approx(outcome.summary["poured_ml"], abs=0.01)
-    assert outcome.path.exists()
+    assert outcome.trial.path.exists()
 
 
 def test_pour_job_with_bad_input_fails_before_anything_moves(workspace) -> None:
-    live = start(pour_job, PourJob(target=5000, session="child"))
+    live = start(pour_job, PourJob(PourRequest(5000), session="child"))
     with pytest.raises(BadInput, match="--target"):
         live.wait()
     live.close()

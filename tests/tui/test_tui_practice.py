@@ -7,12 +7,16 @@ import threading
 import pytest
 from helpers import SMALL, practice_files
 
-from pourcli import gssp, sessions
+from pourcli import jobs, sessions
 from pourcli.containers import load_library
 from pourcli.control import TickRecord
-from pourcli.evaluate import Amounts
-from pourcli.live import JobStatus, LiveRecord, PourContext, PourResult, start
+from pourcli.gssp import algorithm as gssp
+from pourcli.gssp.practice import practice
+from pourcli.gssp.state import GsspConfig
+from pourcli.live import start
 from pourcli.policy.baselines import make_baseline
+from pourcli.pouring import Amounts, PourResult, Watch
+from pourcli.stream import JobStatus, LiveRecord, PourContext
 from pourcli.tui.app import PourDashboard
 from pourcli.tui.widgets.status import StatusPanel
 
@@ -37,12 +41,12 @@ class Tap:
 def test_a_watched_practice_announces_each_pour_with_its_label() -> None:
     lib = load_library()
     sent: list[LiveRecord] = []
-    listener = gssp.LiveListener(sent.append, None, "mL")
+    listener = jobs.LiveListener(sent.append, None, "mL")
     listener.stage("", len(AMOUNTS))
     folder = sessions.resolve_session("p", create=True)
-    records = gssp.practice(make_baseline("switch-slow"), lib.container("red-cup"), lib.material("water"),
-                            list(AMOUNTS), session=folder, on_pour=lambda r: listener.pour_done(r, 0, 0),
-                            watch=gssp.Watch(sent.append, None, listener.label, realtime=False))
+    records = practice(make_baseline("switch-slow"), lib.container("red-cup"), lib.material("water"),
+                       list(AMOUNTS), session=folder, on_pour=lambda r: listener.pour_done(r, 0, 0),
+                       watch=Watch(sent.append, None, listener.label))
     contexts = [r for r in sent if isinstance(r, PourContext)]
     results = [r for r in sent if isinstance(r, PourResult)]
     assert [c.target for c in contexts] == [80.0, 120.0]
@@ -56,8 +60,8 @@ def test_a_watched_practice_announces_each_pour_with_its_label() -> None:
 
 async def test_practice_in_the_child_shows_a_context_per_pour_and_the_result(base: str) -> None:  # noqa: F811
     folder = sessions.resolve_session("watched", create=True)
-    job = gssp.PracticeJob("M0", "red-cup", "water", AMOUNTS, str(folder), seed=1, realtime=False)
-    live = start(gssp.practice_job, job, quiet=True)
+    job = jobs.PracticeJob("M0", "red-cup", "water", AMOUNTS, str(folder), seed=1, realtime=False)
+    live = start(jobs.practice_job, job, quiet=True)
     tap = Tap(live)
     app = PourDashboard(tap)
     try:
@@ -80,8 +84,8 @@ async def test_practice_in_the_child_shows_a_context_per_pour_and_the_result(bas
 
 async def test_space_mid_practice_aborts_the_child_run_upright_with_the_pour_written(base: str) -> None:  # noqa: F811
     folder = sessions.resolve_session("stopped", create=True)
-    job = gssp.PracticeJob("M0", "red-cup", "water", AMOUNTS, str(folder), seed=1, realtime=True)
-    live = start(gssp.practice_job, job, quiet=True)
+    job = jobs.PracticeJob("M0", "red-cup", "water", AMOUNTS, str(folder), seed=1, realtime=True)
+    live = start(jobs.practice_job, job, quiet=True)
     app = PourDashboard(live)
     try:
         async with app.run_test(size=(140, 40)) as pilot:
@@ -99,7 +103,7 @@ async def test_space_mid_practice_aborts_the_child_run_upright_with_the_pour_wri
     finally:
         live.close()
     outcome = live.value()
-    assert isinstance(outcome, gssp.Stopped) and outcome.reason == "aborted by the operator" and outcome.done == ()
+    assert isinstance(outcome, jobs.Stopped) and outcome.reason == "aborted by the operator" and outcome.done == ()
     (trial,) = [sessions.read_trial(p) for p in sessions.list_trials(folder)]  # the aborted pour is written
     assert trial.status == "aborted" and trial.angle_deg[-1] < 5.0  # and it ended upright
 
@@ -114,16 +118,16 @@ def test_abort_in_the_second_practice_keeps_the_first(base: str) -> None:  # noq
         if len(contexts) == 2 and isinstance(r, TickRecord) and r.i == 30:
             abort.set()
 
-    job = gssp.PracticeJob("M0", "red-cup", "water", AMOUNTS, str(folder), seed=1, realtime=False)
-    outcome = gssp.practice_job(job, on_tick=send, abort=abort)
-    assert isinstance(outcome, gssp.Stopped) and len(outcome.done) == 1
+    job = jobs.PracticeJob("M0", "red-cup", "water", AMOUNTS, str(folder), seed=1, realtime=False)
+    outcome = jobs.practice_job(job, on_tick=send, abort=abort)
+    assert isinstance(outcome, jobs.Stopped) and len(outcome.done) == 1
     trials = [sessions.read_trial(p) for p in sessions.list_trials(folder)]
     assert len(trials) == 2 and trials[1].status_reason == "aborted by the operator"
 
 
 def test_abort_mid_gssp_leaves_the_run_resumable(base: str) -> None:  # noqa: F811
     folder = sessions.resolve_session("g", create=True)
-    gssp.start(gssp.GsspConfig(**SMALL, mode="batch", n=3), folder)
+    gssp.start(GsspConfig(**SMALL, mode="batch", n=3), folder)
     abort = threading.Event()
     sent: list[LiveRecord] = []
 
@@ -132,8 +136,8 @@ def test_abort_mid_gssp_leaves_the_run_resumable(base: str) -> None:  # noqa: F8
         if isinstance(r, PourContext) and r.label.startswith("iteration 1") and "practice 2 of 3" in r.label:
             abort.set()  # the second practice is stopped as it starts
 
-    outcome = gssp.gssp_job(gssp.GsspJob(str(folder), realtime=False), on_tick=send, abort=abort)
-    assert isinstance(outcome, gssp.Stopped)
+    outcome = jobs.gssp_job(jobs.GsspJob(str(folder), realtime=False), on_tick=send, abort=abort)
+    assert isinstance(outcome, jobs.Stopped)
     labels = [r.label for r in sent if isinstance(r, PourContext)]
     assert labels[0] == "before: evaluating M0 · pour 1 of 2"
     assert labels[2] == "iteration 1: practising with M0 · practice 1 of 3"  # a new stage: no error yet
@@ -147,7 +151,7 @@ def test_abort_mid_gssp_leaves_the_run_resumable(base: str) -> None:  # noqa: F8
 
 def test_fine_tuning_progress_is_streamed_and_abort_stops_it(base: str) -> None:  # noqa: F811
     folder = sessions.resolve_session("ft", create=True)
-    gssp.start(gssp.GsspConfig(**{**SMALL, "epochs": 50}, mode="batch", n=2), folder)
+    gssp.start(GsspConfig(**{**SMALL, "epochs": 50}, mode="batch", n=2), folder)
     abort = threading.Event()
     sent: list[LiveRecord] = []
 
@@ -156,8 +160,8 @@ def test_fine_tuning_progress_is_streamed_and_abort_stops_it(base: str) -> None:
         if isinstance(r, JobStatus) and "epoch" in r.text:
             abort.set()
 
-    outcome = gssp.gssp_job(gssp.GsspJob(str(folder), realtime=False), on_tick=send, abort=abort)
+    outcome = jobs.gssp_job(jobs.GsspJob(str(folder), realtime=False), on_tick=send, abort=abort)
     statuses = [r.text for r in sent if isinstance(r, JobStatus)]
     assert any(s.startswith("fine-tuning M0 -> M1 on") for s in statuses)
-    assert isinstance(outcome, gssp.Stopped) and "interrupted" in outcome.reason
+    assert isinstance(outcome, jobs.Stopped) and "interrupted" in outcome.reason
     assert gssp.resume(folder).iterations[0].fine_tune_done  # the best model so far is kept

@@ -7,9 +7,13 @@ import time
 
 import pytest
 
-from pourcli import record as rec
-from pourcli import sessions
-from pourcli.live import LiveRecord, PourContext, PourResult, Prompt, start
+from pourcli import jobs, sessions
+from pourcli.live import start
+from pourcli.pouring import PourResult
+from pourcli.record.demonstrators import KeyboardDemonstrator
+from pourcli.record.operators import PromptOperator
+from pourcli.record.plans import DemoPlan, plan_demos
+from pourcli.stream import LiveRecord, PourContext, Prompt
 from pourcli.tui.app import RecordDashboard
 
 
@@ -43,8 +47,8 @@ async def test_the_dashboard_forwards_the_tilt_and_prompt_keys_to_the_child() ->
     assert live.value() == ["right", "right", "left", "left", "space", "enter", "enter", "s", "r", "q"]
 
 
-def _plans(n: int = 2) -> list[rec.DemoPlan]:
-    return rec.plan_demos(n, containers=["red-cup"], seed=3)
+def _plans(n: int = 2) -> list[DemoPlan]:
+    return plan_demos(n, containers=["red-cup"], seed=3)
 
 
 class ScriptedKeys:
@@ -75,13 +79,13 @@ def test_the_prompt_operator_asks_through_the_stream_and_reads_the_answer() -> N
         sent.append(r)
         keys.on_prompt()
 
-    op = rec.PromptOperator(keys, send, None, total=2, unit="mL")
+    op = PromptOperator(keys, send, None, total=2, unit="mL")
     plan = _plans()[0]
     assert op.before(plan, None) == "skip"  # "x" answers nothing
     assert isinstance(sent[0], Prompt) and sent[0].lines[0] == "demo 1/2" and "s skip" in sent[0].choices
     abort = threading.Event()
     abort.set()
-    assert rec.PromptOperator(lambda: [], send, abort, 2, "mL").before(plan, None) == "stop"  # abort: stop
+    assert PromptOperator(lambda: [], send, abort, 2, "mL").before(plan, None) == "stop"  # abort: stop
 
 
 def test_a_keyboard_demo_in_the_job_is_announced_poured_by_keys_and_kept(workspace) -> None:
@@ -97,12 +101,12 @@ def test_a_keyboard_demo_in_the_job_is_announced_poured_by_keys_and_kept(workspa
         if isinstance(r, PourContext):
             keys.pour_keys = ["right"] * 7 + [""] * 150 + ["enter"]
 
-    job = rec.KeyboardRecordJob(tuple(_plans()), str(folder))
+    job = jobs.KeyboardRecordJob(tuple(_plans()), str(folder))
     abort = threading.Event()
     guard = threading.Timer(60, abort.set)  # a broken prompt ends the test instead of hanging it
     guard.start()
     try:
-        doc = rec.keyboard_record_job(job, on_tick=send, abort=abort, keys=keys)
+        doc = jobs.keyboard_record_job(job, on_tick=send, abort=abort, keys=keys)
     finally:
         guard.cancel()
     assert doc["n_recorded"] == 1 and doc["stopped"] == "stopped by the operator"
@@ -122,4 +126,4 @@ def _fast_keyboard_rig(monkeypatch: pytest.MonkeyPatch) -> None:
     def fast(self, plan, task):
         return SimRig(task, seed=plan.seed, realtime=False, calibration=self.calibration)
 
-    monkeypatch.setattr(rec.KeyboardDemonstrator, "rig", fast)
+    monkeypatch.setattr(KeyboardDemonstrator, "rig", fast)

@@ -18,8 +18,8 @@ pytestmark = pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is no
 
 VIEW = ("import typer; from pourcli.cli import view; "
         "app = typer.Typer(); view.register(app); app.command()(print); app()")
-LIVE = ("from pourcli.tui import run_with_dashboard; from pourcli.workflow import PourJob; "
-        "o = run_with_dashboard(PourJob(target=100, seed=1, realtime=True, session='live')); "
+LIVE = ("from pourcli.tui import run_with_dashboard; from pourcli.workflow import PourJob, PourRequest; "
+        "o = run_with_dashboard(PourJob(PourRequest(100), seed=1, session='live')); "
         "print('RESULT', o.summary['status'], o.summary['status_reason'])")
 
 

@@ -8,7 +8,8 @@ from rich.table import Table
 from rich.text import Text
 from textual.widgets import Static
 
-from pourcli.live import PourContext, PourResult
+from pourcli.pouring import PourResult
+from pourcli.stream import PourContext
 from pourcli.tui.trace import PourTrace
 
 
@@ -36,11 +37,12 @@ def status_rows(ctx: PourContext | None, trace: PourTrace, result: PourResult | 
         rows.append(("dropped", f"{trace.dropped} frames (display only)"))
     if result is not None:
         err = "—" if not math.isfinite(result.error) else f"{result.error:+.1f} {result.unit}"
-        rows += [("", ""), ("result", Text(result.status, style="bold green" if result.status == "ok" else "bold red")),
+        style = "bold green" if result.status == "ok" else "bold red"
+        rows += [("", ""), ("result", Text(str(result.status), style=style)),
                  ("poured", _amount(result.poured, result.unit)), ("error", err),
                  ("duration", f"{result.duration_s:.2f} s")]
-        if result.reason:
-            rows.append(("reason", result.reason))
+        if result.status_reason:
+            rows.append(("reason", result.status_reason))
         if result.trial:
             rows.append(("trial", result.trial.rsplit("/", 1)[-1]))
     if fault:

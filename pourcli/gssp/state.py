@@ -1,0 +1,217 @@
+"""The GSSP run state: config, requirements per iteration, every pour, the models made, the evaluations.
+
+It is a JSON file (`gssp-state.json`, schema `pourcli.gssp/1`) in the practice session folder,
+rewritten atomically after each pour, so an interrupted run resumes without pouring anything again.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pourcli.errors import BadInput
+from pourcli.gssp.practice import GsspError
+from pourcli.pouring import Amounts, PourResult
+from pourcli.sessions import Status
+
+STATE_FILE = "gssp-state.json"
+STATE_SCHEMA = "pourcli.gssp/1"
+HUMAN_ERROR_ML = 12.37  # the paper's average human pouring error
+DEFAULT_THRESHOLD = 2 * HUMAN_ERROR_ML  # Algorithm 1: twice the average human error
+DEFAULT_N = {"batch": 36, "gradual": 10}
+DEFAULT_MAX_ITERATIONS = 6
+DEFAULT_EPOCHS = 300  # measured: on 36 practices the validation loss levels off by epoch ~300 (best 329 of 600)
+MODES = ("batch", "gradual")
+
+
+def result_json(r: PourResult) -> dict:
+    """One pour as the run state (and `pour practice --json`) keep it: the trial by its file name."""
+    return finite_json({"initial": r.initial, "target": r.target, "poured": r.poured, "status": str(r.status),
+                        "trial": Path(r.trial).name, "seed": r.seed, "status_reason": r.status_reason,
+                        "error": r.error})
+
+
+def result_from_json(p: dict, folder: Path, unit: str) -> PourResult:
+    status = Status(p["status"])
+    poured = math.nan if p["poured"] is None else p["poured"]
+    # Only finished pours are kept: an aborted one ran out of time (an operator's stop is poured again).
+    return PourResult(p["initial"], p["target"], poured, math.nan, status, p["status_reason"], unit, p["seed"],
+                      str(folder / p["trial"]), timed_out=status == Status.ABORTED)
+
+
+def _unit_of(material: str) -> str:
+    from pourcli.containers import load_library
+
+    try:
+        return load_library().material(material).unit
+    except BadInput:
+        return ""
+
+
+@dataclass(frozen=True)
+class GsspConfig:
+    mode: str
+    container: str
+    material: str
+    base_model: str
+    n: int
+    threshold: float = DEFAULT_THRESHOLD  # mL for liquids, g for grains (gradual only)
+    max_iterations: int = DEFAULT_MAX_ITERATIONS  # gradual only
+    epochs: int = DEFAULT_EPOCHS
+    eval_pours: int = 15
+    eval_seed: int = 0
+    seed: int = 0
+    with_demos: tuple[str, ...] = ()  # session folders whose demos are added to the practices
+    guard: bool = True
+
+    def check(self) -> GsspConfig:
+        if self.mode not in MODES:
+            raise GsspError(f"unknown --mode {self.mode!r} (known: {', '.join(MODES)})")
+        for name, value, low in (("n", self.n, 2), ("max-iterations", self.max_iterations, 1),
+                                 ("epochs", self.epochs, 1), ("eval-pours", self.eval_pours, 0)):
+            if value < low:
+                raise GsspError(f"--{name} must be at least {low}, got {value}")
+        if not (math.isfinite(self.threshold) and self.threshold > 0):
+            raise GsspError(f"--threshold must be a positive amount, got {self.threshold:g}")
+        return self
+
+    @property
+    def iterations_allowed(self) -> int:
+        return 1 if self.mode == "batch" else self.max_iterations
+
+
+@dataclass
+class Iteration:
+    index: int  # 1-based
+    model: str  # the model that practiced
+    requirements: list[Amounts]
+    pours: list[PourResult] = field(default_factory=list)
+    mean_error: float | None = None  # set once all n practices are in
+    fine_tuned: str | None = None  # the model made from the practices so far (id chosen before training)
+    fine_tune_done: bool = False
+
+
+@dataclass
+class Evaluation:
+    model: str
+    pours: list[PourResult] = field(default_factory=list)
+
+
+@dataclass
+class RunState:
+    config: GsspConfig
+    iterations: list[Iteration] = field(default_factory=list)
+    before: Evaluation | None = None
+    after: Evaluation | None = None
+    converged: bool = False
+    done: bool = False
+
+    @property
+    def new_model(self) -> str:
+        """The model the run ends with (the base model if it already met the threshold)."""
+        for it in reversed(self.iterations):
+            if it.fine_tune_done:
+                return it.fine_tuned or self.config.base_model
+        return self.config.base_model
+
+    @property
+    def models_made(self) -> list[str]:
+        return [it.fine_tuned for it in self.iterations if it.fine_tune_done and it.fine_tuned]
+
+    def to_json(self) -> dict:
+        def pours(records: list[PourResult]) -> list[dict]:
+            return [result_json(r) for r in records]
+
+        def evaluation(e: Evaluation | None) -> dict | None:
+            return None if e is None else {"model": e.model, "pours": pours(e.pours)}
+
+        cfg = asdict(self.config)
+        cfg["with_demos"] = list(self.config.with_demos)
+        return {
+            "schema": STATE_SCHEMA,
+            "config": cfg,
+            "iterations": [
+                {"index": it.index, "model": it.model,
+                 "requirements": [[a.initial, a.target] for a in it.requirements],
+                 "pours": pours(it.pours), "mean_error": it.mean_error,
+                 "fine_tuned": it.fine_tuned, "fine_tune_done": it.fine_tune_done}
+                for it in self.iterations
+            ],
+            "before": evaluation(self.before),
+            "after": evaluation(self.after),
+            "converged": self.converged,
+            "done": self.done,
+        }
+
+    @classmethod
+    def from_json(cls, raw: dict, source: Path) -> RunState:
+        if raw.get("schema") != STATE_SCHEMA:
+            raise GsspError(f"{source}: not a GSSP run state (schema {raw.get('schema')!r})")
+
+        unit = _unit_of(raw.get("config", {}).get("material", ""))
+
+        def pours(items: list[dict]) -> list[PourResult]:
+            return [result_from_json(p, source.parent, unit) for p in items]
+
+        def evaluation(e: dict | None) -> Evaluation | None:
+            return None if e is None else Evaluation(e["model"], pours(e["pours"]))
+
+        try:
+            cfg = dict(raw["config"])
+            cfg["with_demos"] = tuple(cfg.get("with_demos", ()))
+            return cls(
+                config=GsspConfig(**cfg),
+                iterations=[
+                    Iteration(it["index"], it["model"], [Amounts(*a) for a in it["requirements"]],
+                              pours(it["pours"]), it["mean_error"], it["fine_tuned"], it["fine_tune_done"])
+                    for it in raw["iterations"]
+                ],
+                before=evaluation(raw["before"]),
+                after=evaluation(raw["after"]),
+                converged=raw["converged"],
+                done=raw["done"],
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise GsspError(f"{source}: malformed GSSP run state ({e})") from None
+
+    def save(self, folder: Path) -> Path:
+        """Write the state atomically: a crash leaves the previous state or the new one, never half."""
+        path = folder / STATE_FILE
+        tmp = folder / f".{STATE_FILE}.tmp-{os.getpid()}"
+        try:
+            with open(tmp, "w") as fh:
+                json.dump(finite_json(self.to_json()), fh, indent=2, allow_nan=False)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
+        return path
+
+    @classmethod
+    def load(cls, folder: Path) -> RunState | None:
+        path = folder / STATE_FILE
+        if not path.is_file():
+            return None
+        try:
+            raw = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise GsspError(f"{path}: unreadable GSSP run state ({e})") from None
+        return cls.from_json(raw, path)
+
+
+def finite_json(value: Any) -> Any:
+    """NaN (a pour without a result) as JSON null, everywhere in a document."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: finite_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_json(v) for v in value]
+    return value
+
+
