@@ -144,7 +144,7 @@ class PeepholeLSTMFunction(torch.autograd.Function):
 
 
 class PeepholeLSTM(nn.Module):
-    """One layer of peephole LSTM units; parameters named as DESIGN.md fixes them."""
+    """One layer of peephole LSTM units; parameters named as ARCHITECTURE.md "Model files" fixes them."""
 
     def __init__(self, input_size: int, hidden_size: int) -> None:
         super().__init__()

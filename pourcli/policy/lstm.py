@@ -62,7 +62,7 @@ class Normalization:
 
 @dataclass(frozen=True)
 class PeepholeWeights:
-    """The cell and head parameters as float64 numpy arrays (shapes as in DESIGN.md)."""
+    """The cell and head parameters as float64 numpy arrays (shapes as in ARCHITECTURE.md "Model files")."""
 
     weight_ih: np.ndarray  # (4H, 6)
     weight_hh: np.ndarray  # (4H, H)

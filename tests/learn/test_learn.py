@@ -148,7 +148,7 @@ def test_train_write_load_and_fine_tune(home: Path) -> None:
 
 
 def test_a_card_that_does_not_match_its_weights_is_a_clear_error(home: Path) -> None:
-    net_state = PouringNet().state_dict()  # the DESIGN.md names and shapes (test_lstm checks them)
+    net_state = PouringNet().state_dict()  # the ARCHITECTURE.md names and shapes (test_lstm checks them)
     norm = fit_normalization([trial_sequence(pour_trial(np.random.default_rng(0)))])
     save_model(card_mod.ModelCard(id="ok", normalization=norm), net_state)
     folder = home / "models" / "ok"

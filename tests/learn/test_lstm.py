@@ -43,7 +43,7 @@ def test_parameter_names_and_shapes() -> None:
 
 
 def _equations(sd: dict, x: np.ndarray, h: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One peephole-LSTM step written out as in the paper (DESIGN.md names, gate order i, f, g, o)."""
+    """One peephole-LSTM step written out as in the paper (ARCHITECTURE.md names, gate order i, f, g, o)."""
     Wi, Wf, Wg, Wo = np.split(sd["cell.weight_ih"], 4)
     Ri, Rf, Rg, Ro = np.split(sd["cell.weight_hh"], 4)
     bi, bf, bg, bo = np.split(sd["cell.bias"], 4)

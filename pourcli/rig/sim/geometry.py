@@ -4,8 +4,8 @@ Model. The container is an axisymmetric inner profile r(z) (base at z = 0, lip a
 theta about a horizontal axis so that the lip side at x = +R goes down. A point (x, y, z) of the
 container sits at height Z = z cos(theta) - x sin(theta). The liquid surface is a horizontal plane;
 the volume below a plane Z = Zs is the sum, over thin z-slices of the profile, of the circular
-segment of each slice on the low side of the plane (the cross-section method of Reyes-Montiel 2022,
-see /work/shared/research/physics-and-sensors.md, section 1). From it we tabulate, per container:
+segment of each slice on the low side of the plane (the cross-section method of Reyes-Montiel,
+2022). From it we tabulate, per container:
 
 - `V_s(theta)`: the volume held below the plane through the lowest lip point (the ladle model's
   retained volume). Flow can start only once the contents exceed it: the critical angle.

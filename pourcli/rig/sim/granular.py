@@ -1,6 +1,6 @@
 """Grains in the tilted source container: repose-angle onset, avalanche pulses, Beverloo flow.
 
-Model (/work/shared/research/physics-and-sensors.md, section 2):
+Model (the repose-angle onset and Beverloo's discharge law, W = C rho_b sqrt(g) (D - k d)^(5/2)):
 - The grain surface is a plane at slope alpha to the horizontal (descending toward the lip). While
   the pile is stuck the surface turns with the container (alpha follows theta). Once alpha passes
   the static angle of repose `repose_deg` the surface avalanches and relaxes toward the dynamic

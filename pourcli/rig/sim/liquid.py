@@ -1,6 +1,6 @@
 """Liquid in the tilted source container: ladle-model outflow over the lip, glugging in bottles.
 
-Model (/work/shared/research/physics-and-sensors.md, sections 1-2):
+Model (the tilting-ladle outflow model of Noda, Terashima et al.; Torricelli over the lip):
 - State: the liquid volume V. The head above the lowest lip point follows from the tilt tables,
   h = E^-1(V - V_s(theta)), so rotating back raises V_s and lowers h, but a head present keeps
   flowing until it is gone: after-flow (the ladle model A dh/dt = -q - dV_s/dtheta omega).
