@@ -52,10 +52,20 @@ class PourResult:
     seed: int
     trial: str  # path of the written trial ("" if none)
     timed_out: bool = False  # aborted by the pour's own timeout, not by the operator
+    true_poured: float = math.nan  # really received (simulated rig only)
 
     @property
     def error(self) -> float:
         return self.poured - self.target
+
+    @property
+    def true_error(self) -> float:
+        return self.true_poured - self.target
+
+    @property
+    def actual(self) -> float:
+        """The pour's outcome as scored: the truth where the rig knows it, else the scale's reading."""
+        return self.poured if math.isnan(self.true_poured) else self.true_poured
 
     @property
     def interrupted(self) -> bool:
@@ -73,7 +83,8 @@ def result_of(trial: Trial, unit: str, amounts: Amounts | None = None) -> PourRe
     per_unit = shown_unit(unit, trial.density_g_per_ml)[1]
     a = amounts or Amounts(trial.initial_g / per_unit, trial.target_g / per_unit)
     return PourResult(a.initial, a.target, trial.poured_g / per_unit, trial.duration_s, trial.status,
-                      trial.status_reason, unit, trial.seed, str(trial.path or ""), trial.timed_out)
+                      trial.status_reason, unit, trial.seed, str(trial.path or ""), trial.timed_out,
+                      trial.true_poured_g / per_unit)
 
 
 @dataclass(frozen=True)

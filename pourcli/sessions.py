@@ -1,7 +1,11 @@
 """The HDF5 trial store: one file per trial, written atomically, in `sessions/<name>/`.
 
 Layout (`pourcli.trial/1`, see ARCHITECTURE.md "The trial file"): root attributes describe the
-trial, float64 datasets hold the 60 Hz ticks and the raw scale stream. A trial is written to a hidden
+trial, float64 datasets hold the 60 Hz ticks and the raw scale stream. A simulated trial also holds
+the truth: what the receiving container really got, per tick (dataset `true_poured_g`) and at the
+end (attribute `true_poured_g`). A hardware rig has no truth apart from its scale: its trials write
+the attribute as NaN and no dataset, and trials written before the truth existed read the same
+way. A trial is written to a hidden
 temporary file, flushed, closed and then linked to its final name, so a crash never leaves a
 damaged trial and a finished trial is never overwritten.
 """
@@ -46,6 +50,7 @@ TICK_DATASETS = (
     "omega_cmd_deg_s",
 )
 RAW_DATASETS = ("weight_raw_g", "weight_raw_t_s")
+TRUTH_DATASET = "true_poured_g"  # per tick, relative to the start; the field `true_poured_tick_g`
 _TRIAL_NAME = re.compile(r"^(\d{4})-([a-z]+)\.h5$")
 
 
@@ -80,6 +85,10 @@ class Trial:
     omega_cmd_deg_s: np.ndarray
     weight_raw_g: np.ndarray
     weight_raw_t_s: np.ndarray
+    # The truth (simulated rig only; NaN / empty on hardware and in older trials): the mass that
+    # really landed in the receiver, at the end of the trial and at every tick, relative to the start.
+    true_poured_g: float = math.nan
+    true_poured_tick_g: np.ndarray = field(default_factory=lambda: np.zeros(0))
     # What the pour loop records about itself (root attributes too; a trial made elsewhere has the defaults).
     pour_ticks: int | None = None  # ticks of the pour phase (None: not recorded, every tick counts)
     tare_g: float = math.nan
@@ -117,7 +126,7 @@ class Trial:
 
 LOOP_ATTRS = ("pour_ticks", "tare_g", "settled", "guard", "guard_tripped_s", "stall_guard", "stall_tripped_s",
               "tick_late_p99_ms", "tick_late_max_ms")  # the typed attributes the pour loop records
-_NOT_ATTRS = (*TICK_DATASETS, *RAW_DATASETS, "extra", "path", "timed_out")
+_NOT_ATTRS = (*TICK_DATASETS, *RAW_DATASETS, "true_poured_tick_g", "extra", "path", "timed_out")
 _ATTRS = [f.name for f in fields(Trial) if f.name not in _NOT_ATTRS]
 _REQUIRED = [f.name for f in fields(Trial) if f.name in _ATTRS and f.default is dataclasses.MISSING]
 
@@ -180,6 +189,9 @@ def write_trial(session: Path, trial: Trial) -> Path:
             for name in (*TICK_DATASETS, *RAW_DATASETS):
                 data = np.asarray(getattr(trial, name), dtype=np.float64)
                 f.create_dataset(name, data=data, compression="gzip", compression_opts=4)
+            if len(trial.true_poured_tick_g):
+                data = np.asarray(trial.true_poured_tick_g, dtype=np.float64)
+                f.create_dataset(TRUTH_DATASET, data=data, compression="gzip", compression_opts=4)
             f.flush()
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
@@ -205,6 +217,8 @@ def read_trial(path: str | Path) -> Trial:
                 raise TrialError(f"{path}: not a pourcli trial (schema {f.attrs.get('schema')!r})")
             attrs = {k: _plain(v) for k, v in f.attrs.items()}
             data = {name: np.asarray(f[name][()], dtype=np.float64) for name in (*TICK_DATASETS, *RAW_DATASETS)}
+            if TRUTH_DATASET in f:
+                data["true_poured_tick_g"] = np.asarray(f[TRUTH_DATASET][()], dtype=np.float64)
     except TrialError:
         raise
     except (OSError, KeyError) as e:
