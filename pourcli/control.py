@@ -407,4 +407,5 @@ def _trial(
         tick_late_p99_ms=float(np.percentile(lateness, 99) * 1000),
         tick_late_max_ms=float(lateness.max() * 1000),
         timed_out=timed_out,
+        extra={"scale": getattr(rig, "scale_class", "")},  # sim: the scale class; hardware: its wire protocol
     )

@@ -117,6 +117,7 @@ class PracticeJob:
     seed: int
     guard: bool = True
     realtime: bool = True
+    scale: str | None = None
 
 
 def practice_job(job: PracticeJob, *, on_tick: Callable[[LiveRecord], None],
@@ -132,7 +133,7 @@ def practice_job(job: PracticeJob, *, on_tick: Callable[[LiveRecord], None],
     try:
         return practice(policy, container, material, job.amounts, session=Path(job.session), seed=job.seed,
                         guard=job.guard, on_pour=lambda r: listener.pour_done(r, 0, 0), watch=listener.watch,
-                        realtime=job.realtime)
+                        realtime=job.realtime, scale=job.scale)
     except PourStopped as e:
         return Stopped(str(e), tuple(listener.finished))
 
@@ -167,6 +168,7 @@ class KeyboardRecordJob:
     plans: tuple[DemoPlan, ...]
     session: str  # the session folder
     config: str | None = None  # rig configuration file (the simulated scale's calibration)
+    scale: str | None = None  # the simulated scale's class
 
 
 def keyboard_record_job(job: KeyboardRecordJob, *, on_tick: Callable, abort: threading.Event,
@@ -176,7 +178,7 @@ def keyboard_record_job(job: KeyboardRecordJob, *, on_tick: Callable, abort: thr
 
     lib = load_library()
     unit = lib.material(job.plans[0].material).unit if job.plans else "mL"
-    demonstrator = KeyboardDemonstrator(keys, calibration=load_calibration("sim", job.config))
+    demonstrator = KeyboardDemonstrator(keys, calibration=load_calibration("sim", job.config), scale=job.scale)
     operator = PromptOperator(keys, on_tick, abort, len(job.plans), unit)
 
     def on_start(plan: DemoPlan) -> None:

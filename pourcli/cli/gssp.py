@@ -13,10 +13,11 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.tree import Tree
 
 from pourcli import sessions
+from pourcli.cli.options import ScaleOpt
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.gssp import algorithm as gssp
-from pourcli.gssp.practice import parse_amounts, practice, practice_amounts
+from pourcli.gssp.practice import GsspError, parse_amounts, practice, practice_amounts
 from pourcli.gssp.state import (
     DEFAULT_EPOCHS,
     DEFAULT_MAX_ITERATIONS,
@@ -72,11 +73,15 @@ def practice_cmd(
     session: Annotated[str | None, typer.Option(help="Session for the trials [default: practice-<time>].")] = None,
     seed: Annotated[int | None, typer.Option(help="Seed of the amounts and the rig [default: random].")] = None,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    scale: ScaleOpt = None,
     no_tui: NoTuiOpt = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
     """Practice: pour N times with a model and log each pour as a kind=practice trial."""
     from pourcli.learn import registry
+    from pourcli.rig.config import resolve_scale_class
+
+    scale_class = resolve_scale_class("sim", scale)
 
     lib = load_library()
     c, m = lib.container(container), lib.material(material)
@@ -88,7 +93,8 @@ def practice_cmd(
     if _watching(json, no_tui):
         from pourcli.tui import run_with_dashboard
 
-        job = PracticeJob(model_id, c.id, m.id, tuple(reqs), str(folder), seed, guard=not no_guard)
+        job = PracticeJob(model_id, c.id, m.id, tuple(reqs), str(folder), seed, guard=not no_guard,
+                          scale=scale_class)
         outcome = run_with_dashboard(job, practice_job)
         done = outcome.done if isinstance(outcome, Stopped) else outcome
         for k, r in enumerate(done):
@@ -98,18 +104,19 @@ def practice_cmd(
             raise typer.Exit(130)
         records = outcome
     else:
-        records = _practice_with_progress(policy, c, m, reqs, folder, seed, guard=not no_guard, quiet=json)
+        records = _practice_with_progress(policy, c, m, reqs, folder, seed, guard=not no_guard, scale=scale_class,
+                                          quiet=json)
     stats = error_stats(records).to_json(m.unit)
     if json:
         print_json({"session": folder.name, "model": model_id, "container": c.id, "material": m.id,
-                    "unit": m.unit, "seed": seed, "guard": not no_guard, **stats,
+                    "unit": m.unit, "seed": seed, "guard": not no_guard, "scale": scale_class, **stats,
                     "practices": [result_json(r) for r in records]})
         return
     stdout.print(f"mean error {_fmt(stats['mu_e'], m.unit)} (sd {_fmt(stats['sigma_e'], m.unit)}) over "
                  f"{stats['n']} practices; trials: {folder}")
 
 
-def _practice_with_progress(policy, c, m, reqs, folder: Path, seed: int, *, guard: bool,
+def _practice_with_progress(policy, c, m, reqs, folder: Path, seed: int, *, guard: bool, scale: str | None,
                             quiet: bool) -> list[PourResult]:
     """Practice with a progress bar and one line per practice on stderr."""
     with _pour_progress() as progress:
@@ -123,7 +130,7 @@ def _practice_with_progress(policy, c, m, reqs, folder: Path, seed: int, *, guar
             done.append(r)
 
         try:
-            return practice(policy, c, m, reqs, session=folder, seed=seed, guard=guard, on_pour=on_pour)
+            return practice(policy, c, m, reqs, session=folder, seed=seed, guard=guard, scale=scale, on_pour=on_pour)
         except PourStopped as e:
             stderr.print(f"stopped: {e}; the finished practices are in {folder}")
             raise typer.Exit(130) from None
@@ -210,11 +217,16 @@ def gssp_cmd(
     ] = None,
     resume: Annotated[str | None, typer.Option(help="Continue the GSSP run stored in this session.")] = None,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    scale: ScaleOpt = None,
     no_tui: NoTuiOpt = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
     """Generalize a model to a container/material by self-supervised practicing (GSSP)."""
+    from pourcli.rig.config import resolve_scale_class
+
     if resume is not None:
+        if scale is not None:
+            raise GsspError("--scale cannot change a run being resumed: it keeps the scale it started with")
         folder = sessions.resolve_session(resume)
         state = gssp.resume(folder)
     else:
@@ -225,7 +237,7 @@ def gssp_cmd(
             mode=mode, container=container, material=material, base_model=model or _default_model(),
             n=n if n is not None else DEFAULT_N.get(mode, 10), threshold=threshold,
             max_iterations=max_iterations, epochs=epochs, eval_pours=eval_pours, eval_seed=eval_seed,
-            seed=seed, with_demos=demos, guard=not no_guard,
+            seed=seed, with_demos=demos, guard=not no_guard, scale=resolve_scale_class("sim", scale),
         ).check()
         folder = sessions.resolve_session(session or _stamp("gssp"), create=True)
         state = gssp.start(config, folder)

@@ -149,7 +149,8 @@ def _evaluate(
         listen.pour_done(record, len(ev.pours), len(amounts))
 
     pour_amounts(policy, container, material, amounts[done:], seeds[done:], session=session, kind="eval",
-                 rig=listen.rig, loop=LoopConfig(guard=cfg.guard), on_pour=keep, watch=listen.watch)
+                 rig=replace(listen.rig, scale=cfg.scale), loop=LoopConfig(guard=cfg.guard), on_pour=keep,
+                 watch=listen.watch)
 
 
 def _practice(
@@ -173,8 +174,8 @@ def _practice(
 
         seeds = [practice_seed(cfg.seed, it.index, k) for k in range(done, total)]
         pour_amounts(_policy(it.model), container, material, it.requirements[done:], seeds, session=session,
-                     kind="practice", rig=listen.rig, loop=LoopConfig(guard=cfg.guard), on_pour=keep,
-                     watch=listen.watch)
+                     kind="practice", rig=replace(listen.rig, scale=cfg.scale), loop=LoopConfig(guard=cfg.guard),
+                     on_pour=keep, watch=listen.watch)
     if it.mean_error is None:
         it.mean_error = error_stats(it.pours).mu_e
         save(None)

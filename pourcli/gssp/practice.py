@@ -47,11 +47,14 @@ def practice(
     on_pour: Callable[[PourResult], None] | None = None,
     watch: Watch | None = None,
     realtime: bool = False,
+    scale: str | None = None,
 ) -> list[PourResult]:
-    """`pour practice`: pour each requirement once as a practice (rig seeds fixed by `seed`)."""
+    """`pour practice`: pour each requirement once as a practice (rig seeds fixed by `seed`).
+
+    `scale`: the simulated scale's class (None: the rig configuration's)."""
     seeds = [practice_seed(seed, 0, k) for k in range(len(amounts))]
     return pour_amounts(policy, container, material, amounts, seeds, session=session, kind="practice",
-                        rig=RigSettings(realtime=realtime), loop=LoopConfig(guard=guard), on_pour=on_pour,
+                        rig=RigSettings(realtime=realtime, scale=scale), loop=LoopConfig(guard=guard), on_pour=on_pour,
                         watch=watch)
 
 

@@ -67,6 +67,7 @@ class GsspConfig:
     seed: int = 0
     with_demos: tuple[str, ...] = ()  # session folders whose demos are added to the practices
     guard: bool = True
+    scale: str | None = None  # the simulated scale's class, fixed when the run starts (None: the default)
 
     def check(self) -> GsspConfig:
         if self.mode not in MODES:

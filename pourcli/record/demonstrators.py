@@ -37,6 +37,7 @@ class SyntheticDemonstrator:
 
     seed: int = 0
     calibration: Calibration = None
+    scale: str | None = None  # the simulated scale's class (None: the default)
     name: str = "synthetic"
     loop: LoopConfig = field(default_factory=lambda: LoopConfig(guard=False))
 
@@ -49,7 +50,7 @@ class SyntheticDemonstrator:
     def rig(self, plan: DemoPlan, task: PourTask) -> Rig:
         from pourcli.rig.sim import SimRig
 
-        return SimRig(task, seed=plan.seed, realtime=False, calibration=self.calibration)
+        return SimRig(task, seed=plan.seed, realtime=False, calibration=self.calibration, scale=self.scale)
 
 
 @dataclass
@@ -58,6 +59,7 @@ class KeyboardDemonstrator:
 
     keys: Callable[[], list[str]]
     calibration: Calibration = None
+    scale: str | None = None  # the simulated scale's class (None: the default)
     name: str = "keyboard"
     loop: LoopConfig = field(default_factory=lambda: LoopConfig(guard=False, timeout_s=60.0))
 
@@ -67,4 +69,4 @@ class KeyboardDemonstrator:
     def rig(self, plan: DemoPlan, task: PourTask) -> Rig:
         from pourcli.rig.sim import SimRig
 
-        return SimRig(task, seed=plan.seed, realtime=True, calibration=self.calibration)
+        return SimRig(task, seed=plan.seed, realtime=True, calibration=self.calibration, scale=self.scale)

@@ -24,6 +24,7 @@ class RigSettings:
     kind: str = "sim"  # one of RIG_KINDS
     config: str | None = None  # rig configuration file (default: $POUR_RIG_CONFIG or the per-user file)
     realtime: bool = False  # pace the simulated rig in real time (a watched pour)
+    scale: str | None = None  # the simulated scale's class; None = [sim] scale of the rig configuration
 
     def check(self) -> RigSettings:
         if self.kind not in RIG_KINDS:
@@ -38,9 +39,11 @@ def make_rig(settings: RigSettings, task: PourTask, seed: int) -> Rig:
 
 def _sim_rig(settings: RigSettings, task: PourTask, seed: int) -> Rig:
     from pourcli.calibration import load_calibration
+    from pourcli.rig.config import resolve_scale_class
     from pourcli.rig.sim import SimRig
 
-    return SimRig(task, seed=seed, realtime=settings.realtime, calibration=load_calibration("sim", settings.config))
+    return SimRig(task, seed=seed, realtime=settings.realtime, calibration=load_calibration("sim", settings.config),
+                  scale=resolve_scale_class("sim", settings.scale, settings.config))
 
 
 def _hardware_rig(settings: RigSettings, task: PourTask, seed: int) -> Rig:
@@ -80,10 +83,12 @@ class SerialScaleSource:
 
 
 @contextmanager
-def calibration_scale(kind: str, config, seed: int, by_hand: Placer) -> Iterator[tuple[object, Placer]]:
+def calibration_scale(kind: str, config, seed: int, by_hand: Placer,
+                      scale: str | None = None) -> Iterator[tuple[object, Placer]]:
     """(source of raw samples, how masses get placed) of a rig kind's scale, closed on the way out.
 
-    The simulated rig places the masses itself; on hardware `by_hand` asks the operator to.
+    The simulated rig (of scale class `scale`) places the masses itself; on hardware `by_hand` asks
+    the operator to.
     """
     RigSettings(kind).check()
     if kind == "sim":
@@ -93,7 +98,7 @@ def calibration_scale(kind: str, config, seed: int, by_hand: Placer) -> Iterator
 
         lib = load_library()
         empty = PourTask(lib.container("red-cup"), lib.material("water"), 1.0, math.nan)
-        sim = SimRig(empty, seed=seed, calibration=None)  # raw readings: the fit is what we are after
+        sim = SimRig(empty, seed=seed, calibration=None, scale=scale)  # raw readings: the fit is what we are after
         sim.connect()
         try:
             yield RigScale(sim), SimPlacer(sim)

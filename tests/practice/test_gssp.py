@@ -17,6 +17,7 @@ from pourcli.gssp import algorithm as gssp
 from pourcli.gssp.practice import GsspError, practice_amounts
 from pourcli.gssp.state import STATE_FILE, GsspConfig, Iteration, RunState
 from pourcli.learn import registry
+from pourcli.learn.dataset import unusable_reason
 from pourcli.policy.baselines import make_baseline
 from pourcli.pouring import Amounts, PourResult, PourStopped, pour_and_write, result_of
 from pourcli.rig.factory import RigSettings, make_rig
@@ -27,6 +28,11 @@ def run(session: str, **kw) -> tuple[RunState, Path]:
     folder = sessions.resolve_session(session, create=True)
     state = gssp.run(gssp.start(GsspConfig(**{**SMALL, **kw}), folder), folder)
     return state, folder
+
+
+def usable_practice_files(folder: Path) -> list[str]:
+    """The practices fine-tuning can learn from (the tiny model may time out on one)."""
+    return [name for name in practice_files(folder) if unusable_reason(sessions.read_trial(folder / name)) is None]
 
 
 def test_batch_fine_tunes_once_and_compares_on_the_same_amounts(base: str) -> None:
@@ -42,7 +48,7 @@ def test_batch_fine_tunes_once_and_compares_on_the_same_amounts(base: str) -> No
     assert card.gssp["mode"] == "batch" and card.gssp["container"] == "red-cup" and card.gssp["n_practices"] == 4
     assert card.gssp["after"]["mu_e"] == pytest.approx(doc["after"]["mu_e"])
     assert [d["session"] for d in card.training_data] == ["b"]
-    assert sorted(card.training_data[0]["trials"]) == practice_files(folder)
+    assert sorted(card.training_data[0]["trials"]) == usable_practice_files(folder)
     trial = sessions.read_trial(folder / practice_files(folder)[0])
     assert trial.kind == "practice" and trial.model == "M0" and trial.guard is True
     json.dumps(doc, allow_nan=False)
@@ -120,7 +126,7 @@ def test_fine_tuning_with_demos_records_them(base: str, tiny_model: Path) -> Non
     card = registry.load_model(state.new_model).card
     assert card.gssp["with_demos"] == [str(demos)]
     assert {d["session"] for d in card.training_data} == {"d", "demos"}
-    assert card.metrics["n_train"] + card.metrics["n_val"] == 3 + 5
+    assert card.metrics["n_train"] + card.metrics["n_val"] == len(usable_practice_files(folder)) + 5
 
 
 def test_practice_amounts_are_seeded_and_apart_from_the_evaluation_amounts() -> None:
