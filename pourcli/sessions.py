@@ -1,9 +1,9 @@
 """The HDF5 trial store: one file per trial, written atomically, in `sessions/<name>/`.
 
-Layout (`pourcli.trial/1`, see DESIGN.md): root attributes describe the trial, float64
-datasets hold the 60 Hz ticks and the raw scale stream. A simulated trial also holds the truth:
-what the receiving container really got, per tick (dataset `true_poured_g`) and at the end
-(attribute `true_poured_g`). A hardware rig has no truth apart from its scale: its trials write
+Layout (`pourcli.trial/1`, see ARCHITECTURE.md "The trial file"): root attributes describe the
+trial, float64 datasets hold the 60 Hz ticks and the raw scale stream. A simulated trial also holds
+the truth: what the receiving container really got, per tick (dataset `true_poured_g`) and at the
+end (attribute `true_poured_g`). A hardware rig has no truth apart from its scale: its trials write
 the attribute as NaN and no dataset, and trials written before the truth existed read the same
 way. A trial is written to a hidden
 temporary file, flushed, closed and then linked to its final name, so a crash never leaves a
@@ -12,11 +12,13 @@ damaged trial and a finished trial is never overwritten.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
 from dataclasses import dataclass, field, fields
 from datetime import UTC, datetime
+from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -31,7 +33,18 @@ if TYPE_CHECKING:
 
 SCHEMA = "pourcli.trial/1"
 KINDS = ("demo", "practice", "eval", "calibration")
-STATUSES = ("ok", "aborted", "fault")
+
+
+class Status(StrEnum):
+    """How a pour ended (the trial's `status` attribute)."""
+
+    OK = "ok"
+    ABORTED = "aborted"  # the operator (Ctrl-C, SIGTERM, abort) or the pour's timeout stopped it
+    FAULT = "fault"  # a device or the policy failed
+
+
+STATUSES = tuple(s.value for s in Status)
+TIMEOUT_PREFIX = "timeout"  # an aborted trial's status_reason starts with this when the pour ran out of time
 TICK_DATASETS = (
     "t_s",
     "angle_deg",
@@ -42,7 +55,6 @@ TICK_DATASETS = (
 )
 RAW_DATASETS = ("weight_raw_g", "weight_raw_t_s")
 TRUTH_DATASET = "true_poured_g"  # per tick, relative to the start; the field `true_poured_tick_g`
-OPTIONAL_ATTRS = {"true_poured_g": math.nan}  # absent from older trials: read as these defaults
 _TRIAL_NAME = re.compile(r"^(\d{4,})-([a-z]+)\.h5$")  # 0001 ... 9999, 10000, ...
 
 
@@ -67,7 +79,7 @@ class Trial:
     seed: int
     started_at: str
     duration_s: float
-    status: str
+    status: Status
     status_reason: str
     t_s: np.ndarray
     angle_deg: np.ndarray
@@ -81,9 +93,20 @@ class Trial:
     # really landed in the receiver, at the end of the trial and at every tick, relative to the start.
     true_poured_g: float = math.nan
     true_poured_tick_g: np.ndarray = field(default_factory=lambda: _no_ticks())
-    # Further root attributes (guard used, loop timing, ...): str, float, int or bool.
+    # What the pour loop records about itself (root attributes too; a trial made elsewhere has the defaults).
+    pour_ticks: int | None = None  # ticks of the pour phase (None: not recorded, every tick counts)
+    tare_g: float = math.nan
+    settled: bool = True  # the scale settled after the pour
+    guard: bool = False  # the overshoot guard was on
+    guard_tripped_s: float = math.nan
+    stall_guard: bool = False
+    stall_tripped_s: float = math.nan
+    tick_late_p99_ms: float = math.nan
+    tick_late_max_ms: float = math.nan
+    # Further root attributes (a demo's demonstrator and plan, ...): str, float, int or bool.
     extra: dict = field(default_factory=dict)
     path: Path | None = None
+    timed_out: bool = False  # aborted by the pour's own timeout (kept in the file as the status_reason)
 
     @property
     def n_ticks(self) -> int:
@@ -93,6 +116,21 @@ class Trial:
     def final_weight_g(self) -> float:
         """The last filtered weight the policy saw (NaN without ticks)."""
         return float(self.weight_g[-1]) if len(self.weight_g) else math.nan
+
+    @property
+    def pour_tick_count(self) -> int:
+        """The ticks of the pour phase (all of them when the loop did not record it)."""
+        return self.n_ticks if self.pour_ticks is None else min(int(self.pour_ticks), self.n_ticks)
+
+    def loop_attributes(self) -> dict:
+        """The pour loop's attributes as stored (those not recorded left out), then the further ones."""
+        recorded = {name: getattr(self, name) for name in LOOP_ATTRS if getattr(self, name) is not None}
+        return recorded | self.extra
+
+    @property
+    def interrupted(self) -> bool:
+        """The operator ended the pour (Ctrl-C, SIGTERM, abort), not its own timeout."""
+        return self.status == Status.ABORTED and not self.timed_out
 
 
 @dataclass(frozen=True)
@@ -121,6 +159,7 @@ class TrialSummary:
     max_angle_deg: float  # NaN without ticks
     raw_samples: int
     true_poured_g: float = math.nan
+    settled: bool = True
     extra: dict = field(default_factory=dict)
     path: Path | None = None
 
@@ -133,8 +172,12 @@ class UnreadableTrial:
     reason: str
 
 
-_NOT_ATTRS = (*TICK_DATASETS, *RAW_DATASETS, "true_poured_tick_g", "extra", "path")
-_ATTRS = [f.name for f in fields(Trial) if f.name not in _NOT_ATTRS and f.name not in OPTIONAL_ATTRS]
+LOOP_ATTRS = ("pour_ticks", "tare_g", "settled", "guard", "guard_tripped_s", "stall_guard", "stall_tripped_s",
+              "tick_late_p99_ms", "tick_late_max_ms")  # the typed attributes the pour loop records
+_NOT_ATTRS = (*TICK_DATASETS, *RAW_DATASETS, "true_poured_tick_g", "extra", "path", "timed_out")
+_ATTRS = [f.name for f in fields(Trial) if f.name not in _NOT_ATTRS]
+_REQUIRED = [f.name for f in fields(Trial) if f.name in _ATTRS and f.default is dataclasses.MISSING]
+_SUMMARY_ATTRS = [f.name for f in fields(TrialSummary) if f.name in _ATTRS]  # the rest go to its `extra`
 
 
 def _no_ticks() -> np.ndarray:
@@ -206,8 +249,10 @@ def write_trial(session: Path, trial: Trial) -> Path:
     try:
         with h5py.File(tmp, "w") as f:
             f.attrs["schema"] = SCHEMA
-            for name in (*_ATTRS, *OPTIONAL_ATTRS):
-                f.attrs[name] = getattr(trial, name)
+            for name in _ATTRS:
+                value = getattr(trial, name)
+                if value is not None:
+                    f.attrs[name] = str(value) if isinstance(value, StrEnum) else value
             for name, value in trial.extra.items():
                 f.attrs[name] = value
             for name in (*TICK_DATASETS, *RAW_DATASETS):
@@ -250,13 +295,16 @@ def read_trial(path: str | Path) -> Trial:
         raise
     except (OSError, KeyError) as e:
         raise TrialError(f"{path}: unreadable trial ({e})") from None
-    try:
-        core = {name: attrs.pop(name) for name in _ATTRS}
-    except KeyError as e:
-        raise TrialError(f"{path}: missing attribute {e}") from None
-    core.update({name: attrs.pop(name, default) for name, default in OPTIONAL_ATTRS.items()})
+    missing = [name for name in _REQUIRED if name not in attrs]
+    if missing:
+        raise TrialError(f"{path}: missing attribute {missing[0]!r}")
+    core = {name: attrs.pop(name) for name in _ATTRS if name in attrs}
     attrs.pop("schema")
-    return Trial(**core, **data, extra=attrs, path=path)
+    if core["status"] not in STATUSES:
+        raise TrialError(f"{path}: unknown trial status {core['status']!r}")
+    core["status"] = Status(core["status"])
+    timed_out = core["status"] == Status.ABORTED and core["status_reason"].startswith(TIMEOUT_PREFIX)
+    return Trial(**core, **data, extra=attrs, path=path, timed_out=timed_out)
 
 
 def read_trial_summary(path: str | Path) -> TrialSummary:
@@ -279,11 +327,10 @@ def read_trial_summary(path: str | Path) -> TrialSummary:
         raise
     except (OSError, KeyError, ValueError, IndexError) as e:
         raise TrialError(f"{path}: unreadable trial ({e})") from None
-    try:
-        core = {name: attrs.pop(name) for name in _ATTRS}
-    except KeyError as e:
-        raise TrialError(f"{path}: missing attribute {e}") from None
-    core.update({name: attrs.pop(name, default) for name, default in OPTIONAL_ATTRS.items()})
+    missing = [name for name in _REQUIRED if name not in attrs]
+    if missing:
+        raise TrialError(f"{path}: missing attribute {missing[0]!r}")
+    core = {name: attrs.pop(name) for name in _SUMMARY_ATTRS if name in attrs}
     attrs.pop("schema")
     max_angle = float(angle.max()) if len(angle) else math.nan
     return TrialSummary(**core, n_ticks=int(n_ticks), final_weight_g=final, max_angle_deg=max_angle,

@@ -39,7 +39,7 @@ def _trial_row(t: TrialSummary) -> dict:
         "duration_s": round(t.duration_s, 3),
         "status": t.status,
         "status_reason": t.status_reason,
-        "settled": bool(t.extra.get("settled", True)),
+        "settled": t.settled,
         "flags": trial_flags(t),
     }
 
@@ -145,7 +145,8 @@ def show(trial: Annotated[str, typer.Argument(help="Path of a trial file.")], js
         "n_ticks": t.n_ticks,
         "max_angle_deg": round(t.max_angle_deg, 2) if t.n_ticks else None,
         "raw_samples": t.raw_samples,
-        "extra": {k: _finite_or_none(v) for k, v in t.extra.items()},
+        "true_poured_g": _finite_or_none(t.true_poured_g),
+        "extra": {k: _finite_or_none(v) for k, v in ({"settled": t.settled} | t.extra).items()},
     }
     if json:
         print_json(row)
