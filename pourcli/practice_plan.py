@@ -29,7 +29,8 @@ from typing import Protocol
 import numpy as np
 
 from pourcli.containers import Container, Material
-from pourcli.evaluate import FILL_RANGE, MIN_TARGET, TARGET_RANGE, Amounts
+from pourcli.evaluate import FILL_RANGE, MIN_TARGET, TARGET_RANGE
+from pourcli.pouring import Amounts
 
 PLANS = ("random", "active")
 DEFAULT_PLAN = "random"  # the paper's; see the README for the measured comparison

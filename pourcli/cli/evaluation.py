@@ -10,23 +10,25 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from pourcli import evaluate, sessions
+from pourcli.cli.options import ScaleOpt
 from pourcli.cli.output import print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig
-from pourcli.workflow import DEFAULT_BASELINE, JobError, PourJob, build_policy
+from pourcli.rig.factory import RigSettings
+from pourcli.workflow import DEFAULT_BASELINE, JobError, named_policy
 
 
 def _split(value: str | None) -> list[str]:
     return [v.strip() for v in value.split(",") if v.strip()] if value else []
 
 
-def _default_spec() -> PourJob:
+def _default_spec() -> dict:
     """The default model when one exists (shipped or in the workspace), else the default baseline."""
     from pourcli.learn import registry
 
     if registry.model_exists(registry.DEFAULT_MODEL_ID):
-        return PourJob(target=1.0, model=registry.DEFAULT_MODEL_ID)
-    return PourJob(target=1.0, policy=DEFAULT_BASELINE)
+        return {"model": registry.DEFAULT_MODEL_ID}
+    return {"policy": DEFAULT_BASELINE}
 
 
 def eval_cmd(
@@ -38,20 +40,27 @@ def eval_cmd(
     seed: Annotated[int, typer.Option(help="Seed of the amounts and of the simulated rig.")] = 0,
     plot: Annotated[Path | None, typer.Option(help="Write actual-vs-target scatter plots to this PNG.")] = None,
     session: Annotated[str | None, typer.Option(help="Session for the eval trials [default: eval-<time>].")] = None,
-    no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    guard: Annotated[bool, typer.Option(
+        "--guard/--no-guard",
+        help="Measure with the overshoot guard on; off by default, the paper's protocol (the policy alone).",
+    )] = False,
+    scale: ScaleOpt = None,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
-    """Pour N times per container/material with random amounts and report mu_e, sigma_e, duration."""
+    """Pour N times per container/material with random amounts and report mu_e, sigma_e, duration.
+
+    On the simulated rig the errors are scored against the mass really received, with the
+    scale's reading beside them; on hardware the scale is the only measurement.
+    """
+    from pourcli.rig.config import resolve_scale_class
+
+    scale_class = resolve_scale_class("sim", scale)
     lib = load_library()
     cases = [(lib.container(c), lib.material(m)) for c in _split(containers) for m in _split(materials)]
     if not cases:
         raise JobError("give at least one container and one material")
-    specs = [PourJob(target=1.0, model=m) for m in _split(model)] + [
-        PourJob(target=1.0, policy=p) for p in _split(policy)
-    ]
-    policies = [build_policy(job) for job in (specs or [_default_spec()])]
-    guard = not no_guard
-    base_job = PourJob(target=1.0, loop=LoopConfig(guard=guard))
+    specs = [{"model": m} for m in _split(model)] + [{"policy": p} for p in _split(policy)]
+    policies = [named_policy(**spec) for spec in (specs or [_default_spec()])]
     folder = sessions.resolve_session(session or evaluate.eval_session_name(), create=True)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     with Progress(*columns, console=stderr, transient=True) as progress:
@@ -60,20 +69,38 @@ def eval_cmd(
         def on_pour(label: str, done: int, total: int) -> None:
             progress.update(task_id, completed=done, description=label)
 
-        rows = evaluate.evaluate(cases, policies, base_job, pours=pours, seed=seed, session=folder, on_pour=on_pour)
+        rows = evaluate.evaluate(cases, policies, rig=RigSettings(scale=scale_class), loop=LoopConfig(guard=guard),
+                                 pours=pours, seed=seed, session=folder, on_pour=on_pour)
     if plot is not None:
         evaluate.plot(rows, plot)
     if json:
-        print_json({"session": folder.name, "seed": seed, "pours": pours, "guard": guard,
-                    "plot": str(plot) if plot else None, "results": [r.to_json() for r in rows]})
+        scored = "truth" if any(r.scored_against == "truth" for r in rows) else "scale"
+        print_json({"session": folder.name, "seed": seed, "pours": pours, "guard": guard, "scale": scale_class,
+                    "scored_against": scored, "plot": str(plot) if plot else None,
+                    "results": [r.to_json() for r in rows]})
         return
-    table = Table("container", "material", "policy / model", "n", "μe", "σe", "mean duration (s)",
-                  title=f"Errors of pouring (guard {'on' if guard else 'off'}, seed {seed})")
-    for r in rows:
-        table.add_row(r.container, r.material, r.label, str(len(r.pours)), f"{r.mu_e:.2f} {r.unit}",
-                      f"{r.sigma_e:.2f} {r.unit}", f"{r.mean_duration_s:.2f}")
-    stdout.print(table)
+    stdout.print(_table(rows, guard=guard, seed=seed, scale=scale_class))
     stdout.print(f"trials: {folder}" + (f"   plot: {plot}" if plot else ""), style="dim")
+
+
+def _table(rows: list[evaluate.EvalRow], *, guard: bool, seed: int, scale: str) -> Table:
+    """μe and σe as scored (the truth on the sim) and, where that is the truth, as the scale read them."""
+    truth = any(r.scored_against == "truth" for r in rows)
+    scored = "against the truth, scale reading beside" if truth else "by the scale"
+    table = Table("container", "material", "policy / model", "n", "μe", "σe",
+                  title=f"Errors of pouring (guard {'on' if guard else 'off'}, scored {scored}, scale {scale}, "
+                        f"seed {seed})")
+    if truth:
+        table.add_column("μe (scale)")
+        table.add_column("σe (scale)")
+    table.add_column("mean duration (s)")
+    for r in rows:
+        cells = [r.container, r.material, r.label, str(len(r.pours)), f"{r.mu_e:.2f} {r.unit}",
+                 f"{r.sigma_e:.2f} {r.unit}"]
+        if truth:
+            cells += [f"{r.mu_e_scale:.2f} {r.unit}", f"{r.sigma_e_scale:.2f} {r.unit}"]
+        table.add_row(*cells, f"{r.mean_duration_s:.2f}")
+    return table
 
 
 def register(app: typer.Typer) -> None:

@@ -9,10 +9,12 @@ import typer
 from rich.live import Live
 from rich.text import Text
 
+from pourcli.cli.options import ScaleOpt
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig, TickRecord
-from pourcli.workflow import PourJob, run_job
+from pourcli.rig.factory import RigSettings
+from pourcli.workflow import PourJob, PourRequest, run_job
 
 
 class TickLine:
@@ -48,25 +50,24 @@ def run(
     rig: Annotated[str, typer.Option(help="sim (the simulated rig) or hardware (see `pour doctor`).")] = "sim",
     config: Annotated[str | None, typer.Option(help="Rig configuration file [default: per-user rig.toml].")] = None,
     realtime: Annotated[bool, typer.Option("--realtime", help="Pace the simulated rig in real time.")] = False,
+    scale: ScaleOpt = None,
     timeout: Annotated[float, typer.Option(min=1.0, help="Bring the container back after this many seconds.")] = 30.0,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
     no_tui: Annotated[bool, typer.Option("--no-tui", help="No dashboard: a one-line progress display.")] = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document with the result.")] = False,
 ) -> None:
     """Pour TARGET on the rig (the simulated rig by default) and write the trial."""
+    from pourcli.rig.config import resolve_scale_class
+
+    scale_class = resolve_scale_class(rig, scale, config) if rig in ("sim", "hardware") else None
     watching = is_interactive() and not json
     job = PourJob(
-        target=target,
-        container=container,
-        material=material,
-        initial=initial,
+        PourRequest(target, container, material, initial),
         policy=policy,
         model=model,
         session=session,
         seed=seed,
-        rig=rig,
-        config=config,
-        realtime=realtime or watching,
+        rig=RigSettings(rig, config, realtime=realtime or watching, scale=scale_class),
         loop=_loop_config(rig, config, guard=not no_guard, timeout_s=timeout),
     )
     if watching and not no_tui:
@@ -103,14 +104,19 @@ def _print_result(s: dict) -> None:
     unit = s["unit"]
     key = "g" if unit == "g" else "ml"
     poured, error = s[f"poured_{key}"], s[f"error_{key}"]
+    true_poured, true_error = s[f"true_poured_{key}"], s[f"true_error_{key}"]
     status = "[green]ok[/]" if s["status"] == "ok" else f"[red]{s['status']}[/]: {s['status_reason']}"
     label = s["model"] or s["policy"]
     if poured is None:
         stdout.print(f"{s['container']} · {s['material']} · {label}: no result — {status}", soft_wrap=True)
     else:
+        # On the simulated rig the truth comes first: the scale is an instrument with its own delay.
+        measured = (f"poured {poured:.1f} {unit}   error {error:+.1f} {unit}" if true_poured is None else
+                    f"poured {true_poured:.1f} {unit}   error {true_error:+.1f} {unit}   "
+                    f"(scale read {poured:.1f} {unit}, {error:+.1f})")
         stdout.print(
             f"{s['container']} · {s['material']} · {label}   target {s[f'target_{key}']:.1f} {unit}   "
-            f"poured {poured:.1f} {unit}   error {error:+.1f} {unit}   {s['duration_s']:.1f} s   {status}",
+            f"{measured}   {s['duration_s']:.1f} s   {status}",
             soft_wrap=True,
         )
     stdout.print(f"trial: {s['trial']}", style="dim", soft_wrap=True)

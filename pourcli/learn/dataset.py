@@ -30,7 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from pourcli.policy.lstm import N_FEATURES, RATE_HZ, Normalization
+from pourcli.policy.lstm import N_FEATURES, Normalization
+from pourcli.rate import TICK_HZ
 from pourcli.sessions import Trial, TrialError
 from pourcli.stall import StallDetector
 
@@ -58,7 +59,7 @@ def unusable_reason(trial: Trial) -> str | None:
         return "no finite poured_g / initial_g"
     if trial.D_mm <= 0 or not math.isfinite(trial.H_mm):
         return "bad container geometry"
-    ticks = _pour_ticks(trial)
+    ticks = trial.pour_tick_count
     if ticks < 2:
         return f"only {ticks} pour ticks"
     if not (np.all(np.isfinite(trial.angle_deg[:ticks])) and np.all(np.isfinite(trial.weight_g[:ticks]))):
@@ -66,14 +67,9 @@ def unusable_reason(trial: Trial) -> str | None:
     return None
 
 
-def _pour_ticks(trial: Trial) -> int:
-    ticks = trial.extra.get("pour_ticks")
-    return trial.n_ticks if ticks is None else min(int(ticks), trial.n_ticks)
-
-
 def trial_sequence(trial: Trial) -> TrialSequence:
     """x(t) = [theta, f, f_total, f_2pour = poured_g, H, kappa] and omega(t) (see the module doc)."""
-    ticks = _pour_ticks(trial)
+    ticks = trial.pour_tick_count
     theta = np.asarray(trial.angle_deg[:ticks], dtype=np.float64)
     f = np.asarray(trial.weight_g[:ticks], dtype=np.float64)
     x = np.empty((ticks - 1, N_FEATURES))
@@ -90,16 +86,15 @@ def omega_labels(trial: Trial, ticks: int) -> np.ndarray:
         cmd = np.asarray(trial.omega_cmd_deg_s[: ticks - 1], dtype=np.float64)
         if len(cmd) == ticks - 1 and np.all(np.isfinite(cmd)):
             return cmd
-    return np.diff(np.asarray(trial.angle_deg[:ticks], dtype=np.float64)) * RATE_HZ
+    return np.diff(np.asarray(trial.angle_deg[:ticks], dtype=np.float64)) * TICK_HZ
 
 
 def _without_stall(trial: Trial, n: int) -> np.ndarray:
     """Mask of the ticks to train on: all but the stall guard's hover window before it tripped."""
     keep = np.ones(n, dtype=bool)
-    tripped_s = trial.extra.get("stall_tripped_s")
-    if tripped_s is not None and math.isfinite(tripped_s):
-        trip = round(float(tripped_s) * RATE_HZ)
-        window = round(StallDetector.window_s * RATE_HZ)
+    if math.isfinite(trial.stall_tripped_s):
+        trip = round(trial.stall_tripped_s * TICK_HZ)
+        window = round(StallDetector.window_s * TICK_HZ)
         keep[max(1, trip - window): min(trip, n)] = False
     return keep
 

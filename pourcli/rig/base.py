@@ -9,20 +9,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Protocol, Self, runtime_checkable
 
 import numpy as np
 
-
-class RigFault(RuntimeError):
-    """A device failed during operation (port gone, no reply, motor hardware error).
-
-    `hint` tells the operator what to check.
-    """
-
-    def __init__(self, message: str, hint: str = "") -> None:
-        super().__init__(message)
-        self.hint = hint
+from pourcli.errors import RigFault  # noqa: F401  (defined with the other errors the CLI maps)
 
 
 @dataclass(frozen=True)
@@ -33,6 +24,7 @@ class RigReading:
     angle_deg: float  # 0 = upright, positive = tilted toward pouring
     weight_t_s: np.ndarray  # timestamps of the raw samples (clock seconds), ascending
     weight_g: np.ndarray  # raw scale samples in grams (calibration applied)
+    weight_stable: np.ndarray | None = None  # the scale's stability flag per sample; None: it sends none
 
 
 class Clock(Protocol):
@@ -121,6 +113,23 @@ class PacedClock:
         return self._behind
 
 
+class Device:
+    """`with device:` connects it and closes it on every way out (the rigs and their devices)."""
+
+    def connect(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 @runtime_checkable
 class Rig(Protocol):
     """A motor that tilts the source container and a scale under the receiving one.
@@ -147,3 +156,18 @@ class Rig(Protocol):
     def __enter__(self) -> Rig: ...
 
     def __exit__(self, *exc: object) -> None: ...
+
+
+class ReceivedMass(Protocol):
+    received_g: float  # mass landed in the receiving container so far
+
+
+@runtime_checkable
+class KnowsTruth(Protocol):
+    """A rig that knows what the receiving container really holds, apart from its scale.
+
+    The simulated rig does (`SimRig.truth()`); a hardware rig does not: there the scale is the
+    only measurement of the poured mass. The pour loop records the truth when the rig has it.
+    """
+
+    def truth(self) -> ReceivedMass: ...
