@@ -112,7 +112,7 @@ class PracticeJob:
     model: str
     container: str
     material: str
-    amounts: tuple[Amounts, ...]
+    amounts: tuple[Amounts, ...] | int  # a number n: n practices of the active plan
     session: str  # the session folder
     seed: int
     guard: bool = True
@@ -129,7 +129,7 @@ def practice_job(job: PracticeJob, *, on_tick: Callable[[LiveRecord], None],
     container, material = lib.container(job.container), lib.material(job.material)
     policy = registry.load_model(job.model).policy()
     listener = LiveListener(on_tick, abort, material.unit)
-    listener.stage("", len(job.amounts))
+    listener.stage("", job.amounts if isinstance(job.amounts, int) else len(job.amounts))
     try:
         return practice(policy, container, material, job.amounts, session=Path(job.session), seed=job.seed,
                         guard=job.guard, on_pour=lambda r: listener.pour_done(r, 0, 0), watch=listener.watch,

@@ -53,6 +53,8 @@ class PourResult:
     trial: str  # path of the written trial ("" if none)
     timed_out: bool = False  # aborted by the pour's own timeout, not by the operator
     true_poured: float = math.nan  # really received (simulated rig only)
+    guard_tripped: bool = False  # the overshoot guard turned the container back
+    stall_tripped: bool = False  # the stall guard brought a hovering pour back
 
     @property
     def error(self) -> float:
@@ -84,7 +86,8 @@ def result_of(trial: Trial, unit: str, amounts: Amounts | None = None) -> PourRe
     a = amounts or Amounts(trial.initial_g / per_unit, trial.target_g / per_unit)
     return PourResult(a.initial, a.target, trial.poured_g / per_unit, trial.duration_s, trial.status,
                       trial.status_reason, unit, trial.seed, str(trial.path or ""), trial.timed_out,
-                      trial.true_poured_g / per_unit)
+                      trial.true_poured_g / per_unit, math.isfinite(trial.guard_tripped_s),
+                      math.isfinite(trial.stall_tripped_s))
 
 
 @dataclass(frozen=True)
@@ -100,8 +103,9 @@ class ErrorStats:
         return {"mu_e": self.mu_e, "sigma_e": self.sigma_e, "n": self.n, "n_not_ok": self.n_not_ok, "unit": unit}
 
 
-def error_stats(results: Sequence[PourResult]) -> ErrorStats:
-    e = np.array([abs(r.error) for r in results if math.isfinite(r.poured)])
+def error_stats(results: Sequence[PourResult], *, truth: bool = False) -> ErrorStats:
+    """Over the scale's readings, or with `truth` over what was really received where the rig knows it."""
+    e = np.array([abs(a - r.target) for r in results if math.isfinite(a := r.actual if truth else r.poured)])
     return ErrorStats(float(e.mean()) if len(e) else None, float(e.std(ddof=1)) if len(e) > 1 else None,
                       len(results), sum(r.status != Status.OK for r in results))
 

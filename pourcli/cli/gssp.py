@@ -17,6 +17,7 @@ from pourcli.cli.options import ScaleOpt
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.gssp import algorithm as gssp
+from pourcli.gssp.algorithm import hang_counts
 from pourcli.gssp.practice import GsspError, parse_amounts, practice, practice_amounts
 from pourcli.gssp.state import (
     DEFAULT_EPOCHS,
@@ -28,7 +29,13 @@ from pourcli.gssp.state import (
     result_json,
 )
 from pourcli.jobs import GsspJob, PracticeJob, Stopped, gssp_job, practice_job
-from pourcli.pouring import PourResult, PourStopped, error_stats
+from pourcli.pouring import Amounts, PourResult, PourStopped, error_stats
+from pourcli.practice_plan import DEFAULT_PLAN, PLANS
+
+PlanOpt = Annotated[str, typer.Option(
+    help="How practice amounts are chosen: random (the paper's) or active (where the model erred, and "
+         "the poured amounts so far leave gaps)."
+)]
 
 
 def register(app: typer.Typer) -> None:
@@ -63,7 +70,7 @@ def _default_model() -> str:
 
 
 def practice_cmd(
-    n: Annotated[int, typer.Option("--n", min=1, help="Number of practices (random amounts).")] = 10,
+    n: Annotated[int, typer.Option("--n", min=1, help="Number of practices.")] = 10,
     container: Annotated[str, typer.Option(help="Source container id.")] = "red-cup",
     material: Annotated[str, typer.Option(help="Material id.")] = "water",
     model: Annotated[str | None, typer.Option(help="Model id [default: M0].")] = None,
@@ -72,6 +79,7 @@ def practice_cmd(
     ] = None,
     session: Annotated[str | None, typer.Option(help="Session for the trials [default: practice-<time>].")] = None,
     seed: Annotated[int | None, typer.Option(help="Seed of the amounts and the rig [default: random].")] = None,
+    plan: PlanOpt = DEFAULT_PLAN,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
     scale: ScaleOpt = None,
     no_tui: NoTuiOpt = False,
@@ -86,14 +94,20 @@ def practice_cmd(
     lib = load_library()
     c, m = lib.container(container), lib.material(material)
     seed = seed if seed is not None else random.SystemRandom().randrange(2**20)
-    reqs = parse_amounts(amounts, c, m) if amounts else practice_amounts(c, m, n, seed)
+    if plan not in PLANS:
+        raise GsspError(f"unknown --plan {plan!r} (known: {', '.join(PLANS)})")
+    if amounts and plan != DEFAULT_PLAN:
+        raise GsspError("--amounts gives the requirements: leave out --plan")
+    reqs: list[Amounts] | int = (parse_amounts(amounts, c, m) if amounts
+                                 else n if plan == "active" else practice_amounts(c, m, n, seed))
     model_id = model or _default_model()
     policy = registry.load_model(model_id).policy()  # a missing model fails before the session is made
     folder = sessions.resolve_session(session or _stamp("practice"), create=True)
     if _watching(json, no_tui):
         from pourcli.tui import run_with_dashboard
 
-        job = PracticeJob(model_id, c.id, m.id, tuple(reqs), str(folder), seed, guard=not no_guard,
+        job = PracticeJob(model_id, c.id, m.id, reqs if isinstance(reqs, int) else tuple(reqs), str(folder), seed,
+                          guard=not no_guard,
                           scale=scale_class)
         outcome = run_with_dashboard(job, practice_job)
         done = outcome.done if isinstance(outcome, Stopped) else outcome
@@ -109,7 +123,8 @@ def practice_cmd(
     stats = error_stats(records).to_json(m.unit)
     if json:
         print_json({"session": folder.name, "model": model_id, "container": c.id, "material": m.id,
-                    "unit": m.unit, "seed": seed, "guard": not no_guard, "scale": scale_class, **stats,
+                    "unit": m.unit, "seed": seed, "plan": "given" if amounts else plan, "guard": not no_guard,
+                    "scale": scale_class, **stats, **hang_counts(records),
                     "practices": [result_json(r) for r in records]})
         return
     stdout.print(f"mean error {_fmt(stats['mu_e'], m.unit)} (sd {_fmt(stats['sigma_e'], m.unit)}) over "
@@ -120,7 +135,7 @@ def _practice_with_progress(policy, c, m, reqs, folder: Path, seed: int, *, guar
                             quiet: bool) -> list[PourResult]:
     """Practice with a progress bar and one line per practice on stderr."""
     with _pour_progress() as progress:
-        task = progress.add_task(f"practising {c.id} · {m.id}", total=len(reqs))
+        task = progress.add_task(f"practising {c.id} · {m.id}", total=reqs if isinstance(reqs, int) else len(reqs))
         done: list[PourResult] = []
 
         def on_pour(r: PourResult) -> None:
@@ -216,7 +231,13 @@ def gssp_cmd(
         str | None, typer.Option(help="Practice session; if it holds this run, continue it [default: gssp-<time>].")
     ] = None,
     resume: Annotated[str | None, typer.Option(help="Continue the GSSP run stored in this session.")] = None,
-    no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    plan: PlanOpt = DEFAULT_PLAN,
+    no_rehearsal: Annotated[bool, typer.Option(
+        "--no-rehearsal", help="Fine-tune on the practices alone, without the base model's demos.")] = False,
+    no_guard: Annotated[bool, typer.Option(
+        "--no-guard", help="Practise without the overshoot guard (research only).")] = False,
+    eval_guard: Annotated[bool, typer.Option(
+        "--eval-guard", help="Evaluate with the overshoot guard on (off by default, as `pour eval`).")] = False,
     scale: ScaleOpt = None,
     no_tui: NoTuiOpt = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
@@ -237,7 +258,8 @@ def gssp_cmd(
             mode=mode, container=container, material=material, base_model=model or _default_model(),
             n=n if n is not None else DEFAULT_N.get(mode, 10), threshold=threshold,
             max_iterations=max_iterations, epochs=epochs, eval_pours=eval_pours, eval_seed=eval_seed,
-            seed=seed, with_demos=demos, guard=not no_guard, scale=resolve_scale_class("sim", scale),
+            seed=seed, with_demos=demos, guard=not no_guard, scale=resolve_scale_class("sim", scale), plan=plan,
+            rehearse=not no_rehearsal, eval_guard=eval_guard,
         ).check()
         folder = sessions.resolve_session(session or _stamp("gssp"), create=True)
         state = gssp.start(config, folder)
@@ -270,21 +292,27 @@ def gssp_cmd(
 def _print_report(doc: dict) -> None:
     unit = doc["unit"]
     before, after = doc["before"] or {}, doc["after"] or {}
-    stdout.print(f"{doc['container']} · {doc['material']}: {doc['base_model']} -> {doc['new_model']} ({doc['mode']})")
+    stdout.print(f"{doc['container']} · {doc['material']}: {doc['base_model']} -> {doc['new_model']} "
+                 f"({doc['mode']}, {doc['plan']} plan)")
     if doc["mode"] == "gradual":
         for it in doc["iterations"]:
             stdout.print(f"  iteration {it['index']}: {it['model']} practised {it['n']} times, mean error "
                          f"{_fmt(it['mean_error'], unit)}" + (f" -> {it['fine_tuned']}" if it["fine_tuned"] else ""))
         verdict = "reached" if doc["converged"] else "not reached"
         stdout.print(f"  threshold {doc['threshold']:.2f} {unit}: {verdict}")
-    if before:
-        stdout.print(f"  before ({before['model']}): mu_e {_fmt(before['mu_e'], unit)}, sigma_e "
-                     f"{_fmt(before['sigma_e'], unit)}, n {before['n']}")
-        stdout.print(f"  after  ({after['model']}): mu_e {_fmt(after['mu_e'], unit)}, sigma_e "
-                     f"{_fmt(after['sigma_e'], unit)}, n {after['n']}")
+    for name, ev in (("before", before), ("after ", after)):
+        if ev:
+            stdout.print(f"  {name} ({ev['model']}): mu_e {_fmt(ev['mu_e'], unit)}, sigma_e "
+                         f"{_fmt(ev['sigma_e'], unit)}, n {ev['n']} (scored against the {ev['scored_against']}); "
+                         f"{_hangs(ev)}")
     if doc["reduction"] is not None:
         stdout.print(f"  mu_e cut by {100 * doc['reduction']:.0f}%")
     stdout.print(f"session: {doc['session']}", style="dim")
+
+
+def _hangs(counts: dict) -> str:
+    return (f"timed out {counts['n_timed_out']}, overshoot guard {counts['n_guard_tripped']}, "
+            f"stall guard {counts['n_stall_tripped']}")
 
 
 # -- pour models -----------------------------------------------------------------------------

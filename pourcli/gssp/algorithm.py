@@ -25,6 +25,7 @@ from pourcli.gssp.practice import GsspError, practice_amounts, practice_seed
 from pourcli.gssp.state import STATE_FILE, Evaluation, GsspConfig, Iteration, RunState, finite_json
 from pourcli.policy.base import Policy
 from pourcli.pouring import Amounts, PourResult, PourStopped, Watch, error_stats, pour_amounts
+from pourcli.practice_plan import next_active, practised, requirement_range
 from pourcli.rig.factory import RigSettings
 
 
@@ -100,11 +101,12 @@ def run(state: RunState, session: Path, listener: Listener | None = None) -> Run
 
     for index in range(1, cfg.iterations_allowed + 1):
         if index > len(state.iterations):
-            requirements = practice_amounts(container, material, cfg.n, cfg.seed, index)
+            # the active plan picks each requirement once the practices before it are in
+            requirements = practice_amounts(container, material, cfg.n, cfg.seed, index) if cfg.plan == "random" else []
             state.iterations.append(Iteration(index, state.new_model, requirements))
             save()
         it = state.iterations[index - 1]
-        _practice(it, container, material, session, cfg, listen, save)
+        _practice(state, it, container, material, session, cfg, listen, save)
         if cfg.mode == "gradual" and it.mean_error is not None and it.mean_error < cfg.threshold:
             state.converged = True
             save()
@@ -154,6 +156,7 @@ def _evaluate(
 
 
 def _practice(
+    state: RunState,
     it: Iteration,
     container: Container,
     material: Material,
@@ -163,23 +166,35 @@ def _practice(
     save: Callable[[PourResult | None], None],
 ) -> None:
     done = len(it.pours)
-    total = len(it.requirements)
+    total = cfg.n
     if done < total:
         listen.stage(f"iteration {it.index}: practising with {it.model}", total, it.pours, kind="practice")
+        policy = _policy(it.model)
 
         def keep(record: PourResult) -> None:
             it.pours.append(record)
             save(record)
             listen.pour_done(record, len(it.pours), total)
 
-        seeds = [practice_seed(cfg.seed, it.index, k) for k in range(done, total)]
-        pour_amounts(_policy(it.model), container, material, it.requirements[done:], seeds, session=session,
-                     kind="practice", rig=replace(listen.rig, scale=cfg.scale), loop=LoopConfig(guard=cfg.guard),
-                     on_pour=keep, watch=listen.watch)
+        for k in range(done, total):
+            if k == len(it.requirements):  # active plan: choose it now, from every practice so far
+                it.requirements.append(_next_active(state, it, container, material, cfg))
+                save(None)
+            pour_amounts(policy, container, material, [it.requirements[k]], [practice_seed(cfg.seed, it.index, k)],
+                         session=session, kind="practice", rig=listen.rig, loop=LoopConfig(guard=cfg.guard),
+                         on_pour=keep, watch=listen.watch)
     if it.mean_error is None:
         it.mean_error = error_stats(it.pours).mu_e
         save(None)
         listen.iteration_done(it, cfg.threshold if cfg.mode == "gradual" else None, material.unit)
+
+
+def _next_active(state: RunState, it: Iteration, container: Container, material: Material,
+                 cfg: GsspConfig) -> Amounts:
+    """The active plan's next requirement; earlier iterations' practices count as older."""
+    history = [p for i in state.iterations[: it.index] for p in practised(i.pours, age=it.index - i.index)]
+    index = sum(len(i.pours) for i in state.iterations[: it.index])  # of the practice in the whole run
+    return next_active(requirement_range(container, material), history, seed=cfg.seed, index=index)
 
 
 def _fine_tune(
@@ -193,6 +208,7 @@ def _fine_tune(
 ) -> None:
     """Fine-tune the iteration's model on every practice so far (plus the demos when asked)."""
     from pourcli.learn import registry
+    from pourcli.learn.rehearsal import rehearsal_demos
     from pourcli.learn.train import TrainConfig, fine_tune
 
     if it.fine_tune_done:
@@ -213,7 +229,11 @@ def _fine_tune(
             f"only {len(usable)} of {len(trials)} practices finished normally: {it.model} cannot pour with "
             f"{cfg.container} · {cfg.material} (look at the trials in {session}); nothing to fine-tune on"
         )
-    on_epoch = listen.fine_tune(it.model, it.fine_tuned, len(usable), cfg.epochs)
+    rehearsed = []  # as many of the base model's demos as there are usable practices
+    if cfg.rehearse and not cfg.with_demos:
+        rehearsed = rehearsal_demos(registry.load_model(cfg.base_model).card, len(usable), cfg.seed)
+        trials += rehearsed
+    on_epoch = listen.fine_tune(it.model, it.fine_tuned, len(usable) + len(rehearsed), cfg.epochs)
     provenance = {
         "mode": cfg.mode,
         "container": cfg.container,
@@ -223,6 +243,8 @@ def _fine_tune(
         "iteration": it.index,
         "n_practices": n_practices,
         "with_demos": list(cfg.with_demos),
+        "rehearsal_demos": len(rehearsed),
+        "plan": cfg.plan,
         "practice_mean_error": it.mean_error,
         "unit": unit,
     }
@@ -253,9 +275,19 @@ def _record_evaluation(model_id: str, state: RunState, unit: str) -> None:
 
 
 def _eval_json(ev: Evaluation | None, unit: str) -> dict | None:
+    """An evaluation scored as `pour eval` scores it: against the truth where the rig knows it."""
     if ev is None:
         return None
-    return {"model": ev.model, **error_stats(ev.pours).to_json(unit)}
+    scale = error_stats(ev.pours)
+    return {"model": ev.model, **error_stats(ev.pours, truth=True).to_json(unit),
+            "scored_against": "truth" if any(math.isfinite(p.true_poured) for p in ev.pours) else "scale",
+            "mu_e_scale": scale.mu_e, "sigma_e_scale": scale.sigma_e, **hang_counts(ev.pours)}
+
+
+def hang_counts(pours: Sequence[PourResult]) -> dict:
+    """How many pours ran into the timeout, or were ended by the overshoot or the stall guard."""
+    return {"n_timed_out": sum(p.timed_out for p in pours), "n_guard_tripped": sum(p.guard_tripped for p in pours),
+            "n_stall_tripped": sum(p.stall_tripped for p in pours)}
 
 
 def _policy(model_id: str) -> Policy:
@@ -280,6 +312,9 @@ def report(state: RunState, session: Path) -> dict:
         "n": cfg.n,
         "epochs": cfg.epochs,
         "guard": cfg.guard,
+        "eval_guard": cfg.eval_guard,
+        "plan": cfg.plan,
+        "rehearse": cfg.rehearse,
         "with_demos": list(cfg.with_demos),
         "eval_seed": cfg.eval_seed,
         "before": _eval_json(state.before, unit),
@@ -292,7 +327,7 @@ def report(state: RunState, session: Path) -> dict:
         doc["converged"] = state.converged
         doc["iterations"] = [
             {"index": it.index, "model": it.model, "n": len(it.pours), "mean_error": it.mean_error,
-             "fine_tuned": it.fine_tuned if it.fine_tune_done else None}
+             "fine_tuned": it.fine_tuned if it.fine_tune_done else None, **hang_counts(it.pours)}
             for it in state.iterations
         ]
     return finite_json(doc)

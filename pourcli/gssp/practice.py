@@ -15,6 +15,7 @@ from pourcli.errors import BadInput
 from pourcli.evaluate import draw_amounts
 from pourcli.policy.base import Policy
 from pourcli.pouring import Amounts, PourResult, Watch, pour_amounts
+from pourcli.practice_plan import next_active, practised, requirement_range
 from pourcli.rig.factory import RigSettings
 from pourcli.workflow import PourRequest, build_task
 
@@ -39,7 +40,7 @@ def practice(
     policy: Policy,
     container: Container,
     material: Material,
-    amounts: Sequence[Amounts],
+    amounts: Sequence[Amounts] | int,
     *,
     session: Path,
     seed: int = 0,
@@ -51,11 +52,20 @@ def practice(
 ) -> list[PourResult]:
     """`pour practice`: pour each requirement once as a practice (rig seeds fixed by `seed`).
 
-    `scale`: the simulated scale's class (None: the rig configuration's)."""
-    seeds = [practice_seed(seed, 0, k) for k in range(len(amounts))]
-    return pour_amounts(policy, container, material, amounts, seeds, session=session, kind="practice",
-                        rig=RigSettings(realtime=realtime, scale=scale), loop=LoopConfig(guard=guard), on_pour=on_pour,
-                        watch=watch)
+    `amounts` as a number n: n requirements of the active plan, each chosen from the practices
+    before it (`pourcli.practice_plan`). `scale`: the simulated scale's class (None: the rig
+    configuration's)."""
+    rig, loop = RigSettings(realtime=realtime, scale=scale), LoopConfig(guard=guard)
+    if not isinstance(amounts, int):
+        seeds = [practice_seed(seed, 0, k) for k in range(len(amounts))]
+        return pour_amounts(policy, container, material, amounts, seeds, session=session, kind="practice", rig=rig,
+                            loop=loop, on_pour=on_pour, watch=watch)
+    span, done = requirement_range(container, material), []
+    for k in range(amounts):
+        a = next_active(span, practised(done), seed=seed, index=k)
+        done += pour_amounts(policy, container, material, [a], [practice_seed(seed, 0, k)], session=session,
+                             kind="practice", rig=rig, loop=loop, on_pour=on_pour, watch=watch)
+    return done
 
 
 def parse_amounts(text: str, container: Container, material: Material) -> list[Amounts]:

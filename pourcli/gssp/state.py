@@ -16,6 +16,7 @@ from typing import Any
 from pourcli.errors import BadInput
 from pourcli.gssp.practice import GsspError
 from pourcli.pouring import Amounts, PourResult
+from pourcli.practice_plan import DEFAULT_PLAN, PLANS
 from pourcli.sessions import Status
 
 STATE_FILE = "gssp-state.json"
@@ -32,15 +33,19 @@ def result_json(r: PourResult) -> dict:
     """One pour as the run state (and `pour practice --json`) keep it: the trial by its file name."""
     return finite_json({"initial": r.initial, "target": r.target, "poured": r.poured, "status": str(r.status),
                         "trial": Path(r.trial).name, "seed": r.seed, "status_reason": r.status_reason,
-                        "error": r.error})
+                        "error": r.error, "true_poured": r.true_poured, "timed_out": r.timed_out,
+                        "guard_tripped": r.guard_tripped, "stall_tripped": r.stall_tripped})
 
 
 def result_from_json(p: dict, folder: Path, unit: str) -> PourResult:
     status = Status(p["status"])
     poured = math.nan if p["poured"] is None else p["poured"]
+    true_poured = math.nan if p.get("true_poured") is None else p["true_poured"]
     # Only finished pours are kept: an aborted one ran out of time (an operator's stop is poured again).
     return PourResult(p["initial"], p["target"], poured, math.nan, status, p["status_reason"], unit, p["seed"],
-                      str(folder / p["trial"]), timed_out=status == Status.ABORTED)
+                      str(folder / p["trial"]), timed_out=status == Status.ABORTED, true_poured=true_poured,
+                      guard_tripped=bool(p.get("guard_tripped", False)),
+                      stall_tripped=bool(p.get("stall_tripped", False)))
 
 
 def _unit_of(material: str) -> str:
@@ -66,12 +71,17 @@ class GsspConfig:
     eval_seed: int = 0
     seed: int = 0
     with_demos: tuple[str, ...] = ()  # session folders whose demos are added to the practices
-    guard: bool = True
+    guard: bool = True  # the overshoot guard on the practices
+    plan: str = DEFAULT_PLAN  # how practice amounts are chosen (`pourcli.practice_plan`)
+    rehearse: bool = True  # mix the base model's demos into each fine-tune (`pourcli.learn.rehearsal`)
+    eval_guard: bool = False  # the overshoot guard on the before/after evaluations (off, as `pour eval`)
     scale: str | None = None  # the simulated scale's class, fixed when the run starts (None: the default)
 
     def check(self) -> GsspConfig:
         if self.mode not in MODES:
             raise GsspError(f"unknown --mode {self.mode!r} (known: {', '.join(MODES)})")
+        if self.plan not in PLANS:
+            raise GsspError(f"unknown --plan {self.plan!r} (known: {', '.join(PLANS)})")
         for name, value, low in (("n", self.n, 2), ("max-iterations", self.max_iterations, 1),
                                  ("epochs", self.epochs, 1), ("eval-pours", self.eval_pours, 0)):
             if value < low:
@@ -164,6 +174,9 @@ class RunState:
         try:
             cfg = dict(raw["config"])
             cfg["with_demos"] = tuple(cfg.get("with_demos", ()))
+            # a run stored before these settings existed goes on as it began
+            cfg.setdefault("rehearse", False)
+            cfg.setdefault("eval_guard", cfg.get("guard", True))
             return cls(
                 config=GsspConfig(**cfg),
                 iterations=[

@@ -47,8 +47,16 @@ def test_batch_fine_tunes_once_and_compares_on_the_same_amounts(base: str) -> No
     assert card.parent == "M0"
     assert card.gssp["mode"] == "batch" and card.gssp["container"] == "red-cup" and card.gssp["n_practices"] == 4
     assert card.gssp["after"]["mu_e"] == pytest.approx(doc["after"]["mu_e"])
-    assert [d["session"] for d in card.training_data] == ["b"]
-    assert sorted(card.training_data[0]["trials"]) == usable_practice_files(folder)
+    # rehearsal: as many of the base model's demos as usable practices (the tiny model has 5)
+    usable = usable_practice_files(folder)
+    assert [d["session"] for d in card.training_data] == ["b", "demos"]
+    assert sorted(card.training_data[0]["trials"]) == usable
+    assert len(card.training_data[1]["trials"]) == card.gssp["rehearsal_demos"] == min(len(usable), 5)
+    assert doc["plan"] == "random" and doc["rehearse"] is True and doc["eval_guard"] is False
+    for ev in (doc["before"], doc["after"]):
+        assert ev["scored_against"] == "truth"
+        assert {"n_timed_out", "n_guard_tripped", "n_stall_tripped", "mu_e_scale"} <= set(ev)
+        assert ev["n_timed_out"] == sum(p.timed_out for p in (before if ev is doc["before"] else after))
     trial = sessions.read_trial(folder / practice_files(folder)[0])
     assert trial.kind == "practice" and trial.model == "M0" and trial.guard is True
     json.dumps(doc, allow_nan=False)
@@ -208,3 +216,32 @@ def test_gradual_gssp_on_the_wine_bottle_from_a_far_start() -> None:
     assert 1 <= len(doc["iterations"]) <= 2
     card = registry.load_model(doc["new_model"]).card
     assert card.parent in ("M0", *doc["models_made"]) and card.gssp["container"] == "wine-bottle"
+
+
+def test_without_rehearsal_only_the_practices_are_fine_tuned_on(base: str) -> None:
+    state, folder = run("nr", mode="batch", n=3, rehearse=False)
+    card = registry.load_model(state.new_model).card
+    assert [d["session"] for d in card.training_data] == ["nr"] and card.gssp["rehearsal_demos"] == 0
+
+
+def test_the_active_plan_picks_each_practice_from_those_before_it(base: str) -> None:
+    state, folder = run("a", mode="gradual", n=3, threshold=0.001, max_iterations=2, plan="active")
+    doc = gssp.report(state, folder)
+    assert doc["plan"] == "active" and registry.load_model("M2").card.gssp["plan"] == "active"
+    reqs = [a for it in state.iterations for a in it.requirements]
+    assert len(reqs) == 6 and len(set(reqs)) == 6
+    for it in state.iterations:
+        assert [(p.initial, p.target) for p in it.pours] == [(a.initial, a.target) for a in it.requirements]
+    # the same run again, stopped after its first two practices and resumed, practises the same amounts
+    again = sessions.resolve_session("a2", create=True)
+    config = GsspConfig(**SMALL, mode="gradual", n=3, threshold=0.001, max_iterations=2, plan="active")
+    with pytest.raises(PourStopped):
+        gssp.run(gssp.start(config, again), again, StopAfter(2 + 2))
+    assert gssp.resume(again).iterations[0].requirements == state.iterations[0].requirements[:2]
+    resumed = gssp.run(gssp.resume(again), again)
+    assert [a for it in resumed.iterations for a in it.requirements][:3] == reqs[:3]
+
+
+def test_an_unknown_plan_is_bad_input(base: str) -> None:
+    with pytest.raises(GsspError, match="unknown --plan 'clever'"):
+        GsspConfig(**SMALL, mode="batch", n=4, plan="clever").check()
