@@ -5,6 +5,7 @@ import pytest
 
 from pourcli.containers import load_library
 from pourcli.rig.sim import SimRig, critical_angle_deg
+from pourcli.rig.sim.rig import SimRigConfig
 from pourcli.rig.sim.trace import drive
 from pourcli.task import PourTask
 
@@ -117,3 +118,43 @@ def test_wine_bottle_neck_limits_the_flow_to_30_50_ml_s():
         after = rig.truth()
     mean = (before.source_g - after.source_g) / 3.0 / 0.997
     assert 25.0 < mean < 55.0
+
+
+def _steady_bottle_pour(rate_deg_s: float, fluid_step_s: float = 1.0 / 240.0, duration_s: float = 30.0):
+    lib = load_library()
+    water = lib.material("water")
+    rig = SimRig(PourTask(lib.container("wine-bottle"), water, 375 * water.density_g_per_ml, float("nan")),
+                 seed=0, config=SimRigConfig(fluid_step_s=fluid_step_s))  # half full
+    with rig:
+        trace = drive(rig, lambda truth: rate_deg_s if truth.angle_deg < 150 else 0.0, duration_s, tick_s=0.001)
+        assert trace.mass_error_g < 0.1
+    return trace
+
+
+@pytest.mark.parametrize("rate_deg_s", [5.0, 30.0])
+def test_a_half_full_bottle_tilted_steadily_glugs_at_tens_of_ml_s_and_never_trickles(rate_deg_s):
+    trace = _steady_bottle_pour(rate_deg_s)
+    t, source, flow = trace["t_s"], trace["source_g"] / 0.997, trace["flow_g_s"] / 0.997
+    middle = (source < 300) & (source > 100)  # well into the pour, mouth sealed
+    mean = (source[middle][0] - source[middle][-1]) / (t[middle][-1] - t[middle][0])
+    assert 15.0 < mean < 60.0
+    assert trace["gauge_pa"][middle].min() < -200.0  # the headspace is sucked down between glugs
+    # No trickle regime: the liquid leaves in glugs near the orifice rate, not in a thin steady dribble.
+    assert np.mean((flow[middle] > 0) & (flow[middle] < 5.0)) < 0.05
+    assert source[-1] < 60.0  # the bottle empties
+
+
+def test_each_glug_leaves_over_tens_of_ms_whatever_the_step():
+    for step in (0.001, 1.0 / 240.0):
+        trace = _steady_bottle_pour(10.0, step, 20.0)
+        flow, source = trace["flow_g_s"], trace["source_g"]
+        on = ((flow > 0) & (source < 300) & (source > 100)).astype(int)
+        starts, ends = np.nonzero(np.diff(on) == 1)[0], np.nonzero(np.diff(on) == -1)[0]
+        ends = ends[ends > starts[0]]
+        n = min(len(starts), len(ends))
+        durations_ms = (ends[:n] - starts[:n]) * 1.0  # 1 ms ticks
+        volumes = np.array([flow[a + 1:b + 1].sum() * 0.001 for a, b in zip(starts[:n], ends[:n], strict=True)])
+        assert n > 20
+        assert 20.0 < np.median(durations_ms) < 120.0
+        assert 1.0 < np.median(volumes) < 10.0  # a few mL per glug
+        assert 4.0 < n / (trace["t_s"][ends[n - 1]] - trace["t_s"][starts[0]]) < 20.0  # ~10 Hz

@@ -9,6 +9,7 @@ import pytest
 from pourcli.containers import load_library
 from pourcli.rig.base import PacedClock, Rig, RigFault, VirtualClock
 from pourcli.rig.sim import SimRig
+from pourcli.rig.sim.rig import SimRigConfig
 from pourcli.rig.sim.trace import drive
 from pourcli.signal import CausalWeightFilter
 from pourcli.task import PourTask
@@ -178,3 +179,20 @@ def test_switch_controllers_over_pour_like_the_paper():
     assert 20.0 < fast < 45.0
     assert 2.0 < slow < 15.0
     assert slow < 0.5 * fast
+
+
+@pytest.mark.parametrize(
+    ("container", "material", "amount", "until"),
+    [("red-cup", "water", 400, 80), ("wine-bottle", "water", 600, 130), ("red-cup", "rice", 300, 100),
+     ("red-cup", "syrup", 400, 80)],
+)
+def test_results_hardly_depend_on_the_fluid_step(container, material, amount, until):
+    poured = []
+    for step in (0.001, SimRigConfig().fluid_step_s):
+        rig = SimRig(task(container, material, amount), seed=1, config=SimRigConfig(fluid_step_s=step))
+        with rig:
+            trace = drive(rig, pour_and_back(20.0, until, -30.0), 9.0)
+            assert trace.mass_error_g < 0.1
+        poured.append(trace["received_g"][-1] + trace["in_flight_g"][-1] + trace["film_g"][-1])
+    assert poured[0] > 10.0
+    assert poured[1] == pytest.approx(poured[0], rel=0.02)

@@ -3,12 +3,12 @@
 Model. Everything that leaves over the lip runs over a wetted strip of rim of width W (the widest
 lip width wetted so far) and length L (`Container.film_length_mm`) before it falls. The strip
 holds a film of mean thickness d = V_f / (W L) that drains at the Nusselt flux g d^3 / (3 nu) per
-unit width (research notes, section 2: viscous limit). At steady flow it carries the Nusselt
+unit width (the viscous limit of a draining film). At steady flow it carries the Nusselt
 thickness (3 nu q' / g)^(1/3); when the feed stops it drains as dV_f/dt = -k V_f^3, i.e. the
 Jeffreys (1930) film whose mass falls like t^-1/2 and whose drip rate like t^-3/2. For water
 (nu = 1 mm^2/s) it empties within ~0.1 s; syrup (nu ~ 1500 mm^2/s) keeps dripping for seconds.
 The drain is integrated implicitly (Newton on the cubic), since water's film time constant is
-below the 1 ms substep.
+below a millisecond; a film under `EMPTY_MM3` drains whole (it would only decay like t^-1/2).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from pourcli.containers import Container, Material
 from pourcli.rig.sim.geometry import G_MM_S2
 
 MIN_WIDTH_MM = 1.0
+EMPTY_MM3 = 1e-3  # a microgram of film: drained whole
 
 
 class LipFilm:
@@ -39,12 +40,13 @@ class LipFilm:
         if self.width_mm == 0.0:
             return inflow_g
         v0 = self.volume_mm3 + inflow_g / self._density_g_mm3
-        if v0 <= 0.0:
-            return 0.0
+        if v0 <= EMPTY_MM3:
+            self.volume_mm3 = 0.0
+            return v0 * self._density_g_mm3
         # Implicit Euler: v = v0 - dt k v^3, solved by Newton from v0 (monotone, converges from above).
         k = G_MM_S2 / (3.0 * self._nu * self.width_mm**2 * self._length_mm**3)
         c = dt * k
-        v = v0
+        v = min(v0, (v0 / c) ** (1.0 / 3.0)) if c * v0 * v0 > 1.0 else v0  # from the stiff limit when stiff
         for _ in range(20):
             f = v + c * v**3 - v0
             step = f / (1.0 + 3.0 * c * v * v)

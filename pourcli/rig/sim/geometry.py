@@ -4,8 +4,8 @@ Model. The container is an axisymmetric inner profile r(z) (base at z = 0, lip a
 theta about a horizontal axis so that the lip side at x = +R goes down. A point (x, y, z) of the
 container sits at height Z = z cos(theta) - x sin(theta). The liquid surface is a horizontal plane;
 the volume below a plane Z = Zs is the sum, over thin z-slices of the profile, of the circular
-segment of each slice on the low side of the plane (the cross-section method of Reyes-Montiel 2022,
-see /work/shared/research/physics-and-sensors.md, section 1). From it we tabulate, per container:
+segment of each slice on the low side of the plane (the cross-section method of Reyes-Montiel et al.
+2022). From it we tabulate, per container:
 
 - `V_s(theta)`: the volume held below the plane through the lowest lip point (the ladle model's
   retained volume). Flow can start only once the contents exceed it: the critical angle.
@@ -21,9 +21,10 @@ see /work/shared/research/physics-and-sensors.md, section 1). From it we tabulat
   drawdown of the surface over about a lip radius; integrated over the width by parts. Divide by nu
   (mm^2/s) for a flow rate.
 
-Tables are computed once per container (`tilt_tables` is cached on the frozen Container) on a 1 deg
-theta grid and a head grid dense near zero; lookups are plain-float interpolation so that the
-1 kHz physics loop stays fast in pure Python.
+Tables are computed once per container geometry on a 1 deg theta grid and a head grid dense near
+zero, kept in memory per Container and on disk (`tablecache`, keyed by the geometry), so a new
+process loads them instead of recomputing. Lookups are plain-float interpolation so that the
+physics loop stays fast in pure Python; `row` + the `*_at` methods share one theta row per step.
 """
 
 from __future__ import annotations
@@ -47,9 +48,8 @@ WIDTH_POINTS = 160  # y points per lip-flow integral
 
 @dataclass(frozen=True)
 class TiltTables:
-    """Per-container lookup tables (volumes in mL, lengths in mm, flow integrals in mL/s)."""
+    """Per-geometry lookup tables (volumes in mL, lengths in mm, flow integrals in mL/s)."""
 
-    container_id: str
     capacity_ml: float
     theta_step: float
     h_max: float
@@ -61,14 +61,53 @@ class TiltTables:
     width: list[list[float]]  # b(h_k): wetted lip width at head h_k
 
     def _row(self, theta_deg: float) -> tuple[int, float]:
-        x = min(max(theta_deg, 0.0), THETA_MAX_DEG) / self.theta_step
-        i = min(int(x), len(self.retained) - 2)
+        x = (theta_deg if theta_deg < THETA_MAX_DEG else THETA_MAX_DEG) / self.theta_step if theta_deg > 0.0 else 0.0
+        i = int(x)
+        last = len(self.retained) - 2
+        if i > last:
+            i = last
         return i, x - i
 
     def _k(self, h_mm: float) -> tuple[int, float]:
-        x = math.sqrt(min(max(h_mm, 0.0), self.h_max) / self.h_max) * HEAD_POINTS
-        k = min(int(x), HEAD_POINTS - 1)
+        h_max = self.h_max
+        x = math.sqrt((h_mm if h_mm < h_max else h_max) / h_max) * HEAD_POINTS if h_mm > 0.0 else 0.0
+        k = int(x)
+        if k > HEAD_POINTS - 1:
+            k = HEAD_POINTS - 1
         return k, x - k
+
+    def row(self, theta_deg: float) -> tuple[int, float]:
+        """The theta row and fraction for the `*_at` lookups (one per physics step)."""
+        return self._row(theta_deg)
+
+    def retained_at(self, i: int, f: float) -> float:
+        r = self.retained
+        return r[i] + f * (r[i + 1] - r[i])
+
+    def head_at(self, i: int, f: float, excess_ml: float) -> float:
+        if excess_ml <= 0.0:
+            return 0.0
+        return (1.0 - f) * self._head_in_row(i, excess_ml) + f * self._head_in_row(i + 1, excess_ml)
+
+    def mouth_top_at(self, i: int, f: float) -> float:
+        m = self.mouth_top
+        return m[i] + f * (m[i + 1] - m[i])
+
+    def lip_integrals_at(self, i: int, f: float, h_mm: float) -> tuple[float, float]:
+        """(G_in, G_visc) at row (i, f) and head h."""
+        k, u = self._k(h_mm)
+        a0, a1 = self.g_inertial[i], self.g_inertial[i + 1]
+        b0, b1 = self.g_viscous[i], self.g_viscous[i + 1]
+        a = a0[k] + u * (a0[k + 1] - a0[k])
+        g_in = a + f * (a1[k] + u * (a1[k + 1] - a1[k]) - a)
+        b = b0[k] + u * (b0[k + 1] - b0[k])
+        return g_in, b + f * (b1[k] + u * (b1[k + 1] - b1[k]) - b)
+
+    def width_at(self, i: int, f: float, h_mm: float) -> float:
+        k, u = self._k(h_mm)
+        r0, r1 = self.width[i], self.width[i + 1]
+        a = r0[k] + u * (r0[k + 1] - r0[k])
+        return a + f * (r1[k] + u * (r1[k + 1] - r1[k]) - a)
 
     def retained_ml(self, theta_deg: float) -> float:
         i, f = self._row(theta_deg)
@@ -164,9 +203,21 @@ def _lowest_lip(container: Container, theta: np.ndarray) -> np.ndarray:
     return lip_z * np.cos(theta) - container.lip_radius_mm * np.sin(theta)
 
 
+# Everything `compute_tilt_tables` reads from a container; with TABLE_FORMAT it keys the disk cache.
+GEOMETRY_FIELDS = ("H_mm", "profile_mm", "spout_depth_mm", "spout_width_mm")
+TABLE_FORMAT = (1, THETA_MAX_DEG, THETA_STEP_DEG, HEAD_POINTS, SLICE_MM, WIDTH_POINTS)
+
+
 @cache
 def tilt_tables(container: Container) -> TiltTables:
-    """Build (once per container) the tables the simulator interpolates."""
+    """The tables of `container`'s geometry: from memory, else the disk cache, else computed (and stored)."""
+    from pourcli.rig.sim import tablecache
+
+    return tablecache.load_or_compute(container, compute_tilt_tables)
+
+
+def compute_tilt_tables(container: Container) -> TiltTables:
+    """Build the tables the simulator interpolates (a few hundred ms per container)."""
     n_slices = max(int(round(container.H_mm / SLICE_MM)), 8)
     z = (np.arange(n_slices) + 0.5) * (container.H_mm / n_slices)
     r = container.radius_at(z)
@@ -196,7 +247,6 @@ def tilt_tables(container: Container) -> TiltTables:
     width = _lip_width(heads[None, :], theta[:, None], container)
     mouth_top = _mouth_top(container, theta)
     return TiltTables(
-        container_id=container.id,
         capacity_ml=capacity,
         theta_step=THETA_STEP_DEG,
         h_max=float(h_max),

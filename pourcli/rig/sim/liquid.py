@@ -1,9 +1,11 @@
 """Liquid in the tilted source container: ladle-model outflow over the lip, glugging in bottles.
 
-Model (/work/shared/research/physics-and-sensors.md, sections 1-2):
-- State: the liquid volume V. The head above the lowest lip point follows from the tilt tables,
-  h = E^-1(V - V_s(theta)), so rotating back raises V_s and lowers h, but a head present keeps
-  flowing until it is gone: after-flow (the ladle model A dh/dt = -q - dV_s/dtheta omega).
+Model (the ladle model of Noda, Terashima et al.; see the README's simulator section):
+- State: the liquid volume V and the surface tilt theta_s (`surface.SurfaceMode`, the first
+  sloshing mode; theta_s = theta when the surface dynamics are off). The head above the lowest lip
+  point follows from the tilt tables at theta_s, h = E^-1(V - V_s(theta_s)), so rotating back
+  raises V_s and lowers h, but a head present keeps flowing until it is gone: after-flow (the
+  ladle model A dh/dt = -q - dV_s/dtheta omega), and the sloshing surface runs on after a reversal.
 - Flow over the lip: Torricelli per strip of the opening, q_in = c G_in(theta, h), c = lip_cd
   (0.6 sharp .. 0.95 rounded; a round rim gives q ~ h^2, wide openings h^1.5). Viscous liquids are
   limited by the Nusselt film flux over the lip, q_v = G_visc(theta, h) / nu, blended as
@@ -11,12 +13,19 @@ Model (/work/shared/research/physics-and-sensors.md, sections 1-2):
 - Capillary hold-back, hysteretic: flow starts when h exceeds the capillary length sqrt(sigma/rho g)
   (2.7 mm for water, hence a start-up burst) and stops when h falls below `STOP_FRACTION` of it,
   leaving a few mm standing above the lip.
-- Bottles (`Container.is_bottle`): once the head covers the whole mouth, no air can enter over the
-  stream. The headspace is isothermal (p V_air = const) and its suction lowers the driving head,
-  h_eff = h + dp / (rho g). When h_eff falls to the top of the mouth, a bubble of ~(pi/6) D_N^3
-  enters at the Taylor-bubble rate A_N * 0.45 sqrt(g D_N) (Dumitrescu, inclined), blocking the liquid while
-  it passes: flow comes in glugs and its mean is capped near k sqrt(g) D_N^2.5 (Schwefler et al.
-  2023). A mouth not fully covered vents freely (dp = 0).
+- Bottles (`Container.is_bottle`): once the head stands a breakthrough margin above the top of the
+  mouth, no air can enter over the stream and the bottle glugs, a cycle of two phases:
+  liquid: the neck's liquid column (length L_n, the narrow part of the profile) accelerates from
+  rest toward the orifice flow under the effective head h_eff = h + dp / (rho g), with the
+  inertial time constant tau = c^2 L_n / sqrt(2 g h_eff); the isothermal headspace (p V_air = const)
+  expands, and when the suction has brought h_eff down to the breakthrough margin above the top of
+  the mouth (the step's outflow is capped exactly there) air breaks in;
+  air: a bubble of ~(pi/6) D_N^3 enters at the Taylor-bubble rate A_N 0.45 sqrt(g D_N) (Dumitrescu
+  1943; faster in inclined tubes, Bendiksen 1984), blocking the liquid, until it is in or the
+  headspace is back at the atmosphere.
+  So each glug's few mL leave over tens of ms, the cycle runs at ~10 Hz and its mean is capped near
+  k sqrt(g) D_N^2.5 (Schwefler et al. 2023): a steadily tilted bottle always glugs, it never
+  trickles. The breakthrough margin is the head a counter-current bubble needs, Fr^2 D_N / 2.
 """
 
 from __future__ import annotations
@@ -25,6 +34,7 @@ import math
 
 from pourcli.containers import Container, Material
 from pourcli.rig.sim.geometry import tilt_tables
+from pourcli.rig.sim.surface import SurfaceMode
 
 ATM_PA = 101_325.0
 G_M_S2 = 9.81
@@ -34,83 +44,145 @@ START_FRACTION = 1.0  # and starts above this fraction of it
 # inclined tubes (Bendiksen 1984); a pouring neck is inclined, so take a value in between.
 TAYLOR_BUBBLE_FROUDE = 0.45
 MIN_AIR_ML = 1e-3
+NECK_RADIUS_FACTOR = 1.5  # the neck is the part of the profile narrower than this times the lip radius
+
+
+def neck_length_mm(container: Container) -> float:
+    """Length of the narrow part of the profile below the lip (at least one neck diameter)."""
+    limit = NECK_RADIUS_FACTOR * container.lip_radius_mm
+    z_start = container.H_mm
+    for (z0, r0), (z1, r1) in zip(container.profile_mm[-2::-1], container.profile_mm[:0:-1], strict=True):
+        if r0 <= limit:
+            z_start = z0
+            continue
+        z_start = z1 - (z1 - z0) * (limit - r1) / (r0 - r1) if r0 != r1 else z1
+        break
+    return max(container.H_mm - z_start, 2.0 * container.lip_radius_mm)
 
 
 class LiquidPool:
-    """The liquid in the source container; `step` integrates one substep and returns the outflow."""
+    """The liquid in the source container; `step` integrates one step and returns the outflow."""
 
-    def __init__(self, container: Container, material: Material, volume_ml: float) -> None:
+    def __init__(self, container: Container, material: Material, volume_ml: float, *, slosh: bool = True) -> None:
         self.tables = tilt_tables(container)
         self.volume_ml = volume_ml
         self._cd = container.lip_cd
         self._nu = material.kinematic_viscosity_mm2_s
-        self._rho_kg_m3 = 1000.0 * material.density_g_per_ml
+        self._rho_g = 1000.0 * material.density_g_per_ml * G_M_S2  # Pa per m of head
         self._capillary_mm = material.capillary_length_mm
         self._bottle = container.is_bottle
+        self.surface = SurfaceMode(container, material, volume_ml) if slosh else None
         neck_m = 2.0 * container.lip_radius_mm / 1000.0
         self._bubble_ml = math.pi / 6.0 * neck_m**3 * 1e6
         self._bubble_rate_ml_s = math.pi / 4.0 * neck_m**2 * TAYLOR_BUBBLE_FROUDE * math.sqrt(G_M_S2 * neck_m) * 1e6
+        self._margin_mm = 0.5 * TAYLOR_BUBBLE_FROUDE**2 * neck_m * 1000.0
+        self._neck_m = neck_length_mm(container) / 1000.0
         self.flowing = False
         self.head_mm = 0.0
+        self.surface_tilt_deg = 0.0
         self.flow_ml_s = 0.0
         self.jet_m_s = 0.0  # exit speed of the stream (sqrt(2 g h_eff))
         self.wetted_width_mm = 0.0
         self.gauge_pa = 0.0  # headspace pressure relative to the atmosphere
         self._air_atm_ml = self.tables.capacity_ml - volume_ml  # air in the headspace, at 1 atm
-        self._bubble_left_ml = 0.0
+        self._bubble_left_ml = 0.0  # > 0: a bubble is coming in (the air phase of a glug)
+        self._glug_q = 0.0  # the neck column's flow in the liquid phase (mL/s)
 
-    def step(self, theta_deg: float, dt: float) -> float:
-        """Advance `dt` seconds at tilt `theta_deg`; return the volume (mL) that left over the lip."""
+    def step(self, theta0_deg: float, theta_deg: float, dt: float) -> float:
+        """Advance `dt` s while the tilt moves from `theta0_deg` to `theta_deg`; return the outflow (mL)."""
+        surface = self.surface
+        if surface is not None:
+            surface.set_volume(self.volume_ml)
+            theta_deg = surface.step(theta0_deg, theta_deg, dt, self.flowing)
+        self.surface_tilt_deg = theta_deg
         tables = self.tables
         theta = abs(theta_deg)  # the rim is round: tilting back pours over the far side
-        air_ml = max(tables.capacity_ml - self.volume_ml, MIN_AIR_ML)
-        h = tables.head_mm(theta, self.volume_ml - tables.retained_ml(theta))
+        i, f = tables.row(theta)
+        h = tables.head_at(i, f, self.volume_ml - tables.retained_at(i, f))
         self.head_mm = h
-        if self.flowing and h < STOP_FRACTION * self._capillary_mm:
-            self.flowing = False
-        elif not self.flowing and h > START_FRACTION * self._capillary_mm:
+        if self.flowing:
+            if h < STOP_FRACTION * self._capillary_mm:
+                self.flowing = False
+        elif h > START_FRACTION * self._capillary_mm:
             self.flowing = True
-        top = tables.mouth_top_mm(theta)
-        if not self.flowing or not self._bottle or h < top:
-            self._vent(air_ml)
-            q = self._lip_flow(theta, h) if self.flowing else 0.0
-            self.jet_m_s = math.sqrt(2.0 * G_M_S2 * h / 1000.0) if q > 0.0 else 0.0
+        if not self.flowing:
+            if self._bottle:
+                self._vent()
+            self.flow_ml_s = self.jet_m_s = self.wetted_width_mm = 0.0
+            return 0.0
+        if self._bottle and h >= tables.mouth_top_at(i, f) + self._margin_mm:
+            q = self._glug(i, f, h, tables.mouth_top_at(i, f), dt)
         else:
-            q = self._sealed_neck_flow(theta, h, top, air_ml, dt)
-        self.wetted_width_mm = tables.wetted_width_mm(theta, h) if q > 0.0 else 0.0
+            if self._bottle:
+                self._vent()
+            q = self._lip_flow(i, f, h)
+            self.jet_m_s = math.sqrt(0.002 * G_M_S2 * h) if q > 0.0 else 0.0  # sqrt(2 g h), h in mm
+        self.wetted_width_mm = tables.width_at(i, f, h) if q > 0.0 else 0.0
         out = min(q * dt, self.volume_ml)
         self.volume_ml -= out
         self.flow_ml_s = out / dt
         return out
 
-    def _vent(self, air_ml: float) -> None:
-        self._air_atm_ml = air_ml
+    def _vent(self) -> None:
+        self._air_atm_ml = max(self.tables.capacity_ml - self.volume_ml, MIN_AIR_ML)
         self._bubble_left_ml = 0.0
+        self._glug_q = 0.0
         self.gauge_pa = 0.0
 
-    def _lip_flow(self, theta: float, h: float) -> float:
-        q_in = self._cd * self.tables.inertial_ml_s(theta, h)
-        q_v = self.tables.viscous_ml_s(theta, h) / self._nu
+    def _lip_flow(self, i: int, f: float, h: float) -> float:
+        g_in, g_visc = self.tables.lip_integrals_at(i, f, h)
+        q_in = self._cd * g_in
+        q_v = g_visc / self._nu
         return q_in * q_v / (q_in + q_v) if q_in > 0.0 and q_v > 0.0 else 0.0
 
-    def _sealed_neck_flow(self, theta: float, h: float, top: float, air_ml: float, dt: float) -> float:
-        """Glugging: liquid out under headspace suction, alternating with bubbles coming in."""
-        p_abs = ATM_PA * self._air_atm_ml / air_ml
-        self.gauge_pa = p_abs - ATM_PA
-        rho_g = self._rho_kg_m3 * G_M_S2
-        h_eff = h + 1000.0 * self.gauge_pa / rho_g
-        if self._bubble_left_ml > 0.0:
-            entered = min(self._bubble_left_ml, self._bubble_rate_ml_s * dt)
-            self._bubble_left_ml -= entered
-            self._air_atm_ml += entered
-            self.jet_m_s = 0.0
-            return 0.0  # the bubble fills the neck
-        if h_eff <= top:
+    def _glug(self, i: int, f: float, h: float, top: float, dt: float) -> float:
+        """One step of the glug cycle; returns the mean liquid flow (mL/s) over the step.
+
+        A phase that ends inside the step hands the rest of the step to the next one, so the cycle's
+        timing does not depend on the step size.
+        """
+        air_ml = max(self.tables.capacity_ml - self.volume_ml, MIN_AIR_ML)
+        left_s = dt
+        out_ml = 0.0
+        for _ in range(4):  # at most a few phase changes within one step
+            if left_s <= 1e-12:
+                break
+            if self._bubble_left_ml > 0.0:  # air phase: the bubble fills the neck
+                p_abs = ATM_PA * self._air_atm_ml / (air_ml + out_ml)
+                entered = min(self._bubble_left_ml, self._bubble_rate_ml_s * left_s)
+                left_s -= entered / self._bubble_rate_ml_s
+                self._bubble_left_ml -= entered
+                self._air_atm_ml = min(self._air_atm_ml + entered * p_abs / ATM_PA, air_ml + out_ml)
+                if self._air_atm_ml >= air_ml + out_ml:
+                    self._bubble_left_ml = 0.0  # back at the atmosphere: no more suction to fill
+                self._glug_q = 0.0
+                self.jet_m_s = 0.0
+                continue
+            air = air_ml + out_ml
+            p_abs = ATM_PA * self._air_atm_ml / air
+            h_eff = h + 1000.0 * (p_abs - ATM_PA) / self._rho_g
+            # Air breaks in once the suction brings h_eff down to the margin above the top of the
+            # mouth: the outflow that gets it there, from the isothermal headspace, bounds the phase.
+            p_break = ATM_PA - self._rho_g * (h - top - self._margin_mm) / 1000.0
+            to_break_ml = ATM_PA * self._air_atm_ml / p_break - air
+            if to_break_ml <= 1e-9:
+                self._bubble_left_ml = self._bubble_ml
+                continue
+            # The neck column accelerates toward the orifice flow (exact exponential over the time left).
+            q_orifice = self._lip_flow(i, f, h_eff)
+            jet = math.sqrt(0.002 * G_M_S2 * max(h_eff, 0.0))  # sqrt(2 g h_eff), h_eff in mm
+            tau = self._cd * self._cd * self._neck_m / max(jet, 1e-3)
+            q_new = q_orifice + (self._glug_q - q_orifice) * math.exp(-left_s / tau)
+            q = 0.5 * (self._glug_q + q_new)
+            self.jet_m_s = jet
+            if q * left_s < to_break_ml:
+                out_ml += q * left_s
+                self._glug_q = q_new
+                break
+            used_s = to_break_ml / q  # the phase ends inside the step: air breaks in
+            self._glug_q = q_new
+            out_ml += to_break_ml
+            left_s -= used_s
             self._bubble_left_ml = self._bubble_ml
-            self.jet_m_s = 0.0
-            return 0.0
-        # Cap the outflow at what brings the suction to the stall point within this substep, so the
-        # stiff headspace (a few mL of air in a nearly full bottle) cannot overshoot.
-        to_stall_ml = (h_eff - top) / 1000.0 * rho_g / p_abs * air_ml
-        self.jet_m_s = math.sqrt(2.0 * G_M_S2 * h_eff / 1000.0)
-        return min(self._lip_flow(theta, h_eff), to_stall_ml / dt)
+        self.gauge_pa = ATM_PA * self._air_atm_ml / (air_ml + out_ml) - ATM_PA
+        return out_ml / dt

@@ -1,13 +1,17 @@
 """`SimRig`: the embedded default rig, a motor, a source container, a stream and a scale in software.
 
-Physics is integrated lazily, in fixed 1 ms substeps (one raw scale sample each), up to
-`clock.now()` whenever the rig is read or commanded. With a `VirtualClock` the pour loop runs as
-fast as the CPU allows; with a `PacedClock` the identical loop runs in real time.
+Physics is integrated lazily up to `clock.now()` whenever the rig is read or commanded, in fixed
+fluid steps (`fluid_step_s`, 1/240 s: four per 60 Hz tick) with integration that is exact or
+implicit where the dynamics are stiff (the slosh mode, the glugging neck, the lip film), so the
+result hardly depends on the step. With a `VirtualClock` the pour loop runs as fast as the CPU
+allows; with a `PacedClock` the identical loop runs in real time.
 
-Each substep: the motor moves; the source (liquid pool or grain pile) sheds what is above its lip;
-liquids pass through the lip film; the stream carries parcels down to the receiver; the scale
-senses tare + received mass + stream impact (+ anything `place_on_scale` put there). Mass is
-conserved exactly: initial = source + film + in flight + received + spilled (tilting back past
+Each step: the motor moves; the source (liquid pool or grain pile) sheds what is above its lip;
+liquids pass through the lip film; the stream carries parcels down to the receiver. The scale
+senses, once per raw sample (`substep_s`, 1 kHz), tare + received mass + stream impact (+ anything
+`place_on_scale` put there), interpolated between steps, plus the splash of the stream hitting the
+receiver: seeded force noise of `SPLASH_FRACTION` of the impact force (zero without a stream). Mass
+is conserved exactly: initial = source + film + in flight + received + spilled (tilting back past
 upright pours over the far rim, onto the floor).
 """
 
@@ -30,11 +34,17 @@ from pourcli.rig.sim.stream import Stream
 from pourcli.task import PourTask
 
 G_M_S2 = 9.81
+# Splash: an impinging, breaking stream's force fluctuates by a fair part of its mean (1 sigma per
+# raw sample); the platform's own dynamics then low-pass it.
+SPLASH_FRACTION = 0.5
+SPLASH_BLOCK = 4096
 
 
 @dataclass(frozen=True)
 class SimRigConfig:
-    substep_s: float = 0.001  # physics step = raw scale sample period
+    substep_s: float = 0.001  # raw scale sample period: the load is handed to the scale at this rate
+    fluid_step_s: float = 1.0 / 240.0  # physics step (four per 60 Hz tick)
+    surface_dynamics: bool = True  # False: the liquid surface re-levels instantly (quasi-static)
     drop_mm: float = 110.0  # lip to receiver: ~0.15 s of fall
     tare_range_g: tuple[float, float] = (150.0, 250.0)  # the empty receiving container, drawn per seed
     motor: MotorSpec = field(default_factory=MotorSpec)
@@ -54,9 +64,10 @@ class SimTruth:
     film_g: float  # on the rim and outer lip, still to drip
     spilled_g: float  # poured over the far rim (tilted back past upright)
     head_mm: float  # surface height above the lowest lip point (0 while below it)
+    surface_tilt_deg: float  # liquids: tilt of the surface in the container frame (= angle when at rest)
     flow_g_s: float  # leaving over the lip now
     flowing: bool
-    load_g: float  # true load on the scale (tare + received + impact + placed masses)
+    load_g: float  # true mean load on the scale (tare + received + impact + placed masses; no splash)
     gauge_pa: float  # bottle headspace pressure relative to the atmosphere (0 when vented)
     surface_slope_deg: float  # grains: slope of the pile surface to the horizontal (0 for liquids)
 
@@ -90,19 +101,26 @@ class SimRig:
                 f"({volume_ml:.0f} mL) does not fit the {container.id} ({capacity:.0f} mL)"
             )
         self._density = material.density_g_per_ml
-        pile = GrainPile if material.is_granular else LiquidPool
-        self._source: LiquidPool | GrainPile = pile(container, material, volume_ml)
+        self._source: LiquidPool | GrainPile = (
+            GrainPile(container, material, volume_ml) if material.is_granular
+            else LiquidPool(container, material, volume_ml, slosh=self.config.surface_dynamics)
+        )
         self._film = None if material.is_granular else LipFilm(container, material)
         self._stream = Stream(self.config.drop_mm)
         self._motor = SimMotor(self.config.motor)
-        seeds = np.random.SeedSequence(seed).spawn(2)
+        seeds = np.random.SeedSequence(seed).spawn(3)
         setup_rng = np.random.default_rng(seeds[0])
         self._load_g = float(setup_rng.uniform(*self.config.tare_range_g))  # tare + placed masses
         self._received_g = 0.0
         self._spilled_g = 0.0
         self._impact_g = 0.0
         self._scale = SimScale(self.config.scale, np.random.default_rng(seeds[1]), self._load_g)
-        self._steps = 0
+        self._splash_rng = np.random.default_rng(seeds[2])
+        self._splash_block: list[float] = []
+        self._splash_next = 0
+        self._fluid_steps = 0
+        self._last_load = self._load_g  # the mean load at the last step boundary
+        self._steps = 0  # raw samples produced
         self._pending_load: list[float] = []
         self._pending_steps_from = 0
         self._connected = False
@@ -161,7 +179,7 @@ class SimRig:
         self._advance()
         source = self._source
         return SimTruth(
-            t_s=self._steps * self.config.substep_s,
+            t_s=self._fluid_steps * self.config.fluid_step_s,
             angle_deg=self._motor.true_angle_deg,
             omega_deg_s=self._motor.velocity_deg_s,
             source_g=source.volume_ml * self._density,
@@ -170,6 +188,7 @@ class SimRig:
             film_g=self._film.mass_g if self._film is not None else 0.0,
             spilled_g=self._spilled_g,
             head_mm=source.head_mm,
+            surface_tilt_deg=getattr(source, "surface_tilt_deg", self._motor.true_angle_deg),
             flow_g_s=source.flow_ml_s * self._density,
             flowing=source.flowing,
             load_g=self._load_g + self._received_g + self._impact_g,
@@ -189,25 +208,60 @@ class SimRig:
             raise RigFault("the simulated rig is not connected", hint="call connect() or use it in a with block")
 
     def _advance(self) -> None:
-        """Integrate substeps up to the clock's present."""
-        dt = self.config.substep_s
-        target = int(self.clock.now() / dt + 1e-9)
+        """Integrate fluid steps up to the clock's present, handing the scale a load per raw sample."""
+        dt = self.config.fluid_step_s
+        target = int(self.clock.now() / dt + 1e-6)
+        if target <= self._fluid_steps:
+            return
         motor, source, film, stream = self._motor, self._source, self._film, self._stream
         density = self._density
         pending = self._pending_load
-        for k in range(self._steps + 1, target + 1):
+        sample_dt = self.config.substep_s
+        n_sample = self._steps + 1  # the next raw sample
+        t_sample = n_sample * sample_dt
+        received, spilled, placed, impact = self._received_g, self._spilled_g, self._load_g, self._impact_g
+        load_prev = self._last_load
+        splash_prev = SPLASH_FRACTION * impact
+        for k in range(self._fluid_steps + 1, target + 1):
             t = k * dt
+            theta0 = motor.true_angle_deg
             motor.step(dt)
             theta = motor.true_angle_deg
-            out_g = source.step(theta, dt) * density
-            if theta < 0.0:
-                self._spilled_g += out_g
+            out_g = source.step(theta0, theta, dt) * density
+            if out_g > 0.0 and theta < 0.0:
+                spilled += out_g
                 out_g = 0.0
             if film is not None:
                 out_g = film.step(out_g, source.wetted_width_mm, dt)
-            stream.release(t, out_g, source.jet_m_s * max(0.0, -math.cos(math.radians(theta))))
-            landed_g, momentum = stream.land(t)
-            self._received_g += landed_g
-            self._impact_g = momentum / (G_M_S2 * dt)
-            pending.append(self._load_g + self._received_g + self._impact_g)
-        self._steps = max(self._steps, target)
+            if out_g > 0.0:
+                stream.release(t, out_g, source.jet_m_s * max(0.0, -math.cos(math.radians(theta))), dt)
+            if stream.in_flight_g > 0.0:
+                landed_g, momentum = stream.land(t)
+                received += landed_g
+                impact = momentum / (G_M_S2 * dt)
+            else:
+                impact = 0.0
+            # Raw samples in this step: the load interpolated linearly across it, plus the splash.
+            load = placed + received + impact
+            splash = SPLASH_FRACTION * impact
+            while t_sample <= t + 1e-9:
+                u = (t_sample - t) / dt + 1.0
+                value = load_prev + u * (load - load_prev)
+                if splash > 0.0 or splash_prev > 0.0:
+                    value += (splash_prev + u * (splash - splash_prev)) * self._splash_normal()
+                pending.append(value)
+                n_sample += 1
+                t_sample = n_sample * sample_dt
+            load_prev, splash_prev = load, splash
+        self._received_g, self._spilled_g, self._impact_g = received, spilled, impact
+        self._last_load = load_prev
+        self._fluid_steps = target
+        self._steps = n_sample - 1
+
+    def _splash_normal(self) -> float:
+        """The next standard normal of the splash stream (drawn in blocks, one per splashed sample)."""
+        if self._splash_next >= len(self._splash_block):
+            self._splash_block = self._splash_rng.standard_normal(SPLASH_BLOCK).tolist()
+            self._splash_next = 0
+        self._splash_next += 1
+        return self._splash_block[self._splash_next - 1]

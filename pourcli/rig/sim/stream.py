@@ -1,10 +1,12 @@
 """The falling stream between the lip and the receiving container: delay, mass in flight, impact.
 
-Model (research notes, section 1, "Stream"). A parcel leaving the lip with a downward speed v0
+Model (free fall from the lip; see the README's simulator section). A parcel leaving the lip with a downward speed v0
 falls the drop height dz in t_f = (sqrt(v0^2 + 2 g dz) - v0) / g (~0.15 s for 11 cm) and hits the
 receiver at v_imp = sqrt(v0^2 + 2 g dz), pushing on the scale with the momentum flux m' v_imp.
 In grams-force that is m' v_imp / g; for v0 = 0 it equals the mass in flight m' t_f, so in steady
 flow the scale reads what has left the lip, with a t_f step at the onset and a t_f tail at the end.
+A parcel is what left over one physics step, spread evenly over it: it lands spread over the same
+span shifted by its fall time, so the received mass does not depend on the step size.
 """
 
 from __future__ import annotations
@@ -20,27 +22,35 @@ class Stream:
 
     def __init__(self, drop_mm: float) -> None:
         self._two_g_dz = 2.0 * G_M_S2 * drop_mm / 1000.0
-        self._parcels: deque[tuple[float, float, float]] = deque()  # (arrival time, mass, impact speed)
+        # [first arrival, last arrival, mass, impact speed, mass still in flight]
+        self._parcels: deque[list[float]] = deque()
         self.in_flight_g = 0.0
 
     def fall_time_s(self, v0_m_s: float = 0.0) -> float:
         return (math.sqrt(v0_m_s * v0_m_s + self._two_g_dz) - v0_m_s) / G_M_S2
 
-    def release(self, t_s: float, mass_g: float, v0_m_s: float) -> None:
-        """A parcel of `mass_g` leaves the lip at `t_s` with downward speed `v0_m_s`."""
+    def release(self, t_s: float, mass_g: float, v0_m_s: float, span_s: float = 0.0) -> None:
+        """A parcel of `mass_g` leaves the lip over (`t_s - span_s`, `t_s`] with downward speed `v0_m_s`."""
         if mass_g <= 0.0:
             return
         v_imp = math.sqrt(v0_m_s * v0_m_s + self._two_g_dz)
-        self._parcels.append((t_s + (v_imp - v0_m_s) / G_M_S2, mass_g, v_imp))
+        arrival = t_s + (v_imp - v0_m_s) / G_M_S2
+        self._parcels.append([arrival - span_s, arrival, mass_g, v_imp, mass_g])
         self.in_flight_g += mass_g
 
     def land(self, t_s: float) -> tuple[float, float]:
-        """Parcels arriving by `t_s`: (their mass in g, their momentum in g*m/s)."""
+        """Mass arriving by `t_s`: (its mass in g, its momentum in g*m/s)."""
         mass = momentum = 0.0
+        for parcel in self._parcels:
+            first, last, m, v, left = parcel
+            if first >= t_s:
+                break
+            landed = left if last <= t_s else max(0.0, min(left, m * (t_s - first) / (last - first) - (m - left)))
+            parcel[4] = left - landed
+            mass += landed
+            momentum += landed * v
         parcels = self._parcels
-        while parcels and parcels[0][0] <= t_s:
-            _, m, v = parcels.popleft()
-            mass += m
-            momentum += m * v
+        while parcels and parcels[0][4] <= 1e-12 * parcels[0][2]:
+            parcels.popleft()
         self.in_flight_g = self.in_flight_g - mass if parcels else 0.0
         return mass, momentum
