@@ -2,8 +2,10 @@
 
 Run: .venv/bin/python bench/bench_sim.py
 Prints, per scenario, the wall time of 8 simulated seconds driven by a 60 Hz loop (sleep, read,
-command), the speed-up over real time, and the ratio against the same loop on a rig-free baseline
-(a VirtualClock with a numpy mean per tick) measured in the same run.
+command), the speed-up over real time (the goal is >= 500x: an 8 s pour in <= 16 ms), the ratio
+against the same loop on a rig-free baseline (a VirtualClock with a numpy mean per tick) measured in
+the same run, and how much of the wall time the physics took (the rest: the scale, the reading).
+Each figure is the best of REPEATS runs, which keeps it meaningful on a loaded machine.
 """
 
 from __future__ import annotations
@@ -20,25 +22,30 @@ from pourcli.task import PourTask
 
 POUR_S = 8.0
 TICK_S = 1.0 / 60.0
-REPEATS = 5
+REPEATS = 9
 
 
 def pour_velocity(t: float) -> float:
     return 20.0 if t < 4.0 else -30.0 if t < 6.0 else 0.0
 
 
-def timed_pour(container: str, material: str, amount: float) -> float:
+def timed_pour(container: str, material: str, amount: float) -> tuple[float, float]:
+    """(wall time of the pour, of which the physics) in seconds."""
     lib = load_library()
     m = lib.material(material)
     rig = SimRig(PourTask(lib.container(container), m, m.to_grams(amount), math.nan), seed=0)
+    physics = 0.0
     start = time.perf_counter()
     with rig:
         for k in range(1, int(POUR_S / TICK_S) + 1):
             rig.clock.sleep_until(k * TICK_S)
+            t0 = time.perf_counter()
+            rig._advance()  # the physics alone; read() then only samples the scale
+            physics += time.perf_counter() - t0
             reading = rig.read()
             float(np.mean(reading.weight_g))
             rig.command_velocity(pour_velocity(k * TICK_S))
-    return time.perf_counter() - start
+    return time.perf_counter() - start, physics
 
 
 def baseline_loop() -> float:
@@ -55,15 +62,19 @@ def main() -> None:
     lib = load_library()
     t0 = time.perf_counter()
     tilt_tables(lib.container("blue-bottle"))
-    print(f"tilt tables for one container (first use, then cached): {1000 * (time.perf_counter() - t0):.0f} ms")
+    print(f"tilt tables for one container (first use: computed, or loaded from the disk cache): "
+          f"{1000 * (time.perf_counter() - t0):.0f} ms")
     base = min(baseline_loop() for _ in range(REPEATS))
     print(f"baseline 60 Hz loop without a rig, {POUR_S:.0f} s: {1000 * base:.2f} ms")
     for scenario in (("red-cup", "water", 400), ("wine-bottle", "water", 600), ("red-cup", "syrup", 400),
                      ("red-cup", "rice", 300)):
         timed_pour(*scenario)  # warm the tables
-        best = min(timed_pour(*scenario) for _ in range(REPEATS))
-        print(f"{'/'.join(map(str, scenario)):24s} {POUR_S:.0f} s pour: {1000 * best:6.1f} ms wall, "
-              f"{POUR_S / best:5.0f}x real time, {best / base:6.0f}x the bare loop")
+        runs = [timed_pour(*scenario) for _ in range(REPEATS)]
+        best = min(wall for wall, _ in runs)
+        physics = min(p for _, p in runs)
+        print(f"{'/'.join(map(str, scenario)):24s} {POUR_S:.0f} s pour: {1000 * best:6.1f} ms wall "
+              f"(physics {1000 * physics:5.1f} ms), {POUR_S / best:5.0f}x real time, "
+              f"{best / base:5.1f}x the bare loop")
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ from pourcli.containers import Container, Material
 from pourcli.rig.sim.geometry import G_MM_S2
 
 MIN_WIDTH_MM = 1.0
-EMPTY_MM3 = 1e-3  # a microgram of film: drained whole
+EMPTY_MM3 = 5.0  # a film of a few mg (water's, within a second of the pour's end) drains whole
 
 
 class LipFilm:
@@ -46,12 +46,18 @@ class LipFilm:
         # Implicit Euler: v = v0 - dt k v^3, solved by Newton from v0 (monotone, converges from above).
         k = G_MM_S2 / (3.0 * self._nu * self.width_mm**2 * self._length_mm**3)
         c = dt * k
-        v = min(v0, (v0 / c) ** (1.0 / 3.0)) if c * v0 * v0 > 1.0 else v0  # from the stiff limit when stiff
+        x = c * v0 * v0
+        if x < 0.01:  # a thin film: the series of the root, v0 (1 - x + 3 x^2 - 12 x^3), to < 1e-6
+            v = v0 * (1.0 - x * (1.0 - x * (3.0 - 12.0 * x)))
+            self.volume_mm3 = v
+            return (v0 - v) * self._density_g_mm3
+        v = min(v0, (v0 / c) ** (1.0 / 3.0)) if x > 1.0 else v0  # from the stiff limit when stiff
+        tolerance = 1e-7 * v0
         for _ in range(20):
-            f = v + c * v**3 - v0
-            step = f / (1.0 + 3.0 * c * v * v)
+            vv = c * v * v
+            step = (v + vv * v - v0) / (1.0 + 3.0 * vv)
             v -= step
-            if abs(step) < 1e-9 * v0:
+            if step < tolerance:
                 break
         v = min(max(v, 0.0), v0)
         self.volume_mm3 = v

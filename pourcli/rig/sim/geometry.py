@@ -93,6 +93,34 @@ class TiltTables:
         m = self.mouth_top
         return m[i] + f * (m[i + 1] - m[i])
 
+    def head_for(self, theta_deg: float, volume_ml: float) -> tuple[int, float, float]:
+        """(row, fraction, head) of `volume_ml` at tilt `theta_deg`: the per-step lookup, inlined."""
+        x = (theta_deg if theta_deg < THETA_MAX_DEG else THETA_MAX_DEG) / self.theta_step if theta_deg > 0.0 else 0.0
+        i = int(x)
+        if i > len(self.retained) - 2:
+            i = len(self.retained) - 2
+        f = x - i
+        r = self.retained
+        excess = volume_ml - (r[i] + f * (r[i + 1] - r[i]))
+        if excess <= 0.0:
+            return i, f, 0.0
+        return i, f, (1.0 - f) * self._head_in_row(i, excess) + f * self._head_in_row(i + 1, excess)
+
+    def lip_flow_at(self, i: int, f: float, h_mm: float) -> tuple[float, float, float]:
+        """(G_in, G_visc, wetted width) at row (i, f) and head h, sharing one head interpolation."""
+        h_max = self.h_max
+        x = math.sqrt((h_mm if h_mm < h_max else h_max) / h_max) * HEAD_POINTS if h_mm > 0.0 else 0.0
+        k = int(x)
+        if k > HEAD_POINTS - 1:
+            k = HEAD_POINTS - 1
+        u = x - k
+        out = []
+        for table in (self.g_inertial, self.g_viscous, self.width):
+            r0, r1 = table[i], table[i + 1]
+            a = r0[k] + u * (r0[k + 1] - r0[k])
+            out.append(a + f * (r1[k] + u * (r1[k + 1] - r1[k]) - a))
+        return out[0], out[1], out[2]
+
     def lip_integrals_at(self, i: int, f: float, h_mm: float) -> tuple[float, float]:
         """(G_in, G_visc) at row (i, f) and head h."""
         k, u = self._k(h_mm)

@@ -96,9 +96,8 @@ class LiquidPool:
             theta_deg = surface.step(theta0_deg, theta_deg, dt, self.flowing)
         self.surface_tilt_deg = theta_deg
         tables = self.tables
-        theta = abs(theta_deg)  # the rim is round: tilting back pours over the far side
-        i, f = tables.row(theta)
-        h = tables.head_at(i, f, self.volume_ml - tables.retained_at(i, f))
+        # The rim is round: tilting back pours over the far side.
+        i, f, h = tables.head_for(theta_deg if theta_deg >= 0.0 else -theta_deg, self.volume_ml)
         self.head_mm = h
         if self.flowing:
             if h < STOP_FRACTION * self._capillary_mm:
@@ -110,15 +109,18 @@ class LiquidPool:
                 self._vent()
             self.flow_ml_s = self.jet_m_s = self.wetted_width_mm = 0.0
             return 0.0
-        if self._bottle and h >= tables.mouth_top_at(i, f) + self._margin_mm:
-            q = self._glug(i, f, h, tables.mouth_top_at(i, f), dt)
+        top = tables.mouth_top_at(i, f) if self._bottle else 0.0
+        if self._bottle and h >= top + self._margin_mm:
+            q = self._glug(i, f, h, top, dt)
+            width = tables.width_at(i, f, h) if q > 0.0 else 0.0
         else:
             if self._bottle:
                 self._vent()
-            q = self._lip_flow(i, f, h)
+            g_in, g_visc, width = tables.lip_flow_at(i, f, h)
+            q = self._blend(g_in, g_visc)
             self.jet_m_s = math.sqrt(0.002 * G_M_S2 * h) if q > 0.0 else 0.0  # sqrt(2 g h), h in mm
-        self.wetted_width_mm = tables.width_at(i, f, h) if q > 0.0 else 0.0
-        out = min(q * dt, self.volume_ml)
+        self.wetted_width_mm = width if q > 0.0 else 0.0
+        out = q * dt if q * dt < self.volume_ml else self.volume_ml
         self.volume_ml -= out
         self.flow_ml_s = out / dt
         return out
@@ -130,7 +132,10 @@ class LiquidPool:
         self.gauge_pa = 0.0
 
     def _lip_flow(self, i: int, f: float, h: float) -> float:
-        g_in, g_visc = self.tables.lip_integrals_at(i, f, h)
+        return self._blend(*self.tables.lip_integrals_at(i, f, h))
+
+    def _blend(self, g_in: float, g_visc: float) -> float:
+        """The lip flow (mL/s) from its integrals: inertial and viscous limits blended, 1/q = 1/q_in + 1/q_v."""
         q_in = self._cd * g_in
         q_v = g_visc / self._nu
         return q_in * q_v / (q_in + q_v) if q_in > 0.0 and q_v > 0.0 else 0.0

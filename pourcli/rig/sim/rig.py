@@ -38,6 +38,7 @@ G_M_S2 = 9.81
 # raw sample); the platform's own dynamics then low-pass it.
 SPLASH_FRACTION = 0.5
 SPLASH_BLOCK = 4096
+MIN_SPLASH_G = 0.01  # below this impact force (a drip) there is no splash
 
 
 @dataclass(frozen=True)
@@ -218,10 +219,9 @@ class SimRig:
         pending = self._pending_load
         sample_dt = self.config.substep_s
         n_sample = self._steps + 1  # the next raw sample
-        t_sample = n_sample * sample_dt
         received, spilled, placed, impact = self._received_g, self._spilled_g, self._load_g, self._impact_g
         load_prev = self._last_load
-        splash_prev = SPLASH_FRACTION * impact
+        splash_prev = SPLASH_FRACTION * impact if impact > MIN_SPLASH_G else 0.0
         for k in range(self._fluid_steps + 1, target + 1):
             t = k * dt
             theta0 = motor.true_angle_deg
@@ -243,25 +243,37 @@ class SimRig:
                 impact = 0.0
             # Raw samples in this step: the load interpolated linearly across it, plus the splash.
             load = placed + received + impact
-            splash = SPLASH_FRACTION * impact
-            while t_sample <= t + 1e-9:
-                u = (t_sample - t) / dt + 1.0
-                value = load_prev + u * (load - load_prev)
-                if splash > 0.0 or splash_prev > 0.0:
-                    value += (splash_prev + u * (splash - splash_prev)) * self._splash_normal()
-                pending.append(value)
-                n_sample += 1
-                t_sample = n_sample * sample_dt
+            splash = SPLASH_FRACTION * impact if impact > MIN_SPLASH_G else 0.0
+            last = int(t / sample_dt + 1e-6)
+            if last >= n_sample:
+                if load == load_prev and splash == splash_prev == 0.0:
+                    pending.extend([load] * (last - n_sample + 1))
+                else:
+                    # value(j) = load_prev + u_j (load - load_prev), u_j = (j sample_dt - t) / dt + 1
+                    du = sample_dt / dt
+                    u0 = 1.0 - t / dt
+                    rise = load - load_prev
+                    samples = range(n_sample, last + 1)
+                    if splash > 0.0 or splash_prev > 0.0:
+                        grow = splash - splash_prev
+                        noise = self._splash_normals(len(samples))
+                        pending.extend([load_prev + (u0 + j * du) * rise + (splash_prev + (u0 + j * du) * grow) * z
+                                        for j, z in zip(samples, noise, strict=True)])
+                    else:
+                        pending.extend([load_prev + (u0 + j * du) * rise for j in samples])
+                n_sample = last + 1
             load_prev, splash_prev = load, splash
         self._received_g, self._spilled_g, self._impact_g = received, spilled, impact
         self._last_load = load_prev
         self._fluid_steps = target
         self._steps = n_sample - 1
 
-    def _splash_normal(self) -> float:
-        """The next standard normal of the splash stream (drawn in blocks, one per splashed sample)."""
-        if self._splash_next >= len(self._splash_block):
-            self._splash_block = self._splash_rng.standard_normal(SPLASH_BLOCK).tolist()
+    def _splash_normals(self, n: int) -> list[float]:
+        """The next `n` standard normals of the splash stream (drawn in blocks, one per splashed sample)."""
+        if self._splash_next + n > len(self._splash_block):
+            rest = self._splash_block[self._splash_next:]
+            self._splash_block = rest + self._splash_rng.standard_normal(SPLASH_BLOCK).tolist()
             self._splash_next = 0
-        self._splash_next += 1
-        return self._splash_block[self._splash_next - 1]
+        start = self._splash_next
+        self._splash_next += n
+        return self._splash_block[start:start + n]

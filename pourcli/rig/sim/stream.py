@@ -41,16 +41,22 @@ class Stream:
     def land(self, t_s: float) -> tuple[float, float]:
         """Mass arriving by `t_s`: (its mass in g, its momentum in g*m/s)."""
         mass = momentum = 0.0
-        for parcel in self._parcels:
+        parcels = self._parcels
+        while parcels:
+            parcel = parcels[0]
             first, last, m, v, left = parcel
             if first >= t_s:
                 break
-            landed = left if last <= t_s else max(0.0, min(left, m * (t_s - first) / (last - first) - (m - left)))
-            parcel[4] = left - landed
-            mass += landed
-            momentum += landed * v
-        parcels = self._parcels
-        while parcels and parcels[0][4] <= 1e-12 * parcels[0][2]:
-            parcels.popleft()
+            if last <= t_s:  # all of it is down
+                parcels.popleft()
+                mass += left
+                momentum += left * v
+                continue
+            landed = m * (t_s - first) / (last - first) - (m - left)
+            if landed > 0.0:
+                parcel[4] = left - landed
+                mass += landed
+                momentum += landed * v
+            break
         self.in_flight_g = self.in_flight_g - mass if parcels else 0.0
         return mass, momentum
