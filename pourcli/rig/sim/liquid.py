@@ -1,6 +1,6 @@
 """Liquid in the tilted source container: ladle-model outflow over the lip, glugging in bottles.
 
-Model (the ladle model of Noda, Terashima et al.; see the README's simulator section):
+Model (the tilting-ladle model of Noda, Terashima et al.; README, "The simulated rig"):
 - State: the liquid volume V and the surface tilt theta_s (`surface.SurfaceMode`, the first
   sloshing mode; theta_s = theta when the surface dynamics are off). The head above the lowest lip
   point follows from the tilt tables at theta_s, h = E^-1(V - V_s(theta_s)), so rotating back

@@ -4,7 +4,7 @@ Model: the velocity follows the command through a first-order lag (`lag_s`, the 
 loop under the container's inertia) bounded by an acceleration limit, and saturates at the no-load
 speed (63 rpm = 378 deg/s at 12 V). The true angle integrates the velocity; the reported angle is
 quantized by the 12-bit encoder (4096 counts/rev = 0.088 deg). Mechanical end stops bound the tilt.
-Sources: /work/shared/research/lerobot-and-dynamixel.md, section 3 (MX-64 control table).
+Source: the ROBOTIS MX-64 e-manual (control table: 0.088 deg/count, 63 rpm no-load at 12 V).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The falling stream between the lip and the receiving container: delay, mass in flight, impact.
 
-Model (free fall from the lip; see the README's simulator section). A parcel leaving the lip with a downward speed v0
-falls the drop height dz in t_f = (sqrt(v0^2 + 2 g dz) - v0) / g (~0.15 s for 11 cm) and hits the
+Model (free fall from the lip; README, "The simulated rig"). A parcel leaving the lip with a
+downward speed v0 falls the drop height dz in t_f = (sqrt(v0^2 + 2 g dz) - v0) / g (~0.15 s for 11 cm) and hits the
 receiver at v_imp = sqrt(v0^2 + 2 g dz), pushing on the scale with the momentum flux m' v_imp.
 In grams-force that is m' v_imp / g; for v0 = 0 it equals the mass in flight m' t_f, so in steady
 flow the scale reads what has left the lip, with a t_f step at the onset and a t_f tail at the end.
