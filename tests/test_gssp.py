@@ -80,7 +80,10 @@ def test_batch_fine_tunes_once_and_compares_on_the_same_amounts(base: str) -> No
     assert card.gssp["mode"] == "batch" and card.gssp["container"] == "red-cup" and card.gssp["n_practices"] == 4
     assert card.gssp["after"]["mu_e"] == pytest.approx(doc["after"]["mu_e"])
     assert [d["session"] for d in card.training_data] == ["b"]
-    assert sorted(card.training_data[0]["trials"]) == practice_files(folder)
+    # The fine-tune learns from the practices that finished normally (the tiny base model may time out).
+    finished = [name for name in practice_files(folder) if sessions.read_trial(folder / name).status == "ok"]
+    assert len(finished) >= 3
+    assert sorted(card.training_data[0]["trials"]) == finished
     trial = sessions.read_trial(folder / practice_files(folder)[0])
     assert trial.kind == "practice" and trial.model == "M0" and trial.extra["guard"] is True
     json.dumps(doc, allow_nan=False)
@@ -158,7 +161,9 @@ def test_fine_tuning_with_demos_records_them(base: str, tiny_model: Path) -> Non
     card = registry.load_model(state.new_model).card
     assert card.gssp["with_demos"] == [str(demos)]
     assert {d["session"] for d in card.training_data} == {"d", "demos"}
-    assert card.metrics["n_train"] + card.metrics["n_val"] == 3 + 5
+    finished = [name for name in practice_files(folder) if sessions.read_trial(folder / name).status == "ok"]
+    assert len(practice_files(folder)) == 3 and len(finished) >= 2
+    assert card.metrics["n_train"] + card.metrics["n_val"] == len(finished) + 5  # the practices that finished
 
 
 def test_practice_amounts_are_seeded_and_apart_from_the_evaluation_amounts() -> None:

@@ -70,9 +70,10 @@ def test_the_guard_takes_over_a_policy_that_tilts_forward_past_the_target() -> N
     policy = pour_ticks(trial)
     reached = trial.t_s[np.argmax(policy & (trial.weight_g >= trial.target_g))]
     assert tripped == pytest.approx(reached + 0.5, abs=1.5 / 60)  # at the relapse, not at the target
-    turning_back = policy & (trial.t_s < tripped)
+    # Half a tick either side: the stored tick times and the trip time are computed apart (float).
+    turning_back = policy & (trial.t_s < tripped - 0.5 / 60)
     np.testing.assert_array_equal(trial.omega_cmd_deg_s[turning_back], trial.omega_model_deg_s[turning_back])
-    after = policy & (trial.t_s >= tripped)
+    after = policy & (trial.t_s > tripped - 0.5 / 60)
     assert np.all(trial.omega_model_deg_s[after] == 10.0)  # what the policy wanted is kept
     assert np.all(trial.omega_cmd_deg_s[after] <= -LoopConfig().return_speed_deg_s)  # latched: brought back
     # without the guard the relapse pours on

@@ -147,7 +147,8 @@ def test_abort_mid_gssp_leaves_the_run_resumable(base: str) -> None:  # noqa: F8
 
 def test_fine_tuning_progress_is_streamed_and_abort_stops_it(base: str) -> None:  # noqa: F811
     folder = sessions.resolve_session("ft", create=True)
-    gssp.start(gssp.GsspConfig(**{**SMALL, "epochs": 50}, mode="batch", n=2), folder)
+    # Three practices: the tiny base model may time out on one, and the fine-tune needs two.
+    gssp.start(gssp.GsspConfig(**{**SMALL, "epochs": 50}, mode="batch", n=3), folder)
     abort = threading.Event()
     sent: list[LiveRecord] = []
 

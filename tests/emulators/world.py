@@ -24,6 +24,7 @@ class PouringWorld:
         self.pool = LiquidPool(container, material, initial_ml)
         self.upright_motor_deg = motor.position_deg()
         self._poured_ml = 0.0
+        self._theta = 0.0  # the tilt at the last step
         self._t = time.monotonic()
         self._lock = threading.Lock()
 
@@ -37,6 +38,7 @@ class PouringWorld:
             theta = max(0.0, self.tilt_deg())
             while self._t < now:
                 dt = min(SUBSTEP_S, now - self._t)
-                self._poured_ml += self.pool.step(theta, dt)
+                self._poured_ml += self.pool.step(self._theta, theta, dt)
+                self._theta = theta
                 self._t += dt
             return self.cup_g + self._poured_ml * self.density
