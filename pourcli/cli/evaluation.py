@@ -10,6 +10,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from pourcli import evaluate, sessions
+from pourcli.cli.options import ScaleOpt
 from pourcli.cli.output import print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig
@@ -42,6 +43,7 @@ def eval_cmd(
         "--guard/--no-guard",
         help="Measure with the overshoot guard on; off by default, the paper's protocol (the policy alone).",
     )] = False,
+    scale: ScaleOpt = None,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
     """Pour N times per container/material with random amounts and report mu_e, sigma_e, duration.
@@ -49,6 +51,9 @@ def eval_cmd(
     On the simulated rig the errors are scored against the mass really received, with the
     scale's reading beside them; on hardware the scale is the only measurement.
     """
+    from pourcli.rig.config import resolve_scale_class
+
+    scale_class = resolve_scale_class("sim", scale)
     lib = load_library()
     cases = [(lib.container(c), lib.material(m)) for c in _split(containers) for m in _split(materials)]
     if not cases:
@@ -57,7 +62,7 @@ def eval_cmd(
         PourJob(target=1.0, policy=p) for p in _split(policy)
     ]
     policies = [build_policy(job) for job in (specs or [_default_spec()])]
-    base_job = PourJob(target=1.0, loop=LoopConfig(guard=guard))
+    base_job = PourJob(target=1.0, loop=LoopConfig(guard=guard), scale=scale_class)
     folder = sessions.resolve_session(session or evaluate.eval_session_name(), create=True)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     with Progress(*columns, console=stderr, transient=True) as progress:
@@ -71,19 +76,21 @@ def eval_cmd(
         evaluate.plot(rows, plot)
     if json:
         scored = "truth" if any(r.scored_against == "truth" for r in rows) else "scale"
-        print_json({"session": folder.name, "seed": seed, "pours": pours, "guard": guard, "scored_against": scored,
-                    "plot": str(plot) if plot else None, "results": [r.to_json() for r in rows]})
+        print_json({"session": folder.name, "seed": seed, "pours": pours, "guard": guard, "scale": scale_class,
+                    "scored_against": scored, "plot": str(plot) if plot else None,
+                    "results": [r.to_json() for r in rows]})
         return
-    stdout.print(_table(rows, guard=guard, seed=seed))
+    stdout.print(_table(rows, guard=guard, seed=seed, scale=scale_class))
     stdout.print(f"trials: {folder}" + (f"   plot: {plot}" if plot else ""), style="dim")
 
 
-def _table(rows: list[evaluate.EvalRow], *, guard: bool, seed: int) -> Table:
+def _table(rows: list[evaluate.EvalRow], *, guard: bool, seed: int, scale: str) -> Table:
     """μe and σe as scored (the truth on the sim) and, where that is the truth, as the scale read them."""
     truth = any(r.scored_against == "truth" for r in rows)
     scored = "against the truth, scale reading beside" if truth else "by the scale"
     table = Table("container", "material", "policy / model", "n", "μe", "σe",
-                  title=f"Errors of pouring (guard {'on' if guard else 'off'}, scored {scored}, seed {seed})")
+                  title=f"Errors of pouring (guard {'on' if guard else 'off'}, scored {scored}, scale {scale}, "
+                        f"seed {seed})")
     if truth:
         table.add_column("μe (scale)")
         table.add_column("σe (scale)")

@@ -29,7 +29,7 @@ from pourcli.rig.sim.geometry import tilt_tables
 from pourcli.rig.sim.granular import GrainPile
 from pourcli.rig.sim.liquid import LiquidPool
 from pourcli.rig.sim.motor import MotorSpec, SimMotor
-from pourcli.rig.sim.scale import ScaleSpec, SimScale
+from pourcli.rig.sim.scale import DEFAULT_SCALE_CLASS, SCALE_CLASSES, ScaleSpec, SimScale, scale_spec
 from pourcli.rig.sim.stream import Stream
 from pourcli.task import PourTask
 
@@ -49,7 +49,7 @@ class SimRigConfig:
     drop_mm: float = 110.0  # lip to receiver: ~0.15 s of fall
     tare_range_g: tuple[float, float] = (150.0, 250.0)  # the empty receiving container, drawn per seed
     motor: MotorSpec = field(default_factory=MotorSpec)
-    scale: ScaleSpec = field(default_factory=ScaleSpec)
+    scale: ScaleSpec = SCALE_CLASSES[DEFAULT_SCALE_CLASS]  # `SimRig(scale=...)` picks a class by name
 
 
 @dataclass(frozen=True)
@@ -86,9 +86,13 @@ class SimRig:
         realtime: bool = False,
         calibration: Callable[[np.ndarray], np.ndarray] | None = None,
         config: SimRigConfig | None = None,
+        scale: str | None = None,
     ) -> None:
+        """`scale`: a class of `SCALE_CLASSES` by name (UnknownScaleClass otherwise); None: `config.scale`."""
         self.task = task
         self.config = config or SimRigConfig()
+        scale_kind = self.config.scale if scale is None else scale_spec(scale)
+        self.scale_class = scale_kind.name
         self.clock: Clock = PacedClock() if realtime else VirtualClock()
         self._calibration = calibration
         material, container = task.material, task.container
@@ -115,7 +119,7 @@ class SimRig:
         self._received_g = 0.0
         self._spilled_g = 0.0
         self._impact_g = 0.0
-        self._scale = SimScale(self.config.scale, np.random.default_rng(seeds[1]), self._load_g)
+        self._scale = SimScale(scale_kind, np.random.default_rng(seeds[1]), self._load_g, self.config.substep_s)
         self._splash_rng = np.random.default_rng(seeds[2])
         self._splash_block: list[float] = []
         self._splash_next = 0
@@ -123,7 +127,6 @@ class SimRig:
         self._last_load = self._load_g  # the mean load at the last step boundary
         self._steps = 0  # raw samples produced
         self._pending_load: list[float] = []
-        self._pending_steps_from = 0
         self._connected = False
         self._closed = False
 
@@ -137,13 +140,13 @@ class SimRig:
     def read(self) -> RigReading:
         self._require_connected()
         self._advance()
-        raw = self._scale.sample(np.array(self._pending_load))
-        dt = self.config.substep_s
-        t = (self._pending_steps_from + 1 + np.arange(len(raw))) * dt
+        now = self.clock.now()
+        # The scale takes the substeps' loads and hands back what reached the host by now, stamped on arrival.
+        t, raw, stable = self._scale.sample(self._pending_load, now)
         self._pending_load.clear()
-        self._pending_steps_from = self._steps
         weight = self._calibration(raw) if self._calibration is not None and len(raw) else raw
-        return RigReading(t_s=self.clock.now(), angle_deg=self._motor.angle_deg, weight_t_s=t, weight_g=weight)
+        return RigReading(t_s=now, angle_deg=self._motor.angle_deg, weight_t_s=t, weight_g=weight,
+                          weight_stable=stable)
 
     def command_velocity(self, omega_deg_s: float) -> None:
         self._require_connected()
@@ -225,7 +228,12 @@ class SimRig:
         for k in range(self._fluid_steps + 1, target + 1):
             t = k * dt
             theta0 = motor.true_angle_deg
-            motor.step(dt)
+            wait = motor.pending_s()
+            if wait is not None and 0.0 < wait < dt:  # a command takes effect inside this step
+                motor.step(wait)
+                motor.step(dt - wait)
+            else:
+                motor.step(dt)
             theta = motor.true_angle_deg
             out_g = source.step(theta0, theta, dt) * density
             if out_g > 0.0 and theta < 0.0:
