@@ -134,5 +134,6 @@ def test_run_human_output_shows_the_truth_and_the_scale(pour_cli) -> None:
     trial_path = out.split("trial:")[1].split()[0]
     trial = read_trial(trial_path)
     line = " ".join(out.split())
-    assert f"poured {trial.true_poured_g / trial.density_g_per_ml:.1f} mL" in line
-    assert f"scale read {trial.poured_g / trial.density_g_per_ml:.1f} mL" in line
+    # The line prints the summary's values, already rounded to 0.01 mL.
+    assert f"poured {round(trial.true_poured_g / trial.density_g_per_ml, 2):.1f} mL" in line
+    assert f"scale read {round(trial.poured_g / trial.density_g_per_ml, 2):.1f} mL" in line
