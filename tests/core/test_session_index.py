@@ -64,7 +64,9 @@ def test_summary_matches_the_full_trial(session: Path) -> None:
         assert getattr(summary, name) == getattr(full, name)
     assert summary.max_angle_deg == float(full.angle_deg.max())
     assert summary.raw_samples == len(full.weight_raw_g)
-    assert summary.extra.keys() == full.extra.keys()
+    # The summary keeps the loop's attributes (typed on a full trial, but for `settled`) among its extra ones.
+    assert summary.settled == full.settled
+    assert summary.extra.keys() == full.loop_attributes().keys() - {"settled"}
     assert trial_flags(summary) == trial_flags(full)
     assert session_summary([summary]) == session_summary([full])
 
