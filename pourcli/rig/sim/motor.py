@@ -46,7 +46,7 @@ class SimMotor:
         self.command_deg_s = 0.0  # the command in effect
         self._t = 0.0  # time the motor has been stepped to
         self._sent: deque[tuple[float, float]] = deque()  # (takes effect at, command) on the bus
-        self._angles: deque[float] | None = None  # true angles of the last steps, for the late read
+        self._angles: deque[tuple[float, float]] = deque()  # (time, true angle) of the last steps, for the late read
 
     def command(self, omega_deg_s: float) -> None:
         """Send a velocity command: it takes effect `command_delay_s` from now."""
@@ -72,13 +72,24 @@ class SimMotor:
             angle = max(spec.min_deg, min(spec.max_deg, angle))
             self.velocity_deg_s = 0.0  # against an end stop
         self.true_angle_deg = angle
-        if self._angles is None:
-            self._angles = deque(maxlen=max(0, round(spec.read_delay_s / dt)) + 1)
-        self._angles.append(angle)
+        # The angles of the last `read_delay_s` and one step before, for the late read (any step size).
+        angles = self._angles
+        angles.append((self._t, angle))
+        while len(angles) > 2 and angles[1][0] <= self._t - spec.read_delay_s:
+            angles.popleft()
+
+    def pending_s(self) -> float | None:
+        """Time until the next command on the bus takes effect (None: nothing on the bus)."""
+        return self._sent[0][0] - self._t if self._sent else None
 
     @property
     def angle_deg(self) -> float:
         """The encoder reading the host gets: the angle `read_delay_s` ago, rounded to whole counts."""
         res = self.spec.resolution_deg
-        angle = self._angles[0] if self._angles else self.true_angle_deg
+        angles, late = self._angles, self._t - self.spec.read_delay_s
+        if len(angles) < 2 or angles[0][0] >= late:
+            angle = angles[0][1] if angles else self.true_angle_deg
+        else:  # between the two oldest kept steps
+            (t0, a0), (t1, a1) = angles[0], angles[1]
+            angle = a0 + (a1 - a0) * (late - t0) / (t1 - t0)
         return round(angle / res) * res
