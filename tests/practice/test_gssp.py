@@ -196,7 +196,9 @@ def test_cli_gssp_json_and_practice(base: str, pour_cli) -> None:
     ("args", "words"),
     [(["gssp", "--mode", "fast"], "unknown --mode"), (["gssp", "--container", "vase"], "vase"),
      (["gssp", "--resume", "nowhere"], "no session"), (["practice", "--amounts", "100:300"], "below"),
-     (["practice", "--amounts", "abc"], "INITIAL:TARGET"), (["practice", "--model", "M9"], "no model")],
+     (["practice", "--amounts", "abc"], "INITIAL:TARGET"), (["practice", "--model", "M9"], "no model"),
+     (["practice", "--plan", "clever"], "unknown --plan"), (["gssp", "--plan", "clever"], "unknown --plan"),
+     (["practice", "--plan", "active", "--amounts", "300:100"], "leave out --plan")],
 )
 def test_cli_bad_input_is_one_line_and_exit_2(pour_cli, args: list[str], words: str) -> None:
     code, out, err = pour_cli(*args)
@@ -245,3 +247,14 @@ def test_the_active_plan_picks_each_practice_from_those_before_it(base: str) -> 
 def test_an_unknown_plan_is_bad_input(base: str) -> None:
     with pytest.raises(GsspError, match="unknown --plan 'clever'"):
         GsspConfig(**SMALL, mode="batch", n=4, plan="clever").check()
+
+
+def test_pour_practice_with_the_active_plan(base: str, pour_cli) -> None:
+    code, out, err = pour_cli("practice", "--n", "3", "--plan", "active", "--seed", "2", "--session", "pa", "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["plan"] == "active" and len(doc["practices"]) == 3 and doc["n_timed_out"] >= 0
+    amounts = {(p["initial"], p["target"]) for p in doc["practices"]}
+    assert len(amounts) == 3
+    code, out, _ = pour_cli("practice", "--n", "3", "--plan", "active", "--seed", "2", "--session", "pb", "--json")
+    assert {(p["initial"], p["target"]) for p in json.loads(out)["practices"]} == amounts  # seeded
