@@ -97,6 +97,26 @@ def test_a_practice_teaches_the_commands_sent_a_demo_the_motion() -> None:
     np.testing.assert_allclose(trial_sequence(practice).y, np.diff(practice.angle_deg[:ticks]) * 60)
 
 
+def test_a_practice_on_the_sim_teaches_the_start_it_commanded(tmp_path: Path) -> None:
+    """The motor lags its commands: at the start the container moves slower than the robot told it to,
+    so the motion would teach a later, slower start at every round of GSSP; the practice teaches the
+    start it commanded."""
+    from pourcli.control import LoopConfig
+    from pourcli.policy.baselines import make_baseline
+    from pourcli.pouring import pour_and_write
+    from pourcli.rig.factory import RigSettings, make_rig
+    from pourcli.workflow import PourRequest, build_task
+
+    task = build_task(PourRequest(120.0, "red-cup", initial=300.0))
+    trial = pour_and_write(make_rig(RigSettings(), task, 0), make_baseline("switch-fast"), task, tmp_path,
+                           loop=LoopConfig(), kind="practice", seed=0)
+    seq = trial_sequence(trial)
+    np.testing.assert_array_equal(seq.y[:6], trial.omega_cmd_deg_s[:6])
+    assert np.all(seq.y[:6] == 20.0)  # switch-fast tilts at +20 deg/s from the first tick
+    motion = np.diff(trial.angle_deg[:7]) * 60
+    assert motion[0] < 0.5 * 20.0 and motion.mean() < 0.9 * 20.0
+
+
 def test_the_stall_guards_hover_window_is_not_taught() -> None:
     trial = pour_trial(np.random.default_rng(0), kind="practice")
     full = trial_sequence(trial)
