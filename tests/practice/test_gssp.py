@@ -19,7 +19,7 @@ from pourcli.gssp.state import STATE_FILE, GsspConfig, Iteration, RunState
 from pourcli.learn import registry
 from pourcli.learn.dataset import unusable_reason
 from pourcli.policy.baselines import make_baseline
-from pourcli.pouring import Amounts, PourResult, PourStopped, pour_and_write, result_of
+from pourcli.pouring import Amounts, PourResult, PourStopped, pour_amounts, pour_and_write, result_of
 from pourcli.rig.factory import RigSettings, make_rig
 from pourcli.workflow import PourRequest, build_task
 
@@ -258,3 +258,26 @@ def test_pour_practice_with_the_active_plan(base: str, pour_cli) -> None:
     assert len(amounts) == 3
     code, out, _ = pour_cli("practice", "--n", "3", "--plan", "active", "--seed", "2", "--session", "pb", "--json")
     assert {(p["initial"], p["target"]) for p in json.loads(out)["practices"]} == amounts  # seeded
+
+
+@pytest.mark.slow
+def test_batch_gssp_on_the_wine_bottle_leaves_no_pour_hanging() -> None:
+    """The shipped M0 and the model batch GSSP makes from it (rehearsing demos recorded here) start and
+    finish every evaluation pour, guard off, on two sets of amounts; the practices too."""
+    from pourcli.record.demonstrators import SyntheticDemonstrator
+    from pourcli.record.loop import record
+    from pourcli.record.plans import plan_demos
+
+    demos = sessions.resolve_session("demos", create=True)
+    record(plan_demos(36, seed=0), SyntheticDemonstrator(seed=0), demos)
+    state, folder = run("w", mode="batch", container="wine-bottle", n=36, epochs=300, eval_pours=10,
+                        with_demos=(str(demos),))
+    doc = gssp.report(state, folder)
+    assert doc["new_model"] != "M0" and doc["after"]["scored_against"] == "truth"
+    assert doc["before"]["n_timed_out"] == doc["after"]["n_timed_out"] == 0
+    assert not any(p.timed_out for p in state.iterations[0].pours)
+    lib = load_library()
+    c, m = lib.container("wine-bottle"), lib.material("water")
+    again = pour_amounts(registry.load_model(doc["new_model"]).policy(), c, m, draw_amounts(c, m, 10, seed=1),
+                         [1000 + k for k in range(10)], session=folder, kind="eval", loop=LoopConfig(guard=False))
+    assert not any(p.timed_out for p in again)
