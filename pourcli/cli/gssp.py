@@ -232,8 +232,8 @@ def gssp_cmd(
     ] = None,
     resume: Annotated[str | None, typer.Option(help="Continue the GSSP run stored in this session.")] = None,
     plan: PlanOpt = DEFAULT_PLAN,
-    no_rehearsal: Annotated[bool, typer.Option(
-        "--no-rehearsal", help="Fine-tune on the practices alone, without the base model's demos.")] = False,
+    rehearse: Annotated[bool, typer.Option(
+        "--rehearse", help="Mix as many of the base model's demos as practices into each fine-tune.")] = False,
     no_guard: Annotated[bool, typer.Option(
         "--no-guard", help="Practise without the overshoot guard (research only).")] = False,
     eval_guard: Annotated[bool, typer.Option(
@@ -259,7 +259,7 @@ def gssp_cmd(
             n=n if n is not None else DEFAULT_N.get(mode, 10), threshold=threshold,
             max_iterations=max_iterations, epochs=epochs, eval_pours=eval_pours, eval_seed=eval_seed,
             seed=seed, with_demos=demos, guard=not no_guard, scale=resolve_scale_class("sim", scale), plan=plan,
-            rehearse=not no_rehearsal, eval_guard=eval_guard,
+            rehearse=rehearse, eval_guard=eval_guard,
         ).check()
         folder = sessions.resolve_session(session or _stamp("gssp"), create=True)
         state = gssp.start(config, folder)

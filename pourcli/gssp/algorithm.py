@@ -229,7 +229,7 @@ def _fine_tune(
             f"only {len(usable)} of {len(trials)} practices finished normally: {it.model} cannot pour with "
             f"{cfg.container} · {cfg.material} (look at the trials in {session}); nothing to fine-tune on"
         )
-    rehearsed = []  # as many of the base model's demos as there are usable practices
+    rehearsed = []  # asked for: as many of the base model's demos as there are usable practices
     if cfg.rehearse and not cfg.with_demos:
         rehearsed = rehearsal_demos(registry.load_model(cfg.base_model).card, len(usable), cfg.seed)
         trials += rehearsed

@@ -73,7 +73,7 @@ class GsspConfig:
     with_demos: tuple[str, ...] = ()  # session folders whose demos are added to the practices
     guard: bool = True  # the overshoot guard on the practices
     plan: str = DEFAULT_PLAN  # how practice amounts are chosen (`pourcli.practice_plan`)
-    rehearse: bool = True  # mix the base model's demos into each fine-tune (`pourcli.learn.rehearsal`)
+    rehearse: bool = False  # mix the base model's demos into each fine-tune (`pourcli.learn.rehearsal`)
     eval_guard: bool = False  # the overshoot guard on the before/after evaluations (off, as `pour eval`)
     scale: str | None = None  # the simulated scale's class, fixed when the run starts (None: the default)
 

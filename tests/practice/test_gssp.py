@@ -47,12 +47,9 @@ def test_batch_fine_tunes_once_and_compares_on_the_same_amounts(base: str) -> No
     assert card.parent == "M0"
     assert card.gssp["mode"] == "batch" and card.gssp["container"] == "red-cup" and card.gssp["n_practices"] == 4
     assert card.gssp["after"]["mu_e"] == pytest.approx(doc["after"]["mu_e"])
-    # rehearsal: as many of the base model's demos as usable practices (the tiny model has 5)
-    usable = usable_practice_files(folder)
-    assert [d["session"] for d in card.training_data] == ["b", "demos"]
-    assert sorted(card.training_data[0]["trials"]) == usable
-    assert len(card.training_data[1]["trials"]) == card.gssp["rehearsal_demos"] == min(len(usable), 5)
-    assert doc["plan"] == "random" and doc["rehearse"] is True and doc["eval_guard"] is False
+    assert [d["session"] for d in card.training_data] == ["b"] and card.gssp["rehearsal_demos"] == 0
+    assert sorted(card.training_data[0]["trials"]) == usable_practice_files(folder)
+    assert doc["plan"] == "random" and doc["rehearse"] is False and doc["eval_guard"] is False
     for ev in (doc["before"], doc["after"]):
         assert ev["scored_against"] == "truth"
         assert {"n_timed_out", "n_guard_tripped", "n_stall_tripped", "mu_e_scale"} <= set(ev)
@@ -220,10 +217,12 @@ def test_gradual_gssp_on_the_wine_bottle_from_a_far_start() -> None:
     assert card.parent in ("M0", *doc["models_made"]) and card.gssp["container"] == "wine-bottle"
 
 
-def test_without_rehearsal_only_the_practices_are_fine_tuned_on(base: str) -> None:
-    state, folder = run("nr", mode="batch", n=3, rehearse=False)
+def test_rehearsal_adds_as_many_of_the_base_models_demos_as_usable_practices(base: str) -> None:
+    state, folder = run("rh", mode="batch", n=3, rehearse=True)
     card = registry.load_model(state.new_model).card
-    assert [d["session"] for d in card.training_data] == ["nr"] and card.gssp["rehearsal_demos"] == 0
+    usable = usable_practice_files(folder)
+    assert [d["session"] for d in card.training_data] == ["rh", "demos"]  # the tiny model's 5 demos
+    assert len(card.training_data[1]["trials"]) == card.gssp["rehearsal_demos"] == min(len(usable), 5)
 
 
 def test_the_active_plan_picks_each_practice_from_those_before_it(base: str) -> None:
@@ -262,16 +261,9 @@ def test_pour_practice_with_the_active_plan(base: str, pour_cli) -> None:
 
 @pytest.mark.slow
 def test_batch_gssp_on_the_wine_bottle_leaves_no_pour_hanging() -> None:
-    """The shipped M0 and the model batch GSSP makes from it (rehearsing demos recorded here) start and
-    finish every evaluation pour, guard off, on two sets of amounts; the practices too."""
-    from pourcli.record.demonstrators import SyntheticDemonstrator
-    from pourcli.record.loop import record
-    from pourcli.record.plans import plan_demos
-
-    demos = sessions.resolve_session("demos", create=True)
-    record(plan_demos(36, seed=0), SyntheticDemonstrator(seed=0), demos)
-    state, folder = run("w", mode="batch", container="wine-bottle", n=36, epochs=300, eval_pours=10,
-                        with_demos=(str(demos),))
+    """The shipped M0 and the model batch GSSP makes from it start and finish every evaluation pour,
+    guard off, on two sets of amounts; the practices too."""
+    state, folder = run("w", mode="batch", container="wine-bottle", n=36, epochs=300, eval_pours=10)
     doc = gssp.report(state, folder)
     assert doc["new_model"] != "M0" and doc["after"]["scored_against"] == "truth"
     assert doc["before"]["n_timed_out"] == doc["after"]["n_timed_out"] == 0
