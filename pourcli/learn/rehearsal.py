@@ -1,11 +1,12 @@
 """Rehearsal: demonstrations the base model learned from, mixed into a GSSP fine-tune.
 
 Practice shows the model only the amounts it practised, and only what it already does: what it
-does between and beyond them drifts freely during fine-tuning. On the bottles that drift leaves
-pours hanging: M0 starts its pours more slowly the smaller the amount (an out-of-range habit),
-the practices relabel that habit as correct, and the fine-tuned model extends it past the
-smallest amount practised until it no longer starts at all. Demonstrations start every pour,
-whatever the amount; as many of them as there are practices keep that in the fine-tuned model.
+does between and beyond them drifts freely during fine-tuning. A model that starts its pours more
+slowly the smaller the amount (M0 on the bottles, on an earlier simulator) has that habit relabelled
+as correct, and the fine-tuned model extends it past the smallest amount practised until it no
+longer starts at all. Demonstrations start every pour, whatever the amount; as many of them as
+there are practices keep that in the fine-tuned model. It is asked for (`pour gssp --rehearse`),
+not the default: where no pour hangs without it, it costs accuracy (see the README).
 
 The demos are the ones the base model's card lists (`training_data`), read from the workspace;
 when they are not there, fine-tuning goes on with the practices alone, and says so.
