@@ -3,3 +3,19 @@
 
 class BadInput(ValueError):
     """The user asked for something that cannot be done as given: exit code 2."""
+
+
+class OperationFailed(RuntimeError):
+    """Something that was asked for correctly could not be done (a disk, a device): exit code 1."""
+
+
+class Interrupted(Exception):
+    """Ctrl-C or SIGTERM stopped a command after it kept the work done so far.
+
+    `str(e)` is the one line saying what was kept; `doc` is what `--json` prints (with
+    `"status": "interrupted"`). The exit code is the signal's (130 or 143), see `pourcli.interrupts`.
+    """
+
+    def __init__(self, message: str, doc: dict | None = None) -> None:
+        super().__init__(message)
+        self.doc = dict(doc or {})

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import re
+import tempfile
 from dataclasses import dataclass, field, fields
 from datetime import UTC, datetime
 from pathlib import Path
@@ -18,7 +19,7 @@ import h5py
 import numpy as np
 
 from pourcli import workspace
-from pourcli.errors import BadInput
+from pourcli.errors import BadInput, OperationFailed
 
 SCHEMA = "pourcli.trial/1"
 KINDS = ("demo", "practice", "eval", "calibration")
@@ -32,7 +33,7 @@ TICK_DATASETS = (
     "omega_cmd_deg_s",
 )
 RAW_DATASETS = ("weight_raw_g", "weight_raw_t_s")
-_TRIAL_NAME = re.compile(r"^(\d{4})-([a-z]+)\.h5$")
+_TRIAL_NAME = re.compile(r"^(\d{4,})-([a-z]+)\.h5$")
 
 
 class TrialError(BadInput):
@@ -82,38 +83,115 @@ def now_iso() -> str:
     return datetime.now(UTC).astimezone().isoformat(timespec="seconds")
 
 
+SESSION_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+OUTSIDE_ENV = "POUR_OUTSIDE_WORKSPACE"  # set (by `pour --outside-workspace`): --session may be a folder elsewhere
+OUTSIDE_LIST = ".outside"  # in sessions/: the folders outside the workspace written to, one a line
+
+
+class SessionNotWritable(TrialError):
+    """The session folder cannot be written: found before anything moves."""
+
+
 def resolve_session(name_or_path: str | Path, *, create: bool = False) -> Path:
-    """A session by name (a folder of the workspace's `sessions/`) or by path (anything with a `/`)."""
+    """A session by name (a folder of the workspace's `sessions/`) or by path (anything with a `/`).
+
+    A name is letters, digits and `. _ -` (at most 100). A path never climbs with `..`. To write
+    (`create`), a path must be a folder of the workspace's `sessions/`, or an absolute folder when
+    a folder outside the workspace was asked for plainly (`pour --outside-workspace`); such a
+    folder is then listed with the workspace's sessions. Writing is checked before returning.
+    """
     text = str(name_or_path)
+    if not text.strip():
+        raise TrialError("a session needs a name (letters, digits, . _ -)")
     if "/" in text or text in (".", ".."):
         path = Path(text)
-        if path.is_dir():
-            return path
-        if create:
-            path.mkdir(parents=True, exist_ok=True)
-            return path
-        raise TrialError(f"no session folder {text!r}")
+        if ".." in path.parts or text == "..":
+            raise TrialError(f"session {text!r}: a session path may not climb with '..'")
+        if path.exists() and not path.is_dir():
+            raise TrialError(f"session {text!r} is a file, not a session folder")
+        if not create:
+            if path.is_dir():
+                return path
+            raise TrialError(f"no session folder {text!r}")
+        root = workspace.sessions_dir()
+        if path.resolve().parent == root.resolve():
+            return resolve_session(path.name, create=True)
+        if not path.is_absolute() or not (os.environ.get(OUTSIDE_ENV) or _is_listed_outside(path)):
+            raise TrialError(f"session {text!r} is outside the workspace's sessions/ ({root}): give a session "
+                             "name, or an absolute folder with `pour --outside-workspace ...`")
+        ensure_writable(path)
+        _list_outside(path)
+        return path
+    if not SESSION_NAME.fullmatch(text) and (create or len(text) > 100):
+        shown = text if len(text) <= 40 else text[:40] + "..."
+        raise TrialError(f"invalid session name {shown!r} (letters, digits, . _ -; at most 100)")
     candidate = workspace.sessions_dir() / text
-    if candidate.is_dir():
+    if candidate.exists() and not candidate.is_dir():
+        raise TrialError(f"session {text!r} is a file ({candidate}), not a session folder")
+    if candidate.is_dir() and not create:
         return candidate
     if create:
-        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", text):
-            raise TrialError(f"invalid session name {text!r} (letters, digits, . _ -)")
-        candidate.mkdir(parents=True, exist_ok=True)
+        ensure_writable(candidate)
         return candidate
     raise TrialError(f"no session {text!r} (looked in {workspace.sessions_dir()})")
 
 
-def list_sessions() -> list[Path]:
-    root = workspace.sessions_dir()
-    if not root.is_dir():
+def ensure_writable(folder: Path) -> None:
+    """Create `folder` if needed and prove a file can be written in it; one line if not."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        hint = "" if os.environ.get("POUR_HOME") else " (set POUR_HOME to a writable workspace folder)"
+        raise SessionNotWritable(f"cannot write to {folder}: {e.strerror or e}{hint}") from None
+
+
+def _outside_list() -> Path:
+    return workspace.sessions_dir() / OUTSIDE_LIST
+
+
+def _is_listed_outside(path: Path) -> bool:
+    return str(path.resolve()) in outside_sessions_text()
+
+
+def outside_sessions_text() -> list[str]:
+    """The folders outside the workspace that sessions were written to (absolute paths)."""
+    try:
+        return [line for line in _outside_list().read_text().splitlines() if line.strip()]
+    except OSError:
         return []
-    return sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+
+
+def _list_outside(path: Path) -> None:
+    resolved = str(path.resolve())
+    if resolved not in outside_sessions_text():
+        ensure_writable(workspace.sessions_dir())
+        with open(_outside_list(), "a") as f:
+            f.write(resolved + "\n")
+
+
+def is_outside(session: Path) -> bool:
+    """Whether a session folder lies outside the workspace's sessions/."""
+    return session.resolve().parent != workspace.sessions_dir().resolve()
+
+
+def list_sessions() -> list[Path]:
+    """The workspace's session folders, then the folders outside it that were written to."""
+    root = workspace.sessions_dir()
+    inside = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")) if root.is_dir() else []
+    return inside + [Path(p) for p in outside_sessions_text() if Path(p).is_dir()]
+
+
+def trial_index(path: Path) -> int:
+    """The number of a trial file (`0012-eval.h5` -> 12); trials past 9999 just have more digits."""
+    return int(_TRIAL_NAME.match(path.name)[1])
 
 
 def list_trials(session: Path) -> list[Path]:
     """Finished trial files of a session, in order (temporary files are ignored)."""
-    return sorted(p for p in session.iterdir() if _TRIAL_NAME.match(p.name))
+    return sorted((p for p in session.iterdir() if _TRIAL_NAME.match(p.name)), key=trial_index)
 
 
 def write_trial(session: Path, trial: Trial) -> Path:
@@ -122,6 +200,34 @@ def write_trial(session: Path, trial: Trial) -> Path:
         raise TrialError(f"unknown trial kind {trial.kind!r}")
     if trial.status not in STATUSES:
         raise TrialError(f"unknown trial status {trial.status!r}")
+    try:
+        final = _write_into(session, trial)
+    except OSError as e:  # the folder went away or filled up after the pour: the trial must survive
+        kept = _write_into(rescue_dir() / session.name, trial)
+        trial.path = kept
+        raise TrialRescued(f"could not write the trial into {session} ({e.strerror or e}); "
+                           f"it is kept in {kept}") from None
+    trial.path = final
+    return final
+
+
+class TrialRescued(OperationFailed):
+    """The trial could not be written into its session and was written elsewhere (exit code 1)."""
+
+
+def rescue_dir() -> Path:
+    """Where a trial goes when its session cannot take it: the user's state folder, else /tmp."""
+    base = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state")
+    for folder in (base / "pourcli" / "rescued", Path(tempfile.gettempdir()) / f"pourcli-rescued-{os.getuid()}"):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            return folder
+        except OSError:
+            continue
+    return Path(tempfile.gettempdir())
+
+
+def _write_into(session: Path, trial: Trial) -> Path:
     session.mkdir(parents=True, exist_ok=True)
     tmp = session / f".tmp-{os.getpid()}-{id(trial)}.h5"
     try:
@@ -138,16 +244,15 @@ def write_trial(session: Path, trial: Trial) -> Path:
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
         while True:
-            index = 1 + max((int(_TRIAL_NAME.match(p.name)[1]) for p in list_trials(session)), default=0)
+            index = 1 + max((trial_index(p) for p in list_trials(session)), default=0)
             final = session / f"{index:04d}-{trial.kind}.h5"
             try:
                 os.link(tmp, final)  # fails if the name exists: never overwrite a trial
                 break
             except FileExistsError:
-                continue
+                continue  # another process took that number meanwhile: the listing now shows it
     finally:
         tmp.unlink(missing_ok=True)
-    trial.path = final
     return final
 
 
@@ -186,11 +291,15 @@ def session_trials(session: Path, kind: str | None = None) -> list[Trial]:
 
 
 
-def export_session(session: Path, out: Path) -> int:
+def export_session(session: Path, out: Path, *, force: bool = False) -> int:
     """Copy every finished trial of `session` into one HDF5 file (a group per trial). Returns the count.
 
     Each group keeps the trial's attributes and datasets unchanged; the root says where it came from.
+    OUT is never a session folder's file, and an existing OUT is replaced only with `force`; the file
+    is written under a temporary name and renamed, so OUT is either the old file or the whole export.
     """
+    out = Path(out)
+    check_export_target(out, force=force)
     trials = list_trials(session) if session.is_dir() else []
     if not trials:
         raise TrialError(f"session {session} has no trials to export")
@@ -208,7 +317,30 @@ def export_session(session: Path, out: Path) -> int:
                         group.attrs[key] = value
                     for name in src:
                         src.copy(src[name], group, name=name)
-        os.replace(tmp, out)
+        if force:
+            os.replace(tmp, out)
+        else:
+            try:
+                os.link(tmp, out)  # fails if OUT appeared meanwhile: never overwrite without --force
+            except FileExistsError:
+                raise TrialError(f"{out} exists: pass --force to replace it") from None
     finally:
         tmp.unlink(missing_ok=True)
     return len(trials)
+
+
+def check_export_target(out: Path, *, force: bool) -> None:
+    """Bad input when OUT cannot or must not be written: before anything is read or written."""
+    if not str(out).strip() or out.name in ("", ".", ".."):
+        raise TrialError("give the file to write the export to (e.g. session.h5)")
+    if out.is_dir():
+        raise TrialError(f"{out} is a folder: give the file to write the export to")
+    parent = out.resolve().parent
+    if not parent.is_dir():
+        raise TrialError(f"cannot export to {out}: the folder {out.parent} does not exist")
+    if parent in {p.resolve() for p in list_sessions()} or any(_TRIAL_NAME.match(p.name) for p in parent.iterdir()):
+        raise TrialError(f"{out} is inside a session folder: export somewhere else")
+    if out.exists() and not force:
+        raise TrialError(f"{out} exists: pass --force to replace it")
+    if not os.access(parent, os.W_OK):
+        raise TrialError(f"cannot export to {out}: the folder {out.parent} is not writable")

@@ -5,9 +5,18 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from pourcli.errors import BadInput
+
 
 def home() -> Path:
-    return Path(os.environ.get("POUR_HOME") or Path.cwd())
+    """The workspace folder; a `POUR_HOME` that names something other than a folder is bad input."""
+    value = os.environ.get("POUR_HOME")
+    if not value:
+        return Path.cwd()
+    path = Path(value)
+    if path.exists() and not path.is_dir():
+        raise BadInput(f"POUR_HOME={value} is not a folder: point it at the workspace folder")
+    return path
 
 
 def sessions_dir() -> Path:

@@ -1,5 +1,6 @@
 import math
 import os
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -74,7 +75,73 @@ def test_resolve_session_by_name_or_path(workspace, tmp_path):
         sessions.resolve_session("no spaces please", create=True)
     with pytest.raises(TrialError, match="no session folder"):
         sessions.resolve_session("./not/there")
-    assert sessions.resolve_session(str(tmp_path / "by-path"), create=True) == tmp_path / "by-path"
+    with pytest.raises(TrialError, match="outside the workspace"):  # issue 11.7: asked for plainly only
+        sessions.resolve_session(str(tmp_path / "by-path"), create=True)
+
+
+@pytest.mark.parametrize("name", ["../../etc", "", "  ", "runs/../../x", "sessions/../x", "..", "x" * 300])
+def test_session_names_stay_inside_the_workspace(workspace, name):
+    """Issue 11.7: no `..`, no empty name, nothing that lands outside sessions/ (or in sessions/ itself)."""
+    with pytest.raises(TrialError):
+        sessions.resolve_session(name, create=True)
+    assert not (workspace.parent / "etc").exists() and not (workspace / "x").exists()
+
+
+def test_a_folder_outside_the_workspace_is_asked_for_plainly_and_listed(workspace, tmp_path, monkeypatch):
+    outside = tmp_path / "elsewhere" / "lab-run"
+    with pytest.raises(TrialError, match="outside the workspace"):
+        sessions.resolve_session(str(outside), create=True)
+    assert not outside.exists()
+    monkeypatch.setenv(sessions.OUTSIDE_ENV, "1")
+    assert sessions.resolve_session(str(outside), create=True) == outside
+    with pytest.raises(TrialError, match="outside the workspace"):  # still never relative
+        sessions.resolve_session("elsewhere/other", create=True)
+    monkeypatch.delenv(sessions.OUTSIDE_ENV)
+    assert outside in sessions.list_sessions() and sessions.is_outside(outside)
+    assert sessions.resolve_session(str(outside), create=True) == outside  # once listed, it stays writable
+
+
+def test_a_session_path_inside_sessions_is_the_session(workspace):
+    folder = sessions.resolve_session(str(workspace / "sessions" / "by-path"), create=True)
+    assert folder == workspace / "sessions" / "by-path" and folder.is_dir()
+
+
+def test_a_session_naming_a_file_is_one_clear_error(workspace):
+    (workspace / "sessions").mkdir()
+    (workspace / "sessions" / "notes").write_text("x")
+    with pytest.raises(TrialError, match="is a file"):
+        sessions.resolve_session("notes", create=True)
+
+
+def test_trial_numbers_go_past_9999(tmp_path):
+    """Issue 11.3: 10000-eval.h5 is listed and in order, and the next write is 10001 (it used to spin)."""
+    session = tmp_path / "s"
+    session.mkdir()
+    write_trial(session, make_trial("eval"))
+    os.rename(session / "0001-eval.h5", session / "9999-eval.h5")
+    assert write_trial(session, make_trial("eval")).name == "10000-eval.h5"
+    assert write_trial(session, make_trial("eval")).name == "10001-eval.h5"
+    assert [p.name for p in sessions.list_trials(session)] == ["9999-eval.h5", "10000-eval.h5", "10001-eval.h5"]
+    assert read_trial(session / "10001-eval.h5").kind == "eval"
+    assert not [p for p in session.iterdir() if p.name.startswith(".tmp")]
+
+
+def test_a_trial_that_cannot_reach_its_session_is_kept_elsewhere(tmp_path, monkeypatch):
+    """Issue 11.2: if the final write fails, the trial is written somewhere safe, and the error says where."""
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))
+    session = tmp_path / "s"
+    session.write_text("not a folder any more")  # the session went away under the pour
+    with pytest.raises(sessions.TrialRescued, match="kept in") as e:
+        write_trial(session, make_trial("eval"))
+    kept = tmp_path / "state" / "pourcli" / "rescued" / "s" / "0001-eval.h5"
+    assert str(kept) in str(e.value)
+    assert read_trial(kept).kind == "eval"
+
+
+def test_an_unwritable_session_is_found_before_anything_moves(workspace):
+    (workspace / "sessions").write_text("")  # a workspace that cannot hold sessions (works as root too)
+    with pytest.raises(sessions.SessionNotWritable, match="cannot write"):
+        sessions.resolve_session("runs", create=True)
 
 
 def test_export_copies_every_trial(tmp_path):
@@ -88,4 +155,28 @@ def test_export_copies_every_trial(tmp_path):
         assert f["0002-practice"].attrs["kind"] == "practice"
         np.testing.assert_array_equal(f["0001-demo/angle_deg"][()], make_trial().angle_deg)
     with pytest.raises(TrialError, match="no trials"):
-        sessions.export_session(tmp_path / "empty", out)
+        sessions.export_session(tmp_path / "empty", tmp_path / "other.h5")
+
+
+def test_export_never_overwrites_without_force_and_never_writes_into_a_session(tmp_path):
+    """Issue 11.1: an existing OUT (worst: a trial of the session) is refused; --force replaces atomically."""
+    session = tmp_path / "s"
+    first = write_trial(session, make_trial("demo"))
+    before = first.read_bytes()
+    with pytest.raises(TrialError, match="inside a session folder"):
+        sessions.export_session(session, first, force=True)
+    with pytest.raises(TrialError, match="inside a session folder"):
+        sessions.export_session(session, session / "new.h5")
+    assert first.read_bytes() == before and read_trial(first).kind == "demo"
+    out = tmp_path / "all.h5"
+    out.write_text("precious")
+    with pytest.raises(TrialError, match="--force"):
+        sessions.export_session(session, out)
+    assert out.read_text() == "precious"
+    assert sessions.export_session(session, out, force=True) == 1
+    with h5py.File(out) as f:
+        assert set(f) == {"0001-demo"}
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temporary file left
+    for bad in (tmp_path / "nowhere" / "x.h5", Path(""), tmp_path):
+        with pytest.raises(TrialError):
+            sessions.export_session(session, bad)

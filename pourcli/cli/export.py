@@ -14,11 +14,16 @@ from pourcli.cli.output import print_json, stdout
 def export(
     session: Annotated[str, typer.Argument(help="Session name or folder.")],
     out: Annotated[Path, typer.Argument(help="The HDF5 file to write.")],
+    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
-    """Write every trial of SESSION into OUT (one group per trial, the trial schema unchanged)."""
+    """Write every trial of SESSION into OUT (one group per trial, the trial schema unchanged).
+
+    OUT is never replaced without --force, and never written inside a session folder.
+    """
+    sessions.check_export_target(out, force=force)
     folder = sessions.resolve_session(session)
-    count = sessions.export_session(folder, out)
+    count = sessions.export_session(folder, out, force=force)
     if json:
         print_json({"session": folder.name, "out": str(out), "trials": count})
     else:

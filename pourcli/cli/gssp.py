@@ -15,6 +15,7 @@ from rich.tree import Tree
 from pourcli import gssp, sessions
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
+from pourcli.errors import Interrupted
 
 
 def register(app: typer.Typer) -> None:
@@ -81,8 +82,7 @@ def practice_cmd(
         for k, r in enumerate(done):
             stderr.print(_practice_line(k, r, m.unit))
         if isinstance(outcome, gssp.Stopped):
-            stderr.print(f"stopped: {outcome.reason}; the finished practices are in {folder}")
-            raise typer.Exit(130)
+            raise _practice_stopped(outcome.reason, folder, done, m.unit)
         records = outcome
     else:
         records = _practice_with_progress(policy, c, m, reqs, folder, seed, guard=not no_guard, quiet=json)
@@ -111,9 +111,15 @@ def _practice_with_progress(policy, c, m, reqs, folder: Path, seed: int, *, guar
 
         try:
             return gssp.practice(policy, c, m, reqs, session=folder, seed=seed, guard=guard, on_pour=on_pour)
-        except gssp.PracticeInterrupted as e:
-            stderr.print(f"stopped: {e}; the finished practices are in {folder}")
-            raise typer.Exit(130) from None
+        except (gssp.PracticeInterrupted, KeyboardInterrupt) as e:
+            raise _practice_stopped(str(e) or "interrupted", folder, done, m.unit) from None
+
+
+def _practice_stopped(reason: str, folder: Path, done: Sequence[gssp.PourRecord], unit: str) -> Interrupted:
+    """Ctrl-C or SIGTERM during practice: the finished practices are kept (exit code 130/143)."""
+    return Interrupted(f"stopped ({reason}): {len(done)} finished practices kept in {folder}",
+                       {"session": folder.name, "unit": unit, "n": len(done),
+                        "practices": [r.to_json() for r in done]})
 
 
 def _practice_line(k: int, r: gssp.PourRecord, unit: str) -> str:
@@ -224,8 +230,7 @@ def gssp_cmd(
 
         outcome = run_with_dashboard(gssp.GsspJob(str(folder)), gssp.gssp_job)
         if isinstance(outcome, gssp.Stopped):
-            stderr.print(f"stopped ({outcome.reason}); continue with: pour gssp --resume {folder.name}")
-            raise typer.Exit(130)
+            raise _gssp_stopped(outcome.reason, folder)
         state = outcome
     else:
         with _pour_progress() as progress:
@@ -233,13 +238,19 @@ def gssp_cmd(
                 state = gssp.run(state, folder, _Progress(progress, json))
             except (gssp.PracticeInterrupted, KeyboardInterrupt) as e:
                 progress.stop()
-                stderr.print(f"stopped ({e or 'Ctrl-C'}); continue with: pour gssp --resume {folder.name}")
-                raise typer.Exit(130) from None
+                raise _gssp_stopped(str(e) or "Ctrl-C", folder) from None
     doc = gssp.report(state, folder)
     if json:
         print_json(doc)
         return
     _print_report(doc)
+
+
+def _gssp_stopped(reason: str, folder: Path) -> Interrupted:
+    """Ctrl-C or SIGTERM during GSSP: everything finished is in the session, and the run resumes there."""
+    resume = f"pour gssp --resume {folder.name}"
+    return Interrupted(f"stopped ({reason}); continue with: {resume}",
+                       {**gssp.report(gssp.resume(folder), folder), "resume": resume})
 
 
 def _print_report(doc: dict) -> None:

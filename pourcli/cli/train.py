@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import json
 import shlex
 from dataclasses import replace
 from typing import Annotated
 
 import typer
 
+from pourcli.cli.output import print_json
 from pourcli.cli.progress import epoch_progress
-from pourcli.errors import BadInput
+from pourcli.errors import BadInput, Interrupted
 from pourcli.learn.registry import update_card
 from pourcli.learn.train import TrainConfig, train_model
 from pourcli.sessions import KINDS, resolve_session
@@ -41,8 +41,7 @@ def train(
         with epoch_progress(f"training {out or 'model'}", epochs) as on_epoch:
             trained = train_model(paths, kinds=kinds, model_id=out, config=config, parent_id=parent, on_epoch=on_epoch)
     except KeyboardInterrupt:
-        typer.echo("interrupted before the first epoch finished: no model written", err=True)
-        raise typer.Exit(130) from None
+        raise Interrupted("interrupted before the first epoch finished: no model written") from None
     command = ["pour", "train", *sessions, "--epochs", str(epochs), "--out", trained.model_id, "--seed", str(seed)]
     command += ["--from", parent] if parent else []
     command += [arg for k in kinds for arg in ("--kind", k)] if kind else []
@@ -66,7 +65,7 @@ def train(
         "train_seconds": card.metrics["train_seconds"],
     }
     if as_json:
-        typer.echo(json.dumps(result))
+        print_json(result)
         return
     stopped = " (interrupted: best model so far)" if card.metrics["interrupted"] else ""
     typer.echo(

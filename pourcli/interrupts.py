@@ -1,0 +1,70 @@
+"""One interrupt rule for every command: Ctrl-C (SIGINT) and SIGTERM stop the work the same way.
+
+SIGTERM is turned into `Terminated`, a `KeyboardInterrupt`, so every place that keeps the work
+done so far on Ctrl-C (the pour loop brings the container upright and writes the trial, training
+keeps the best model, GSSP stays resumable) does the same on SIGTERM. The signal that arrived is
+remembered, so that the command ends with the exit code of that signal (130 or 143) even when
+the work in progress handled the interrupt and finished normally.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+EXIT_CODES = {"SIGINT": 130, "SIGTERM": 143}  # 128 + the signal number, as a shell reports it
+_received: list[str] = []
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM: stop as on Ctrl-C."""
+
+    def __str__(self) -> str:
+        return "terminated (SIGTERM)"
+
+
+def note(name: str) -> None:
+    """Remember that the signal `name` ("SIGINT" | "SIGTERM") asked the process to stop."""
+    if name not in _received:
+        _received.append(name)
+
+
+def received() -> str | None:
+    """The first stop signal that arrived since `reset`, or None."""
+    return _received[0] if _received else None
+
+
+def exit_code() -> int | None:
+    name = received()
+    return EXIT_CODES[name] if name else None
+
+
+def reset() -> None:
+    _received.clear()
+
+
+def _on_sigint(signum: int, frame: object) -> None:
+    note("SIGINT")
+    raise KeyboardInterrupt
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    note("SIGTERM")
+    raise Terminated
+
+
+@contextmanager
+def installed() -> Iterator[None]:
+    """Route SIGINT and SIGTERM through the rule above while inside (main thread only)."""
+    reset()
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, _on_sigint), signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous[0])
+        signal.signal(signal.SIGTERM, previous[1])
