@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pourcli import interrupts
 from pourcli.policy.base import Observation, Policy
 from pourcli.rig.base import Rig, RigFault
 from pourcli.sessions import Trial, now_iso
@@ -47,7 +48,13 @@ class LoopConfig:
     settle_window_s: float = 0.5
     settle_tolerance_g: float = 0.5  # peak-to-peak of the tick values over the window
     settle_timeout_s: float = 15.0
-    overrun_s: float = 0.1  # a tick later than this is a fault on a real-time clock
+    # A host stall leaves the motor at its last velocity (and the bus watchdog stops it if the host
+    # goes silent), so one late tick is counted, not a fault: the pour faults on what is unsafe, an
+    # angle that may have drifted past `max_drift_deg` (|omega| x lateness) or `max_overruns` late
+    # ticks in a row.
+    overrun_s: float = 0.1  # a tick later than this is late, on a real-time clock
+    max_drift_deg: float = 3.0
+    max_overruns: int = 3
     guard: bool = True  # overshoot guard: turn back once the target is passed
     stall_guard: bool = True  # hover detector: turn back when the pour stalls near the target
 
@@ -69,6 +76,10 @@ class TickRecord:
 
 class PourInterrupted(Exception):
     """Ctrl-C, SIGTERM or an abort request during a pour."""
+
+
+class PolicyFault(Exception):
+    """The policy asked for something that cannot be sent (NaN or infinite velocity)."""
 
 
 @dataclass
@@ -110,6 +121,10 @@ class _Loop:
         self.guard_tripped_at = math.nan
         self.stall_tripped_at = math.nan
         self.pour_ticks = 0
+        self.omega_sent = 0.0  # the last velocity command: what the motor keeps doing during a stall
+        self.late_ticks = 0
+        self.late_in_a_row = 0
+        self.max_drift_deg = 0.0  # the largest |omega| x lateness of a late tick
 
     # -- one tick -----------------------------------------------------------------------
     def _tick(self, phase: str, choose: Callable[[float, float], tuple[float, float]]) -> None:
@@ -127,18 +142,35 @@ class _Loop:
         weight = self.filter.update(self.tick_g)
         self.angle = reading.angle_deg
         omega_model, omega_cmd = choose(self.angle, weight)
+        if phase == "pour" and not math.isfinite(omega_model):
+            raise PolicyFault(f"the policy returned {omega_model} at tick {self.i}")
         omega_cmd = self._limit(omega_cmd)
         self.rig.command_velocity(omega_cmd)
+        drifted = abs(self.omega_sent) * uncontrolled
+        self.omega_sent = omega_cmd
         if uncontrolled > self.cfg.overrun_s:
-            # Re-anchor the schedule so that the recovery ticks are on time again, then stop
-            # the pour: it cannot be controlled in time.
-            self.slip += uncontrolled
-            raise RigFault(f"control loop overrun: tick {self.i} started {uncontrolled * 1000:.0f} ms late",
-                           hint="close other programs, or check the rig connection latency")
+            self._late(uncontrolled, drifted)
+        else:
+            self.late_in_a_row = 0
         rec = TickRecord(self.i, scheduled - self.t0, phase, self.angle, self.tick_g, weight,
                          omega_model, omega_cmd, lateness)
         self._keep_tick(rec)
         self.i += 1
+
+    def _late(self, late_s: float, drifted_deg: float) -> None:
+        """A tick that started `late_s` late, after the motor ran on for `drifted_deg`: count it, or fault."""
+        self.slip += late_s  # re-anchor the schedule so that the next ticks are on time again
+        self.late_ticks += 1
+        self.late_in_a_row += 1
+        self.max_drift_deg = max(self.max_drift_deg, drifted_deg)
+        hint = "close other programs, or check the rig connection latency"
+        if drifted_deg > self.cfg.max_drift_deg:
+            raise RigFault(f"control loop overrun: tick {self.i} started {late_s * 1000:.0f} ms late and the "
+                           f"angle may have drifted {drifted_deg:.1f} deg (limit {self.cfg.max_drift_deg:g})",
+                           hint=hint)
+        if self.late_in_a_row >= self.cfg.max_overruns:
+            raise RigFault(f"control loop overrun: {self.late_in_a_row} ticks in a row started over "
+                           f"{self.cfg.overrun_s * 1000:.0f} ms late", hint=hint)
 
     def _limit(self, omega: float) -> float:
         if not math.isfinite(omega):
@@ -258,6 +290,7 @@ def _sigterm_interrupts() -> Iterator[None]:
         return
 
     def handler(signum: int, frame: object) -> None:
+        interrupts.note("SIGTERM")  # the command ends with SIGTERM's exit code once the trial is written
         raise PourInterrupted("terminated (SIGTERM)")
 
     previous = os_signal.signal(os_signal.SIGTERM, handler)
@@ -300,6 +333,9 @@ def pour(
             _recover(loop, cfg)
         except RigFault as e:
             status, reason = "fault", f"{e}" + (f" — {e.hint}" if e.hint else "")
+            _recover(loop, cfg)
+        except PolicyFault as e:
+            status, reason = "fault", str(e)
             _recover(loop, cfg)
         except Exception as e:  # a policy or driver bug must still leave the container upright
             status, reason = "fault", f"{type(e).__name__}: {e}"
@@ -386,6 +422,8 @@ def _trial(
             "stall_guard": loop.cfg.stall_guard,
             "stall_tripped_s": loop.stall_tripped_at,
             "tick_late_p99_ms": float(np.percentile(lateness, 99) * 1000),
+            "late_ticks": loop.late_ticks,  # ticks later than the overrun bound that did not fault the pour
+            "late_max_drift_deg": round(loop.max_drift_deg, 3),
             "tick_late_max_ms": float(lateness.max() * 1000),
         },
     )

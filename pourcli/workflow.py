@@ -33,6 +33,17 @@ class JobError(BadInput):
     """The request cannot be carried out as given (bad input: exit code 2)."""
 
 
+SEED_LIMIT = 2**63  # seeds are stored in the trial as a 64-bit integer
+# The finest step a scale reports (the simulated scale's quantization): a smaller target cannot be seen.
+SCALE_RESOLUTION_G = 0.05
+
+
+def check_seed(seed: int | None, option: str = "--seed") -> None:
+    """A seed the rig and the trial file can both take (0 <= seed < 2**63); None = a random one."""
+    if seed is not None and not 0 <= seed < SEED_LIMIT:
+        raise JobError(f"{option} must be between 0 and {SEED_LIMIT - 1}, got {seed}")
+
+
 @dataclass(frozen=True)
 class PourJob:
     target: float  # mL for liquids, g for grains
@@ -73,6 +84,10 @@ def build_task(job: PourJob, library: Library | None = None) -> PourTask:
         raise JobError(f"--initial {initial:g} {unit} does not fit the {container.id} ({capacity:.0f} {unit})")
     if job.target >= initial:
         raise JobError(f"--target {job.target:g} {unit} must be below the initial amount ({initial:g} {unit})")
+    if material.to_grams(job.target) < SCALE_RESOLUTION_G:
+        raise JobError(f"--target {job.target:g} {unit} is below what the scale resolves "
+                       f"({SCALE_RESOLUTION_G:g} g)")
+    check_seed(job.seed)
     return PourTask(container, material, material.to_grams(initial), material.to_grams(job.target))
 
 
@@ -185,6 +200,7 @@ def summarize(trial: Trial, session: Path, task: PourTask) -> dict:
         "guard": bool(trial.extra.get("guard", False)),
         "status": trial.status,
         "status_reason": trial.status_reason,
+        "late_ticks": int(trial.extra.get("late_ticks", 0)),  # host stalls the pour rode out
     }
 
 

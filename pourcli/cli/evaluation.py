@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Annotated
 
@@ -13,7 +14,7 @@ from pourcli import evaluate, sessions
 from pourcli.cli.output import print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig
-from pourcli.workflow import DEFAULT_BASELINE, JobError, PourJob, build_policy
+from pourcli.workflow import DEFAULT_BASELINE, JobError, PourJob, build_policy, check_seed
 
 
 def _split(value: str | None) -> list[str]:
@@ -29,6 +30,20 @@ def _default_spec() -> PourJob:
     return PourJob(target=1.0, policy=DEFAULT_BASELINE)
 
 
+PLOT_FORMATS = (".png", ".pdf", ".svg")
+
+
+def check_plot_path(path: Path) -> None:
+    """Bad input unless the plot can be written there: a known image format, in a writable folder."""
+    if path.suffix.lower() not in PLOT_FORMATS:
+        raise JobError(f"--plot {path}: the file must end in {', '.join(PLOT_FORMATS)}")
+    folder = path.parent
+    if not folder.is_dir():
+        raise JobError(f"--plot {path}: the folder {folder} does not exist")
+    if path.is_dir() or not os.access(folder, os.W_OK):
+        raise JobError(f"--plot {path}: cannot write there")
+
+
 def eval_cmd(
     containers: Annotated[str, typer.Option(help="Comma-separated container ids.")] = "red-cup",
     materials: Annotated[str, typer.Option(help="Comma-separated material ids.")] = "water",
@@ -42,6 +57,9 @@ def eval_cmd(
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
     """Pour N times per container/material with random amounts and report mu_e, sigma_e, duration."""
+    check_seed(seed)
+    if plot is not None:
+        check_plot_path(plot)  # before the pours: a bad path must not cost the table
     lib = load_library()
     cases = [(lib.container(c), lib.material(m)) for c in _split(containers) for m in _split(materials)]
     if not cases:

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.tree import Tree
 
@@ -16,6 +17,7 @@ from pourcli import gssp, sessions
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.errors import Interrupted
+from pourcli.workflow import check_seed
 
 
 def register(app: typer.Typer) -> None:
@@ -66,6 +68,7 @@ def practice_cmd(
     """Practice: pour N times with a model and log each pour as a kind=practice trial."""
     from pourcli.learn import registry
 
+    check_seed(seed)
     lib = load_library()
     c, m = lib.container(container), lib.material(material)
     seed = seed if seed is not None else random.SystemRandom().randrange(2**20)
@@ -211,6 +214,10 @@ def gssp_cmd(
         folder = sessions.resolve_session(resume)
         state = gssp.resume(folder)
     else:
+        from pourcli.learn import registry
+
+        check_seed(seed)
+        check_seed(eval_seed, "--eval-seed")
         lib = load_library()
         lib.container(container), lib.material(material)  # unknown ids fail before a session is made
         demos = tuple(str(sessions.resolve_session(s).resolve()) for s in (with_demos or []))
@@ -220,6 +227,7 @@ def gssp_cmd(
             max_iterations=max_iterations, epochs=epochs, eval_pours=eval_pours, eval_seed=eval_seed,
             seed=seed, with_demos=demos, guard=not no_guard,
         ).check()
+        registry.find_model(config.base_model)  # an unknown model fails before a session is made
         folder = sessions.resolve_session(session or _stamp("gssp"), create=True)
         state = gssp.start(config, folder)
     if not json:
@@ -282,7 +290,7 @@ def models_cmd(
     """The models and their lineage (as the paper's model-relationship figure), ranges and errors."""
     from pourcli.learn import registry
 
-    rows = [(depth, entry, _model_json(entry)) for depth, entry in registry.lineage()]
+    rows = [(depth, entry, _model_json(entry, registry.model_problem(entry))) for depth, entry in registry.lineage()]
     if json:
         print_json({"models": [{**doc, "depth": depth} for depth, _, doc in rows]})
         return
@@ -297,11 +305,12 @@ def models_cmd(
     stdout.print(tree)
 
 
-def _model_json(entry) -> dict:
+def _model_json(entry, problem: str = "") -> dict:
+    """A model's `pour models --json` entry; a broken one (card, weights, values) has "error" instead."""
     card = entry.card
-    if card is None:
-        return {"id": entry.id, "source": entry.source, "path": str(entry.path), "error": entry.error,
-                "parent": None}
+    if card is None or problem:
+        return {"id": entry.id, "source": entry.source, "path": str(entry.path), "error": problem or entry.error,
+                "parent": card.parent if card is not None else None}
     g = card.gssp
     return {
         "id": entry.id,
@@ -321,7 +330,7 @@ def _model_json(entry) -> dict:
 
 def _model_line(doc: dict) -> str:
     if "error" in doc:
-        return f"[bold]{doc['id']}[/]  [red]{doc['error']}[/]"
+        return f"[bold]{doc['id']}[/]  [red]broken: {escape(doc['error'])}[/]"
     parts = [f"[bold]{doc['id']}[/]"]
     g = doc["gssp"]
     if g:

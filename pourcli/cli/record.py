@@ -22,8 +22,9 @@ from pourcli.containers import load_library
 from pourcli.control import TickRecord
 from pourcli.errors import BadInput
 from pourcli.policy.human import KEY_HELP, TerminalKeys
-from pourcli.rig.config import load_rig_config
+from pourcli.rig.config import check_config_writable, load_rig_config
 from pourcli.task import PourTask
+from pourcli.workflow import check_seed
 
 DEMONSTRATORS = ("synthetic", "keyboard", "hardware")
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON document with the result.")]
@@ -142,6 +143,7 @@ def record(
     """Record human demonstrations (kind=demo trials) for training."""
     if demonstrator not in DEMONSTRATORS:
         raise BadInput(f"--demonstrator must be one of {', '.join(DEMONSTRATORS)}, got {demonstrator!r}")
+    check_seed(seed)
     if yes and demonstrator == "keyboard":
         raise BadInput("--yes does not apply to the keyboard demonstrator: it reads the pour's keys from a terminal")
     lib = load_library()
@@ -211,8 +213,9 @@ def _record_interactive(plans, folder, unit: str, density: float, config: str | 
 def _hardware_demonstrator(config: str | None) -> rec.HardwareDemonstrator:
     """Checks the configuration before any demo: a scale and an angle source are needed."""
     rig_config = load_rig_config(config)
-    rig_config.require_scale()
-    rig_config.resolved_angle_source()
+    scale = rig_config.require_scale()
+    angle = rig_config.resolved_angle_source()
+    rig_config.check_ports_exist({"scale": scale.port, "angle source": angle.port})
     return rec.HardwareDemonstrator(rig_config)
 
 
@@ -303,6 +306,8 @@ def calibrate(
     """
     if rig not in ("sim", "hardware"):
         raise BadInput(f"--rig must be sim or hardware, got {rig!r}")
+    if model not in cal.MODELS:
+        raise BadInput(f"--model must be one of {', '.join(cal.MODELS)}, got {model!r}")
     if not mass and drift is None:
         raise BadInput("give at least one known mass (--mass GRAMS, repeatable), or --drift SECONDS")
     if not (math.isfinite(tolerance) and tolerance > 0 and math.isfinite(settle_timeout) and settle_timeout > 0):
@@ -314,6 +319,8 @@ def calibrate(
         if not math.isfinite(drift_mass) or drift_mass <= 0:
             raise BadInput(f"--drift-mass must be a positive number of grams, got {drift_mass:g}")
     rig_config = load_rig_config(config)
+    if store and masses:
+        check_config_writable(config)  # before anything is measured: the fit must have somewhere to go
     current = rig_config.calibration_for(rig)
     rule = cal.SettleRule(tolerance_g=tolerance, timeout_s=settle_timeout)
     source, place, closer = _scale_for(rig, rig_config, seed)

@@ -95,8 +95,9 @@ def _loop_config(rig: str, config: str | None, *, guard: bool, timeout_s: float)
         return LoopConfig(guard=guard, timeout_s=timeout_s)
     from pourcli.rig.config import load_rig_config
 
-    overrun_s = load_rig_config(config).loop.overrun_ms / 1000
-    return LoopConfig(guard=guard, timeout_s=timeout_s, overrun_s=overrun_s)
+    loop = load_rig_config(config).loop
+    return LoopConfig(guard=guard, timeout_s=timeout_s, overrun_s=loop.overrun_ms / 1000,
+                      max_drift_deg=loop.max_drift_deg)
 
 
 def _print_result(s: dict) -> None:
@@ -113,6 +114,8 @@ def _print_result(s: dict) -> None:
             f"poured {poured:.1f} {unit}   error {error:+.1f} {unit}   {s['duration_s']:.1f} s   {status}",
             soft_wrap=True,
         )
+    if s.get("late_ticks"):
+        stdout.print(f"{s['late_ticks']} late control tick(s): the host paused; see `pour doctor`", style="yellow")
     stdout.print(f"trial: {s['trial']}", style="dim", soft_wrap=True)
 
 

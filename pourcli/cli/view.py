@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -31,6 +32,9 @@ def view(
     if not speed > 0:
         raise BadInput(f"--speed must be positive, got {speed:g}")
     paths = trial_paths(target)
+    if not (sys.stdin.isatty() and sys.stdout.isatty()):
+        raise BadInput("pour view needs a terminal (stdin and stdout are not one); "
+                       "for a summary without one use `pour show TRIAL` or `pour sessions`")
     for path in paths[:1]:
         sessions.read_trial(path)  # a broken file is a one-line error before the screen opens
     from pourcli.tui import replay  # Textual is imported only when a screen is shown

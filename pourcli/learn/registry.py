@@ -117,12 +117,26 @@ def load_model(model_id: str = DEFAULT_MODEL_ID) -> Model:
         state = torch.load(folder / WEIGHTS, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise ModelError(f"{folder}: no {WEIGHTS}") from None
-    except Exception as e:  # torch raises several types for a damaged or unsafe file
-        raise ModelError(f"{folder / WEIGHTS}: unreadable weights ({type(e).__name__}: {e})") from None
-    if not isinstance(state, dict):
+    except Exception:  # torch raises several types (with pages of advice) for a damaged or unsafe file
+        raise ModelError(f"{folder / WEIGHTS}: not a weights file of this program (damaged or tampered with); "
+                         "refused") from None
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise ModelError(f"{folder / WEIGHTS}: not a state_dict")
     check_weights(card, state, folder / WEIGHTS)
+    if bad := [name for name, v in state.items() if not torch.isfinite(v).all()]:
+        raise ModelError(f"{folder / WEIGHTS}: {bad[0]} holds NaN or infinite values (a diverged training?); refused")
     return Model(model_id, folder, source, card, {k: v.float() for k, v in state.items()})
+
+
+def model_problem(entry: ModelEntry) -> str:
+    """Why a listed model cannot pour ("" when it loads): its card, its weights or their values."""
+    if entry.card is None:
+        return entry.error
+    try:
+        load_model(entry.id)  # the listed entry is the one its id loads (a shadowed one is not listed)
+    except ModelError as e:
+        return str(e)
+    return ""
 
 
 def next_model_id() -> str:
@@ -142,6 +156,19 @@ def check_new_model_id(model_id: str) -> str:
             f"model {model_id!r} already exists ({workspace.models_dir() / model_id}); choose another --out"
         )
     return model_id
+
+
+def check_models_writable() -> Path:
+    """The workspace's models/ folder, created and proven writable; one line if it is not."""
+    root = workspace.models_dir()
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        probe = root / f".probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise ModelError(f"cannot write models to {root}: {e.strerror or e}") from None
+    return root
 
 
 def save_model(card: ModelCard, state: Mapping[str, torch.Tensor]) -> Path:

@@ -18,6 +18,7 @@ from pathlib import Path
 import torch
 
 from pourcli import sessions
+from pourcli.errors import OperationFailed
 from pourcli.learn.card import ModelCard
 from pourcli.learn.dataset import (
     VAL_FRACTION,
@@ -30,9 +31,20 @@ from pourcli.learn.dataset import (
     unusable_reason,
 )
 from pourcli.learn.peephole import PouringNet
-from pourcli.learn.registry import Model, check_new_model_id, load_model, next_model_id, save_model
+from pourcli.learn.registry import (
+    Model,
+    check_models_writable,
+    check_new_model_id,
+    load_model,
+    next_model_id,
+    save_model,
+)
 from pourcli.policy.lstm import Normalization
 from pourcli.sessions import Trial, TrialError
+
+
+class TrainingDiverged(OperationFailed):
+    """The loss became NaN or infinite: nothing is saved (exit code 1)."""
 
 
 @dataclass(frozen=True)
@@ -100,6 +112,10 @@ def fit(
                 net.eval()
                 with torch.no_grad():
                     val_loss = float(val_batch.loss(net(val_batch.x)))
+                if not (math.isfinite(train_loss) and math.isfinite(val_loss)):
+                    raise TrainingDiverged(
+                        f"training diverged at epoch {epoch} (train loss {train_loss:g}, validation loss "
+                        f"{val_loss:g}): no model saved; try a lower learning rate or check the training data")
                 if val_loss < best[0]:
                     best = (val_loss, epoch, train_loss)
                     best_state = copy.deepcopy(net.state_dict())
@@ -161,6 +177,19 @@ class Trained:
     skipped: list[str]
 
 
+def _unique(trials: Sequence[Trial]) -> list[Trial]:
+    """Each trial file once (the same session named twice would put its trials in training and validation)."""
+    seen: set[Path] = set()
+    out = []
+    for t in trials:
+        key = t.path.resolve() if t.path is not None else None
+        if key is None or key not in seen:
+            out.append(t)
+            if key is not None:
+                seen.add(key)
+    return out
+
+
 def _merge_ranges(a: dict[str, list[float]], b: dict[str, list[float]]) -> dict[str, list[float]]:
     return {k: [min(a[k][0], b[k][0]), max(a[k][1], b[k][1])] if k in a else b[k] for k in b}
 
@@ -175,7 +204,8 @@ def _train_and_save(
     gssp: dict | None = None,
 ) -> Trained:
     model_id = check_new_model_id(model_id) if model_id else next_model_id()
-    kept, skipped = usable_trials(trials)
+    check_models_writable()  # before the epochs: the model must have somewhere to go
+    kept, skipped = usable_trials(_unique(trials))
     seqs = [trial_sequence(t) for t in kept]
     train_idx, val_idx = split(len(seqs), config.seed, config.val_fraction)
     train_seqs, val_seqs = [seqs[k] for k in train_idx], [seqs[k] for k in val_idx]
@@ -227,7 +257,8 @@ def train_model(
     on_epoch: Callable[[EpochReport], None] | None = None,
 ) -> Trained:
     """Train on the sessions' trials of the given kinds; from scratch, or from `parent_id`'s weights."""
-    trials = [t for p in session_paths for t in sessions.session_trials(p) if t.kind in kinds]
+    folders = list(dict.fromkeys(Path(p).resolve() for p in session_paths))  # `train good good` = `train good`
+    trials = [t for p in folders for t in sessions.session_trials(p) if t.kind in kinds]
     if not trials:
         names = ", ".join(str(p) for p in session_paths)
         raise TrialError(f"no {'/'.join(kinds)} trials in {names}")

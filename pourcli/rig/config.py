@@ -21,7 +21,8 @@ One TOML file, given with `--config FILE` or found at the default per user
     kind = "dynamixel"    # the motor with torque off as a passive encoder, or "imu" (angles, one per line)
 
     [loop]
-    overrun_ms = 100      # a control tick later than this ends the pour as a fault
+    overrun_ms = 100      # a control tick later than this is late: counted; see max_drift_deg
+    max_drift_deg = 3.0   # a late tick faults the pour when the angle may have drifted further
 
     [calibration.hardware]  # raw reading -> grams: c0 + c1*raw + c2*raw^2 ...
     coefficients = [0.0, 1.0]
@@ -101,7 +102,8 @@ class ScaleCalibration:
 
 @dataclass(frozen=True)
 class LoopSettings:
-    overrun_ms: float = 100.0  # a tick later than this ends the pour as a fault (see LoopConfig.overrun_s)
+    overrun_ms: float = 100.0  # a tick later than this is late (see LoopConfig.overrun_s)
+    max_drift_deg: float = 3.0  # |omega| x lateness past this faults the pour (see LoopConfig.max_drift_deg)
 
 
 @dataclass(frozen=True)
@@ -147,6 +149,13 @@ class RigConfig:
             upright_deg=src.upright_deg if src.upright_deg is not None else (motor.upright_deg if motor else None),
         )
 
+    def check_ports_exist(self, ports: dict[str, str]) -> None:
+        """RigConfigError naming the first device whose serial port is not there (URLs are not checked)."""
+        for device, port in ports.items():
+            if port and "://" not in port and not Path(port).exists():
+                raise RigConfigError(f"the {device} port {port} does not exist (see `pour ports`; set it in "
+                                     f"{self._where()})")
+
     def _where(self) -> str:
         return str(self.path) if self.path else "the rig configuration (none found; pass --config FILE)"
 
@@ -162,6 +171,7 @@ def load_rig_config(path: str | Path | None = None) -> RigConfig:
     """Read the rig configuration. `None` = the default file, or an empty config when it does not exist."""
     if path is None:
         path = default_config_path()
+        check_config_path(path)
         if not path.is_file():
             return RigConfig()
     path = Path(path)
@@ -174,6 +184,25 @@ def load_rig_config(path: str | Path | None = None) -> RigConfig:
     except tomllib.TOMLDecodeError as e:
         raise RigConfigError(f"{path}: not valid TOML ({e})") from None
     return _parse(data, path)
+
+
+def check_config_path(path: Path) -> None:
+    """A rig configuration path that names a folder (or a file inside a file) is bad input."""
+    if path.is_dir() or (not path.exists() and path.parent.exists() and not path.parent.is_dir()):
+        raise RigConfigError(f"the rig configuration {path} is not a file (check --config or POUR_RIG_CONFIG)")
+
+
+def check_config_writable(path: str | Path | None) -> Path:
+    """The file a calibration will be stored in, checked before anything is measured."""
+    target = Path(path) if path is not None else default_config_path()
+    check_config_path(target)
+    folder = target.parent
+    existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
+    if existing is None or not existing.is_dir() or not os.access(existing, os.W_OK):
+        raise RigConfigError(f"cannot store the calibration in {target}: {existing or folder} is not writable")
+    if target.exists() and not os.access(target, os.W_OK):
+        raise RigConfigError(f"cannot store the calibration in {target}: the file is not writable")
+    return target
 
 
 def _parse(data: dict[str, Any], path: Path) -> RigConfig:
@@ -293,8 +322,11 @@ def save_calibration(rig_kind: str, calibration: ScaleCalibration, path: str | P
     tomllib.loads(new_text)  # never write a file we could not read back
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(new_text)
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(new_text)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
 
 

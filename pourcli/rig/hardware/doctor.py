@@ -26,7 +26,7 @@ NOISY_SCALE_G = 0.5
 
 @dataclass
 class Check:
-    device: str  # motor | scale | angle_source | config
+    device: str  # motor | scale | angle_source | host | config
     status: str  # ok | warn | fail
     message: str
     fix: str = ""
@@ -38,6 +38,7 @@ class DoctorReport:
     checks: list[Check] = field(default_factory=list)
     motor: dict[str, object] = field(default_factory=dict)
     scale: dict[str, object] = field(default_factory=dict)
+    host: dict[str, object] = field(default_factory=dict)  # the host's late ticks (see `_check_host`)
 
     @property
     def ok(self) -> bool:
@@ -48,7 +49,7 @@ class DoctorReport:
 
     def as_dict(self) -> dict[str, object]:
         return {"config": self.config_path, "ok": self.ok, "checks": [asdict(c) for c in self.checks],
-                "motor": self.motor, "scale": self.scale}
+                "motor": self.motor, "scale": self.scale, "host": self.host}
 
 
 def run_doctor(config: RigConfig, scale_seconds: float = 1.0) -> DoctorReport:
@@ -67,7 +68,36 @@ def run_doctor(config: RigConfig, scale_seconds: float = 1.0) -> DoctorReport:
         report.add("scale", "fail", "no [scale] section", "add [scale] port, baud, protocol")
     if config.angle_source is not None and config.angle_source.kind == "imu":
         _check_imu(config, report)
+    _check_host(config, report, scale_seconds)
     return report
+
+
+def host_lateness_s(seconds: float, rate_hz: float = TICK_HZ) -> np.ndarray:
+    """How late each tick of a `rate_hz` schedule starts on this host, over `seconds` (as the pour loop)."""
+    clock = WallClock()
+    start, dt = clock.now(), 1.0 / rate_hz
+    late = []
+    for i in range(1, max(2, int(seconds * rate_hz)) + 1):
+        clock.sleep_until(start + i * dt)
+        late.append(max(0.0, clock.now() - (start + i * dt)))
+    return np.asarray(late)
+
+
+def _check_host(config: RigConfig, report: DoctorReport, seconds: float) -> None:
+    """The host's own pauses: a late tick is ridden out by the pour loop, but many of them are not."""
+    bound_ms = config.loop.overrun_ms
+    late_ms = host_lateness_s(seconds) * 1000
+    n_late = int(np.sum(late_ms > bound_ms))
+    report.host = {"ticks": len(late_ms), "late_ticks": n_late, "late_bound_ms": bound_ms,
+                   "late_max_ms": round(float(late_ms.max()), 2),
+                   "late_p99_ms": round(float(np.percentile(late_ms, 99)), 2)}
+    text = (f"{len(late_ms)} ticks at {TICK_HZ:g} Hz: {n_late} later than {bound_ms:g} ms, "
+            f"max {late_ms.max():.1f} ms, p99 {np.percentile(late_ms, 99):.1f} ms late")
+    if n_late:
+        report.add("host", "warn", text, "close other programs; a pour faults only when the angle may have drifted "
+                   "past [loop] max_drift_deg or ticks are late several times in a row")
+    else:
+        report.add("host", "ok", text)
 
 
 def _check_motor(config: RigConfig, report: DoctorReport) -> None:
