@@ -40,7 +40,8 @@ def sessions_cmd(json: JsonOpt = False) -> None:
     docs = []
     for folder in sessions.list_sessions():
         trials = [sessions.read_trial(p) for p in sessions.list_trials(folder)]
-        docs.append({"session": folder.name, "path": str(folder)} | session_summary(trials)
+        docs.append({"session": folder.name, "path": str(folder), "outside": sessions.is_outside(folder)}
+                    | session_summary(trials)
                     | {"trials": [_trial_row(t) for t in trials]})
     if json:
         print_json(docs)
@@ -50,7 +51,8 @@ def sessions_cmd(json: JsonOpt = False) -> None:
         return
     for doc in docs:
         table = Table("trial", "kind", "container", "material", "policy", "target (g)", "poured (g)", "status",
-                      title=f"{doc['session']} ({doc['n_trials']} trials)")
+                      title=f"{doc['session']} ({doc['n_trials']} trials)"
+                      + (f" — outside the workspace: {doc['path']}" if doc["outside"] else ""))
         for r in doc["trials"]:
             table.add_row(r["trial"].rsplit("/", 1)[-1], r["kind"], r["container"], r["material"],
                           r["model"] or r["policy"], _fmt(r["target_g"]), _fmt(r["poured_g"]), r["status"])

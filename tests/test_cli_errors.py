@@ -1,0 +1,259 @@
+"""Issue 11: what a careless operator meets — one line (and with --json one document), nothing lost,
+nothing written or moved before the input is known to be good."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from pourcli import sessions
+from pourcli import workspace as workspace_paths
+from pourcli.learn import registry
+from pourcli.learn.card import ModelCard
+from pourcli.learn.peephole import PouringNet
+from pourcli.policy.lstm import N_FEATURES, Normalization
+
+RUN = ("run", "--target", "100", "--policy", "switch-slow", "--seed", "1")
+
+
+def one_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+def nothing_written(workspace: Path) -> bool:
+    folder = workspace / "sessions"
+    return not folder.exists() or not any(p for p in folder.iterdir() if not p.name.startswith("."))
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        ((*RUN[:-1], "-1"), "--seed must be between 0"),
+        ((*RUN[:-1], "99999999999999999999999"), "--seed must be between 0"),
+        (("run", "--target", "1e-9", "--policy", "switch-slow"), "below what the scale resolves"),
+        (("run", "--target", "100", "--session", "../../etc"), "may not climb"),
+        (("run", "--target", "100", "--session", ""), "needs a name"),
+        (("run", "--target", "100", "--session", "runs/../../x"), "may not climb"),
+        (("run", "--target", "100", "--session", "/tmp/somewhere-else"), "outside the workspace"),
+        (("run", "--target", "100", "--session", "x" * 300), "invalid session name"),
+        (("eval", "--pours", "1", "--policy", "switch-slow", "--plot", "/nonexistent/x.png"), "does not exist"),
+        (("eval", "--pours", "1", "--policy", "switch-slow", "--plot", "x.txt"), "must end in"),
+        (("gssp", "--model", "M99", "--mode", "batch"), "no model 'M99'"),
+        (("practice", "--seed", "-3"), "--seed must be between 0"),
+        (("record", "--seed", "-3", "--n", "1"), "--seed must be between 0"),
+        (("calibrate", "--mass", "100", "--model", "cubic"), "--model must be one of"),
+        (("export", "nothing", ""), "give the file"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(pour_cli, workspace, args, words):
+    code, out, err = pour_cli(*args)
+    assert code == 2, err
+    assert words in one_line(err)
+    assert out == ""
+    assert nothing_written(workspace)  # no empty session folder left behind (issue 11.12)
+
+
+def test_with_json_every_failure_is_one_json_document(pour_cli, workspace):
+    """Issue 11.13: a script never parses an empty stdout."""
+    for args, code in (((*RUN[:-1], "-1", "--json"), 2), (("export", "nothing", "x.h5", "--json"), 2),
+                       (("run", "--target", "abc", "--json"), 2)):
+        got, out, err = pour_cli(*args)
+        assert got == code, err
+        doc = json.loads(out)
+        assert doc["exit_code"] == code and doc["error"] and "Traceback" not in err
+
+
+def test_a_session_naming_a_file_and_pour_home_naming_a_file(pour_cli, workspace, tmp_path, monkeypatch):
+    (workspace / "sessions").mkdir()
+    (workspace / "sessions" / "notes").write_text("x")
+    code, _, err = pour_cli(*RUN, "--session", "notes")
+    assert code == 2 and "is a file" in one_line(err)
+    not_a_folder = tmp_path / "pour-home-file"
+    not_a_folder.write_text("")
+    monkeypatch.setenv("POUR_HOME", str(not_a_folder))
+    code, _, err = pour_cli(*RUN)
+    assert code == 2 and "POUR_HOME" in one_line(err) and "not a folder" in err
+
+
+def test_a_workspace_that_cannot_be_written_is_found_before_the_rig_moves(pour_cli, workspace):
+    """Issue 11.2 and 11.6: no pour (no trial lost afterwards), one line that says where and why."""
+    (workspace / "sessions").write_text("")  # works as root too, unlike a chmod
+    for args in (RUN, ("record", "--n", "1", "--seed", "1"), ("eval", "--pours", "1", "--policy", "switch-slow"),
+                 ("practice", "--n", "1", "--model", "M0", "--seed", "1")):
+        code, _, err = pour_cli(*args)
+        assert code == 2, (args, err)
+        assert "cannot write" in one_line(err)
+
+
+def test_training_checks_that_the_model_can_be_written_before_the_epochs(pour_cli, workspace, monkeypatch):
+    folder = workspace / "sessions" / "demos"
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        sessions.write_trial(folder, demo_trial(rng))
+    (workspace / "models").write_text("")  # nowhere to put a model
+    epochs_seen = []
+    from pourcli.learn import train as train_mod
+
+    real_fit = train_mod.fit
+    monkeypatch.setattr(train_mod, "fit", lambda *a, **k: epochs_seen.append(1) or real_fit(*a, **k))
+    code, _, err = pour_cli("train", "demos", "--epochs", "2")
+    assert code == 2 and "cannot write models" in one_line(err)
+    assert epochs_seen == []
+
+
+def test_rig_config_naming_a_folder_is_refused_before_calibrate_measures(pour_cli, workspace, monkeypatch):
+    folder = workspace / "rig-dir"
+    folder.mkdir()
+    monkeypatch.setenv("POUR_RIG_CONFIG", str(folder))
+    code, _, err = pour_cli("calibrate", "--mass", "100")
+    assert code == 2 and "not a file" in one_line(err)
+    assert list(folder.iterdir()) == [] and not list(workspace.glob(".*tmp*"))
+
+
+def test_record_on_hardware_refuses_a_missing_port_before_any_instruction(pour_cli, workspace):
+    (workspace / "rig.toml").write_text('[motor]\nport = "/dev/pour-no-such-motor"\n\n'
+                                        '[scale]\nport = "/dev/pour-no-such-scale"\n')
+    code, _, err = pour_cli("record", "--demonstrator", "hardware", "--yes", "--n", "1", "--seed", "1")
+    assert code == 2
+    assert "/dev/pour-no-such-scale does not exist" in one_line(err)
+    assert nothing_written(workspace)
+
+
+def test_export_refuses_to_overwrite_a_trial_of_the_session(pour_cli, workspace):
+    code, out, err = pour_cli(*RUN, "--json")
+    assert code == 0, err
+    trial = Path(json.loads(out)["trial"])
+    before = trial.read_bytes()
+    code, _, err = pour_cli("export", "runs", str(trial), "--force")
+    assert code == 2 and "inside a session folder" in one_line(err)
+    assert trial.read_bytes() == before
+    out_file = workspace / "runs.h5"
+    assert pour_cli("export", "runs", str(out_file))[0] == 0
+    code, _, err = pour_cli("export", "runs", str(out_file))
+    assert code == 2 and "--force" in one_line(err)
+    assert pour_cli("export", "runs", str(out_file), "--force")[0] == 0
+    code, out, err = pour_cli("sessions", "--json")
+    assert code == 0 and json.loads(out)[0]["n_trials"] == 1
+
+
+def test_view_without_a_terminal_says_so(pour_cli, workspace):
+    """Issue 11.9: the full-screen app is never started without a terminal (it would never exit)."""
+    assert pour_cli(*RUN)[0] == 0
+    code, _, err = pour_cli("view", "runs")
+    assert code == 2 and "needs a terminal" in one_line(err)
+
+
+def test_an_outside_folder_is_written_only_when_asked_for_and_then_listed(pour_cli, workspace, tmp_path,
+                                                                           monkeypatch):
+    monkeypatch.delenv(sessions.OUTSIDE_ENV, raising=False)  # restored (unset) after the test
+    monkeypatch.setenv(sessions.OUTSIDE_ENV, "")
+    outside = tmp_path / "lab-share" / "run-1"
+    code, _, err = pour_cli(*RUN, "--session", str(outside))
+    assert code == 2 and "outside the workspace" in err and not outside.exists()
+    code, _, err = pour_cli("--outside-workspace", *RUN, "--session", str(outside))
+    assert code == 0, err
+    assert len(sessions.list_trials(outside)) == 1
+    code, out, _ = pour_cli("sessions", "--json")
+    assert [(d["path"], d["outside"]) for d in json.loads(out)] == [(str(outside), True)]
+
+
+# -- models ------------------------------------------------------------------------------------
+
+
+@pytest.fixture()
+def no_shipped(workspace: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(workspace_paths, "shipped_models_dir", lambda: workspace / "shipped")
+
+
+def save_model(model_id: str, poison: float | None = None) -> Path:
+    norm = Normalization(mean=(0.0,) * N_FEATURES, std=(1.0,) * N_FEATURES)
+    card = ModelCard(id=model_id, normalization=norm, created_at="2025-01-01",
+                     training_data=[{"session": "demos", "path": None, "trials": 3}])
+    state = PouringNet(16, 0.5).state_dict()
+    folder = registry.save_model(card, state)
+    if poison is not None:  # written behind the registry's back, as a diverged run of an older version would
+        state = {k: v.clone() for k, v in state.items()}
+        first = next(iter(state))
+        state[first].view(-1)[0] = poison
+        torch.save(state, folder / registry.WEIGHTS)
+    return folder
+
+
+@pytest.mark.parametrize("poison", [float("nan"), float("inf")])
+def test_non_finite_weights_are_refused_at_load_and_shown_broken(pour_cli, no_shipped, poison):
+    """Issue 11.5: such a model used to load and hold the container still for 30 s."""
+    save_model("NAN1", poison=poison)
+    code, out, err = pour_cli("run", "--target", "100", "--model", "NAN1")
+    assert code == 2 and "NaN or infinite" in one_line(err)
+    assert out == ""
+    code, out, _ = pour_cli("models", "--json")
+    assert code == 0
+    (entry,) = json.loads(out)["models"]
+    assert "NaN or infinite" in entry["error"]
+    code, out, _ = pour_cli("models")
+    assert "broken" in out
+
+
+def test_tampered_weights_are_refused_in_one_line_of_ours(pour_cli, no_shipped):
+    """Issue 11.11: nothing of torch's advice (weights_only=False) reaches the operator."""
+    folder = save_model("EVIL")
+
+    class Payload:
+        def __reduce__(self):
+            return (print, ("this must never run",))
+
+    torch.save({"W": Payload()}, folder / registry.WEIGHTS)
+    code, out, err = pour_cli("run", "--target", "100", "--model", "EVIL")
+    assert code == 2
+    line = one_line(err)
+    assert "refused" in line and "weights_only" not in err and "this must never run" not in out + err
+
+
+def test_diverging_training_stops_and_saves_nothing(no_shipped, workspace):
+    from pourcli.learn.train import TrainConfig, TrainingDiverged, train_model
+
+    folder = workspace / "sessions" / "demos"
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        sessions.write_trial(folder, demo_trial(rng))
+    with pytest.raises(TrainingDiverged, match="diverged at epoch 1.*no model saved"):
+        train_model([folder], model_id="D1", config=TrainConfig(epochs=5, lr=float("inf")))
+    assert not (workspace / "models" / "D1").exists()
+
+
+def test_the_same_session_twice_counts_its_trials_once(no_shipped, workspace):
+    """Issue 11.8: `pour train good good` put the same trials in training and validation."""
+    from pourcli.learn.train import TrainConfig, train_model
+
+    folder = workspace / "sessions" / "good"
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        sessions.write_trial(folder, demo_trial(rng))
+    trained = train_model([folder, Path(str(folder)), folder / ".." / "good"], model_id="G1",
+                          config=TrainConfig(epochs=1))
+    assert trained.card.metrics["n_train"] + trained.card.metrics["n_val"] == 5
+    (provenance,) = trained.card.training_data
+    assert len(provenance["trials"]) == 5
+
+
+def demo_trial(rng: np.random.Generator) -> sessions.Trial:
+    """A short analytic demo: tilt, hold, return."""
+    n_up, hold = 40, int(rng.integers(20, 60))
+    angle = np.concatenate([np.linspace(0, 80, n_up), np.full(hold, 80.0), np.linspace(80, 0, n_up), np.zeros(20)])
+    weight = np.cumsum(np.clip(angle - 40, 0, None)) / 20
+    n = len(angle)
+    return sessions.Trial(
+        kind="demo", rig="sim", container="red-cup", H_mm=120.0, D_mm=80.0, material="water",
+        density_g_per_ml=1.0, initial_g=400.0, target_g=float(weight[-1]) - 2, poured_g=float(weight[-1]),
+        policy="human", model="", seed=0, started_at=sessions.now_iso(), duration_s=n / 60, status="ok",
+        status_reason="", t_s=np.arange(n) / 60, angle_deg=angle, weight_tick_g=weight, weight_g=weight,
+        omega_model_deg_s=np.full(n, np.nan), omega_cmd_deg_s=np.gradient(angle) * 60, weight_raw_g=weight,
+        weight_raw_t_s=np.arange(n) / 60, extra={"pour_ticks": n - 20},
+    )
