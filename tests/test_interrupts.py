@@ -1,0 +1,166 @@
+"""Issue 11.10: one interrupt rule for every command.
+
+Ctrl-C ends with exit code 130 and SIGTERM with 143, the work done so far is kept and said in one
+line, and with --json the document of what was done says "status": "interrupted". The signals are
+real (sent to this process while `pour` runs in it, or to a `pour` child process).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pourcli import sessions
+from pourcli.cli import run as run_cli
+from pourcli.cli import train as train_cli
+
+SIGNALS = [(signal.SIGINT, 130, "Ctrl-C"), (signal.SIGTERM, 143, "SIGTERM")]
+
+
+@pytest.fixture()
+def signal_at_tick(monkeypatch):
+    """`pour run` in this process gets `sig` at its 180th tick (mid-pour), as from a terminal or a supervisor."""
+    def arm(sig: int) -> None:
+        real = run_cli.TickLine.__call__
+
+        def tick(self, rec):
+            if rec.i == 180 and rec.phase == "pour":
+                os.kill(os.getpid(), sig)
+            real(self, rec)
+
+        monkeypatch.setattr(run_cli.TickLine, "__call__", tick)
+
+    return arm
+
+
+@pytest.mark.parametrize(("sig", "code", "words"), SIGNALS)
+def test_run_interrupted_mid_pour_ends_upright_with_the_trial_and_the_signals_code(
+        pour_cli, signal_at_tick, sig, code, words):
+    signal_at_tick(sig)
+    got, out, err = pour_cli("run", "--target", "150", "--policy", "switch-slow", "--seed", "3", "--json")
+    assert got == code, err
+    doc = json.loads(out)
+    assert doc["status"] == "interrupted" and words in doc["status_reason"]
+    trial = sessions.read_trial(doc["trial"])
+    assert trial.status == "aborted" and words in trial.status_reason
+    assert trial.angle_deg.max() > 8 and trial.angle_deg[-1] <= 1.0  # it was pouring, it is upright
+    assert "Traceback" not in err
+
+
+@contextmanager
+def signal_at_epoch(monkeypatch, sig: int, epoch: int):
+    @contextmanager
+    def progress(description, epochs, console=None):
+        def on_epoch(report):
+            if report.epoch == epoch:
+                os.kill(os.getpid(), sig)
+
+        yield on_epoch
+
+    monkeypatch.setattr(train_cli, "epoch_progress", progress)
+    yield
+
+
+@pytest.mark.parametrize(("sig", "code", "words"), SIGNALS)
+def test_train_interrupted_keeps_the_best_model_and_exits_with_the_signals_code(
+        pour_cli, workspace, monkeypatch, sig, code, words):
+    from test_cli_errors import demo_trial
+
+    folder = workspace / "sessions" / "demos"
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        sessions.write_trial(folder, demo_trial(rng))
+    with signal_at_epoch(monkeypatch, sig, epoch=3):
+        got, out, err = pour_cli("train", "demos", "--epochs", "500", "--out", "T1", "--json")
+    assert got == code, err
+    doc = json.loads(out)
+    assert doc["status"] == "interrupted" and doc["interrupted"] is True and doc["model"] == "T1"
+    assert (workspace / "models" / "T1" / "weights.pt").is_file()  # SIGTERM used to save nothing
+
+
+def test_gssp_interrupted_prints_json_and_stays_resumable(pour_cli, workspace, monkeypatch):
+    """`gssp --json` used to print nothing on Ctrl-C."""
+    from pourcli.cli import gssp as gssp_cli
+
+    def pour_done(self, record, done, total):
+        if done == 1:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(gssp_cli._Progress, "pour_done", pour_done)
+    got, out, err = pour_cli("gssp", "--mode", "batch", "--container", "red-cup", "--n", "3", "--epochs", "2",
+                             "--eval-pours", "0", "--session", "g1", "--json")
+    assert got == 130, err
+    doc = json.loads(out)
+    assert doc["status"] == "interrupted" and doc["resume"] == "pour gssp --resume g1"
+    assert "continue with: pour gssp --resume g1" in err.strip().splitlines()[-1]
+    assert len(sessions.list_trials(workspace / "sessions" / "g1")) >= 1  # the finished practice is kept
+
+
+def pour_process(home: Path, *args: str) -> subprocess.Popen:
+    env = {**os.environ, "POUR_HOME": str(home), "PYTHONPATH": os.pathsep.join(sys.path)}
+    return subprocess.Popen([sys.executable, "-m", "pourcli", *args], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_pour_process_signalled_mid_pour_exits_with_the_signals_code(workspace, sig, code):
+    """The console entry point itself, signalled from outside as a terminal or a supervisor would."""
+    proc = pour_process(workspace, "run", "--target", "250", "--policy", "switch-slow", "--seed", "4",
+                        "--realtime", "--json")
+    deadline = time.monotonic() + 60
+    while not (workspace / "sessions" / "runs").is_dir() and time.monotonic() < deadline:
+        time.sleep(0.05)  # the session is resolved (handlers installed) just before the rig is built
+    time.sleep(6.0)  # the rig is built and the 13 s pour under way (a signal before the pour moves nothing)
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    doc = json.loads(out)
+    assert doc["status"] == "interrupted"
+    trial = sessions.read_trial(doc["trial"])
+    assert trial.status == "aborted" and trial.angle_deg[-1] <= 1.0
+    assert "Traceback" not in err
+
+
+SIGKILL_WRITER = """
+import sys
+import numpy as np
+from pourcli import sessions
+from test_sessions import make_trial
+session = sessions.Path(sys.argv[1])
+while True:
+    sessions.write_trial(session, make_trial("eval", n=20000))
+    print("written", flush=True)
+"""
+
+
+def test_sigkill_during_trial_writes_never_leaves_a_damaged_trial(tmp_path):
+    """SIGKILL cannot be caught: the trial being written is lost, every trial already written is whole."""
+    session = tmp_path / "s"
+    session.mkdir()
+    tests_dir = str(Path(__file__).parent)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([tests_dir, *sys.path])}
+    written = 0
+    for delay in (0.8, 1.1, 1.5):
+        proc = subprocess.Popen([sys.executable, "-c", SIGKILL_WRITER, str(session)], env=env,
+                                stdout=subprocess.PIPE, text=True)
+        assert proc.stdout.readline() == "written\n"  # at least one whole trial, then kill mid-write
+        time.sleep(delay)
+        proc.kill()
+        rest = proc.communicate()[0]
+        written += 1 + rest.count("written")
+        finished = sessions.list_trials(session)
+        assert len(finished) >= written  # nothing that was reported written is gone
+        for path in finished:
+            assert sessions.read_trial(path).n_ticks == 20000
+    leftovers = [p.name for p in session.iterdir() if not sessions._TRIAL_NAME.match(p.name)]
+    assert all(name.startswith(".tmp-") for name in leftovers)  # hidden, ignored by every reader
