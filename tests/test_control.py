@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import threading
@@ -171,6 +172,60 @@ def test_overrun_on_a_real_time_rig_is_a_fault_and_ends_upright():
     trial, rig = run(ScriptedPolicy(omega=30.0, hook=hook), task=task, rig=rig)
     assert trial.status == "fault" and "overrun" in trial.status_reason
     assert abs(rig.truth().angle_deg) < 1.5
+
+
+def stalled_run(stalls: dict[int, float], omega: float):
+    """A pour on a rig whose world runs on through host stalls ({tick: seconds}), as real hardware does."""
+    task = red_cup_task()
+
+    def hook(i, obs):
+        if i in stalls:
+            time.sleep(stalls[i])
+
+    rig = SimRig(task, seed=2)
+    rig.clock = WallClock()
+    return run(ScriptedPolicy(omega=omega, hook=hook), task=task, rig=rig, config=LoopConfig(timeout_s=8.0))
+
+
+def test_one_late_tick_is_counted_not_a_fault():
+    """Issue 11: a host pause of 150 ms at 10 deg/s drifts 1.5 deg: the pour rides it out and says so."""
+    trial, rig = stalled_run({30: 0.15}, omega=10.0)
+    assert "overrun" not in trial.status_reason
+    assert trial.extra["late_ticks"] >= 1
+    assert 1.0 < trial.extra["late_max_drift_deg"] < 3.0
+    assert abs(rig.truth().angle_deg) < 1.5
+
+
+def test_a_late_tick_that_drifts_too_far_or_late_ticks_in_a_row_fault():
+    trial, rig = stalled_run({30: 0.2}, omega=25.0)  # 5 deg of uncontrolled tilt
+    assert trial.status == "fault" and "drifted" in trial.status_reason
+    assert abs(rig.truth().angle_deg) < 1.5
+    trial, rig = stalled_run({30: 0.12, 31: 0.12, 32: 0.12}, omega=5.0)
+    assert trial.status == "fault" and "3 ticks in a row" in trial.status_reason
+    assert abs(rig.truth().angle_deg) < 1.5
+
+
+def test_nan_from_the_policy_is_a_fault_that_ends_upright(tmp_path):
+    """It used to be sent as 0 deg/s: the container held still, tilted, until the timeout."""
+    class NanAfter(ScriptedPolicy):
+        def step(self, obs):
+            omega = super().step(obs)
+            return math.nan if obs.t_s > 1.5 else omega
+
+    trial, rig = run(NanAfter(omega=25.0))
+    assert trial.status == "fault" and "the policy returned nan" in trial.status_reason
+    assert trial.duration_s < 2.0 and trial.angle_deg.max() > 20
+    assert abs(rig.truth().angle_deg) < 1.5
+    assert read_trial(write_trial(tmp_path, trial)).status == "fault"
+
+
+def test_the_angle_limit_holds_and_the_pour_ends_upright(tmp_path):
+    cfg = LoopConfig(max_angle_deg=40.0, guard=False, stall_guard=False, timeout_s=4.0)
+    trial, rig = run(ScriptedPolicy(omega=60.0), config=cfg)
+    assert trial.angle_deg.max() < 43.0  # the motor coasts a little past the limit, no further
+    assert trial.status == "aborted" and "timeout" in trial.status_reason
+    assert abs(rig.truth().angle_deg) < 1.5
+    assert read_trial(write_trial(tmp_path, trial)).status == "aborted"
 
 
 def test_a_stall_pauses_the_simulated_world_watched_in_real_time():

@@ -164,3 +164,23 @@ def test_sigkill_during_trial_writes_never_leaves_a_damaged_trial(tmp_path):
             assert sessions.read_trial(path).n_ticks == 20000
     leftovers = [p.name for p in session.iterdir() if not sessions._TRIAL_NAME.match(p.name)]
     assert all(name.startswith(".tmp-") for name in leftovers)  # hidden, ignored by every reader
+
+
+def test_eval_interrupted_stops_after_the_pour_and_keeps_its_trials(pour_cli, workspace, monkeypatch):
+    """Ctrl-C in `pour eval` used to abort one pour and go on with the next ones."""
+    from pourcli import control
+
+    real = control._Loop._keep_tick
+
+    def keep_tick(self, rec):
+        if rec.i == 120 and rec.phase == "pour":
+            os.kill(os.getpid(), signal.SIGINT)
+        real(self, rec)
+
+    monkeypatch.setattr(control._Loop, "_keep_tick", keep_tick)
+    got, out, err = pour_cli("eval", "--pours", "4", "--policy", "switch-slow", "--session", "e1", "--json")
+    assert got == 130, err
+    doc = json.loads(out)
+    assert doc["status"] == "interrupted" and doc["pours_done"] == 1
+    (trial,) = sessions.session_trials(workspace / "sessions" / "e1")
+    assert trial.status == "aborted" and trial.angle_deg[-1] <= 1.0

@@ -10,10 +10,11 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from pourcli import evaluate, sessions
+from pourcli import evaluate, interrupts, sessions
 from pourcli.cli.output import print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig
+from pourcli.errors import Interrupted
 from pourcli.workflow import DEFAULT_BASELINE, JobError, PourJob, build_policy, check_seed
 
 
@@ -77,6 +78,9 @@ def eval_cmd(
 
         def on_pour(label: str, done: int, total: int) -> None:
             progress.update(task_id, completed=done, description=label)
+            if interrupts.received():  # the pour ended upright and its trial is written: stop here
+                raise Interrupted(f"stopped after {done} of {total} pours; their trials are in {folder}",
+                                  {"session": folder.name, "pours_done": done, "pours": total})
 
         rows = evaluate.evaluate(cases, policies, base_job, pours=pours, seed=seed, session=folder, on_pour=on_pour)
     if plot is not None:
