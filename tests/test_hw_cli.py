@@ -63,6 +63,8 @@ def test_doctor_reports_motor_and_scale_facts(devices, tmp_path):
     assert doc["scale"]["identity"] == "B421337731"
     slow = [c for c in doc["checks"] if "slower than the 60 Hz loop" in c["message"]]
     assert slow and slow[0]["status"] == "warn" and slow[0]["fix"]
+    assert doc["host"]["ticks"] >= 20 and doc["host"]["late_ticks"] >= 0  # the host's own pauses (issue 11)
+    assert any(c["device"] == "host" for c in doc["checks"])
     assert not motor.torque_on  # the doctor never moves the rig
 
 

@@ -23,5 +23,6 @@ def test_pour_run_on_emulated_hardware(pour_cli, tmp_path):
         assert code == 0, err
         trial = read_trial(doc["trial"])
         assert trial.rig == "hardware"
+        assert doc["late_ticks"] == trial.extra["late_ticks"]  # the host's pauses are in the result
         assert doc["poured_g"] == pytest.approx(world.scale_g() - world.cup_g, abs=1.0)
         assert world.tilt_deg() < 1.5 and not motor.torque_on

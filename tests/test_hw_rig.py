@@ -7,6 +7,7 @@ loop (`pourcli.control.pour`) closes a real feedback loop over two pseudo-termin
 from __future__ import annotations
 
 import math
+import time
 from contextlib import contextmanager
 
 import numpy as np
@@ -153,6 +154,33 @@ def test_motor_port_vanishing_mid_pour_is_a_fault(devices, task):
     trial = run_pour(config, task, on_tick=unplug_motor)
     assert trial.status == "fault" and "motor port" in trial.status_reason
     assert len(trial.t_s) >= 20
+
+
+def stalled_pour(protocol: int, task: PourTask, tmp_path, stall_s: float):
+    """A pour on emulated hardware whose host stalls once mid-pour (the motor runs on at 20 deg/s)."""
+    with emulated_rig(protocol, task, tmp_path) as (config, motor, _, world):
+        def stall(rec):
+            if rec.i == 40 and rec.phase == "pour":
+                time.sleep(stall_s)
+
+        with HardwareRig(config) as rig:
+            cfg = LoopConfig(overrun_s=0.1, max_drift_deg=5.0, max_overruns=3)
+            trial = pour(rig, SwitchPolicy("switch-fast", 20.0, -30.0), task, config=cfg, on_tick=stall)
+        assert world.tilt_deg() < 1.5 and not motor.torque_on  # upright, whatever happened
+        return trial
+
+
+def test_one_late_tick_on_emulated_hardware_is_counted_not_a_fault(task, tmp_path):
+    """Issue 11: a 150 ms host pause (3 deg of drift at 20 deg/s) used to fault the pour."""
+    trial = stalled_pour(1, task, tmp_path, stall_s=0.15)
+    assert "overrun" not in trial.status_reason, trial.status_reason
+    assert trial.extra["late_ticks"] >= 1 and trial.extra["late_max_drift_deg"] > 2.0
+    assert sessions.read_trial(sessions.write_trial(tmp_path / "s", trial)).extra["late_ticks"] >= 1
+
+
+def test_a_stall_that_lets_the_angle_drift_too_far_faults_on_emulated_hardware(task, tmp_path):
+    trial = stalled_pour(1, task, tmp_path, stall_s=0.4)  # 8 deg of uncontrolled tilt
+    assert trial.status == "fault" and "drifted" in trial.status_reason
 
 
 def check_full_pour(protocol: int, task: PourTask, tmp_path) -> None:
