@@ -55,6 +55,7 @@ class LoopConfig:
     overrun_s: float = 0.1  # a tick later than this is late, on a real-time clock
     max_drift_deg: float = 3.0
     max_overruns: int = 3
+    scale_silent_s: float = 0.5  # no scale sample for this long is a fault (whatever the rig's driver checks)
     guard: bool = True  # overshoot guard: turn back once the target is passed
     stall_guard: bool = True  # hover detector: turn back when the pour stalls near the target
 
@@ -125,6 +126,7 @@ class _Loop:
         self.late_ticks = 0
         self.late_in_a_row = 0
         self.max_drift_deg = 0.0  # the largest |omega| x lateness of a late tick
+        self.last_sample_at = 0.0  # rig-clock time of the last tick with a scale sample
 
     # -- one tick -----------------------------------------------------------------------
     def _tick(self, phase: str, choose: Callable[[float, float], tuple[float, float]]) -> None:
@@ -138,6 +140,8 @@ class _Loop:
         uncontrolled = clock.now() - scheduled  # how long the rig ran on past its tick
         reading = self.rig.read()
         self._keep_raw(reading.weight_t_s, reading.weight_g)
+        if phase == "pour":  # returning upright needs no scale: a silent one must not stop the return
+            self._check_scale(len(reading.weight_g), scheduled)
         self.tick_g = tick_mean(reading.weight_g, self.tick_g + self.tare_g) - self.tare_g
         weight = self.filter.update(self.tick_g)
         self.angle = reading.angle_deg
@@ -156,6 +160,14 @@ class _Loop:
                          omega_model, omega_cmd, lateness)
         self._keep_tick(rec)
         self.i += 1
+
+    def _check_scale(self, n_samples: int, now: float) -> None:
+        """A scale that stopped sending would leave the loop pouring blind: fault after `scale_silent_s`."""
+        if n_samples:
+            self.last_sample_at = now
+        elif now - self.last_sample_at > self.cfg.scale_silent_s:
+            raise RigFault(f"the scale sent nothing for {now - self.last_sample_at:.1f} s",
+                           hint="check the scale cable, its power and its output mode")
 
     def _late(self, late_s: float, drifted_deg: float) -> None:
         """A tick that started `late_s` late, after the motor ran on for `drifted_deg`: count it, or fault."""
@@ -206,6 +218,7 @@ class _Loop:
         clock.sleep_until(start + self.cfg.tare_s)
         reading = self.rig.read()
         self.t0 = clock.now()
+        self.last_sample_at = self.t0
         self._keep_raw(reading.weight_t_s, reading.weight_g)
         if len(reading.weight_g) == 0:
             raise RigFault("the scale sent no reading", hint="check the scale cable, port and baud rate")

@@ -92,6 +92,18 @@ def test_a_workspace_that_cannot_be_written_is_found_before_the_rig_moves(pour_c
         assert "cannot write" in one_line(err)
 
 
+def test_a_read_only_current_directory_without_pour_home_is_one_line(pour_cli, tmp_path, monkeypatch):
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    (cwd / "sessions").write_text("")  # as unwritable as a read-only folder, for root too
+    monkeypatch.chdir(cwd)
+    monkeypatch.delenv("POUR_HOME")
+    code, _, err = pour_cli(*RUN)
+    assert code == 2 and "cannot write" in one_line(err) and "set POUR_HOME" in err
+    code, _, err = pour_cli("export", "runs", "out.h5")
+    assert code == 2 and "no session" in one_line(err)
+
+
 def test_training_checks_that_the_model_can_be_written_before_the_epochs(pour_cli, workspace, monkeypatch):
     folder = workspace / "sessions" / "demos"
     rng = np.random.default_rng(2)

@@ -7,6 +7,7 @@ import os
 import signal
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -136,6 +137,31 @@ def test_any_failure_mid_pour_ends_upright_with_the_trial(tmp_path, exc, status,
     assert abs(rig.truth().angle_deg) < 1.5  # and it is upright now
     path = write_trial(tmp_path, trial)
     assert read_trial(path).status == status
+
+
+class SilencedScale(SimRig):
+    """The simulated rig whose scale stops sending after `after_reads` readings (a cable pulled)."""
+
+    def __init__(self, task, after_reads: int, **kw):
+        super().__init__(task, **kw)
+        self.after_reads, self.reads = after_reads, 0
+
+    def read(self):
+        reading = super().read()
+        self.reads += 1
+        if self.reads > self.after_reads:
+            return replace(reading, weight_t_s=reading.weight_t_s[:0], weight_g=reading.weight_g[:0])
+        return reading
+
+
+def test_a_scale_going_silent_mid_pour_is_a_fault_that_ends_upright(tmp_path):
+    """It used to be held at its last value: the pour went on blind until the timeout."""
+    task = red_cup_task()
+    trial, rig = run(ScriptedPolicy(omega=25.0), task=task, rig=SilencedScale(task, after_reads=60, seed=1))
+    assert trial.status == "fault" and "the scale sent nothing" in trial.status_reason
+    assert trial.duration_s < 2.0
+    assert abs(rig.truth().angle_deg) < 1.5
+    assert read_trial(write_trial(tmp_path, trial)).status == "fault"
 
 
 def test_sigterm_mid_pour_ends_upright():

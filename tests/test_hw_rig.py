@@ -7,6 +7,8 @@ loop (`pourcli.control.pour`) closes a real feedback loop over two pseudo-termin
 from __future__ import annotations
 
 import math
+import os
+import signal
 import time
 from contextlib import contextmanager
 
@@ -154,6 +156,66 @@ def test_motor_port_vanishing_mid_pour_is_a_fault(devices, task):
     trial = run_pour(config, task, on_tick=unplug_motor)
     assert trial.status == "fault" and "motor port" in trial.status_reason
     assert len(trial.t_s) >= 20
+
+
+def test_scale_going_silent_mid_pour_is_a_fault_and_ends_upright(devices, task):
+    config, motor, scale, world = devices
+
+    def mute_scale(rec):
+        if rec.i == 20:
+            scale.silent = True
+
+    trial = run_pour(config, task, on_tick=mute_scale)
+    assert trial.status == "fault" and "scale" in trial.status_reason
+    assert world.tilt_deg() < 1.5 and not motor.torque_on
+    path = sessions.write_trial(sessions.resolve_session("hw", create=True), trial)
+    assert sessions.read_trial(path).status == "fault"
+
+
+def test_a_missing_motor_reply_is_retried_and_the_pour_goes_on(devices, task):
+    config, motor, _, world = devices
+
+    def drop_one(rec):
+        if rec.i == 20:
+            motor.drop_replies = 1
+
+    trial = run_pour(config, task, on_tick=drop_one)
+    assert trial.status == "ok", trial.status_reason
+    assert world.tilt_deg() < 1.5
+
+
+def test_a_motor_that_stops_replying_mid_pour_is_a_fault_and_the_trial_is_kept(task, tmp_path):
+    """Nothing can bring it upright then; the bus watchdog (Protocol 2.0) stops it where it is."""
+    with emulated_rig(2, task, tmp_path) as (config, motor, _, world):
+        def mute_motor(rec):
+            if rec.i == 20:
+                motor.silent = True
+
+        trial = run_pour(config, task, on_tick=mute_motor)
+        assert trial.status == "fault" and "no valid reply" in trial.status_reason
+        assert len(trial.t_s) >= 20
+        stopped = time.monotonic() + 2.0
+        while motor.velocity_rpm != 0.0 and time.monotonic() < stopped:
+            time.sleep(0.02)
+        assert motor.velocity_rpm == 0.0  # the watchdog stopped the motor
+        path = sessions.write_trial(sessions.resolve_session("hw", create=True), trial)
+        assert sessions.read_trial(path).status_reason == trial.status_reason
+
+
+@pytest.mark.parametrize(("sig", "words"), [(signal.SIGINT, "interrupted"), (signal.SIGTERM, "SIGTERM")])
+def test_a_signal_mid_pour_on_emulated_hardware_ends_upright(task, tmp_path, sig, words):
+    with emulated_rig(2, task, tmp_path) as (config, motor, _, world):
+        sent = []
+
+        def send(rec):
+            if rec.i == 30 and not sent:
+                sent.append(sig)
+                os.kill(os.getpid(), sig)
+
+        trial = run_pour(config, task, on_tick=send)
+        assert trial.status == "aborted" and words in trial.status_reason
+        assert trial.angle_deg.max() > 5
+        assert world.tilt_deg() < 1.5 and not motor.torque_on
 
 
 def stalled_pour(protocol: int, task: PourTask, tmp_path, stall_s: float):

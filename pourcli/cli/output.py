@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 
 from rich.console import Console
@@ -21,8 +22,19 @@ def print_json(doc: object) -> None:
     if isinstance(doc, dict) and interrupts.received():
         doc = {**doc, "status": "interrupted", "signal": interrupts.received()}
     _printed.append(True)
-    sys.stdout.write(json.dumps(doc, indent=2, allow_nan=False, default=str) + "\n")
+    sys.stdout.write(json.dumps(_finite(doc), indent=2, allow_nan=False, default=str) + "\n")
     sys.stdout.flush()
+
+
+def _finite(value: object) -> object:
+    """JSON has no NaN or Infinity: a number that is not finite is null."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
 
 
 def printed_json() -> bool:
