@@ -269,3 +269,29 @@ def demo_trial(rng: np.random.Generator) -> sessions.Trial:
         omega_model_deg_s=np.full(n, np.nan), omega_cmd_deg_s=np.gradient(angle) * 60, weight_raw_g=weight,
         weight_raw_t_s=np.arange(n) / 60, extra={"pour_ticks": n - 20},
     )
+
+
+def test_a_model_that_cannot_reach_the_workspace_after_training_is_kept_elsewhere(no_shipped, workspace,
+                                                                                   tmp_path, monkeypatch):
+    """Issue 11.2: the workspace failing during the epochs must not cost the trained model."""
+    from pourcli.learn.registry import ModelRescued, load_model
+    from pourcli.learn.train import TrainConfig, train_model
+
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))
+    folder = workspace / "sessions" / "demos"
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        sessions.write_trial(folder, demo_trial(rng))
+
+    def models_folder_goes_away(report):
+        if report.epoch == 1:
+            (workspace / "models").rmdir()
+            (workspace / "models").write_text("")
+
+    with pytest.raises(ModelRescued, match="kept in") as e:
+        train_model([folder], model_id="R1", config=TrainConfig(epochs=2), on_epoch=models_folder_goes_away)
+    kept = tmp_path / "state" / "pourcli" / "rescued" / "models" / "R1"
+    assert str(kept) in str(e.value) and (kept / registry.WEIGHTS).is_file()
+    monkeypatch.setenv("POUR_HOME", str(kept.parent.parent))  # it is a whole model folder: it loads
+    monkeypatch.setattr(workspace_paths, "models_dir", lambda: kept.parent)
+    assert load_model("R1").card.epochs_run == 2

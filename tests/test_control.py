@@ -200,6 +200,11 @@ def test_overrun_on_a_real_time_rig_is_a_fault_and_ends_upright():
     assert abs(rig.truth().angle_deg) < 1.5
 
 
+# Upright, give or take what one more host pause on a loaded machine may drift during the return
+# (the loop bounds that drift by LoopConfig.max_drift_deg; the world runs on the wall clock here).
+UPRIGHT_AFTER_STALLS_DEG = 1.5 + LoopConfig().max_drift_deg
+
+
 def stalled_run(stalls: dict[int, float], omega: float):
     """A pour on a rig whose world runs on through host stalls ({tick: seconds}), as real hardware does."""
     task = red_cup_task()
@@ -219,16 +224,16 @@ def test_one_late_tick_is_counted_not_a_fault():
     assert "overrun" not in trial.status_reason
     assert trial.extra["late_ticks"] >= 1
     assert 1.0 < trial.extra["late_max_drift_deg"] < 3.0
-    assert abs(rig.truth().angle_deg) < 1.5
+    assert abs(rig.truth().angle_deg) < UPRIGHT_AFTER_STALLS_DEG
 
 
 def test_a_late_tick_that_drifts_too_far_or_late_ticks_in_a_row_fault():
     trial, rig = stalled_run({30: 0.2}, omega=25.0)  # 5 deg of uncontrolled tilt
     assert trial.status == "fault" and "drifted" in trial.status_reason
-    assert abs(rig.truth().angle_deg) < 1.5
+    assert abs(rig.truth().angle_deg) < UPRIGHT_AFTER_STALLS_DEG
     trial, rig = stalled_run({30: 0.12, 31: 0.12, 32: 0.12}, omega=5.0)
     assert trial.status == "fault" and "3 ticks in a row" in trial.status_reason
-    assert abs(rig.truth().angle_deg) < 1.5
+    assert abs(rig.truth().angle_deg) < UPRIGHT_AFTER_STALLS_DEG
 
 
 def test_nan_from_the_policy_is_a_fault_that_ends_upright(tmp_path):

@@ -17,8 +17,10 @@ from pathlib import Path
 import torch
 
 from pourcli import workspace
+from pourcli.errors import OperationFailed
 from pourcli.learn.card import ModelCard, ModelError
 from pourcli.policy.lstm import PARAMETER_NAMES, LSTMPolicy, PeepholeWeights
+from pourcli.sessions import rescue_dir
 
 DEFAULT_MODEL_ID = "M0"
 WEIGHTS = "weights.pt"
@@ -175,7 +177,23 @@ def save_model(card: ModelCard, state: Mapping[str, torch.Tensor]) -> Path:
     """Write `models/<card.id>/` in the workspace, all at once (a new folder renamed into place)."""
     check_new_model_id(card.id)
     check_weights(card, state, card.id)
-    root = workspace.models_dir()
+    try:
+        return _write_model(workspace.models_dir(), card, state)
+    except OSError as e:  # the workspace failed after the epochs: the trained weights must not be lost
+        try:
+            kept = _write_model(rescue_dir() / "models", card, state)
+        except OSError:
+            raise ModelError(f"could not write model {card.id!r}: {e.strerror or e}") from None
+        raise ModelRescued(f"could not write model {card.id!r} into {workspace.models_dir()} ({e.strerror or e}); "
+                           f"it is kept in {kept}") from None
+
+
+class ModelRescued(OperationFailed):
+    """The trained model could not be written into the workspace and was written elsewhere (exit code 1)."""
+
+
+def _write_model(root: Path, card: ModelCard, state: Mapping[str, torch.Tensor]) -> Path:
+    """`root/<card.id>/` all at once: a new folder renamed into place."""
     final = root / card.id
     root.mkdir(parents=True, exist_ok=True)
     tmp = root / f".tmp-{card.id}-{os.getpid()}"
@@ -184,9 +202,9 @@ def save_model(card: ModelCard, state: Mapping[str, torch.Tensor]) -> Path:
     try:
         torch.save({k: v.detach().cpu().clone() for k, v in state.items()}, tmp / WEIGHTS)
         card.write(tmp / CARD)
-        os.rename(tmp, final)  # fails if another process created the id meanwhile
-    except OSError as e:
-        raise ModelError(f"could not write model {card.id!r}: {e}") from None
+        if final.exists():
+            raise ModelError(f"model {card.id!r} was created meanwhile by another process; choose another --out")
+        os.rename(tmp, final)  # fails if another process created the id meanwhile (a non-empty folder)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return final
