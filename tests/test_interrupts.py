@@ -184,3 +184,26 @@ def test_eval_interrupted_stops_after_the_pour_and_keeps_its_trials(pour_cli, wo
     assert doc["status"] == "interrupted" and doc["pours_done"] == 1
     (trial,) = sessions.session_trials(workspace / "sessions" / "e1")
     assert trial.status == "aborted" and trial.angle_deg[-1] <= 1.0
+
+
+def test_record_interrupted_keeps_the_demos_and_exits_with_the_signals_code(pour_cli, workspace, monkeypatch):
+    """`pour record` used to end with exit code 1 on Ctrl-C."""
+    from pourcli import control
+
+    real = control._Loop._keep_tick
+    pours = []
+
+    def keep_tick(self, rec):
+        if rec.i == 0:
+            pours.append(self)
+        if len(pours) == 2 and rec.i == 90 and rec.phase == "pour":
+            os.kill(os.getpid(), signal.SIGTERM)
+        real(self, rec)
+
+    monkeypatch.setattr(control._Loop, "_keep_tick", keep_tick)
+    got, out, err = pour_cli("record", "--n", "4", "--seed", "1", "--session", "d1", "--json")
+    assert got == 143, err
+    doc = json.loads(out)
+    assert doc["status"] == "interrupted" and "SIGTERM" in doc["stopped"]
+    first, second = sessions.session_trials(workspace / "sessions" / "d1")
+    assert first.status == "ok" and second.status == "aborted" and second.angle_deg[-1] <= 1.0
