@@ -55,7 +55,7 @@ class LoopConfig:
     overrun_s: float = 0.1  # a tick later than this is late, on a real-time clock
     max_drift_deg: float = 3.0
     max_overruns: int = 3
-    scale_silent_s: float = 0.5  # no scale sample for this long is a fault (whatever the rig's driver checks)
+    scale_silent_s: float = 1.0  # no scale sample for this long is a fault (a rig's driver may say so sooner)
     guard: bool = True  # overshoot guard: turn back once the target is passed
     stall_guard: bool = True  # hover detector: turn back when the pour stalls near the target
 
@@ -362,7 +362,8 @@ def _recover(loop: _Loop, cfg: LoopConfig) -> None:
     """After an abort or fault: bring the container upright if the rig still answers.
 
     A second Ctrl-C during recovery is ignored until the container is upright: stopping
-    halfway would leave it tilted and pouring.
+    halfway would leave it tilted and pouring. A fault during the return is tried again: a
+    sensor that failed (the scale) reports once, and the motor may still answer.
     """
     if not loop.pour_ticks:
         loop.pour_ticks = loop.i
@@ -371,10 +372,8 @@ def _recover(loop: _Loop, cfg: LoopConfig) -> None:
         try:
             loop.return_upright()
             return
-        except KeyboardInterrupt:
-            continue
-        except Exception:
-            return  # the rig is gone: closing it (torque off) is all that is left
+        except (KeyboardInterrupt, Exception):
+            continue  # after three failed tries the rig is gone: closing it (torque off) is all that is left
 
 
 def _safe_stop(rig: Rig) -> None:

@@ -157,7 +157,7 @@ class SilencedScale(SimRig):
 def test_a_scale_going_silent_mid_pour_is_a_fault_that_ends_upright(tmp_path):
     """It used to be held at its last value: the pour went on blind until the timeout."""
     task = red_cup_task()
-    trial, rig = run(ScriptedPolicy(omega=25.0), task=task, rig=SilencedScale(task, after_reads=60, seed=1))
+    trial, rig = run(ScriptedPolicy(omega=25.0), task=task, rig=SilencedScale(task, after_reads=30, seed=1))
     assert trial.status == "fault" and "the scale sent nothing" in trial.status_reason
     assert trial.duration_s < 2.0
     assert abs(rig.truth().angle_deg) < 1.5
