@@ -447,6 +447,7 @@ def _trial(
         true_poured_tick_g=np.asarray(log.true_poured_g, dtype=float),
         extra={
             "pour_ticks": loop.pour_ticks,
+            "scale": getattr(rig, "scale_class", ""),  # sim: the scale class; hardware: its wire protocol
             "tare_g": loop.tare_g,
             "settled": settled,
             "guard": loop.cfg.guard,
