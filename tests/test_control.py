@@ -202,40 +202,38 @@ def test_overrun_on_a_real_time_rig_is_a_fault_and_ends_upright():
     assert abs(rig.truth().angle_deg) < 1.5
 
 
-# Upright, give or take what one more host pause on a loaded machine may drift during the return
-# (the loop bounds that drift by LoopConfig.max_drift_deg; the world runs on the wall clock here).
-UPRIGHT_AFTER_STALLS_DEG = 1.5 + LoopConfig().max_drift_deg
-
-
 def stalled_run(stalls: dict[int, float], omega: float):
-    """A pour on a rig whose world runs on through host stalls ({tick: seconds}), as real hardware does."""
+    """A pour whose host stalls at the given ticks ({tick: seconds}) while the world runs on.
+
+    The stall is the simulated world's clock jumping forward with the motor at its last velocity,
+    exactly what a real rig does during a host pause, without depending on the host's own pauses.
+    """
     task = red_cup_task()
+    rig = SimRig(task, seed=2)
 
     def hook(i, obs):
         if i in stalls:
-            time.sleep(stalls[i])
+            rig.clock.sleep_until(rig.clock.now() + stalls[i])
 
-    rig = SimRig(task, seed=2)
-    rig.clock = WallClock()
     return run(ScriptedPolicy(omega=omega, hook=hook), task=task, rig=rig, config=LoopConfig(timeout_s=8.0))
 
 
 def test_one_late_tick_is_counted_not_a_fault():
-    """Issue 11: a host pause of 150 ms at 10 deg/s drifts 1.5 deg: the pour rides it out and says so."""
+    """Issue 11: a host pause of 150 ms at 10 deg/s drifts 1.3 deg: the pour rides it out and says so."""
     trial, rig = stalled_run({30: 0.15}, omega=10.0)
     assert "overrun" not in trial.status_reason
-    assert trial.extra["late_ticks"] >= 1
+    assert trial.extra["late_ticks"] == 1
     assert 1.0 < trial.extra["late_max_drift_deg"] < 3.0
-    assert abs(rig.truth().angle_deg) < UPRIGHT_AFTER_STALLS_DEG
+    assert abs(rig.truth().angle_deg) < 1.5
 
 
 def test_a_late_tick_that_drifts_too_far_or_late_ticks_in_a_row_fault():
-    trial, rig = stalled_run({30: 0.2}, omega=25.0)  # 5 deg of uncontrolled tilt
+    trial, rig = stalled_run({30: 0.2}, omega=25.0)  # 4.6 deg of uncontrolled tilt
     assert trial.status == "fault" and "drifted" in trial.status_reason
-    assert abs(rig.truth().angle_deg) < UPRIGHT_AFTER_STALLS_DEG
-    trial, rig = stalled_run({30: 0.12, 31: 0.12, 32: 0.12}, omega=5.0)
+    assert abs(rig.truth().angle_deg) < 1.5
+    trial, rig = stalled_run({30: 0.13, 31: 0.13, 32: 0.13}, omega=5.0)
     assert trial.status == "fault" and "3 ticks in a row" in trial.status_reason
-    assert abs(rig.truth().angle_deg) < UPRIGHT_AFTER_STALLS_DEG
+    assert abs(rig.truth().angle_deg) < 1.5
 
 
 def test_nan_from_the_policy_is_a_fault_that_ends_upright(tmp_path):

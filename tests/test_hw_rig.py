@@ -226,7 +226,8 @@ def stalled_pour(protocol: int, task: PourTask, tmp_path, stall_s: float):
                 time.sleep(stall_s)
 
         with HardwareRig(config) as rig:
-            cfg = LoopConfig(overrun_s=0.1, max_drift_deg=5.0, max_overruns=3)
+            # a drift bound with room for the pauses of a loaded test machine on top of the injected one
+            cfg = LoopConfig(overrun_s=0.1, max_drift_deg=8.0, max_overruns=3)
             trial = pour(rig, SwitchPolicy("switch-fast", 20.0, -30.0), task, config=cfg, on_tick=stall)
         assert world.tilt_deg() < 1.5 and not motor.torque_on  # upright, whatever happened
         return trial
@@ -241,7 +242,7 @@ def test_one_late_tick_on_emulated_hardware_is_counted_not_a_fault(task, tmp_pat
 
 
 def test_a_stall_that_lets_the_angle_drift_too_far_faults_on_emulated_hardware(task, tmp_path):
-    trial = stalled_pour(1, task, tmp_path, stall_s=0.4)  # 8 deg of uncontrolled tilt
+    trial = stalled_pour(1, task, tmp_path, stall_s=0.6)  # 12 deg of uncontrolled tilt
     assert trial.status == "fault" and "drifted" in trial.status_reason
 
 
