@@ -19,3 +19,18 @@ class Interrupted(Exception):
     def __init__(self, message: str, doc: dict | None = None) -> None:
         super().__init__(message)
         self.doc = dict(doc or {})
+
+
+class RigFault(RuntimeError):
+    """A device failed during operation (port gone, no reply, motor hardware error).
+
+    `hint` tells the operator what to check.
+    """
+
+    def __init__(self, message: str, hint: str = "") -> None:
+        super().__init__(message)
+        self.hint = hint
+
+
+class JobFailed(RuntimeError):
+    """The job in the child process failed (exit code 1)."""

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from pourcli import sessions
-from pourcli.cli.output import print_json, stdout
+from pourcli.cli.output import print_json, stderr, stdout
 
 
 def export(
@@ -23,9 +23,12 @@ def export(
     """
     sessions.check_export_target(out, force=force)
     folder = sessions.resolve_session(session)
-    count = sessions.export_session(folder, out, force=force)
+    count, unreadable = sessions.export_session(folder, out, force=force)
+    for bad in unreadable:
+        stderr.print(f"pour: warning: left out {bad.reason}", markup=False)
     if json:
-        print_json({"session": folder.name, "out": str(out), "trials": count})
+        print_json({"session": folder.name, "out": str(out), "trials": count,
+                    "unreadable": [{"trial": str(u.path), "error": u.reason} for u in unreadable]})
     else:
         stdout.print(f"exported {count} trials of {folder.name} to {out}")
 

@@ -13,7 +13,8 @@ from pourcli.cli.options import ScaleOpt
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig, TickRecord
-from pourcli.workflow import PourJob, run_job
+from pourcli.rig.factory import RigSettings
+from pourcli.workflow import PourJob, PourRequest, run_job
 
 
 class TickLine:
@@ -61,18 +62,12 @@ def run(
     scale_class = resolve_scale_class(rig, scale, config) if rig in ("sim", "hardware") else None
     watching = is_interactive() and not json
     job = PourJob(
-        target=target,
-        container=container,
-        material=material,
-        initial=initial,
+        PourRequest(target, container, material, initial),
         policy=policy,
         model=model,
         session=session,
         seed=seed,
-        rig=rig,
-        config=config,
-        realtime=realtime or watching,
-        scale=scale_class,
+        rig=RigSettings(rig, config, realtime=realtime or watching, scale=scale_class),
         loop=_loop_config(rig, config, guard=not no_guard, timeout_s=timeout),
     )
     if watching and not no_tui:
