@@ -56,7 +56,6 @@ TICK_DATASETS = (
 )
 RAW_DATASETS = ("weight_raw_g", "weight_raw_t_s")
 TRUTH_DATASET = "true_poured_g"  # per tick, relative to the start; the field `true_poured_tick_g`
-OPTIONAL_ATTRS = {"true_poured_g": math.nan}  # absent from older trials: read as these defaults
 _TRIAL_NAME = re.compile(r"^(\d{4,})-([a-z]+)\.h5$")  # 0001 ... 9999, 10000, ...
 
 
