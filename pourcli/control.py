@@ -56,6 +56,10 @@ class LoopConfig:
     overrun_s: float = 0.1  # a tick later than this is late, on a real-time clock
     max_drift_deg: float = 3.0
     max_overruns: int = 3
+    # Returning upright is the safe action itself: a late tick never ends it, and a rig call that
+    # fails is tried again on the next tick. Only a rig that has not answered for this long is given
+    # up (closing it turns the torque off).
+    unreachable_s: float = 1.0
     scale_silent_s: float = 1.0  # no scale sample for this long is a fault (a rig's driver may say so sooner)
     # Overshoot guard: once the target is passed, a policy that still tilts forward is overruled
     # and the container brought back; a policy already turning back (omega <= 0) is left alone.
@@ -133,6 +137,8 @@ class _Loop:
         self.late_in_a_row = 0
         self.max_drift_deg = 0.0  # the largest |omega| x lateness of a late tick
         self.last_sample_at = 0.0  # rig-clock time of the last tick with a scale sample
+        self.answered_at = math.nan  # rig-clock time of the last tick the rig completed
+        self.return_deadline = math.nan  # set when the return upright starts; a retry keeps it
 
     # -- one tick -----------------------------------------------------------------------
     def _tick(self, phase: str, choose: Callable[[float, float], tuple[float, float]]) -> None:
@@ -161,9 +167,11 @@ class _Loop:
         drifted = abs(self.omega_sent) * uncontrolled
         self.omega_sent = omega_cmd
         if uncontrolled > self.cfg.overrun_s:
-            self._late(uncontrolled, drifted)
+            # Only the policy's motion is faulted on: returning and holding upright are the safe actions.
+            self._late(uncontrolled, drifted, may_fault=phase == "pour")
         else:
             self.late_in_a_row = 0
+        self.answered_at = clock.now()
         rec = TickRecord(self.i, scheduled - self.t0, phase, self.angle, self.tick_g, weight,
                          omega_model, omega_cmd, lateness)
         if self.truth is not None:
@@ -179,12 +187,14 @@ class _Loop:
             raise RigFault(f"the scale sent nothing for {now - self.last_sample_at:.1f} s",
                            hint="check the scale cable, its power and its output mode")
 
-    def _late(self, late_s: float, drifted_deg: float) -> None:
+    def _late(self, late_s: float, drifted_deg: float, *, may_fault: bool) -> None:
         """A tick that started `late_s` late, after the motor ran on for `drifted_deg`: count it, or fault."""
         self.slip += late_s  # re-anchor the schedule so that the next ticks are on time again
         self.late_ticks += 1
         self.late_in_a_row += 1
         self.max_drift_deg = max(self.max_drift_deg, drifted_deg)
+        if not may_fault:
+            return
         hint = "close other programs, or check the rig connection latency"
         if drifted_deg > self.cfg.max_drift_deg:
             raise RigFault(f"control loop overrun: tick {self.i} started {late_s * 1000:.0f} ms late and the "
@@ -271,17 +281,39 @@ class _Loop:
                 return f"{TIMEOUT_PREFIX}: not back upright after {self.cfg.timeout_s:g} s"
 
     def return_upright(self) -> None:
-        """Drive back to upright at the return speed, slowing in the last degrees."""
-        def choose(angle: float, weight: float) -> tuple[float, float]:
-            return math.nan, -min(self.cfg.return_speed_deg_s, max(5.0, 4.0 * angle))
+        """Drive back to upright (from either side) at the return speed, slowing in the last degrees.
 
-        deadline = self.i + int(self.cfg.return_timeout_s * self.cfg.rate_hz)
-        while self.angle > self.cfg.upright_deg:
-            if self.i >= deadline:
+        Late ticks are counted, never a fault here. A failing rig call (a lost reply, a tripped bus
+        watchdog, a sensor gone) is tried again on the next tick; the first such error is raised
+        once the container is upright, so the trial still says what went wrong. The return gives
+        up only on a rig that has not answered for `unreachable_s`, or after `return_timeout_s`
+        (a blocked motor).
+        """
+        def choose(angle: float, weight: float) -> tuple[float, float]:
+            speed = min(self.cfg.return_speed_deg_s, max(5.0, 4.0 * abs(angle)))
+            return math.nan, -math.copysign(speed, angle)
+
+        clock = self.rig.clock
+        if math.isnan(self.return_deadline):
+            self.return_deadline = clock.now() + self.cfg.return_timeout_s
+            self.answered_at = clock.now()  # the rig gets the whole `unreachable_s` from here
+        first_error: Exception | None = None
+        while abs(self.angle) > self.cfg.upright_deg:
+            if clock.now() >= self.return_deadline:
                 raise RigFault("the container did not return upright",
                                hint="check the motor: it may be blocked or not answering")
-            self._tick("return", choose)
+            try:
+                self._tick("return", choose)
+            except PourInterrupted:
+                raise
+            except Exception as e:  # any rig or driver error: the container must still come back
+                self.i += 1  # the tick's slot is used up: the next try waits for the next tick
+                if clock.now() - self.answered_at > self.cfg.unreachable_s:
+                    raise
+                first_error = first_error or e
         self.rig.stop()
+        if first_error is not None:
+            raise first_error
 
     def settle(self) -> bool:
         """Hold upright until the scale is steady. Returns whether it settled in time."""
@@ -376,19 +408,22 @@ def pour(
 def _recover(loop: _Loop, cfg: LoopConfig) -> None:
     """After an abort or fault: bring the container upright if the rig still answers.
 
-    A second Ctrl-C during recovery is ignored until the container is upright: stopping
-    halfway would leave it tilted and pouring. A fault during the return is tried again: a
-    sensor that failed (the scale) reports once, and the motor may still answer.
+    A second Ctrl-C (or SIGTERM) during recovery is ignored until the container is upright:
+    stopping halfway would leave it tilted and pouring. Any other error from the return means
+    the rig cannot be reached or the motor is blocked: closing the rig (torque off) is all that
+    is left. The return's deadline is kept across the tries, so this ends.
     """
     if not loop.pour_ticks:
         loop.pour_ticks = loop.i
     loop.abort = None
-    for _ in range(3):
+    while True:
         try:
             loop.return_upright()
             return
-        except (KeyboardInterrupt, Exception):
-            continue  # after three failed tries the rig is gone: closing it (torque off) is all that is left
+        except (KeyboardInterrupt, PourInterrupted):
+            continue
+        except Exception:
+            return
 
 
 def _safe_stop(rig: Rig) -> None:

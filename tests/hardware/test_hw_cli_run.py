@@ -29,4 +29,4 @@ def test_pour_run_on_emulated_hardware(pour_cli, tmp_path):
         assert doc["true_poured_ml"] is None and doc["true_error_ml"] is None
         assert np.isnan(trial.true_poured_g) and len(trial.true_poured_tick_g) == 0
         assert doc["poured_g"] == pytest.approx(world.scale_g() - world.cup_g, abs=1.0)
-        assert world.tilt_deg() < 1.5 and not motor.torque_on
+        assert abs(world.tilt_deg()) < 1.5 and not motor.torque_on

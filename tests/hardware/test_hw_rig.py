@@ -92,7 +92,7 @@ def test_scale_vanishing_mid_pour_is_a_fault_and_ends_upright(devices, task):
     assert trial.status == "fault"
     assert "scale port" in trial.status_reason and "vanished" in trial.status_reason
     assert "cable" in trial.status_reason  # the hint: what to check
-    assert world.tilt_deg() < 1.5  # driven back upright: the motor still answered
+    assert abs(world.tilt_deg()) < 1.5  # driven back upright: the motor still answered
     assert not motor.torque_on
     path = sessions.write_trial(sessions.resolve_session("hw", create=True), trial)
     assert sessions.read_trial(path).status == "fault"
@@ -131,7 +131,7 @@ def test_scale_going_silent_mid_pour_is_a_fault_and_ends_upright(devices, task):
 
     trial = run_pour(config, task, on_tick=mute_scale)
     assert trial.status == "fault" and "scale" in trial.status_reason
-    assert world.tilt_deg() < 1.5 and not motor.torque_on
+    assert abs(world.tilt_deg()) < 1.5 and not motor.torque_on
     path = sessions.write_trial(sessions.resolve_session("hw", create=True), trial)
     assert sessions.read_trial(path).status == "fault"
 
@@ -145,7 +145,7 @@ def test_a_missing_motor_reply_is_retried_and_the_pour_goes_on(devices, task):
 
     trial = run_pour(config, task, on_tick=drop_one)
     assert trial.status == "ok", trial.status_reason
-    assert world.tilt_deg() < 1.5
+    assert abs(world.tilt_deg()) < 1.5
 
 
 def test_a_motor_that_stops_replying_mid_pour_is_a_fault_and_the_trial_is_kept(task, tmp_path):
@@ -179,37 +179,60 @@ def test_a_signal_mid_pour_on_emulated_hardware_ends_upright(task, tmp_path, sig
         trial = run_pour(config, task, on_tick=send)
         assert trial.status == "aborted" and words in trial.status_reason
         assert trial.angle_deg.max() > 5
-        assert world.tilt_deg() < 1.5 and not motor.torque_on
+        assert abs(world.tilt_deg()) < 1.5 and not motor.torque_on
 
 
-def stalled_pour(protocol: int, task: PourTask, tmp_path, stall_s: float):
-    """A pour on emulated hardware whose host stalls once mid-pour (the motor runs on at 20 deg/s)."""
+def stalled_pour(protocol: int, task: PourTask, tmp_path, stall_s: float, return_stall_s: float = 0.0):
+    """A pour on emulated hardware whose host stalls once mid-pour (the motor runs on at 20 deg/s),
+    and, with `return_stall_s`, at every 4th tick of the return upright (the motor runs on at its
+    return speed; on Protocol 2.0 a stall over 200 ms trips the bus watchdog, which stops it)."""
     with emulated_rig(protocol, task, tmp_path) as (config, motor, _, world):
+        returning = []
+
         def stall(rec):
             if rec.i == 40 and rec.phase == "pour":
                 time.sleep(stall_s)
+            if rec.phase == "return":
+                returning.append(rec)
+                if return_stall_s and len(returning) % 4 == 1:
+                    time.sleep(return_stall_s)
 
         with HardwareRig(config) as rig:
             # a drift bound with room for the pauses of a loaded test machine on top of the injected one
             cfg = LoopConfig(overrun_s=0.1, max_drift_deg=8.0, max_overruns=3)
             trial = pour(rig, SwitchPolicy("switch-fast", 20.0, -30.0), task, config=cfg, on_tick=stall)
-        assert world.tilt_deg() < 1.5 and not motor.torque_on  # upright, whatever happened
-        return trial
+        # upright, whatever happened (a stall may carry the return past upright: it comes back)
+        assert abs(world.tilt_deg()) < 1.5 and not motor.torque_on
+        return trial, returning
 
 
 def test_one_late_tick_on_emulated_hardware_is_counted_not_a_fault(task, tmp_path):
     """Issue 11: a 150 ms host pause (3 deg of drift at 20 deg/s) used to fault the pour."""
-    trial = stalled_pour(1, task, tmp_path, stall_s=0.15)
+    trial, _ = stalled_pour(1, task, tmp_path, stall_s=0.15)
     assert "overrun" not in trial.status_reason, trial.status_reason
     assert trial.extra["late_ticks"] >= 1 and trial.extra["late_max_drift_deg"] > 2.0
     assert sessions.read_trial(sessions.write_trial(tmp_path / "s", trial)).extra["late_ticks"] >= 1
 
 
 def test_a_stall_that_lets_the_angle_drift_too_far_faults_on_emulated_hardware(task, tmp_path):
-    trial = stalled_pour(1, task, tmp_path, stall_s=0.6)  # 12 deg of uncontrolled tilt
+    trial, _ = stalled_pour(1, task, tmp_path, stall_s=0.6)  # 12 deg of uncontrolled tilt
     assert trial.status == "fault" and "drifted" in trial.status_reason
+    assert abs(trial.angle_deg[-1]) < 1.5
 
 
+@pytest.mark.parametrize("protocol", [1, 2])
+def test_stalls_during_the_return_never_leave_the_container_tilted(task, tmp_path, protocol):
+    """The loaded-host failure, made deterministic: after the drift fault the return's ticks stall.
+
+    Each stall lets the motor run on 0.3 s at up to 60 deg/s (18 deg, past the 8 deg drift limit).
+    The return used to fault on that drift and try again, three times at most; on Protocol 2.0 the
+    stall also trips the bus watchdog, whose fault repeated on every try, so the return gave up at
+    ~18 deg. Now late ticks are counted, and the next command re-arms the watchdog.
+    """
+    trial, returning = stalled_pour(protocol, task, tmp_path, stall_s=0.6, return_stall_s=0.3)
+    assert trial.status == "fault"
+    assert trial.extra["late_ticks"] >= 2  # the pour's stall and at least one of the return's
+    assert len(returning) >= 2
 def check_full_pour(protocol: int, task: PourTask, tmp_path) -> None:
     with emulated_rig(protocol, task, tmp_path) as (config, motor, _, world):
         trial = run_pour(config, task)
@@ -218,7 +241,7 @@ def check_full_pour(protocol: int, task: PourTask, tmp_path) -> None:
         poured_true = world.scale_g() - world.cup_g
         assert trial.poured_g == pytest.approx(poured_true, abs=1.0)  # the scale path measured what flowed
         assert trial.poured_g == pytest.approx(task.target_g, abs=40.0)  # switch-fast overshoots, but pours
-        assert world.tilt_deg() < 1.5 and not motor.torque_on
+        assert abs(world.tilt_deg()) < 1.5 and not motor.torque_on
         assert math.isfinite(trial.tick_late_p99_ms)
 
 

@@ -87,6 +87,8 @@ class DynamixelMotor(Device):
             if not self._watchdog_tripped():
                 raise
             if self._last_velocity_raw != 0:
+                # It zeroed the goal velocity: the next command re-arms it (the return upright needs that).
+                self._last_velocity_raw = 0
                 raise RigFault(
                     f"the motor's bus watchdog stopped it: no packet for {self.config.watchdog_ms} ms mid-motion",
                     hint="the control loop stalled (CPU load?) or the cable dropped; raise [motor] watchdog_ms "
