@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
 import signal
 import time
@@ -27,12 +28,13 @@ def ticking_job(n: int, *, on_tick, abort) -> dict:
     return {"ticks": n, "aborted": False}
 
 
-def flooding_job(n: int, *, on_tick, abort) -> float:
-    """Puts `n` records as fast as it can; returns how long that took (s)."""
-    t0 = time.perf_counter()
+def flooding_job(job: tuple, *, on_tick, abort) -> dict:
+    """Puts `n` ticks as fast as it can, then sets `flooded`; returns how many the sender dropped."""
+    n, flooded = job
     for i in range(n):
         on_tick(TickRecord(i, 0.0, "pour", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-    return time.perf_counter() - t0
+    flooded.set()
+    return {"dropped": on_tick.dropped}
 
 
 def bad_input_job(_: object, *, on_tick, abort) -> None:
@@ -73,14 +75,17 @@ def test_sigint_in_the_child_is_an_abort_not_a_crash() -> None:
 
 
 def test_a_full_queue_drops_records_and_never_blocks_the_producer() -> None:
-    live = start(flooding_job, 20_000, queue_size=16)
-    time.sleep(1.0)  # nobody reads meanwhile: the puts must not wait for a reader
+    """Nobody reads until the producer has made all its puts: a put that waited for a reader would
+    never return, so the flood finishing at all is the proof, whatever the machine's load."""
+    flooded = mp.get_context("spawn").Event()
+    live = start(flooding_job, (20_000, flooded), queue_size=16)
+    assert flooded.wait(timeout=120), "the producer blocked on a full queue"
     records: list = []
-    took = live.wait(records.append)
+    value = live.wait(records.append)
     live.close()
-    assert took < 5.0  # 20k non-blocking puts: no wait on the reader
-    ticks = [r for r in records if isinstance(r, TickRecord)]
-    assert len(ticks) <= 16 and isinstance(records[-1], JobFinished)
+    ticks = [r.i for r in records if isinstance(r, TickRecord)]
+    assert ticks == list(range(16)) and isinstance(records[-1], JobFinished)  # the queue's 16, then the end
+    assert value == {"dropped": 20_000 - 16}
 
 
 def test_bad_input_and_failures_come_back_as_their_own_errors() -> None:
