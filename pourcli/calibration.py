@@ -273,19 +273,27 @@ def calibrate(
     return fit_response(tare, points, current or ScaleCalibration(), model)
 
 
-def store(report: CalibrationReport, rig_kind: str, config_path: str | None = None) -> str:
-    """Save the chosen fit with the rig configuration; returns the file it was written to."""
+def store(report: CalibrationReport, rig_kind: str, config_path: str | None = None, scale_class: str = "") -> str:
+    """Save the chosen fit with the rig configuration; returns the file it was written to.
+
+    On the simulated rig the fit is stored with the `scale_class` it was made on, and applied only to it.
+    """
     fit = report.chosen
     note = (f"{fit.model} fit, masses {', '.join(f'{p.mass_g:g}' for p in report.points)} g, "
             f"rms {fit.rms_g:.3f} g (was {report.before.rms_g:.3f} g)")
-    cal = ScaleCalibration(fit.calibration.coefficients, fit.calibration.fitted_at, note)
+    cal = ScaleCalibration(fit.calibration.coefficients, fit.calibration.fitted_at, note,
+                           scale_class if rig_kind == "sim" else "")
     return str(save_calibration(rig_kind, cal, config_path))
 
 
-def load_calibration(rig_kind: str, config_path: str | None = None) -> Callable[[np.ndarray], np.ndarray] | None:
-    """The stored raw -> grams function of a rig kind, or None when none is stored (identity)."""
-    cal = load_rig_config(config_path).calibration.get(rig_kind)
-    return None if cal is None else cal.apply
+def load_calibration(rig_kind: str, config_path: str | None = None,
+                     scale_class: str | None = None) -> Callable[[np.ndarray], np.ndarray] | None:
+    """The stored raw -> grams function of a rig kind, or None (identity) when none is stored or, on the
+    simulated rig, when it was fitted on another scale class than `scale_class` (None: `[sim] scale`)."""
+    config = load_rig_config(config_path)
+    if rig_kind not in config.calibration or config.calibration_note(rig_kind, scale_class):
+        return None
+    return config.calibration_for(rig_kind, scale_class).apply
 
 
 # -- drift -------------------------------------------------------------------------------------

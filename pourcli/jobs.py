@@ -178,7 +178,8 @@ def keyboard_record_job(job: KeyboardRecordJob, *, on_tick: Callable, abort: thr
 
     lib = load_library()
     unit = lib.material(job.plans[0].material).unit if job.plans else "mL"
-    demonstrator = KeyboardDemonstrator(keys, calibration=load_calibration("sim", job.config), scale=job.scale)
+    calibration = load_calibration("sim", job.config, job.scale)
+    demonstrator = KeyboardDemonstrator(keys, calibration=calibration, scale=job.scale)
     operator = PromptOperator(keys, on_tick, abort, len(job.plans), unit)
 
     def on_start(plan: DemoPlan) -> None:

@@ -22,7 +22,7 @@ from pourcli.errors import BadInput
 from pourcli.policy.base import Policy
 from pourcli.policy.baselines import BASELINES, make_baseline
 from pourcli.pouring import PourResult, pour_and_write, result_of
-from pourcli.rig.factory import RigSettings, make_rig
+from pourcli.rig.factory import RigSettings, calibration_note, make_rig
 from pourcli.sessions import Trial
 from pourcli.task import PourTask
 
@@ -157,6 +157,8 @@ def run_job(
     job.rig.check()
     notes: list[str] = []
     policy = build_policy(job, task, notes)
+    if note := calibration_note(job.rig):
+        notes.append(note)
     session = sessions.resolve_session(job.session, create=True)
     seed = job.seed if job.seed is not None else random.SystemRandom().randrange(2**31)
     if on_start is not None:

@@ -17,7 +17,7 @@ from pourcli.containers import load_library
 from pourcli.control import LoopConfig
 from pourcli.errors import Interrupted
 from pourcli.pouring import PourStopped
-from pourcli.rig.factory import RigSettings
+from pourcli.rig.factory import RigSettings, calibration_note
 from pourcli.workflow import DEFAULT_BASELINE, JobError, check_seed, named_policy
 
 
@@ -82,6 +82,8 @@ def eval_cmd(
     specs = [{"model": m} for m in _split(model)] + [{"policy": p} for p in _split(policy)]
     policies = [named_policy(**spec) for spec in (specs or [_default_spec()])]
     folder = sessions.resolve_session(session or evaluate.eval_session_name(), create=True)
+    if note := calibration_note(RigSettings(scale=scale_class)):
+        stderr.print(note)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     with Progress(*columns, console=stderr, transient=True) as progress:
         task_id = progress.add_task("evaluating", total=len(cases) * len(policies) * pours)

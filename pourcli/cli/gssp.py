@@ -94,6 +94,7 @@ def practice_cmd(
     model_id = model or _default_model()
     policy = registry.load_model(model_id).policy()  # a missing model fails before the session is made
     folder = sessions.resolve_session(session or _stamp("practice"), create=True)
+    _say_calibration_note(scale_class)
     if _watching(json, no_tui):
         from pourcli.tui import run_with_dashboard
 
@@ -255,6 +256,7 @@ def gssp_cmd(
         registry.find_model(config.base_model)  # an unknown model fails before a session is made
         folder = sessions.resolve_session(session or _stamp("gssp"), create=True)
         state = gssp.start(config, folder)
+    _say_calibration_note(state.config.scale)
     if not json:
         c = state.config
         stderr.print(f"GSSP ({c.mode}) of {c.base_model} on {c.container} · {c.material}; session {folder}")
@@ -386,3 +388,11 @@ def _ranges_text(r: dict) -> str:
         return ""
     return (f"H {span('H_mm', '.0f')} mm, κ {span('kappa_per_mm', '.4f')} /mm, initial {span('f_total_g', '.0f')} g, "
             f"pour {span('f_2pour_g', '.0f')} g")
+
+
+def _say_calibration_note(scale_class: str | None) -> None:
+    """Once per command: the stored scale calibration is not for this scale class (it reads raw)."""
+    from pourcli.rig.factory import RigSettings, calibration_note
+
+    if note := calibration_note(RigSettings(scale=scale_class)):
+        stderr.print(note)

@@ -168,6 +168,8 @@ def record(
     folder = sessions.resolve_session(session, create=True)
     density = 1.0 if mat.is_granular else mat.density_g_per_ml
     stderr.print(f"recording {len(plans)} {demonstrator} demos into {folder} (seed {seed})", style="dim")
+    if scale_class is not None and (note := load_rig_config(config).calibration_note("sim", scale_class)):
+        stderr.print(note)
     if demonstrator == "keyboard" and is_interactive() and not json and not no_tui:
         doc = _record_with_dashboard(plans, folder, config, scale_class)
     elif demonstrator == "synthetic":
@@ -194,7 +196,7 @@ def _record_with_dashboard(plans, folder, config: str | None, scale: str | None)
 
 
 def _record_synthetic(plans, folder, seed: int, unit: str, config: str | None, scale: str | None) -> RecordReport:
-    demonstrator = SyntheticDemonstrator(seed=seed, calibration=cal.load_calibration("sim", config), scale=scale)
+    demonstrator = SyntheticDemonstrator(seed=seed, calibration=cal.load_calibration("sim", config, scale), scale=scale)
     columns = (TextColumn("demos"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
                TextColumn("{task.fields[info]}"))
     with Progress(*columns, console=stderr, transient=False, disable=not stderr.is_terminal) as progress:
@@ -206,7 +208,8 @@ def _record_interactive(plans, folder, unit: str, density: float, config: str | 
                         hardware: HardwareDemonstrator | None, scale: str | None) -> RecordReport:
     """At the terminal: the keyboard demonstrator (`hardware` None), or a person at the real rig."""
     keys = TerminalKeys()
-    demonstrator = hardware or KeyboardDemonstrator(keys, calibration=cal.load_calibration("sim", config), scale=scale)
+    calibration = cal.load_calibration("sim", config, scale)
+    demonstrator = hardware or KeyboardDemonstrator(keys, calibration=calibration, scale=scale)
     with keys.cbreak(), Live(Text(""), console=stderr, transient=True, auto_refresh=False) as live:
         screen = PourScreen(live, unit, density)
 
@@ -310,7 +313,7 @@ def calibrate(
     rig_config = load_rig_config(config)
     if store and masses:
         check_config_writable(config)  # before anything is measured: the fit must have somewhere to go
-    current = rig_config.calibration_for(rig)
+    current = rig_config.calibration_for(rig, scale_class)
     rule = cal.SettleRule(tolerance_g=tolerance, timeout_s=settle_timeout)
     doc: dict = {"rig": rig, "scale": scale_class if rig == "sim" else rig_config.require_scale().protocol}
     with calibration_scale(rig, rig_config, seed, OperatorPlacer(), scale_class) as (source, place):
@@ -319,7 +322,7 @@ def calibrate(
                                    on_point=lambda p: stderr.print(f"{p.mass_g:8.1f} g  raw {p.raw.mean:10.3f}"
                                                                    f"  ± {p.raw.std:.3f} (n {p.raw.n})", style="dim"))
             doc |= _report_doc(report)
-            doc["stored"] = cal.store(report, rig, config) if store else None
+            doc["stored"] = cal.store(report, rig, config, scale_class or "") if store else None
             current = report.chosen.calibration
         if drift is not None:
             with Progress(TextColumn("holding {task.fields[mass]:g} g"), BarColumn(), TimeElapsedColumn(),
@@ -371,7 +374,8 @@ def _print_calibration(doc: dict) -> None:
                 res = ", ".join(f"{r:+.3f}" for r in f["residuals_g"])
                 stdout.print(f"  {name:<9} rms {f['rms_g']:8.3f}  [{res}]{exact}")
         stdout.print(f"chosen: {doc['chosen']} ({doc['reason']})")
-        stdout.print(f"stored in {doc['stored']}" if doc["stored"] else "not stored (--no-store)")
+        for_class = f" (for the {doc['scale']} scale class only)" if doc["rig"] == "sim" else ""
+        stdout.print(f"stored in {doc['stored']}{for_class}" if doc["stored"] else "not stored (--no-store)")
     if "drift" in doc:
         d = doc["drift"]
         stdout.print(f"drift over {d['duration_s']:.0f} s with {d['mass_g']:g} g: {d['drift_g']:+.2f} g "

@@ -30,6 +30,10 @@ One TOML file, given with `--config FILE` or found at the default per user
     [calibration.hardware]  # raw reading -> grams: c0 + c1*raw + c2*raw^2 ...
     coefficients = [0.0, 1.0]
 
+    [calibration.sim]     # the simulated scale's, as `pour calibrate` stores it
+    coefficients = [0.0, 1.0]
+    scale = "lab-balance" # the class it was fitted on (absent: the default class); others read raw
+
 Every section is optional; a missing one only matters to the command that needs it.
 """
 
@@ -95,6 +99,7 @@ class ScaleCalibration:
     coefficients: tuple[float, ...] = (0.0, 1.0)
     fitted_at: str = ""  # ISO 8601, when `pour calibrate` fitted it
     note: str = ""
+    scale_class: str = ""  # the simulated rig's: the scale class it was fitted on ("" on hardware)
 
     def apply(self, raw: Any) -> Any:
         """Grams for a raw value or a numpy array of them (Horner's scheme)."""
@@ -125,9 +130,25 @@ class RigConfig:
     loop: LoopSettings = field(default_factory=LoopSettings)
     sim: SimSettings = field(default_factory=SimSettings)
 
-    def calibration_for(self, rig_kind: str) -> ScaleCalibration:
-        """The stored calibration of a rig kind, identity when none is stored."""
-        return self.calibration.get(rig_kind, ScaleCalibration())
+    def calibration_for(self, rig_kind: str, scale_class: str | None = None) -> ScaleCalibration:
+        """The stored calibration of a rig kind, identity when none is stored.
+
+        A simulated scale's fit belongs to the scale class it was made on: for another class
+        (`scale_class`; None = `[sim] scale`) it is identity too, see `calibration_note`.
+        """
+        cal = self.calibration.get(rig_kind)
+        if cal is None or (rig_kind == "sim" and cal.scale_class != (scale_class or self.sim.scale)):
+            return ScaleCalibration()
+        return cal
+
+    def calibration_note(self, rig_kind: str, scale_class: str | None = None) -> str:
+        """Why the stored calibration is not applied to this scale class ("" when it is, or none is stored)."""
+        cal = self.calibration.get(rig_kind)
+        wanted = scale_class or self.sim.scale
+        if rig_kind != "sim" or cal is None or cal.scale_class == wanted:
+            return ""
+        return (f"note: the stored scale calibration was fitted on the {cal.scale_class} scale class, so the "
+                f"{wanted} scale reads uncalibrated (`pour calibrate --scale {wanted}` fits it)")
 
     def require_motor(self) -> MotorConfig:
         if self.motor is None:
@@ -291,10 +312,23 @@ def _calibrations(raw: Any, path: Path) -> dict[str, ScaleCalibration]:
             or not all(isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in coeffs)
         ):
             raise RigConfigError(f"{path}: [calibration.{kind}] coefficients must be a non-empty list of numbers")
-        out[kind] = ScaleCalibration(
-            tuple(float(c) for c in coeffs), str(section.get("fitted_at", "")), str(section.get("note", ""))
-        )
+        out[kind] = ScaleCalibration(tuple(float(c) for c in coeffs), str(section.get("fitted_at", "")),
+                                     str(section.get("note", "")), _fitted_class(kind, section, path))
     return out
+
+
+def _fitted_class(kind: str, section: dict[str, Any], path: Path) -> str:
+    """The scale class a `[calibration.sim]` was fitted on; files from before it was stored: the default."""
+    if kind != "sim":
+        if "scale" in section:
+            raise RigConfigError(f"{path}: [calibration.{kind}] scale: only the simulated rig's calibration names "
+                                 "a scale class (the hardware scale is the one in [scale])")
+        return ""
+    cls = section.get("scale", DEFAULT_SCALE_CLASS)
+    if cls not in SCALE_CLASSES:
+        raise RigConfigError(f"{path}: [calibration.sim] scale {cls!r} is not a scale class "
+                             f"(known: {', '.join(SCALE_CLASSES)})")
+    return str(cls)
 
 
 def _check(ok: bool, path: Path, message: str) -> None:
@@ -326,11 +360,13 @@ def resolve_scale_class(rig_kind: str, flag: str | None, path: str | Path | None
 # -- the stored calibration -------------------------------------------------------------------
 
 
-def load_calibration(rig_kind: str, path: str | Path | None = None) -> ScaleCalibration:
-    """The stored scale calibration of `rig_kind` ("sim" | "hardware"); identity when none is stored."""
+def load_calibration(rig_kind: str, path: str | Path | None = None, scale_class: str | None = None
+                     ) -> ScaleCalibration:
+    """The stored scale calibration of `rig_kind` ("sim" | "hardware"); identity when none is stored,
+    or on the simulated rig when it was fitted on another scale class than `scale_class`."""
     if rig_kind not in RIG_KINDS:
         raise RigConfigError(f"unknown rig kind {rig_kind!r} (one of {', '.join(RIG_KINDS)})")
-    return load_rig_config(path).calibration_for(rig_kind)
+    return load_rig_config(path).calibration_for(rig_kind, scale_class)
 
 
 def save_calibration(rig_kind: str, calibration: ScaleCalibration, path: str | Path | None = None) -> Path:
@@ -352,6 +388,8 @@ def save_calibration(rig_kind: str, calibration: ScaleCalibration, path: str | P
         section.append(f"fitted_at = {_toml_string(calibration.fitted_at)}")
     if calibration.note:
         section.append(f"note = {_toml_string(calibration.note)}")
+    if rig_kind == "sim":
+        section.append(f"scale = {_toml_string(calibration.scale_class or DEFAULT_SCALE_CLASS)}")
     new_text = (kept + "\n\n" if kept else "") + "\n".join(section) + "\n"
     tomllib.loads(new_text)  # never write a file we could not read back
     path.parent.mkdir(parents=True, exist_ok=True)

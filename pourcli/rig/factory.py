@@ -37,13 +37,24 @@ def make_rig(settings: RigSettings, task: PourTask, seed: int) -> Rig:
     return _BUILDERS[settings.check().kind](settings, task, seed)
 
 
+def calibration_note(settings: RigSettings) -> str:
+    """Why the stored scale calibration is not applied to the rig's scale ("" when it is, or none is stored):
+    for the commands to say once, not once a pour."""
+    if settings.check().kind != "sim":
+        return ""
+    from pourcli.rig.config import load_rig_config
+
+    return load_rig_config(settings.config).calibration_note("sim", settings.scale)
+
+
 def _sim_rig(settings: RigSettings, task: PourTask, seed: int) -> Rig:
     from pourcli.calibration import load_calibration
     from pourcli.rig.config import resolve_scale_class
     from pourcli.rig.sim import SimRig
 
-    return SimRig(task, seed=seed, realtime=settings.realtime, calibration=load_calibration("sim", settings.config),
-                  scale=resolve_scale_class("sim", settings.scale, settings.config))
+    scale = resolve_scale_class("sim", settings.scale, settings.config)
+    return SimRig(task, seed=seed, realtime=settings.realtime,
+                  calibration=load_calibration("sim", settings.config, scale), scale=scale)
 
 
 def _hardware_rig(settings: RigSettings, task: PourTask, seed: int) -> Rig:
