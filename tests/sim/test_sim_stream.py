@@ -54,7 +54,7 @@ def _splash(seed: int, rate_deg_s: float, until_deg: float) -> tuple[np.ndarray,
             rig.clock.sleep_until(k / 60)
             before = rig.truth().load_g if k > 1 else None
             rig._advance()
-            chunk = np.array(rig._pending_load)  # the load per raw sample, as handed to the scale
+            chunk = np.concatenate(rig._pending_load)  # the load per raw sample, as handed to the scale
             rig.read()
             truth = rig.truth()
             if before is not None:

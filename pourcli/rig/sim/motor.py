@@ -47,6 +47,7 @@ class SimMotor:
         self._t = 0.0  # time the motor has been stepped to
         self._sent: deque[tuple[float, float]] = deque()  # (takes effect at, command) on the bus
         self._angles: deque[tuple[float, float]] = deque()  # (time, true angle) of the last steps, for the late read
+        self._lag_gain: dict[float, float] = {}  # by step size
 
     def command(self, omega_deg_s: float) -> None:
         """Send a velocity command: it takes effect `command_delay_s` from now."""
@@ -60,22 +61,30 @@ class SimMotor:
 
     def step(self, dt: float) -> None:
         spec = self.spec
-        self._t += dt
+        t = self._t = self._t + dt
         sent = self._sent
-        while sent and sent[0][0] <= self._t:
+        while sent and sent[0][0] <= t:
             self.command_deg_s = sent.popleft()[1]
-        want = (self.command_deg_s - self.velocity_deg_s) * (1.0 - math.exp(-dt / spec.lag_s))
-        limit = spec.accel_deg_s2 * dt
-        self.velocity_deg_s += max(-limit, min(limit, want))
-        angle = self.true_angle_deg + self.velocity_deg_s * dt
+        gain = self._lag_gain.get(dt)
+        if gain is None:  # 1 - exp(-dt / lag), kept for the rig's regular step sizes (not the split ones)
+            gain = 1.0 - math.exp(-dt / spec.lag_s)
+            if len(self._lag_gain) < 4:
+                self._lag_gain[dt] = gain
+        v = self.velocity_deg_s
+        if v != self.command_deg_s:
+            want = (self.command_deg_s - v) * gain
+            limit = spec.accel_deg_s2 * dt
+            v += limit if want > limit else -limit if want < -limit else want
+            self.velocity_deg_s = v
+        angle = self.true_angle_deg + v * dt
         if angle <= spec.min_deg or angle >= spec.max_deg:
             angle = max(spec.min_deg, min(spec.max_deg, angle))
             self.velocity_deg_s = 0.0  # against an end stop
         self.true_angle_deg = angle
         # The angles of the last `read_delay_s` and one step before, for the late read (any step size).
         angles = self._angles
-        angles.append((self._t, angle))
-        while len(angles) > 2 and angles[1][0] <= self._t - spec.read_delay_s:
+        angles.append((t, angle))
+        while len(angles) > 2 and angles[1][0] <= t - spec.read_delay_s:
             angles.popleft()
 
     def pending_s(self) -> float | None:

@@ -121,12 +121,14 @@ class SimRig:
         self._impact_g = 0.0
         self._scale = SimScale(scale_kind, np.random.default_rng(seeds[1]), self._load_g, self.config.substep_s)
         self._splash_rng = np.random.default_rng(seeds[2])
-        self._splash_block: list[float] = []
+        self._splash_block = np.zeros(0)
         self._splash_next = 0
+        self._dt = self.config.fluid_step_s
         self._fluid_steps = 0
         self._last_load = self._load_g  # the mean load at the last step boundary
+        self._last_splash = 0.0  # and the splash amplitude there
         self._steps = 0  # raw samples produced
-        self._pending_load: list[float] = []
+        self._pending_load: list[np.ndarray] = []  # the raw samples' loads not yet handed to the scale
         self._connected = False
         self._closed = False
 
@@ -142,8 +144,10 @@ class SimRig:
         self._advance()
         now = self.clock.now()
         # The scale takes the substeps' loads and hands back what reached the host by now, stamped on arrival.
-        t, raw, stable = self._scale.sample(self._pending_load, now)
-        self._pending_load.clear()
+        pending = self._pending_load
+        load = pending[0] if len(pending) == 1 else np.concatenate(pending) if pending else np.zeros(0)
+        pending.clear()
+        t, raw, stable = self._scale.sample(load, now)
         weight = self._calibration(raw) if self._calibration is not None and len(raw) else raw
         return RigReading(t_s=now, angle_deg=self._motor.angle_deg, weight_t_s=t, weight_g=weight,
                           weight_stable=stable)
@@ -212,75 +216,91 @@ class SimRig:
             raise RigFault("the simulated rig is not connected", hint="call connect() or use it in a with block")
 
     def _advance(self) -> None:
-        """Integrate fluid steps up to the clock's present, handing the scale a load per raw sample."""
-        dt = self.config.fluid_step_s
+        """Integrate fluid steps up to the clock's present, handing the scale a load per raw sample.
+
+        The steps record the mean load (and the splash's amplitude) at their ends; the raw samples
+        between are made once per call, interpolated linearly in numpy, rather than step by step.
+        """
+        dt = self._dt
         target = int(self.clock.now() / dt + 1e-6)
-        if target <= self._fluid_steps:
+        first = self._fluid_steps
+        if target <= first:
             return
-        motor, source, film, stream = self._motor, self._source, self._film, self._stream
+        motor, film, stream = self._motor, self._film, self._stream
+        source_step, motor_step, pending_s = self._source.step, motor.step, motor.pending_s
         density = self._density
-        pending = self._pending_load
-        sample_dt = self.config.substep_s
-        n_sample = self._steps + 1  # the next raw sample
         received, spilled, placed, impact = self._received_g, self._spilled_g, self._load_g, self._impact_g
-        load_prev = self._last_load
-        splash_prev = SPLASH_FRACTION * impact if impact > MIN_SPLASH_G else 0.0
-        for k in range(self._fluid_steps + 1, target + 1):
+        impact_per_momentum = 1.0 / (G_M_S2 * dt)
+        # Step-end knots of the load and splash amplitude; the first is where the last call ended.
+        knot_load, knot_splash = [self._last_load], [self._last_splash]
+        quiet = True  # the load stood still and nothing splashed: every sample is the same load
+        for k in range(first + 1, target + 1):
             t = k * dt
             theta0 = motor.true_angle_deg
-            wait = motor.pending_s()
+            wait = pending_s()
             if wait is not None and 0.0 < wait < dt:  # a command takes effect inside this step
-                motor.step(wait)
-                motor.step(dt - wait)
+                motor_step(wait)
+                motor_step(dt - wait)
             else:
-                motor.step(dt)
+                motor_step(dt)
             theta = motor.true_angle_deg
-            out_g = source.step(theta0, theta, dt) * density
+            out_g = source_step(theta0, theta, dt) * density
             if out_g > 0.0 and theta < 0.0:
                 spilled += out_g
                 out_g = 0.0
             if film is not None:
-                out_g = film.step(out_g, source.wetted_width_mm, dt)
+                out_g = film.step(out_g, self._source.wetted_width_mm, dt)
             if out_g > 0.0:
-                stream.release(t, out_g, source.jet_m_s * max(0.0, -math.cos(math.radians(theta))), dt)
+                stream.release(t, out_g, self._source.jet_m_s * max(0.0, -math.cos(math.radians(theta))), dt)
             if stream.in_flight_g > 0.0:
                 landed_g, momentum = stream.land(t)
                 received += landed_g
-                impact = momentum / (G_M_S2 * dt)
+                impact = momentum * impact_per_momentum
             else:
                 impact = 0.0
-            # Raw samples in this step: the load interpolated linearly across it, plus the splash.
             load = placed + received + impact
             splash = SPLASH_FRACTION * impact if impact > MIN_SPLASH_G else 0.0
-            last = int(t / sample_dt + 1e-6)
-            if last >= n_sample:
-                if load == load_prev and splash == splash_prev == 0.0:
-                    pending.extend([load] * (last - n_sample + 1))
-                else:
-                    # value(j) = load_prev + u_j (load - load_prev), u_j = (j sample_dt - t) / dt + 1
-                    du = sample_dt / dt
-                    u0 = 1.0 - t / dt
-                    rise = load - load_prev
-                    samples = range(n_sample, last + 1)
-                    if splash > 0.0 or splash_prev > 0.0:
-                        grow = splash - splash_prev
-                        noise = self._splash_normals(len(samples))
-                        pending.extend([load_prev + (u0 + j * du) * rise + (splash_prev + (u0 + j * du) * grow) * z
-                                        for j, z in zip(samples, noise, strict=True)])
-                    else:
-                        pending.extend([load_prev + (u0 + j * du) * rise for j in samples])
-                n_sample = last + 1
-            load_prev, splash_prev = load, splash
+            if quiet and (splash > 0.0 or load != knot_load[-1]):
+                quiet = False
+            knot_load.append(load)
+            knot_splash.append(splash)
         self._received_g, self._spilled_g, self._impact_g = received, spilled, impact
-        self._last_load = load_prev
+        self._last_load, self._last_splash = load, splash
         self._fluid_steps = target
-        self._steps = n_sample - 1
+        self._emit_samples(first, target, knot_load, knot_splash, quiet)
 
-    def _splash_normals(self, n: int) -> list[float]:
+    def _emit_samples(self, first: int, last_step: int, knot_load: list[float], knot_splash: list[float],
+                      quiet: bool) -> None:
+        """The raw samples inside steps first+1 .. last_step: the knots interpolated, plus the splash.
+
+        The splash is seeded force noise: one standard normal per sample whose amplitude is not
+        zero, so the noise does not depend on how the steps were chunked into calls.
+        """
+        sample_dt, dt = self.config.substep_s, self._dt
+        n0 = self._steps + 1
+        n1 = int(last_step * dt / sample_dt + 1e-6)
+        if n1 < n0:
+            return
+        self._steps = n1
+        if quiet:
+            self._pending_load.append(np.full(n1 - n0 + 1, knot_load[-1]))
+            return
+        # Sample j sits at j sample_dt, i.e. at (j sample_dt / dt - first) on the knots' axis.
+        x = np.arange(n0, n1 + 1) * (sample_dt / dt) - first
+        knots = np.arange(len(knot_load))
+        load = np.interp(x, knots, knot_load)
+        if any(knot_splash):
+            amplitude = np.interp(x, knots, knot_splash)
+            noisy = amplitude > 0.0
+            amplitude[noisy] *= self._splash_normals(int(np.count_nonzero(noisy)))
+            load += amplitude
+        self._pending_load.append(load)
+
+    def _splash_normals(self, n: int) -> np.ndarray:
         """The next `n` standard normals of the splash stream (drawn in blocks, one per splashed sample)."""
         if self._splash_next + n > len(self._splash_block):
             rest = self._splash_block[self._splash_next:]
-            self._splash_block = rest + self._splash_rng.standard_normal(SPLASH_BLOCK).tolist()
+            self._splash_block = np.concatenate([rest, self._splash_rng.standard_normal(max(SPLASH_BLOCK, n))])
             self._splash_next = 0
         start = self._splash_next
         self._splash_next += n

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import functools
 import math
+from bisect import bisect_right
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -179,6 +180,8 @@ class SimScale:
         self._per_substep = spec.rate_hz * dt_s >= 1.0 - 1e-9
         self.period_s = dt_s if self._per_substep else 1.0 / spec.rate_hz
         self._inv_res = 1.0 / spec.resolution_g
+        self._resolution = spec.resolution_g
+        self._flags = spec.stability_band_g is not None
         self._k_scale = spec.nonlinearity / spec.full_scale_g
         self._k_res = self._k_scale * spec.resolution_g  # the nonlinearity for values in resolution steps
         # [state; running sum of the update period (slow classes); inputs] of one block product
@@ -234,7 +237,9 @@ class SimScale:
                 arrive *= period
                 arrive += phase
         self._buf = np.concatenate([self._buf[:, keep:], new], axis=1)
-        self._stamps, self._values = self._buf[1], self._buf[2]
+        self._add, self._stamps, self._values = self._buf[0], self._buf[1], self._buf[2]
+        self._stamp_list = self._stamps.tolist()  # bisect on a list beats a numpy call per read
+        self._width = self._buf.shape[1]
         self._base = self._n_sent
         if not self._per_substep:
             self._add_list = self._buf[0].tolist()  # the slow classes work in plain floats
@@ -290,31 +295,32 @@ class SimScale:
             for start in range(0, n, _MAX_CHUNK):
                 chunk = load_g[start:start + _MAX_CHUNK]
                 self._feed(chunk, len(chunk))
-        base, stamps = self._base, self._stamps
-        end = min(int(stamps.searchsorted(now_s, "right")) + base, self._n_out)
-        lo, hi = self._n_sent - base, end - base
-        self._n_sent = end
-        stable = self._buf[3, lo:hi] > 0.5 if self.spec.stability_band_g is not None else None
-        return stamps[lo:hi], self._values[lo:hi], stable
+        base = self._base
+        lo = self._n_sent - base
+        hi = min(bisect_right(self._stamp_list, now_s, lo), self._n_out - base)
+        self._n_sent = hi + base
+        stable = self._buf[3, lo:hi] > 0.5 if self._flags else None
+        return self._stamps[lo:hi], self._values[lo:hi], stable
 
     def _feed_fast(self, load: np.ndarray, n: int) -> None:
         """One output per substep: one block product, then elementwise work in place."""
         i = self._n_out - self._base
-        if i + n > self._buf.shape[1]:
+        if i + n > self._width:
             self._extend(_BLOCK)
             i = self._n_out - self._base
         p, z = self._p, self._z
         z[p:p + n] = load
-        out = self._block(n) @ z[:p + n]  # outputs already in resolution steps
+        m = self._blocks.get((n, ()))
+        out = (self._block(n) if m is None else m) @ z[:p + n]  # outputs already in resolution steps
         z[:p] = out[n:]
         y = out[:n]
         dest = self._values[i:i + n]
-        np.multiply(y, self._k_res, out=dest)  # y (1 + k y): the quadratic nonlinearity
-        dest += 1.0
-        dest *= y
-        dest += self._buf[0, i:i + n]
+        np.multiply(y, y, out=dest)  # y + k y^2: the quadratic nonlinearity
+        dest *= self._k_res
+        dest += y
+        dest += self._add[i:i + n]
         np.rint(dest, out=dest)
-        dest *= self.spec.resolution_g
+        dest *= self._resolution
         self._n_in += n
         self._n_out += n
 
@@ -365,7 +371,7 @@ class SimScale:
         self._sum_total += period_sum
         self._n_total += period_n
         x = self._sum_total / self._n_total
-        if self._n_out + 1 > self._base + self._buf.shape[1]:
+        if self._n_out + 1 > self._base + self._width:
             self._extend(_BLOCK // 16)
         i = self._n_out - self._base
         buf = self._buf

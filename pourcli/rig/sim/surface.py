@@ -83,10 +83,9 @@ class SurfaceMode:
         self.theta_s = theta_deg
         self.rate_deg_s = 0.0
         self._volume_ml = -1.0
-        self._dt = -1.0
         self.omega = self.zeta = 0.0
-        self._m = (1.0, 0.0, 0.0, 1.0)
-        self._m_pouring = (1.0, 0.0, 0.0, 1.0)
+        # Transition matrices by step size (the rig takes two sizes): (at rest, pouring)
+        self._matrices: dict[float, tuple[tuple[float, ...], tuple[float, ...]]] = {}
         self.set_volume(volume_ml)
 
     def set_volume(self, volume_ml: float) -> None:
@@ -98,18 +97,18 @@ class SurfaceMode:
         radius = float(np.interp(depth, self._z, self._r))
         self.omega = mode_omega(radius, max(depth, 1.0))
         self.zeta = damping_ratio(self._nu, self.omega, radius)
-        self._dt = -1.0  # the transition matrix is stale
+        self._matrices.clear()  # stale
 
     def step(self, theta0_deg: float, theta1_deg: float, dt: float, pouring: bool = False) -> float:
         """Advance over a step in which the tilt moves linearly from theta0 to theta1; return theta_s.
 
         `pouring`: liquid is leaving over the lip, which adds `ZETA_POURING` to the damping.
         """
-        if dt != self._dt:
-            self._m = _transition(self.omega, self.zeta, dt)
-            self._m_pouring = _transition(self.omega, self.zeta + ZETA_POURING, dt)
-            self._dt = dt
-        m00, m01, m10, m11 = self._m_pouring if pouring else self._m
+        matrices = self._matrices.get(dt)
+        if matrices is None:
+            matrices = self._matrices[dt] = (_transition(self.omega, self.zeta, dt),
+                                             _transition(self.omega, self.zeta + ZETA_POURING, dt))
+        m00, m01, m10, m11 = matrices[pouring]
         zeta = self.zeta + ZETA_POURING if pouring else self.zeta
         w = (theta1_deg - theta0_deg) / dt
         offset = 2.0 * zeta * w / self.omega  # the steady lag behind a tilt moving at w
