@@ -114,12 +114,15 @@ class TiltTables:
         if k > HEAD_POINTS - 1:
             k = HEAD_POINTS - 1
         u = x - k
-        out = []
-        for table in (self.g_inertial, self.g_viscous, self.width):
-            r0, r1 = table[i], table[i + 1]
-            a = r0[k] + u * (r0[k + 1] - r0[k])
-            out.append(a + f * (r1[k] + u * (r1[k + 1] - r1[k]) - a))
-        return out[0], out[1], out[2]
+        r0, r1 = self.g_inertial[i], self.g_inertial[i + 1]
+        a = r0[k] + u * (r0[k + 1] - r0[k])
+        g_in = a + f * (r1[k] + u * (r1[k + 1] - r1[k]) - a)
+        r0, r1 = self.g_viscous[i], self.g_viscous[i + 1]
+        a = r0[k] + u * (r0[k + 1] - r0[k])
+        g_visc = a + f * (r1[k] + u * (r1[k + 1] - r1[k]) - a)
+        r0, r1 = self.width[i], self.width[i + 1]
+        a = r0[k] + u * (r0[k + 1] - r0[k])
+        return g_in, g_visc, a + f * (r1[k] + u * (r1[k + 1] - r1[k]) - a)
 
     def lip_integrals_at(self, i: int, f: float, h_mm: float) -> tuple[float, float]:
         """(G_in, G_visc) at row (i, f) and head h."""

@@ -78,6 +78,9 @@ class LiquidPool:
         self._margin_mm = 0.5 * TAYLOR_BUBBLE_FROUDE**2 * neck_m * 1000.0
         self._neck_m = neck_length_mm(container) / 1000.0
         self.flowing = False
+        # Smooth dynamics (the rig may take longer steps): always in a cup; in a bottle only while
+        # the surface is below the lip (a glug cycle, and its onset, need the fine step).
+        self.smooth = True
         self.head_mm = 0.0
         self.surface_tilt_deg = 0.0
         self.flow_ml_s = 0.0
@@ -104,6 +107,8 @@ class LiquidPool:
                 self.flowing = False
         elif h > START_FRACTION * self._capillary_mm:
             self.flowing = True
+        if self._bottle:
+            self.smooth = h == 0.0 and not self.flowing
         if not self.flowing:
             if self._bottle:
                 self._vent()

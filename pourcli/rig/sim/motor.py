@@ -59,19 +59,30 @@ class SimMotor:
         else:
             self._sent.append((self._t + self.spec.command_delay_s - 1e-9, omega))
 
+    def advance(self, dt: float, n: int = 1) -> None:
+        """`n` steps of `dt`; one in which a command on the bus takes effect is split where it does."""
+        sent = self._sent
+        for _ in range(n):
+            wait = sent[0][0] - self._t if sent else dt
+            if 0.0 < wait < dt:
+                self.step(wait)
+                self.step(dt - wait)
+            else:
+                self.step(dt)
+
     def step(self, dt: float) -> None:
         spec = self.spec
         t = self._t = self._t + dt
         sent = self._sent
         while sent and sent[0][0] <= t:
             self.command_deg_s = sent.popleft()[1]
-        gain = self._lag_gain.get(dt)
-        if gain is None:  # 1 - exp(-dt / lag), kept for the rig's regular step sizes (not the split ones)
-            gain = 1.0 - math.exp(-dt / spec.lag_s)
-            if len(self._lag_gain) < 4:
-                self._lag_gain[dt] = gain
         v = self.velocity_deg_s
-        if v != self.command_deg_s:
+        if v != self.command_deg_s:  # (at the commanded speed the lag has nothing to do)
+            gain = self._lag_gain.get(dt)
+            if gain is None:  # 1 - exp(-dt / lag), by step size: the rig's regular sizes recur
+                if len(self._lag_gain) > 8:  # split steps (a command inside a step) come in any size
+                    self._lag_gain.clear()
+                gain = self._lag_gain[dt] = 1.0 - math.exp(-dt / spec.lag_s)
             want = (self.command_deg_s - v) * gain
             limit = spec.accel_deg_s2 * dt
             v += limit if want > limit else -limit if want < -limit else want
@@ -84,8 +95,10 @@ class SimMotor:
         # The angles of the last `read_delay_s` and one step before, for the late read (any step size).
         angles = self._angles
         angles.append((t, angle))
-        while len(angles) > 2 and angles[1][0] <= t - spec.read_delay_s:
-            angles.popleft()
+        if len(angles) > 2:
+            late = t - spec.read_delay_s
+            while len(angles) > 2 and angles[1][0] <= late:
+                angles.popleft()
 
     def pending_s(self) -> float | None:
         """Time until the next command on the bus takes effect (None: nothing on the bus)."""

@@ -45,6 +45,11 @@ MIN_SPLASH_G = 0.01  # below this impact force (a drip) there is no splash
 class SimRigConfig:
     substep_s: float = 0.001  # raw scale sample period: the load is handed to the scale at this rate
     fluid_step_s: float = 1.0 / 240.0  # physics step (four per 60 Hz tick)
+    # Where the source says its dynamics are smooth (`smooth`: a liquid in a cup; a bottle or a
+    # grain pile at rest below its lip) this many fluid steps are taken as one: the step's
+    # integration is exact or implicit there, so results move by ~0.1% (tests/sim/test_sim_fixed_results.py).
+    # Glugs, grain avalanches and their onsets keep the fine step. 1: always the fine step.
+    merge_steps: int = 2
     surface_dynamics: bool = True  # False: the liquid surface re-levels instantly (quasi-static)
     drop_mm: float = 110.0  # lip to receiver: ~0.15 s of fall
     tare_range_g: tuple[float, float] = (150.0, 250.0)  # the empty receiving container, drawn per seed
@@ -227,50 +232,54 @@ class SimRig:
         if target <= first:
             return
         motor, film, stream = self._motor, self._film, self._stream
-        source_step, motor_step, pending_s = self._source.step, motor.step, motor.pending_s
+        source_step, motor_advance = self._source.step, motor.advance
         density = self._density
         received, spilled, placed, impact = self._received_g, self._spilled_g, self._load_g, self._impact_g
         impact_per_momentum = 1.0 / (G_M_S2 * dt)
         # Step-end knots of the load and splash amplitude; the first is where the last call ended.
         knot_load, knot_splash = [self._last_load], [self._last_splash]
         quiet = True  # the load stood still and nothing splashed: every sample is the same load
-        for k in range(first + 1, target + 1):
+        source = self._source
+        merge = self.config.merge_steps
+        knot_x = [0]  # knots in fluid steps from `first`
+        k = first
+        while k < target:
+            # Where the dynamics are smooth `merge` fluid steps are taken as one (see `merge_steps`).
+            n = merge if source.smooth and k + merge <= target else 1
+            step = n * dt
+            k += n
             t = k * dt
             theta0 = motor.true_angle_deg
-            wait = pending_s()
-            if wait is not None and 0.0 < wait < dt:  # a command takes effect inside this step
-                motor_step(wait)
-                motor_step(dt - wait)
-            else:
-                motor_step(dt)
+            motor_advance(dt, n)  # the motor keeps the fine step: its trajectory does not depend on `n`
             theta = motor.true_angle_deg
-            out_g = source_step(theta0, theta, dt) * density
+            out_g = source_step(theta0, theta, step) * density
             if out_g > 0.0 and theta < 0.0:
                 spilled += out_g
                 out_g = 0.0
             if film is not None:
-                out_g = film.step(out_g, self._source.wetted_width_mm, dt)
+                out_g = film.step(out_g, source.wetted_width_mm, step)
             if out_g > 0.0:
-                stream.release(t, out_g, self._source.jet_m_s * max(0.0, -math.cos(math.radians(theta))), dt)
+                stream.release(t, out_g, source.jet_m_s * max(0.0, -math.cos(math.radians(theta))), step)
             if stream.in_flight_g > 0.0:
                 landed_g, momentum = stream.land(t)
                 received += landed_g
-                impact = momentum * impact_per_momentum
+                impact = momentum * impact_per_momentum / n
             else:
                 impact = 0.0
             load = placed + received + impact
             splash = SPLASH_FRACTION * impact if impact > MIN_SPLASH_G else 0.0
             if quiet and (splash > 0.0 or load != knot_load[-1]):
                 quiet = False
+            knot_x.append(k - first)
             knot_load.append(load)
             knot_splash.append(splash)
         self._received_g, self._spilled_g, self._impact_g = received, spilled, impact
         self._last_load, self._last_splash = load, splash
         self._fluid_steps = target
-        self._emit_samples(first, target, knot_load, knot_splash, quiet)
+        self._emit_samples(first, target, knot_x, knot_load, knot_splash, quiet)
 
-    def _emit_samples(self, first: int, last_step: int, knot_load: list[float], knot_splash: list[float],
-                      quiet: bool) -> None:
+    def _emit_samples(self, first: int, last_step: int, knot_x: list[int], knot_load: list[float],
+                      knot_splash: list[float], quiet: bool) -> None:
         """The raw samples inside steps first+1 .. last_step: the knots interpolated, plus the splash.
 
         The splash is seeded force noise: one standard normal per sample whose amplitude is not
@@ -285,12 +294,15 @@ class SimRig:
         if quiet:
             self._pending_load.append(np.full(n1 - n0 + 1, knot_load[-1]))
             return
-        # Sample j sits at j sample_dt, i.e. at (j sample_dt / dt - first) on the knots' axis.
-        x = np.arange(n0, n1 + 1) * (sample_dt / dt) - first
-        knots = np.arange(len(knot_load))
-        load = np.interp(x, knots, knot_load)
-        if any(knot_splash):
-            amplitude = np.interp(x, knots, knot_splash)
+        # On the samples' axis (sample j at j), the knots sit at (first + x) dt / sample_dt.
+        per_step = dt / sample_dt
+        samples = np.arange(n0, n1 + 1, dtype=float)
+        knots = [(first + x) * per_step for x in knot_x]
+        load = np.interp(samples, knots, knot_load)
+        if min(knot_splash) > 0.0:  # splashing throughout
+            load += np.interp(samples, knots, knot_splash) * self._splash_normals(n1 - n0 + 1)
+        elif any(knot_splash):  # the splash starts or ends here: noise only where its amplitude is not zero
+            amplitude = np.interp(samples, knots, knot_splash)
             noisy = amplitude > 0.0
             amplitude[noisy] *= self._splash_normals(int(np.count_nonzero(noisy)))
             load += amplitude
