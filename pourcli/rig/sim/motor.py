@@ -46,7 +46,7 @@ class SimMotor:
         self.command_deg_s = 0.0  # the command in effect
         self._t = 0.0  # time the motor has been stepped to
         self._sent: deque[tuple[float, float]] = deque()  # (takes effect at, command) on the bus
-        self._angles: deque[tuple[float, float]] = deque()  # (time, true angle) of the last steps, for the late read
+        self._angles: list[tuple[float, float]] = []  # (time, true angle) of the last steps, for the late read
         self._lag_gain: dict[float, float] = {}  # by step size
 
     def command(self, omega_deg_s: float) -> None:
@@ -65,12 +65,17 @@ class SimMotor:
         for _ in range(n):
             wait = sent[0][0] - self._t if sent else dt
             if 0.0 < wait < dt:
-                self.step(wait)
-                self.step(dt - wait)
+                self._step(wait)
+                self._step(dt - wait)
             else:
-                self.step(dt)
+                self._step(dt)
+        self._trim()
 
     def step(self, dt: float) -> None:
+        self._step(dt)
+        self._trim()
+
+    def _step(self, dt: float) -> None:
         spec = self.spec
         t = self._t = self._t + dt
         sent = self._sent
@@ -92,13 +97,17 @@ class SimMotor:
             angle = max(spec.min_deg, min(spec.max_deg, angle))
             self.velocity_deg_s = 0.0  # against an end stop
         self.true_angle_deg = angle
-        # The angles of the last `read_delay_s` and one step before, for the late read (any step size).
-        angles = self._angles
-        angles.append((t, angle))
+        self._angles.append((t, angle))
+
+    def _trim(self) -> None:
+        """Keep the angles of the last `read_delay_s` and one step before, for the late read (any step size)."""
+        angles, late = self._angles, self._t - self.spec.read_delay_s
         if len(angles) > 2:
-            late = t - spec.read_delay_s
-            while len(angles) > 2 and angles[1][0] <= late:
-                angles.popleft()
+            if angles[-2][0] <= late:  # the usual case: the last step spans the late read
+                del angles[:-2]
+            else:
+                while len(angles) > 2 and angles[1][0] <= late:
+                    del angles[0]
 
     def pending_s(self) -> float | None:
         """Time until the next command on the bus takes effect (None: nothing on the bus)."""
