@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 from bisect import bisect_left
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, cached_property
 
 import numpy as np
 
@@ -155,6 +155,11 @@ class TiltTables:
         i, f = self._row(theta_deg)
         return (1.0 - f) * self._head_in_row(i, excess_ml) + f * self._head_in_row(i + 1, excess_ml)
 
+    @cached_property
+    def _head_grid(self) -> list[float]:
+        """h_k, the heads of the table's columns."""
+        return [self.h_max * (k / HEAD_POINTS) ** 2 for k in range(HEAD_POINTS + 1)]
+
     def _head_in_row(self, i: int, excess_ml: float) -> float:
         row = self.excess[i]
         k = bisect_left(row, excess_ml)
@@ -163,8 +168,7 @@ class TiltTables:
         if k == 0:
             return 0.0
         e0, e1 = row[k - 1], row[k]
-        h0 = self.h_max * ((k - 1) / HEAD_POINTS) ** 2
-        h1 = self.h_max * (k / HEAD_POINTS) ** 2
+        h0, h1 = self._head_grid[k - 1], self._head_grid[k]
         return h0 + (h1 - h0) * (excess_ml - e0) / (e1 - e0) if e1 > e0 else h0
 
     def _bilinear(self, table: list[list[float]], theta_deg: float, h_mm: float) -> float:

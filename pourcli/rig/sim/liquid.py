@@ -95,7 +95,8 @@ class LiquidPool:
         """Advance `dt` s while the tilt moves from `theta0_deg` to `theta_deg`; return the outflow (mL)."""
         surface = self.surface
         if surface is not None:
-            surface.set_volume(self.volume_ml)
+            if self.flowing:  # (only an outflow changes the volume)
+                surface.set_volume(self.volume_ml)
             theta_deg = surface.step(theta0_deg, theta_deg, dt, self.flowing)
         self.surface_tilt_deg = theta_deg
         tables = self.tables

@@ -85,7 +85,7 @@ class SurfaceMode:
         self._volume_ml = -1.0
         self.omega = self.zeta = 0.0
         # Transition matrices by step size (the rig takes two sizes): (at rest, pouring)
-        self._matrices: dict[float, tuple[tuple[float, ...], tuple[float, ...]]] = {}
+        self._matrices: dict[float, tuple[tuple[float, ...], tuple[float, ...]]] = {}  # steppers by step size
         self.set_volume(volume_ml)
 
     def set_volume(self, volume_ml: float) -> None:
@@ -99,6 +99,10 @@ class SurfaceMode:
         self.zeta = damping_ratio(self._nu, self.omega, radius)
         self._matrices.clear()  # stale
 
+    def _stepper(self, zeta: float, dt: float) -> tuple[float, float, float, float, float]:
+        """exp(A dt) and the steady lag per unit tilt rate, 2 zeta / w1, at damping `zeta`."""
+        return (*_transition(self.omega, zeta, dt), 2.0 * zeta / self.omega)
+
     def step(self, theta0_deg: float, theta1_deg: float, dt: float, pouring: bool = False) -> float:
         """Advance over a step in which the tilt moves linearly from theta0 to theta1; return theta_s.
 
@@ -106,12 +110,10 @@ class SurfaceMode:
         """
         matrices = self._matrices.get(dt)
         if matrices is None:
-            matrices = self._matrices[dt] = (_transition(self.omega, self.zeta, dt),
-                                             _transition(self.omega, self.zeta + ZETA_POURING, dt))
-        m00, m01, m10, m11 = matrices[pouring]
-        zeta = self.zeta + ZETA_POURING if pouring else self.zeta
+            matrices = self._matrices[dt] = (self._stepper(self.zeta, dt), self._stepper(self.zeta + ZETA_POURING, dt))
+        m00, m01, m10, m11, lag = matrices[pouring]
         w = (theta1_deg - theta0_deg) / dt
-        offset = 2.0 * zeta * w / self.omega  # the steady lag behind a tilt moving at w
+        offset = lag * w  # the steady lag behind a tilt moving at w
         u = self.theta_s - theta0_deg + offset
         ud = self.rate_deg_s - w
         u, ud = m00 * u + m01 * ud, m10 * u + m11 * ud
