@@ -36,9 +36,11 @@ STOP_GRAINS = 2.0  # a layer thinner than this many grains stops (h_stop, Pouliq
 # out after a reversal.
 STUCK, RELAXING, RUNOFF, STOPPING = range(4)
 STOP_TIMES = 5.0  # the stopping layer's flow decays like exp(-t / t_stop); it is over after this many
-# A stuck pile with nothing above the lip is smooth (the rig may take longer steps) while its slope
-# is this far from the repose angle: more than the motor's top speed turns it in a merged step.
-SMOOTH_MARGIN_DEG = 5.0
+# A stuck pile with nothing above the lip may take `MERGE_AT_REST` of the rig's fluid steps as one
+# (`SimRigConfig.merge_steps`) while its slope is this far below the repose angle: more than the
+# motor's top speed turns it in a merged step. Avalanches and their onsets keep the fine step.
+MERGE_MARGIN_DEG = 8.0
+MERGE_AT_REST = 4
 
 
 class GrainPile:
@@ -61,7 +63,7 @@ class GrainPile:
         self.wetted_width_mm = 0.0
         self._stop_time_s = math.sqrt(LAYER_GRAINS * material.grain_d_mm / 9810.0)
         self._stopped_for_s = 0.0  # time since a reversal began stopping the flowing layer
-        self.smooth = True
+        self.merge_steps = MERGE_AT_REST
 
     @property
     def flowing(self) -> bool:
@@ -116,7 +118,8 @@ class GrainPile:
             if phase == STOPPING:
                 q *= math.exp(-self._stopped_for_s / self._stop_time_s)
         out = min(q * dt, self.volume_ml, max(excess, 0.0))
-        self.smooth = phase == STUCK and head == 0.0 and self.slope_deg < self._repose - SMOOTH_MARGIN_DEG
+        at_rest = phase == STUCK and head == 0.0 and self.slope_deg < self._repose - MERGE_MARGIN_DEG
+        self.merge_steps = MERGE_AT_REST if at_rest else 1
         self.volume_ml -= out
         self.flow_ml_s = out / dt
         return out

@@ -44,7 +44,12 @@ START_FRACTION = 1.0  # and starts above this fraction of it
 # inclined tubes (Bendiksen 1984); a pouring neck is inclined, so take a value in between.
 TAYLOR_BUBBLE_FROUDE = 0.45
 MIN_AIR_ML = 1e-3
-NECK_RADIUS_FACTOR = 1.5  # the neck is the part of the profile narrower than this times the lip radius
+NECK_RADIUS_FACTOR = 1.5
+# Merged steps (`SimRigConfig.merge_steps`): with the surface below the lip only the slosh mode moves,
+# integrated exactly at any step; a cup's outflow moves by ~0.1% at two steps as one (explicit in the
+# head), ~0.3% at four; a bottle's glug cycle and its onset keep the fine step.
+MERGE_AT_REST = 4
+MERGE_IN_CUP = 2  # the neck is the part of the profile narrower than this times the lip radius
 
 
 def neck_length_mm(container: Container) -> float:
@@ -78,9 +83,8 @@ class LiquidPool:
         self._margin_mm = 0.5 * TAYLOR_BUBBLE_FROUDE**2 * neck_m * 1000.0
         self._neck_m = neck_length_mm(container) / 1000.0
         self.flowing = False
-        # Smooth dynamics (the rig may take longer steps): always in a cup; in a bottle only while
-        # the surface is below the lip (a glug cycle, and its onset, need the fine step).
-        self.smooth = True
+        # How many of the rig's fluid steps may be taken as one now (`SimRigConfig.merge_steps`).
+        self.merge_steps = MERGE_AT_REST
         self.head_mm = 0.0
         self.surface_tilt_deg = 0.0
         self.flow_ml_s = 0.0
@@ -108,8 +112,10 @@ class LiquidPool:
                 self.flowing = False
         elif h > START_FRACTION * self._capillary_mm:
             self.flowing = True
-        if self._bottle:
-            self.smooth = h == 0.0 and not self.flowing
+        if h == 0.0 and not self.flowing:
+            self.merge_steps = MERGE_AT_REST
+        else:
+            self.merge_steps = 1 if self._bottle else MERGE_IN_CUP
         if not self.flowing:
             if self._bottle:
                 self._vent()

@@ -45,11 +45,11 @@ MIN_SPLASH_G = 0.01  # below this impact force (a drip) there is no splash
 class SimRigConfig:
     substep_s: float = 0.001  # raw scale sample period: the load is handed to the scale at this rate
     fluid_step_s: float = 1.0 / 240.0  # physics step (four per 60 Hz tick)
-    # Where the source says its dynamics are smooth (`smooth`: a liquid in a cup; a bottle or a
-    # grain pile at rest below its lip) this many fluid steps are taken as one: the step's
-    # integration is exact or implicit there, so results move by ~0.1% (tests/sim/test_sim_fixed_results.py).
-    # Glugs, grain avalanches and their onsets keep the fine step. 1: always the fine step.
-    merge_steps: int = 2
+    # At most this many fluid steps are taken as one, where the source allows it (its `merge_steps`:
+    # a liquid or grains at rest below the lip, a liquid pouring from a cup; not a glugging bottle,
+    # not an avalanche): results move by ~0.1% (tests/sim/test_sim_fixed_results.py). The motor
+    # keeps the fine step. 1: always the fine step.
+    merge_steps: int = 4
     surface_dynamics: bool = True  # False: the liquid surface re-levels instantly (quasi-static)
     drop_mm: float = 110.0  # lip to receiver: ~0.15 s of fall
     tare_range_g: tuple[float, float] = (150.0, 250.0)  # the empty receiving container, drawn per seed
@@ -244,8 +244,8 @@ class SimRig:
         knot_x = [0]  # knots in fluid steps from `first`
         k = first
         while k < target:
-            # Where the dynamics are smooth `merge` fluid steps are taken as one (see `merge_steps`).
-            n = merge if source.smooth and k + merge <= target else 1
+            # Where the source allows, several fluid steps are taken as one (see `merge_steps`).
+            n = min(source.merge_steps, merge, target - k)
             step = n * dt
             k += n
             t = k * dt
