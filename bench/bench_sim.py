@@ -1,11 +1,12 @@
 """How fast the simulated rig runs an 8 s pour in fast mode, against real time and a bare loop.
 
 Run: .venv/bin/python bench/bench_sim.py
-Prints, per scenario, the wall time of 8 simulated seconds driven by a 60 Hz loop (sleep, read,
-command), the speed-up over real time (the goal is >= 500x: an 8 s pour in <= 16 ms), the ratio
-against the same loop on a rig-free baseline (a VirtualClock with a numpy mean per tick) measured in
-the same run, and how much of the wall time the physics took (the rest: the scale, the reading).
-Each figure is the best of REPEATS runs, which keeps it meaningful on a loaded machine.
+Prints, per scenario, the time of 8 simulated seconds driven by a 60 Hz loop (sleep, read,
+command) as wall and CPU time, the speed-up over real time by each (the goal is >= 500x: an 8 s
+pour in <= 16 ms), the ratio against the same loop on a rig-free baseline (a VirtualClock with a
+numpy mean per tick) measured in the same run, and the physics' share of the wall time (the rest:
+the scale, the reading, the loop). Each figure is the best of REPEATS runs; the CPU time is less
+sensitive than the wall time to other work on a loaded machine.
 """
 
 from __future__ import annotations
@@ -29,12 +30,13 @@ def pour_velocity(t: float) -> float:
     return 20.0 if t < 4.0 else -30.0 if t < 6.0 else 0.0
 
 
-def timed_pour(container: str, material: str, amount: float) -> tuple[float, float]:
-    """(wall time of the pour, of which the physics) in seconds."""
+def timed_pour(container: str, material: str, amount: float) -> tuple[float, float, float]:
+    """(wall time, CPU time, wall time of the physics) of the pour, in seconds."""
     lib = load_library()
     m = lib.material(material)
     rig = SimRig(PourTask(lib.container(container), m, m.to_grams(amount), math.nan), seed=0)
     physics = 0.0
+    cpu = time.process_time()
     start = time.perf_counter()
     with rig:
         for k in range(1, int(POUR_S / TICK_S) + 1):
@@ -45,7 +47,7 @@ def timed_pour(container: str, material: str, amount: float) -> tuple[float, flo
             reading = rig.read()
             float(np.mean(reading.weight_g))
             rig.command_velocity(pour_velocity(k * TICK_S))
-    return time.perf_counter() - start, physics
+    return time.perf_counter() - start, time.process_time() - cpu, physics
 
 
 def baseline_loop() -> float:
@@ -70,11 +72,10 @@ def main() -> None:
                      ("red-cup", "rice", 300)):
         timed_pour(*scenario)  # warm the tables
         runs = [timed_pour(*scenario) for _ in range(REPEATS)]
-        best = min(wall for wall, _ in runs)
-        physics = min(p for _, p in runs)
-        print(f"{'/'.join(map(str, scenario)):24s} {POUR_S:.0f} s pour: {1000 * best:6.1f} ms wall "
-              f"(physics {1000 * physics:5.1f} ms), {POUR_S / best:5.0f}x real time, "
-              f"{best / base:5.1f}x the bare loop")
+        wall, cpu, physics = (min(r[i] for r in runs) for i in range(3))
+        print(f"{'/'.join(map(str, scenario)):22s} {POUR_S:.0f} s pour: {1000 * wall:5.1f} ms wall, "
+              f"{1000 * cpu:5.1f} ms CPU: {POUR_S / wall:4.0f}x real time (CPU {POUR_S / cpu:4.0f}x), "
+              f"{wall / base:4.1f}x the bare loop, physics {100 * physics / wall:2.0f}% of the wall time")
 
 
 if __name__ == "__main__":
