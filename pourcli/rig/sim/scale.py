@@ -311,16 +311,17 @@ class SimScale:
         p, z = self._p, self._z
         z[p:p + n] = load
         m = self._blocks.get((n, ()))
-        out = (self._block(n) if m is None else m) @ z[:p + n]  # outputs already in resolution steps
+        out = np.dot(self._block(n) if m is None else m, z[:p + n])  # outputs already in resolution steps
         z[:p] = out[n:]
         y = out[:n]
         dest = self._values[i:i + n]
-        np.multiply(y, y, out=dest)  # y + k y^2: the quadratic nonlinearity
-        dest *= self._k_res
-        dest += y
-        dest += self._add[i:i + n]
+        # y + k y^2 (the quadratic nonlinearity) + drift and noise, rounded to whole resolution steps
+        np.multiply(y, y, out=dest)
+        np.multiply(dest, self._k_res, out=dest)
+        np.add(dest, y, out=dest)
+        np.add(dest, self._add[i:i + n], out=dest)
         np.rint(dest, out=dest)
-        dest *= self._resolution
+        np.multiply(dest, self._resolution, out=dest)
         self._n_in += n
         self._n_out += n
 
