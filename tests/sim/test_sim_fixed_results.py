@@ -3,7 +3,8 @@
 The figures were measured on the rig's physics before it was made faster (commit a7ec008, 1/240 s
 fluid steps, per-step interpolated 1 kHz loads). Any change to the physics that moves them by more
 than `TOLERANCE` is a change of the instrument every headline figure is measured on: re-measure
-them only on purpose, and say why in the commit message.
+them only on purpose, and say why in the commit message. (The cups now pour ~0.1% less: their
+outflow is taken at the midpoint head, where explicit it poured ~0.1% too much at 1/240 s.)
 """
 
 import math
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 from pourcli.containers import load_library
-from pourcli.rig.sim import SimRig
+from pourcli.rig.sim import SimRig, SimRigConfig
 from pourcli.task import PourTask
 
 TICK_S = 1.0 / 60.0
@@ -64,6 +65,23 @@ def pour(container: str, material: str, amount: float, law: str, scale: str | No
             rig.command_velocity(omega(k * TICK_S))
     last = float(np.mean(reading.weight_g)) if len(reading.weight_g) else math.nan
     return rig.truth().received_g, last, worst
+
+
+def test_merged_steps_hardly_change_a_pour():
+    """Taking several fluid steps as one where the source allows it is a speed-up, not a change of physics."""
+    lib = load_library()
+    water = lib.material("water")
+    received = []
+    for merge in (1, 4):
+        rig = SimRig(PourTask(lib.container("red-cup"), water, 400.0, math.nan), seed=0,
+                     config=SimRigConfig(merge_steps=merge))
+        with rig:
+            for k in range(1, 481):
+                rig.clock.sleep_until(k * TICK_S)
+                rig.read()
+                rig.command_velocity(bench(k * TICK_S))
+        received.append(rig.truth().received_g)
+    assert received[1] == pytest.approx(received[0], rel=2e-4)
 
 
 @pytest.mark.parametrize("scenario", list(FIXED), ids=lambda s: "/".join(str(x) for x in s if x is not None))

@@ -9,7 +9,8 @@ Model (the tilting-ladle model of Noda, Terashima et al.; README, "The simulated
 - Flow over the lip: Torricelli per strip of the opening, q_in = c G_in(theta, h), c = lip_cd
   (0.6 sharp .. 0.95 rounded; a round rim gives q ~ h^2, wide openings h^1.5). Viscous liquids are
   limited by the Nusselt film flux over the lip, q_v = G_visc(theta, h) / nu, blended as
-  1/q = 1/q_in + 1/q_v (Re = sqrt(g) h^1.5 / nu is ~1 for syrup at a 5 mm head).
+  1/q = 1/q_in + 1/q_v (Re = sqrt(g) h^1.5 / nu is ~1 for syrup at a 5 mm head). A step's
+  outflow is the flow at its midpoint head (second order: the result hardly depends on the step).
 - Capillary hold-back, hysteretic: flow starts when h exceeds the capillary length sqrt(sigma/rho g)
   (2.7 mm for water, hence a start-up burst) and stops when h falls below `STOP_FRACTION` of it,
   leaving a few mm standing above the lip.
@@ -45,11 +46,10 @@ START_FRACTION = 1.0  # and starts above this fraction of it
 TAYLOR_BUBBLE_FROUDE = 0.45
 MIN_AIR_ML = 1e-3
 NECK_RADIUS_FACTOR = 1.5
-# Merged steps (`SimRigConfig.merge_steps`): with the surface below the lip only the slosh mode moves,
-# integrated exactly at any step; a cup's outflow moves by ~0.1% at two steps as one (explicit in the
-# head), ~0.3% at four; a bottle's glug cycle and its onset keep the fine step.
-MERGE_AT_REST = 4
-MERGE_IN_CUP = 2  # the neck is the part of the profile narrower than this times the lip radius
+# Merged steps (`SimRigConfig.merge_steps`): the slosh mode is integrated exactly at any step and a
+# cup's outflow at the midpoint head, so a cup, and a bottle with its surface below the lip, may take
+# four of the rig's steps as one; a bottle's glug cycle and its onset keep the fine step.
+MERGE_STEPS = 4
 
 
 def neck_length_mm(container: Container) -> float:
@@ -84,7 +84,7 @@ class LiquidPool:
         self._neck_m = neck_length_mm(container) / 1000.0
         self.flowing = False
         # How many of the rig's fluid steps may be taken as one now (`SimRigConfig.merge_steps`).
-        self.merge_steps = MERGE_AT_REST
+        self.merge_steps = MERGE_STEPS
         self.head_mm = 0.0
         self.surface_tilt_deg = 0.0
         self.flow_ml_s = 0.0
@@ -112,10 +112,8 @@ class LiquidPool:
                 self.flowing = False
         elif h > START_FRACTION * self._capillary_mm:
             self.flowing = True
-        if h == 0.0 and not self.flowing:
-            self.merge_steps = MERGE_AT_REST
-        else:
-            self.merge_steps = 1 if self._bottle else MERGE_IN_CUP
+        if self._bottle:
+            self.merge_steps = MERGE_STEPS if h == 0.0 and not self.flowing else 1
         if not self.flowing:
             if self._bottle:
                 self._vent()
@@ -130,6 +128,12 @@ class LiquidPool:
                 self._vent()
             g_in, g_visc, width = tables.lip_flow_at(i, f, h)
             q = self._blend(g_in, g_visc)
+            if not self._bottle and q > 0.0:
+                # The midpoint rule: the flow at the head the pool has half-way through the step, so
+                # the outflow hardly depends on the step (explicit, it poured ~0.1% more at 1/240 s).
+                h_mid = tables.head_for(abs(theta_deg), self.volume_ml - 0.5 * q * dt)[2]
+                g_in, g_visc, width = tables.lip_flow_at(i, f, h_mid)
+                q = self._blend(g_in, g_visc)
             self.jet_m_s = math.sqrt(0.002 * G_M_S2 * h) if q > 0.0 else 0.0  # sqrt(2 g h), h in mm
         self.wetted_width_mm = width if q > 0.0 else 0.0
         out = q * dt if q * dt < self.volume_ml else self.volume_ml

@@ -45,10 +45,11 @@ MIN_SPLASH_G = 0.01  # below this impact force (a drip) there is no splash
 class SimRigConfig:
     substep_s: float = 0.001  # raw scale sample period: the load is handed to the scale at this rate
     fluid_step_s: float = 1.0 / 240.0  # physics step (four per 60 Hz tick)
-    # At most this many fluid steps are taken as one, where the source allows it (its `merge_steps`:
-    # a liquid or grains at rest below the lip, a liquid pouring from a cup; not a glugging bottle,
-    # not an avalanche): results move by ~0.1% (tests/sim/test_sim_fixed_results.py). The motor
-    # keeps the fine step. 1: always the fine step.
+    # At most this many fluid steps are taken as one where the source allows it (its `merge_steps`:
+    # a liquid in a cup, a bottle or grains at rest below the lip; not a glugging bottle nor an
+    # avalanche, nor their onsets): the slosh mode is exact and a cup's outflow second order at any
+    # step, so results move by ~0.01% (tests/sim/test_sim_fixed_results.py). The motor keeps the
+    # fine step. 1: always the fine step.
     merge_steps: int = 4
     surface_dynamics: bool = True  # False: the liquid surface re-levels instantly (quasi-static)
     drop_mm: float = 110.0  # lip to receiver: ~0.15 s of fall
