@@ -60,16 +60,64 @@ class SimMotor:
             self._sent.append((self._t + self.spec.command_delay_s - 1e-9, omega))
 
     def advance(self, dt: float, n: int = 1) -> None:
-        """`n` steps of `dt`; one in which a command on the bus takes effect is split where it does."""
+        """`n` steps of `dt`; one in which a command on the bus takes effect is split where it does.
+
+        The steps before the next command are taken at once (`_run`): the same recurrence, summed.
+        """
         sent = self._sent
-        for _ in range(n):
-            wait = sent[0][0] - self._t if sent else dt
+        while n > 0:
+            wait = sent[0][0] - self._t if sent else math.inf
             if 0.0 < wait < dt:
                 self._step(wait)
                 self._step(dt - wait)
-            else:
+                n -= 1
+                continue
+            if n == 1:
                 self._step(dt)
+                break
+            m = n if wait > n * dt else max(1, int(wait / dt))  # the steps before the command's
+            self._run(dt, m)
+            n -= m
         self._trim()
+
+    def _run(self, dt: float, m: int) -> None:
+        """`m` steps of `dt` in which no command lands, in closed form where nothing clamps.
+
+        Each step's lag v' = v + g (c - v) leaves the error e = c - v times r = 1 - g, so after k
+        steps v_k = c - e r^k and the angle has grown by dt sum v_k = dt (k c - e r (1 - r^k) / g):
+        `_step`'s arithmetic, summed (equal to rounding). Past the acceleration limit, near an end
+        stop, or with a late read longer than a step, it steps.
+        """
+        spec = self.spec
+        c, v, angle = self.command_deg_s, self.velocity_deg_s, self.true_angle_deg
+        e = c - v
+        gain = self._gain(dt)
+        reach = m * dt * max(abs(v), abs(c))
+        if (m < 2 or abs(e * gain) > spec.accel_deg_s2 * dt or spec.read_delay_s > dt
+                or angle - reach <= spec.min_deg or angle + reach >= spec.max_deg):
+            for _ in range(m):
+                self._step(dt)
+            return
+        r = 1.0 - gain
+        rm1 = r ** (m - 1)
+        t0 = self._t
+        before = angle + dt * ((m - 1) * c - e * r * (1.0 - rm1) / gain)  # after m - 1 steps
+        self.true_angle_deg = angle + dt * (m * c - e * r * (1.0 - rm1 * r) / gain)
+        if e != 0.0:
+            self.velocity_deg_s = c - e * rm1 * r
+        self._t = t0 + m * dt
+        # The late read needs the last two step ends only (read_delay_s <= dt).
+        self._angles.append((t0 + (m - 1) * dt, before))
+        self._angles.append((self._t, self.true_angle_deg))
+
+    def _gain(self, dt: float) -> float:
+        """1 - exp(-dt / lag), by step size: the rig's regular sizes recur."""
+        gain = self._lag_gain.get(dt)
+        if gain is None:
+            if len(self._lag_gain) > 8:  # split steps (a command inside a step) come in any size
+                self._lag_gain.clear()
+            gain = self._lag_gain[dt] = 1.0 - math.exp(-dt / self.spec.lag_s)
+        return gain
 
     def step(self, dt: float) -> None:
         self._step(dt)
@@ -83,12 +131,7 @@ class SimMotor:
             self.command_deg_s = sent.popleft()[1]
         v = self.velocity_deg_s
         if v != self.command_deg_s:  # (at the commanded speed the lag has nothing to do)
-            gain = self._lag_gain.get(dt)
-            if gain is None:  # 1 - exp(-dt / lag), by step size: the rig's regular sizes recur
-                if len(self._lag_gain) > 8:  # split steps (a command inside a step) come in any size
-                    self._lag_gain.clear()
-                gain = self._lag_gain[dt] = 1.0 - math.exp(-dt / spec.lag_s)
-            want = (self.command_deg_s - v) * gain
+            want = (self.command_deg_s - v) * self._gain(dt)
             limit = spec.accel_deg_s2 * dt
             v += limit if want > limit else -limit if want < -limit else want
             self.velocity_deg_s = v
