@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.tree import Tree
 
@@ -16,6 +17,7 @@ from pourcli import sessions
 from pourcli.cli.options import ScaleOpt
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
+from pourcli.errors import Interrupted
 from pourcli.gssp import algorithm as gssp
 from pourcli.gssp.practice import GsspError, parse_amounts, practice, practice_amounts
 from pourcli.gssp.state import (
@@ -29,6 +31,7 @@ from pourcli.gssp.state import (
 )
 from pourcli.jobs import GsspJob, PracticeJob, Stopped, gssp_job, practice_job
 from pourcli.pouring import PourResult, PourStopped, error_stats
+from pourcli.workflow import check_seed
 
 
 def register(app: typer.Typer) -> None:
@@ -83,6 +86,7 @@ def practice_cmd(
 
     scale_class = resolve_scale_class("sim", scale)
 
+    check_seed(seed)
     lib = load_library()
     c, m = lib.container(container), lib.material(material)
     seed = seed if seed is not None else random.SystemRandom().randrange(2**20)
@@ -100,8 +104,7 @@ def practice_cmd(
         for k, r in enumerate(done):
             stderr.print(_practice_line(k, r, m.unit))
         if isinstance(outcome, Stopped):
-            stderr.print(f"stopped: {outcome.reason}; the finished practices are in {folder}")
-            raise typer.Exit(130)
+            raise _practice_stopped(outcome.reason, folder, done, m.unit)
         records = outcome
     else:
         records = _practice_with_progress(policy, c, m, reqs, folder, seed, guard=not no_guard, scale=scale_class,
@@ -131,9 +134,15 @@ def _practice_with_progress(policy, c, m, reqs, folder: Path, seed: int, *, guar
 
         try:
             return practice(policy, c, m, reqs, session=folder, seed=seed, guard=guard, scale=scale, on_pour=on_pour)
-        except PourStopped as e:
-            stderr.print(f"stopped: {e}; the finished practices are in {folder}")
-            raise typer.Exit(130) from None
+        except (PourStopped, KeyboardInterrupt) as e:
+            raise _practice_stopped(str(e) or "interrupted", folder, done, m.unit) from None
+
+
+def _practice_stopped(reason: str, folder: Path, done: Sequence[PourResult], unit: str) -> Interrupted:
+    """Ctrl-C or SIGTERM during practice: the finished practices are kept (exit code 130/143)."""
+    return Interrupted(f"stopped ({reason}): {len(done)} finished practices kept in {folder}",
+                       {"session": folder.name, "unit": unit, "n": len(done),
+                        "practices": [result_json(r) for r in done]})
 
 
 def _practice_line(k: int, r: PourResult, unit: str) -> str:
@@ -230,6 +239,10 @@ def gssp_cmd(
         folder = sessions.resolve_session(resume)
         state = gssp.resume(folder)
     else:
+        from pourcli.learn import registry
+
+        check_seed(seed)
+        check_seed(eval_seed, "--eval-seed")
         lib = load_library()
         lib.container(container), lib.material(material)  # unknown ids fail before a session is made
         demos = tuple(str(sessions.resolve_session(s).resolve()) for s in (with_demos or []))
@@ -239,6 +252,7 @@ def gssp_cmd(
             max_iterations=max_iterations, epochs=epochs, eval_pours=eval_pours, eval_seed=eval_seed,
             seed=seed, with_demos=demos, guard=not no_guard, scale=resolve_scale_class("sim", scale),
         ).check()
+        registry.find_model(config.base_model)  # an unknown model fails before a session is made
         folder = sessions.resolve_session(session or _stamp("gssp"), create=True)
         state = gssp.start(config, folder)
     if not json:
@@ -249,8 +263,7 @@ def gssp_cmd(
 
         outcome = run_with_dashboard(GsspJob(str(folder)), gssp_job)
         if isinstance(outcome, Stopped):
-            stderr.print(f"stopped ({outcome.reason}); continue with: pour gssp --resume {folder.name}")
-            raise typer.Exit(130)
+            raise _gssp_stopped(outcome.reason, folder)
         state = outcome
     else:
         with _pour_progress() as progress:
@@ -258,13 +271,19 @@ def gssp_cmd(
                 state = gssp.run(state, folder, _Progress(progress, json))
             except (PourStopped, KeyboardInterrupt) as e:
                 progress.stop()
-                stderr.print(f"stopped ({e or 'Ctrl-C'}); continue with: pour gssp --resume {folder.name}")
-                raise typer.Exit(130) from None
+                raise _gssp_stopped(str(e) or "Ctrl-C", folder) from None
     doc = gssp.report(state, folder)
     if json:
         print_json(doc)
         return
     _print_report(doc)
+
+
+def _gssp_stopped(reason: str, folder: Path) -> Interrupted:
+    """Ctrl-C or SIGTERM during GSSP: everything finished is in the session, and the run resumes there."""
+    resume = f"pour gssp --resume {folder.name}"
+    return Interrupted(f"stopped ({reason}); continue with: {resume}",
+                       {**gssp.report(gssp.resume(folder), folder), "resume": resume})
 
 
 def _print_report(doc: dict) -> None:
@@ -296,7 +315,7 @@ def models_cmd(
     """The models and their lineage (as the paper's model-relationship figure), ranges and errors."""
     from pourcli.learn import registry
 
-    rows = [(depth, entry, _model_json(entry)) for depth, entry in registry.lineage()]
+    rows = [(depth, entry, _model_json(entry, registry.model_problem(entry))) for depth, entry in registry.lineage()]
     if json:
         print_json({"models": [{**doc, "depth": depth} for depth, _, doc in rows]})
         return
@@ -311,11 +330,12 @@ def models_cmd(
     stdout.print(tree)
 
 
-def _model_json(entry) -> dict:
+def _model_json(entry, problem: str = "") -> dict:
+    """A model's `pour models --json` entry; a broken one (card, weights, values) has "error" instead."""
     card = entry.card
-    if card is None:
-        return {"id": entry.id, "source": entry.source, "path": str(entry.path), "error": entry.error,
-                "parent": None}
+    if card is None or problem:
+        return {"id": entry.id, "source": entry.source, "path": str(entry.path), "error": problem or entry.error,
+                "parent": card.parent if card is not None else None}
     g = card.gssp
     return {
         "id": entry.id,
@@ -335,7 +355,7 @@ def _model_json(entry) -> dict:
 
 def _model_line(doc: dict) -> str:
     if "error" in doc:
-        return f"[bold]{doc['id']}[/]  [red]{doc['error']}[/]"
+        return f"[bold]{doc['id']}[/]  [red]broken: {escape(doc['error'])}[/]"
     parts = [f"[bold]{doc['id']}[/]"]
     g = doc["gssp"]
     if g:

@@ -3,18 +3,47 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 
 from rich.console import Console
+
+from pourcli import interrupts
 
 stderr = Console(stderr=True, highlight=False, soft_wrap=True)
 stdout = Console(highlight=False)
 
 
+_printed: list[bool] = []
+
+
 def print_json(doc: object) -> None:
-    """Exactly one JSON document on stdout."""
-    sys.stdout.write(json.dumps(doc, indent=2, allow_nan=False, default=str) + "\n")
+    """Exactly one JSON document on stdout; after Ctrl-C or SIGTERM its status says "interrupted"."""
+    if isinstance(doc, dict) and interrupts.received():
+        doc = {**doc, "status": "interrupted", "signal": interrupts.received()}
+    _printed.append(True)
+    sys.stdout.write(json.dumps(_finite(doc), indent=2, allow_nan=False, default=str) + "\n")
     sys.stdout.flush()
+
+
+def _finite(value: object) -> object:
+    """JSON has no NaN or Infinity: a number that is not finite is null."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def printed_json() -> bool:
+    """Whether this command already printed its JSON document."""
+    return bool(_printed)
+
+
+def reset() -> None:
+    _printed.clear()
 
 
 def is_interactive() -> bool:

@@ -19,9 +19,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from pourcli import workspace
+from pourcli.errors import OperationFailed
 from pourcli.learn.card import ModelCard, ModelError
 from pourcli.learn.ptfile import UnsupportedWeights, read_state_dict
 from pourcli.policy.lstm import PARAMETER_NAMES, LSTMPolicy, PeepholeWeights
+from pourcli.sessions import rescue_dir
 
 if TYPE_CHECKING:
     import torch
@@ -149,6 +151,17 @@ def read_weights(path: Path) -> dict[str, np.ndarray]:
     return {k: v.detach().cpu().double().numpy() for k, v in state.items()}
 
 
+def model_problem(entry: ModelEntry) -> str:
+    """Why a listed model cannot pour ("" when it loads): its card, its weights or their values."""
+    if entry.card is None:
+        return entry.error
+    try:
+        load_model(entry.id)  # the listed entry is the one its id loads (a shadowed one is not listed)
+    except ModelError as e:
+        return str(e)
+    return ""
+
+
 def next_model_id() -> str:
     """The next free `M<k>` id (M1, M2, ...) across the workspace and the shipped models."""
     taken = {e.id for e in list_models()}
@@ -168,13 +181,42 @@ def check_new_model_id(model_id: str) -> str:
     return model_id
 
 
+def check_models_writable() -> Path:
+    """The workspace's models/ folder, created and proven writable; one line if it is not."""
+    root = workspace.models_dir()
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        probe = root / f".probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise ModelError(f"cannot write models to {root}: {e.strerror or e}") from None
+    return root
+
+
 def save_model(card: ModelCard, state: Mapping[str, torch.Tensor | np.ndarray]) -> Path:
     """Write `models/<card.id>/` in the workspace, all at once (a new folder renamed into place)."""
-    import torch
-
     check_new_model_id(card.id)
     check_weights(card, state, card.id)
-    root = workspace.models_dir()
+    try:
+        return _write_model(workspace.models_dir(), card, state)
+    except OSError as e:  # the workspace failed after the epochs: the trained weights must not be lost
+        try:
+            kept = _write_model(rescue_dir() / "models", card, state)
+        except OSError:
+            raise ModelError(f"could not write model {card.id!r}: {e.strerror or e}") from None
+        raise ModelRescued(f"could not write model {card.id!r} into {workspace.models_dir()} ({e.strerror or e}); "
+                           f"it is kept in {kept}") from None
+
+
+class ModelRescued(OperationFailed):
+    """The trained model could not be written into the workspace and was written elsewhere (exit code 1)."""
+
+
+def _write_model(root: Path, card: ModelCard, state: Mapping[str, torch.Tensor | np.ndarray]) -> Path:
+    """`root/<card.id>/` all at once: a new folder renamed into place."""
+    import torch
+
     final = root / card.id
     root.mkdir(parents=True, exist_ok=True)
     tmp = root / f".tmp-{card.id}-{os.getpid()}"
@@ -184,9 +226,9 @@ def save_model(card: ModelCard, state: Mapping[str, torch.Tensor | np.ndarray]) 
         tensors = {k: torch.as_tensor(v).detach().cpu().float().clone() for k, v in state.items()}
         torch.save(tensors, tmp / WEIGHTS)
         card.write(tmp / CARD)
-        os.rename(tmp, final)  # fails if another process created the id meanwhile
-    except OSError as e:
-        raise ModelError(f"could not write model {card.id!r}: {e}") from None
+        if final.exists():
+            raise ModelError(f"model {card.id!r} was created meanwhile by another process; choose another --out")
+        os.rename(tmp, final)  # fails if another process created the id meanwhile (a non-empty folder)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return final
