@@ -3,16 +3,17 @@
 Physics is integrated lazily up to `clock.now()` whenever the rig is read or commanded, in fixed
 fluid steps (`fluid_step_s`, 1/240 s: four per 60 Hz tick) with integration that is exact or
 implicit where the dynamics are stiff (the slosh mode, the glugging neck, the lip film), so the
-result hardly depends on the step. With a `VirtualClock` the pour loop runs as fast as the CPU
-allows; with a `PacedClock` the identical loop runs in real time.
+result hardly depends on the step; where the source allows it, several steps are taken as one
+(`merge_steps`). With a `VirtualClock` the pour loop runs as fast as the CPU allows; with a
+`PacedClock` the identical loop runs in real time.
 
 Each step: the motor moves; the source (liquid pool or grain pile) sheds what is above its lip;
 liquids pass through the lip film; the stream carries parcels down to the receiver. The scale
 senses, once per raw sample (`substep_s`, 1 kHz), tare + received mass + stream impact (+ anything
-`place_on_scale` put there), interpolated between steps, plus the splash of the stream hitting the
-receiver: seeded force noise of `SPLASH_FRACTION` of the impact force (zero without a stream). Mass
-is conserved exactly: initial = source + film + in flight + received + spilled (tilting back past
-upright pours over the far rim, onto the floor).
+`place_on_scale` put there), interpolated between steps (in numpy, once per advance), plus the
+splash of the stream hitting the receiver: seeded force noise of `SPLASH_FRACTION` of the impact
+force (zero without a stream). Mass is conserved exactly: initial = source + film + in flight +
+received + spilled (tilting back past upright pours over the far rim, onto the floor).
 """
 
 from __future__ import annotations
