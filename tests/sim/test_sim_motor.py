@@ -81,3 +81,19 @@ def test_no_bus_delay_is_the_old_behaviour():
     m.command(20.0)
     v = run(m, 0.003)
     assert v[0] > 0.0 and abs(m.angle_deg - m.true_angle_deg) <= MotorSpec().resolution_deg / 2
+
+
+def test_advancing_several_steps_at_once_follows_the_step_by_step_motor():
+    """`advance(dt, n)` sums the lag recurrence in closed form between commands: the same trajectory."""
+    dt = 1.0 / 240.0
+    merged, stepped = SimMotor(), SimMotor()
+    for tick in range(240):
+        omega = 60.0 if tick < 60 else -90.0 if tick < 100 else 15.0 if tick < 180 else 0.0
+        for motor in (merged, stepped):
+            motor.command(omega)
+        merged.advance(dt, 4)
+        for _ in range(4):
+            stepped.advance(dt, 1)
+        assert merged.true_angle_deg == pytest.approx(stepped.true_angle_deg, abs=1e-9)
+        assert merged.velocity_deg_s == pytest.approx(stepped.velocity_deg_s, abs=1e-9)
+        assert merged.angle_deg == stepped.angle_deg  # the late, quantized read
