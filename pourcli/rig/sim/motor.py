@@ -46,7 +46,8 @@ class SimMotor:
         self.command_deg_s = 0.0  # the command in effect
         self._t = 0.0  # time the motor has been stepped to
         self._sent: deque[tuple[float, float]] = deque()  # (takes effect at, command) on the bus
-        self._angles: deque[tuple[float, float]] = deque()  # (time, true angle) of the last steps, for the late read
+        self._angles: list[tuple[float, float]] = []  # (time, true angle) of the last steps, for the late read
+        self._lag_gain: dict[float, float] = {}  # by step size
 
     def command(self, omega_deg_s: float) -> None:
         """Send a velocity command: it takes effect `command_delay_s` from now."""
@@ -58,25 +59,98 @@ class SimMotor:
         else:
             self._sent.append((self._t + self.spec.command_delay_s - 1e-9, omega))
 
-    def step(self, dt: float) -> None:
-        spec = self.spec
-        self._t += dt
+    def advance(self, dt: float, n: int = 1) -> None:
+        """`n` steps of `dt`; one in which a command on the bus takes effect is split where it does.
+
+        The steps before the next command are taken at once (`_run`): the same recurrence, summed.
+        """
         sent = self._sent
-        while sent and sent[0][0] <= self._t:
+        while n > 0:
+            wait = sent[0][0] - self._t if sent else math.inf
+            if 0.0 < wait < dt:
+                self._step(wait)
+                self._step(dt - wait)
+                n -= 1
+                continue
+            if n == 1:
+                self._step(dt)
+                break
+            m = n if wait > n * dt else max(1, int(wait / dt))  # the steps before the command's
+            self._run(dt, m)
+            n -= m
+        self._trim()
+
+    def _run(self, dt: float, m: int) -> None:
+        """`m` steps of `dt` in which no command lands, in closed form where nothing clamps.
+
+        Each step's lag v' = v + g (c - v) leaves the error e = c - v times r = 1 - g, so after k
+        steps v_k = c - e r^k and the angle has grown by dt sum v_k = dt (k c - e r (1 - r^k) / g):
+        `_step`'s arithmetic, summed (equal to rounding). Past the acceleration limit, near an end
+        stop, or with a late read longer than a step, it steps.
+        """
+        spec = self.spec
+        c, v, angle = self.command_deg_s, self.velocity_deg_s, self.true_angle_deg
+        e = c - v
+        gain = self._gain(dt)
+        reach = m * dt * max(abs(v), abs(c))
+        if (m < 2 or abs(e * gain) > spec.accel_deg_s2 * dt or spec.read_delay_s > dt
+                or angle - reach <= spec.min_deg or angle + reach >= spec.max_deg):
+            for _ in range(m):
+                self._step(dt)
+            return
+        r = 1.0 - gain
+        rm1 = r ** (m - 1)
+        t0 = self._t
+        before = angle + dt * ((m - 1) * c - e * r * (1.0 - rm1) / gain)  # after m - 1 steps
+        self.true_angle_deg = angle + dt * (m * c - e * r * (1.0 - rm1 * r) / gain)
+        if e != 0.0:
+            self.velocity_deg_s = c - e * rm1 * r
+        self._t = t0 + m * dt
+        # The late read needs the last two step ends only (read_delay_s <= dt).
+        self._angles.append((t0 + (m - 1) * dt, before))
+        self._angles.append((self._t, self.true_angle_deg))
+
+    def _gain(self, dt: float) -> float:
+        """1 - exp(-dt / lag), by step size: the rig's regular sizes recur."""
+        gain = self._lag_gain.get(dt)
+        if gain is None:
+            if len(self._lag_gain) > 8:  # split steps (a command inside a step) come in any size
+                self._lag_gain.clear()
+            gain = self._lag_gain[dt] = 1.0 - math.exp(-dt / self.spec.lag_s)
+        return gain
+
+    def step(self, dt: float) -> None:
+        self._step(dt)
+        self._trim()
+
+    def _step(self, dt: float) -> None:
+        spec = self.spec
+        t = self._t = self._t + dt
+        sent = self._sent
+        while sent and sent[0][0] <= t:
             self.command_deg_s = sent.popleft()[1]
-        want = (self.command_deg_s - self.velocity_deg_s) * (1.0 - math.exp(-dt / spec.lag_s))
-        limit = spec.accel_deg_s2 * dt
-        self.velocity_deg_s += max(-limit, min(limit, want))
-        angle = self.true_angle_deg + self.velocity_deg_s * dt
+        v = self.velocity_deg_s
+        if v != self.command_deg_s:  # (at the commanded speed the lag has nothing to do)
+            want = (self.command_deg_s - v) * self._gain(dt)
+            limit = spec.accel_deg_s2 * dt
+            v += limit if want > limit else -limit if want < -limit else want
+            self.velocity_deg_s = v
+        angle = self.true_angle_deg + v * dt
         if angle <= spec.min_deg or angle >= spec.max_deg:
             angle = max(spec.min_deg, min(spec.max_deg, angle))
             self.velocity_deg_s = 0.0  # against an end stop
         self.true_angle_deg = angle
-        # The angles of the last `read_delay_s` and one step before, for the late read (any step size).
-        angles = self._angles
-        angles.append((self._t, angle))
-        while len(angles) > 2 and angles[1][0] <= self._t - spec.read_delay_s:
-            angles.popleft()
+        self._angles.append((t, angle))
+
+    def _trim(self) -> None:
+        """Keep the angles of the last `read_delay_s` and one step before, for the late read (any step size)."""
+        angles, late = self._angles, self._t - self.spec.read_delay_s
+        if len(angles) > 2:
+            if angles[-2][0] <= late:  # the usual case: the last step spans the late read
+                del angles[:-2]
+            else:
+                while len(angles) > 2 and angles[1][0] <= late:
+                    del angles[0]
 
     def pending_s(self) -> float | None:
         """Time until the next command on the bus takes effect (None: nothing on the bus)."""
