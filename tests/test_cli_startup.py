@@ -53,8 +53,9 @@ def test_listing_and_show_from_the_index_open_no_hdf5(workspace: Path, pour_cli)
     assert imported_by(["show", trial], workspace) == []
 
 
-def test_a_pour_imports_no_torch(workspace: Path) -> None:
-    assert "torch" not in imported_by(["run", "--target", "100", "--json", "--seed", "1"], workspace)
+def test_a_pour_imports_no_torch_and_no_scipy(workspace: Path) -> None:
+    imported = imported_by(["run", "--target", "100", "--json", "--seed", "1"], workspace)
+    assert "torch" not in imported and "scipy" not in imported
 
 
 def test_a_mistyped_command_is_a_usage_error(pour_cli) -> None:

@@ -195,3 +195,23 @@ def test_a_read_costs_a_block_product_not_a_python_loop_per_sample():
     _, a, _ = run(scale(seed=3), load, read_every=3000)
     _, b, _ = run(scale(seed=3), load, read_every=1)
     assert len(a) == len(b) and np.allclose(a, b, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", sorted(SCALE_CLASSES))
+@pytest.mark.parametrize("dt", [0.0005, 0.001, 0.002])
+def test_the_numpy_discretization_equals_scipys_zero_order_hold(name: str, dt: float) -> None:
+    from scipy.signal import cont2discrete
+
+    from pourcli.rig.sim.scale import _linear_chain
+
+    spec = SCALE_CLASSES[name]
+    wn = 2.0 * math.pi * spec.natural_hz
+    p = 2 + len(spec.filter_tau_s)
+    a, b = np.zeros((p, p)), np.zeros((p, 1))
+    a[0, 1], a[1, 0], a[1, 1], b[1, 0] = 1.0, -wn * wn, -2.0 * spec.damping * wn, wn * wn
+    for i, tau in enumerate(spec.filter_tau_s, start=2):
+        a[i, i - 1 if i > 2 else 0], a[i, i] = 1.0 / tau, -1.0 / tau
+    a_d, b_d, *_ = cont2discrete((a, b, np.eye(p), np.zeros((p, 1))), dt, method="zoh")
+    got_a, got_b, _ = _linear_chain(spec, dt)
+    np.testing.assert_allclose(got_a, a_d, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got_b, b_d[:, 0], rtol=0, atol=1e-12)

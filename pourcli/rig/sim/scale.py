@@ -136,8 +136,6 @@ _BLOCKS: dict[tuple[ScaleSpec, float], dict[tuple[int, tuple[int, ...]], np.ndar
 @functools.cache
 def _linear_chain(spec: ScaleSpec, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(A, B, C) of platform + lags, discretized with a zero-order hold at `dt`."""
-    from scipy.linalg import expm  # scipy only when a scale is built
-
     wn = 2.0 * math.pi * spec.natural_hz
     p = 2 + len(spec.filter_tau_s)
     a = np.zeros((p, p))
@@ -150,8 +148,28 @@ def _linear_chain(spec: ScaleSpec, dt: float) -> tuple[np.ndarray, np.ndarray, n
     c[-1 if spec.filter_tau_s else 0] = spec.gain
     m = np.zeros((p + 1, p + 1))
     m[:p, :p], m[:p, p] = a * dt, b * dt
-    e = expm(m)
+    e = _expm(m)
     return e[:p, :p], e[:p, p], c
+
+
+def _expm(m: np.ndarray) -> np.ndarray:
+    """exp(m) of a small matrix by scaling and squaring a Taylor series, in numpy.
+
+    scipy.linalg.expm would do, but importing scipy.linalg costs ~0.2 s, more than a simulated
+    pour; the chain's matrices are at most 6 x 6. Scaled to norm <= 1/2, 20 Taylor terms are past
+    float64 precision (0.5^20 / 20! ~ 4e-25), and the squarings keep it to ~1e-14 for these matrices.
+    """
+    norm = float(np.abs(m).sum(axis=0).max())  # the 1-norm
+    squarings = max(0, math.ceil(math.log2(norm / 0.5))) if norm > 0.5 else 0
+    a = m / 2.0**squarings
+    term = np.eye(len(m))
+    e = term.copy()
+    for k in range(1, 21):
+        term = term @ a / k
+        e += term
+    for _ in range(squarings):
+        e = e @ e
+    return e
 
 
 class SimScale:
