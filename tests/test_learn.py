@@ -117,6 +117,12 @@ def test_padding_and_the_per_trial_loss() -> None:
     want = np.mean([np.mean(((s.y - norm.y_mean) / norm.y_std) ** 2) for s in seqs])
     assert float(batch.loss(y_hat)) == pytest.approx(want)
     assert static_ranges(seqs)["f_2pour_g"][0] == min(s.x[0, 3] for s in seqs)
+    # longest first, so the network can skip the padding; the loss is the same either way
+    assert list(batch.lengths) == sorted(map(len, seqs), reverse=True) and len(set(batch.lengths)) > 1
+    assert batch.weights[batch.lengths[-1] :, -1].abs().sum() == 0
+    net = PouringNet().double().eval()
+    with torch.no_grad():
+        assert float(batch.loss(net(batch.x, batch.lengths))) == pytest.approx(float(batch.loss(net(batch.x))))
 
 
 def test_train_write_load_and_fine_tune(home: Path) -> None:

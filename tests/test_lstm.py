@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from pourcli.containers import Container, Material
-from pourcli.learn.peephole import PeepholeLSTMFunction, PouringNet
+from pourcli.learn.peephole import PeepholeLSTMFunction, PouringNet, active_columns
 from pourcli.policy.base import Observation
 from pourcli.policy.lstm import FEATURES, LSTMPolicy, Normalization, PeepholeWeights
 from pourcli.task import PourTask
@@ -81,6 +81,40 @@ def test_gradcheck_float64() -> None:
         for s in ((4 * n, inputs), (4 * n, n), (4 * n,), (n,), (n,), (n,))
     ]
     assert torch.autograd.gradcheck(PeepholeLSTMFunction.apply, (x, *params))
+
+
+def test_gradcheck_float64_skipping_ended_sequences() -> None:
+    torch.manual_seed(1)
+    steps, batch, inputs, n = 7, 4, 6, 4
+    x = torch.randn(steps, batch, inputs, dtype=torch.float64, requires_grad=True)
+    params = [
+        torch.randn(*s, dtype=torch.float64, requires_grad=True)
+        for s in ((4 * n, inputs), (4 * n, n), (4 * n,), (n,), (n,), (n,))
+    ]
+    for lengths in ([7, 5, 3, 1], [3, 7, 2, 1]):  # sorted or not: the prefix up to the last one running
+        active = active_columns(lengths, steps)
+        assert torch.autograd.gradcheck(lambda *a, active=active: PeepholeLSTMFunction.apply(*a, active), (x, *params))
+    assert active_columns([7, 5, 3, 1], steps) == [4, 3, 3, 2, 2, 1, 1]
+    assert active_columns([3, 7, 2, 1], steps) == [4, 3, 2, 2, 2, 2, 2]
+
+
+def test_skipping_the_padding_changes_neither_the_valid_outputs_nor_the_masked_gradient() -> None:
+    net = _net(4).double()
+    lengths = [40, 33, 20, 20, 5]
+    x = torch.randn(40, 5, 6, dtype=torch.float64)
+    valid = torch.arange(40)[:, None] < torch.tensor(lengths)[None]
+    weights = torch.rand(40, 5, dtype=torch.float64) * valid
+    outs, grads = [], []
+    for given in (None, lengths):
+        net.zero_grad()
+        y = net(x, given)
+        (weights * (y - 0.3) ** 2).sum().backward()
+        outs.append(y.detach())
+        grads.append({k: p.grad.clone() for k, p in net.named_parameters()})
+    torch.testing.assert_close(outs[1][valid], outs[0][valid], rtol=0, atol=1e-12)
+    assert torch.all(outs[1][~valid] == net.head.bias.detach())  # h = 0 past the end
+    for k in grads[0]:
+        torch.testing.assert_close(grads[1][k], grads[0][k], rtol=1e-10, atol=1e-12)
 
 
 def _autograd_reference(x: torch.Tensor, cell: torch.nn.Module) -> torch.Tensor:

@@ -93,7 +93,8 @@ def split(n: int, seed: int, val_fraction: float = VAL_FRACTION) -> tuple[np.nda
 
 @dataclass(frozen=True)
 class PaddedBatch:
-    """Normalized, right-padded, time-major tensors; `weights` turn squared errors into the loss.
+    """Normalized, right-padded, time-major tensors, longest sequence first (so the network can
+    skip the padding); `weights` turn squared errors into the loss.
 
     loss = sum(weights * (y_hat - y)^2) = mean over trials of each trial's mean squared error.
     """
@@ -101,13 +102,15 @@ class PaddedBatch:
     x: torch.Tensor  # (T, N, 6)
     y: torch.Tensor  # (T, N)
     weights: torch.Tensor  # (T, N): 1 / (len_i * N) on valid ticks, 0 on padding
+    lengths: tuple[int, ...]  # per column, non-increasing
 
     def loss(self, y_hat: torch.Tensor) -> torch.Tensor:
         return (self.weights * (y_hat - self.y) ** 2).sum()
 
 
 def pad(sequences: Sequence[TrialSequence], norm: Normalization, dtype: torch.dtype = torch.float32) -> PaddedBatch:
-    n, steps = len(sequences), max(len(s) for s in sequences)
+    sequences = sorted(sequences, key=len, reverse=True)  # stable: equal lengths keep their order
+    n, steps = len(sequences), len(sequences[0])
     mean, std = np.asarray(norm.mean), np.asarray(norm.std)
     x = np.zeros((steps, n, N_FEATURES))
     y = np.zeros((steps, n))
@@ -116,4 +119,4 @@ def pad(sequences: Sequence[TrialSequence], norm: Normalization, dtype: torch.dt
         x[: len(s), k] = (s.x - mean) / std
         y[: len(s), k] = (s.y - norm.y_mean) / norm.y_std
         weights[: len(s), k] = 1.0 / (len(s) * n)
-    return PaddedBatch(*(torch.from_numpy(a).to(dtype) for a in (x, y, weights)))
+    return PaddedBatch(*(torch.from_numpy(a).to(dtype) for a in (x, y, weights)), tuple(len(s) for s in sequences))

@@ -7,13 +7,15 @@ few whole-sequence ops, and leaves only six small ops per step in the backward r
 projection for all steps is one matmul, and so are the weight gradients.
 
 Sequences are time-major (T, B, features), right-padded; the cell is causal, so padding after a
-sequence's end never reaches its valid steps, and only the loss needs a mask.
+sequence's end never reaches its valid steps, and only the loss needs a mask. Given the sequences'
+lengths, the cell skips the padding: step t runs on the leading columns up to the last sequence
+still going, so a batch sorted longest first (as `dataset.pad` makes it) computes only its valid steps.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 
 import numpy as np
@@ -43,6 +45,9 @@ _TANH_ARG_SCALE = (0.5, 0.5, 1.0, 0.5)  # per gate, order i, f, g, o
 class PeepholeLSTMFunction(torch.autograd.Function):
     """h(1..T) of a zero-initialised peephole LSTM over x (T, B, I); gate order i, f, g, o.
 
+    `active[t]` (non-increasing, at most B): step t runs on columns [0, active[t]) only; h of the
+    columns past it is 0 from that step on. None: every step runs on all B columns.
+
     The per-step recurrences run in numpy on zero-copy views of the torch buffers: a numpy call on
     a (16 x 221) slice costs ~1.5 us against ~3-6 us for the same torch eager op. The state is
     unit-major, (H, B) per step, and the gates (T, 4, H, B), so every per-step slice (a gate block,
@@ -50,29 +55,34 @@ class PeepholeLSTMFunction(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, x, weight_ih, weight_hh, bias, peep_i, peep_f, peep_o):
+    def forward(ctx, x, weight_ih, weight_hh, bias, peep_i, peep_f, peep_o, active=None):
         steps, batch, _ = x.shape
+        active = [batch] * steps if active is None else active
         n = weight_hh.shape[1]
         scale = x.new_tensor(_TANH_ARG_SCALE).repeat_interleave(n)[:, None]  # (4H, 1)
         # The input part of every step's pre-activations in one batched matmul.
         gates = torch.matmul(weight_ih * scale, x.transpose(1, 2)).add_(bias[:, None] * scale)
         cells = x.new_zeros(steps + 1, n, batch)  # cells[t + 1] = c(t); cells[0] = 0
         hidden = x.new_zeros(steps + 1, n, batch)  # likewise h
-        tanh_c = x.new_empty(steps, n, batch)
+        tanh_c = x.new_zeros(steps, n, batch)
         a = gates.view(steps, 4, n, batch).numpy()
         c_all, h_all, tc = cells.numpy(), hidden.numpy(), tanh_c.numpy()
         w_hh = weight_hh * scale
         p_if = (0.5 * torch.stack((peep_i, peep_f))[:, :, None]).numpy()  # (2, H, 1)
         p_o = (0.5 * peep_o[:, None]).numpy()
-        tmp_if = np.empty((2, n, batch), a.dtype)
-        tmp = tmp_if[0]
+        tmp_full = np.empty((2, n, batch), a.dtype)
         a_steps, h_steps = gates.unbind(0), hidden.unbind(0)
         with _one_thread():
-            for t in range(steps):
-                c_prev, c = c_all[t], c_all[t + 1]
-                i, f, g, o = a[t]
-                a_if, a_ifg = a[t, :2], a[t, :3]
-                a_steps[t].addmm_(w_hh, h_steps[t])
+            for t, b in enumerate(active):
+                if b == batch:
+                    c_prev, c, tc_t, h_next, at, tmp_if = c_all[t], c_all[t + 1], tc[t], h_all[t + 1], a[t], tmp_full
+                    a_steps[t].addmm_(w_hh, h_steps[t])
+                else:
+                    c_prev, c, tc_t, h_next = c_all[t, :, :b], c_all[t + 1, :, :b], tc[t, :, :b], h_all[t + 1, :, :b]
+                    at, tmp_if = a[t, :, :, :b], tmp_full[:, :, :b]
+                    a_steps[t][:, :b].addmm_(w_hh, h_steps[t][:, :b])
+                i, f, g, o = at
+                a_if, a_ifg, tmp = at[:2], at[:3], tmp_if[0]
                 np.multiply(p_if, c_prev, out=tmp_if)
                 np.add(a_if, tmp_if, out=a_if)
                 np.tanh(a_ifg, out=a_ifg)
@@ -86,10 +96,11 @@ class PeepholeLSTMFunction(torch.autograd.Function):
                 np.tanh(o, out=o)
                 np.multiply(o, 0.5, out=o)
                 np.add(o, 0.5, out=o)
-                np.tanh(c, out=tc[t])
-                np.multiply(o, tc[t], out=h_all[t + 1])
+                np.tanh(c, out=tc_t)
+                np.multiply(o, tc_t, out=h_next)
         ctx.save_for_backward(x, weight_ih, weight_hh, peep_i, peep_f, peep_o)
         ctx.activations = (gates.view(steps, 4, n, batch), cells, hidden, tanh_c)
+        ctx.active = active
         return hidden[1:].transpose(1, 2)
 
     @staticmethod
@@ -113,7 +124,9 @@ class PeepholeLSTMFunction(torch.autograd.Function):
         torch.ops.aten.sigmoid_backward.grad_input(c_prev, f, grad_input=k_f)
         torch.ops.aten.tanh_backward.grad_input(i, g, grad_input=k_g)
         k_carry = torch.addcmul(f, k_i, peep_i[:, None]).addcmul_(k_f, peep_f[:, None])
-        grad_a = gates.new_empty(steps, 4, n, batch)
+        active = ctx.active
+        # zeros: the columns a step skips have no gradient (and the weight gradients sum over all)
+        grad_a = gates.new_zeros(steps, 4, n, batch)
         da = grad_a.numpy()
         kc, kcarry, kifg, ko = k_c.numpy(), k_carry.numpy(), k_ifg.numpy(), k_o.numpy()
         weight_hh_t = weight_hh.t()
@@ -124,13 +137,22 @@ class PeepholeLSTMFunction(torch.autograd.Function):
         da_steps, gh_steps = grad_a.view(steps, 4 * n, batch).unbind(0), grad_h.unbind(0)
         with _one_thread():
             for t in range(steps - 1, -1, -1):
-                if t < steps - 1:
-                    torch.addmm(gh_steps[t], weight_hh_t, da_steps[t + 1], out=dh_t)
-                np.multiply(dh, kc[t], out=dc)
-                np.add(dc, carry, out=dc)
-                np.multiply(dc, kcarry[t], out=carry)
-                np.multiply(dc, kifg[t], out=da[t, :3])
-                np.multiply(dh, ko[t], out=da[t, 3])
+                b = active[t]
+                if b == batch:
+                    if t < steps - 1:
+                        torch.addmm(gh_steps[t], weight_hh_t, da_steps[t + 1], out=dh_t)
+                    dh_b, dc_b, carry_b, da_t = dh, dc, carry, da[t]
+                    kc_t, kcarry_t, kifg_t, ko_t = kc[t], kcarry[t], kifg[t], ko[t]
+                else:  # the columns past b have ended: their dh, carry and da stay 0
+                    if t < steps - 1:
+                        torch.addmm(gh_steps[t][:, :b], weight_hh_t, da_steps[t + 1][:, :b], out=dh_t[:, :b])
+                    dh_b, dc_b, carry_b, da_t = dh[:, :b], dc[:, :b], carry[:, :b], da[t, :, :, :b]
+                    kc_t, kcarry_t, kifg_t, ko_t = kc[t, :, :b], kcarry[t, :, :b], kifg[t, :, :, :b], ko[t, :, :b]
+                np.multiply(dh_b, kc_t, out=dc_b)
+                np.add(dc_b, carry_b, out=dc_b)
+                np.multiply(dc_b, kcarry_t, out=carry_b)
+                np.multiply(dc_b, kifg_t, out=da_t[:3])
+                np.multiply(dh_b, ko_t, out=da_t[3])
         da_all = grad_a.view(steps, 4 * n, batch)
         grad_x = torch.matmul(weight_ih.t(), da_all).transpose(1, 2) if ctx.needs_input_grad[0] else None
         grad_w_ih = torch.bmm(da_all, x).sum(0)
@@ -140,7 +162,7 @@ class PeepholeLSTMFunction(torch.autograd.Function):
         grad_p_i = (da_i * c_prev).sum((0, 2))
         grad_p_f = (da_f * c_prev).sum((0, 2))
         grad_p_o = (da_o * c).sum((0, 2))
-        return grad_x, grad_w_ih, grad_w_hh, grad_bias, grad_p_i, grad_p_f, grad_p_o
+        return grad_x, grad_w_ih, grad_w_hh, grad_bias, grad_p_i, grad_p_f, grad_p_o, None
 
 
 class PeepholeLSTM(nn.Module):
@@ -164,11 +186,20 @@ class PeepholeLSTM(nn.Module):
         for p in self.parameters():
             nn.init.uniform_(p, -bound, bound)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x (T, B, I) -> h (T, B, H)."""
+    def forward(self, x: torch.Tensor, lengths: Sequence[int] | None = None) -> torch.Tensor:
+        """x (T, B, I) -> h (T, B, H); with `lengths`, h is 0 past each sequence's end."""
         return PeepholeLSTMFunction.apply(
-            x, self.weight_ih, self.weight_hh, self.bias, self.peep_i, self.peep_f, self.peep_o
+            x, self.weight_ih, self.weight_hh, self.bias, self.peep_i, self.peep_f, self.peep_o,
+            None if lengths is None else active_columns(lengths, x.shape[0]),
         )
+
+
+def active_columns(lengths: Sequence[int], steps: int) -> list[int]:
+    """Per step, 1 + the last column whose sequence is still going (0 once all have ended)."""
+    last = np.zeros(steps + 1, dtype=np.int64)  # last[t]: 1 + the last column with length > t
+    for column, length in enumerate(lengths):
+        last[: min(int(length), steps)] = column + 1
+    return last[:steps].tolist()
 
 
 class PouringNet(nn.Module):
@@ -182,9 +213,9 @@ class PouringNet(nn.Module):
         self.dropout_p = dropout
         self.head = nn.Linear(hidden_size, 1)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x (T, B, I) -> y (T, B)."""
-        h = self.cell(x).transpose(1, 2)  # (T, H, B): the cell's own memory layout, no copy either way
+    def forward(self, x: torch.Tensor, lengths: Sequence[int] | None = None) -> torch.Tensor:
+        """x (T, B, I) -> y (T, B); with `lengths`, steps past a sequence's end are not computed (y = bias)."""
+        h = self.cell(x, lengths).transpose(1, 2)  # (T, H, B): the cell's own memory layout, no copy either way
         if self.training and self.dropout_p > 0:
             # rand < p is ~3x faster than nn.Dropout's bernoulli_ here (7 vs 22 ms per epoch).
             keep = torch.rand_like(h) >= self.dropout_p

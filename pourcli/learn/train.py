@@ -45,6 +45,7 @@ class TrainConfig:
     dropout: float = 0.5
     val_fraction: float = VAL_FRACTION
     threads: int = 2  # the per-step ops run on one thread anyway; the whole-sequence ops use these
+    patience: int | None = None  # stop once the validation loss has not improved for this many epochs
 
 
 @dataclass(frozen=True)
@@ -94,18 +95,20 @@ def fit(
             for epoch in range(1, config.epochs + 1):
                 net.train()
                 opt.zero_grad(set_to_none=True)
-                loss = train_batch.loss(net(train_batch.x))
+                loss = train_batch.loss(net(train_batch.x, train_batch.lengths))
                 loss.backward()
                 opt.step()
                 train_loss = loss.item()
                 net.eval()
                 with torch.no_grad():
-                    val_loss = float(val_batch.loss(net(val_batch.x)))
+                    val_loss = float(val_batch.loss(net(val_batch.x, val_batch.lengths)))
                 if val_loss < best[0]:
                     best = (val_loss, epoch, train_loss)
                     best_state = copy.deepcopy(net.state_dict())
                 if on_epoch is not None:
                     on_epoch(EpochReport(epoch, config.epochs, train_loss, val_loss, best[0], best[1]))
+                if config.patience is not None and epoch - best[1] >= config.patience:
+                    break
         except KeyboardInterrupt:
             interrupted = True
             epoch -= 1  # the interrupted epoch did not finish
