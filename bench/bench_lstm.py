@@ -3,6 +3,8 @@
 An epoch is forward, masked per-trial MSE, backward and an Adam step on one padded batch of
 221 sequences x 520 steps x 6 inputs (16 units, dropout 0.5, linear head), as in training.
 The baseline, nn.LSTM (no peepholes, oneDNN kernel), runs on the same batch in the same run.
+The peephole net runs twice: on the whole padded batch, and told the lengths (the batch sorted
+longest first, as `dataset.pad` makes it), so it skips the padding as training does.
 Also times the numpy policy's per-tick inference. Run: .venv/bin/python bench/bench_lstm.py
 """
 
@@ -29,8 +31,8 @@ class TorchLSTM(nn.Module):
         super().__init__()
         self.lstm = nn.LSTM(input_size, hidden_size)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.lstm(x)[0]
+    def forward(self, x: torch.Tensor, lengths: list[int] | None = None) -> torch.Tensor:
+        return self.lstm(x)[0]  # the baseline always runs the whole padded batch
 
 
 class TorchDropoutNet(PouringNet):
@@ -40,8 +42,9 @@ class TorchDropoutNet(PouringNet):
         super().__init__()
         self.torch_dropout = nn.Dropout(0.5)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.head(self.torch_dropout(self.cell(x))).squeeze(-1)
+    def forward(self, x: torch.Tensor, lengths: list[int] | None = None) -> torch.Tensor:
+        h = self.cell(x, lengths)
+        return self.head(self.torch_dropout(h)).squeeze(-1)
 
 
 def make_net(cell: str, dropout: str) -> PouringNet:
@@ -52,23 +55,28 @@ def make_net(cell: str, dropout: str) -> PouringNet:
     return net
 
 
-def padded_batch(steps: int, batch: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def padded_batch(steps: int, batch: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, list[int]]:
+    """x, y, loss weights and lengths, the columns sorted longest first."""
     g = torch.Generator().manual_seed(seed)
     lengths = torch.randint(steps // 3, steps + 1, (batch,), generator=g)
     lengths[0] = steps
+    lengths = lengths.sort(descending=True).values
     x = torch.randn(steps, batch, 6, generator=g)
     y = torch.randn(steps, batch, generator=g)
     mask = (torch.arange(steps)[:, None] < lengths[None, :]).float()
     weights = mask / (lengths.float() * batch)  # per-trial mean, then the mean over trials
-    return x * mask[..., None], y * mask, weights
+    return x * mask[..., None], y * mask, weights, lengths.tolist()
 
 
-def epoch_timer(model: nn.Module, x: torch.Tensor, y: torch.Tensor, w: torch.Tensor) -> Callable[[], None]:
+def epoch_timer(
+    model: nn.Module, x: torch.Tensor, y: torch.Tensor, w: torch.Tensor, lengths: list[int] | None = None
+) -> Callable[[], None]:
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    args = (x,) if lengths is None else (x, lengths)
 
     def epoch() -> None:
         opt.zero_grad(set_to_none=True)
-        loss = (w * (model(x) - y) ** 2).sum()
+        loss = (w * (model(*args) - y) ** 2).sum()
         loss.backward()
         opt.step()
 
@@ -116,17 +124,21 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    x, y, w = padded_batch(args.steps, args.batch)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {args.batch} x {args.steps} steps x 6")
+    x, y, w, lengths = padded_batch(args.steps, args.batch)
+    valid = sum(lengths) / (args.steps * args.batch)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {args.batch} x {args.steps} steps x 6, "
+          f"{valid:.0%} of the steps valid")
     print("ms per epoch (forward, masked loss, backward, Adam), median; ratio = peephole / nn.LSTM")
     for dropout in ("fast", "torch"):
-        ours = epoch_timer(make_net("peephole", dropout), x, y, w)
-        base = epoch_timer(make_net("nn.LSTM", dropout), x, y, w)
-        ms_ours, ms_base = interleaved_median_ms(ours, base, args.repeats)
-        print(
-            f"dropout={dropout:5s}  peephole (custom BPTT) {ms_ours:6.1f}   nn.LSTM {ms_base:6.1f}   "
-            f"ratio {ms_ours / ms_base:4.2f}x (goal <= 1.5x)   2000 epochs: {2000 * ms_ours / 60000:.1f} min"
-        )
+        for skip in (False, True):
+            ours = epoch_timer(make_net("peephole", dropout), x, y, w, lengths if skip else None)
+            base = epoch_timer(make_net("nn.LSTM", dropout), x, y, w)
+            ms_ours, ms_base = interleaved_median_ms(ours, base, args.repeats)
+            print(
+                f"dropout={dropout:5s} {'skip padding' if skip else 'whole batch '}  peephole {ms_ours:6.1f}   "
+                f"nn.LSTM {ms_base:6.1f}   ratio {ms_ours / ms_base:4.2f}x (goal <= 1.0x)   "
+                f"2000 epochs: {2000 * ms_ours / 60000:.1f} min"
+            )
     med, p99 = inference_latency_us(20000)
     print(f"numpy policy step: median {med:.1f} us, p99 {p99:.1f} us (goal p99 < 100 us)")
 

@@ -15,7 +15,7 @@ from pourcli.learn import card as card_mod
 from pourcli.learn.dataset import fit_normalization, pad, split, static_ranges, trial_sequence, unusable_reason
 from pourcli.learn.peephole import PouringNet
 from pourcli.learn.registry import DEFAULT_MODEL_ID, ModelError, list_models, load_model, save_model
-from pourcli.learn.train import TrainConfig, fine_tune, train_model
+from pourcli.learn.train import FINE_TUNE_LR, FINE_TUNE_PATIENCE, SCRATCH_LR, TrainConfig, fine_tune, train_model
 
 
 def pour_trial(rng: np.random.Generator, *, H: float = 120.0, D: float = 80.0, kind: str = "demo") -> sessions.Trial:
@@ -158,6 +158,11 @@ def test_train_write_load_and_fine_tune(home: Path) -> None:
     assert [e.id for e in list_models()] == ["T1", "T2"]
     with pytest.raises(ModelError, match="already exists"):
         save_model(tuned.card, load_model("T2").state_dict)
+    # a fine-tune's own defaults: the larger step, and it stops once the validation loss stalls
+    assert tuned.card.metrics["lr"] == FINE_TUNE_LR and tuned.card.metrics["patience"] == FINE_TUNE_PATIENCE
+    assert card.metrics["lr"] == SCRATCH_LR and card.metrics["patience"] == 0
+    stalled = fine_tune("T1", practice, model_id="T3", config=TrainConfig(epochs=400, patience=3))
+    assert stalled.card.epochs_run == stalled.card.best_epoch + 3 < 400
 
 
 def test_a_card_that_does_not_match_its_weights_is_a_clear_error(home: Path) -> None:

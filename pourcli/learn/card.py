@@ -35,7 +35,7 @@ class ModelCard:
     # One entry per session: {"session", "path", "trials": [file names], "sha256"}.
     training_data: list[dict] = field(default_factory=list)
     epochs: int = 0  # asked for
-    epochs_run: int = 0  # done (fewer after Ctrl-C)
+    epochs_run: int = 0  # done (fewer after Ctrl-C or an early stop)
     best_epoch: int = 0
     best_val_loss: float = float("nan")  # per-trial MSE in normalized output units
     metrics: dict[str, Any] = field(default_factory=dict)  # figures; "eval": a recorded evaluation

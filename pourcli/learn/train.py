@@ -35,17 +35,34 @@ from pourcli.learn.registry import Model, check_new_model_id, load_model, next_m
 from pourcli.policy.lstm import Normalization
 from pourcli.sessions import Trial, TrialError
 
+SCRATCH_LR = 1e-3
+# A fine-tune starts near a good model: a larger step with early stopping reaches the same accuracy
+# in a fraction of the epochs (wine bottle, 36 practices: best validation loss by epoch ~70 at 1e-2
+# against ~300 at 1e-3, and the evaluation error no worse; bench/bench_gssp.py measures it).
+FINE_TUNE_LR = 1e-2
+FINE_TUNE_PATIENCE = 20
+
 
 @dataclass(frozen=True)
 class TrainConfig:
-    epochs: int = 2000
-    lr: float = 1e-3
+    epochs: int = 2000  # at most
+    lr: float | None = None  # None: SCRATCH_LR from scratch, FINE_TUNE_LR from a parent's weights
     seed: int = 0
     hidden_size: int = 16
     dropout: float = 0.5
     val_fraction: float = VAL_FRACTION
-    threads: int = 2  # the per-step ops run on one thread anyway; the whole-sequence ops use these
-    patience: int | None = None  # stop once the validation loss has not improved for this many epochs
+    # One thread: the per-step ops run on one anyway, and on a busy 2-core machine a second thread
+    # made the whole-sequence ops several times slower (bench/bench_lstm.py --threads 2).
+    threads: int = 1
+    # Stop once the validation loss has not improved for this many epochs; 0: never.
+    # None: never from scratch, FINE_TUNE_PATIENCE from a parent's weights.
+    patience: int | None = None
+
+    def resolved(self, fine_tune: bool) -> TrainConfig:
+        """The config with the defaults of a fine-tune or of training from scratch filled in."""
+        lr = self.lr if self.lr is not None else FINE_TUNE_LR if fine_tune else SCRATCH_LR
+        patience = self.patience if self.patience is not None else FINE_TUNE_PATIENCE if fine_tune else 0
+        return replace(self, lr=lr, patience=patience)
 
 
 @dataclass(frozen=True)
@@ -78,7 +95,11 @@ def fit(
     init_state: Mapping[str, torch.Tensor | np.ndarray] | None = None,
     on_epoch: Callable[[EpochReport], None] | None = None,
 ) -> FitResult:
-    """Full-batch Adam on the padded, masked training set; keeps the model with the lowest validation loss."""
+    """Full-batch Adam on the padded, masked training set; keeps the model with the lowest validation loss.
+
+    Starting from `init_state` is a fine-tune (see `TrainConfig.resolved`).
+    """
+    config = config.resolved(fine_tune=init_state is not None)
     threads = torch.get_num_threads()
     torch.set_num_threads(max(1, config.threads))
     try:
@@ -107,8 +128,8 @@ def fit(
                     best_state = copy.deepcopy(net.state_dict())
                 if on_epoch is not None:
                     on_epoch(EpochReport(epoch, config.epochs, train_loss, val_loss, best[0], best[1]))
-                if config.patience is not None and epoch - best[1] >= config.patience:
-                    break
+                if config.patience and epoch - best[1] >= config.patience:
+                    break  # the validation loss stopped improving
         except KeyboardInterrupt:
             interrupted = True
             epoch -= 1  # the interrupted epoch did not finish
@@ -190,6 +211,7 @@ def _train_and_save(
         norm, init_state = parent.card.normalization, parent.state_dict
         config = replace(config, hidden_size=parent.card.hidden_size, dropout=parent.card.dropout)
         ranges = _merge_ranges(parent.card.ranges, static_ranges(seqs))
+    config = config.resolved(fine_tune=parent is not None)
     result = fit(train_seqs, val_seqs, norm, config, init_state=init_state, on_epoch=on_epoch)
     card = ModelCard(
         id=model_id,
@@ -211,6 +233,7 @@ def _train_and_save(
             "interrupted": result.interrupted,
             "train_seconds": round(result.seconds, 2),
             "lr": config.lr,
+            "patience": config.patience,
         },
         parent=parent.id if parent else None,
         created_at=sessions.now_iso(),
