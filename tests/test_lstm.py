@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from pourcli.containers import Container, Material
-from pourcli.learn.peephole import PeepholeLSTMFunction, PouringNet, active_columns
+from pourcli.learn.peephole import PeepholeLSTMFunction, PouringNet, runs_of
 from pourcli.policy.base import Observation
 from pourcli.policy.lstm import FEATURES, LSTMPolicy, Normalization, PeepholeWeights
 from pourcli.task import PourTask
@@ -91,11 +91,24 @@ def test_gradcheck_float64_skipping_ended_sequences() -> None:
         torch.randn(*s, dtype=torch.float64, requires_grad=True)
         for s in ((4 * n, inputs), (4 * n, n), (4 * n,), (n,), (n,), (n,))
     ]
-    for lengths in ([7, 5, 3, 1], [3, 7, 2, 1]):  # sorted or not: the prefix up to the last one running
-        active = active_columns(lengths, steps)
-        assert torch.autograd.gradcheck(lambda *a, active=active: PeepholeLSTMFunction.apply(*a, active), (x, *params))
-    assert active_columns([7, 5, 3, 1], steps) == [4, 3, 3, 2, 2, 1, 1]
-    assert active_columns([3, 7, 2, 1], steps) == [4, 3, 2, 2, 2, 2, 2]
+    for runs in (((0, 3, 4), (3, 5, 3), (5, 7, 1)), ((0, 2, 4), (2, 6, 2)), runs_of([3, 7, 2, 1], steps, keep=1.0)):
+        assert torch.autograd.gradcheck(lambda *a, runs=runs: PeepholeLSTMFunction.apply(*a, runs), (x, *params))
+
+
+def test_runs_cover_every_valid_step_and_shrink_in_steps() -> None:
+    assert runs_of([7, 5, 3, 1], 7, keep=1.0) == ((0, 1, 4), (1, 3, 3), (3, 5, 2), (5, 7, 1))
+    assert runs_of([7, 5, 3, 1], 7, keep=0.5) == ((0, 3, 4), (3, 5, 2), (5, 7, 1))
+    assert runs_of([3, 7, 2, 1], 7, keep=1.0) == ((0, 1, 4), (1, 2, 3), (2, 7, 2))  # unsorted: up to the last running
+    assert runs_of([4, 2], 9) == ((0, 2, 2), (2, 4, 1)) and runs_of([0, 0], 5) == ()
+    lengths = np.random.default_rng(0).integers(1, 500, 200)
+    lengths[::-1].sort()
+    runs = runs_of(lengths.tolist(), 500)
+    assert len(runs) < 40 and runs[0][0] == 0 and runs[-1][1] == lengths[0]
+    assert all(a[1] == b[0] and a[2] > b[2] for a, b in zip(runs, runs[1:], strict=False))
+    for start, _, width in runs:
+        assert np.all(lengths[width:] <= start)  # every column still going is inside its run
+    work = sum((stop - start) * width for start, stop, width in runs)
+    assert lengths.sum() <= work < 1.2 * lengths.sum()
 
 
 def test_skipping_the_padding_changes_neither_the_valid_outputs_nor_the_masked_gradient() -> None:

@@ -8,8 +8,9 @@ projection for all steps is one matmul, and so are the weight gradients.
 
 Sequences are time-major (T, B, features), right-padded; the cell is causal, so padding after a
 sequence's end never reaches its valid steps, and only the loss needs a mask. Given the sequences'
-lengths, the cell skips the padding: step t runs on the leading columns up to the last sequence
-still going, so a batch sorted longest first (as `dataset.pad` makes it) computes only its valid steps.
+lengths, the cell skips most of the padding: it runs in stretches of steps, each on the leading
+columns up to the last sequence still going, so a batch sorted longest first (as `dataset.pad`
+makes it) computes little more than its valid steps.
 """
 
 from __future__ import annotations
@@ -40,129 +41,155 @@ def _one_thread() -> Iterator[None]:
 # sigmoid(z) = (1 + tanh(z / 2)) / 2: numpy has a SIMD tanh but no sigmoid. The halving is folded
 # into the i, f, o rows of the weights (and the peepholes), so one tanh call covers i, f and g.
 _TANH_ARG_SCALE = (0.5, 0.5, 1.0, 0.5)  # per gate, order i, f, g, o
+RUN_KEEP = 0.85  # see `runs_of`: at most ~15% of a run's work is padding
 
 
 class PeepholeLSTMFunction(torch.autograd.Function):
     """h(1..T) of a zero-initialised peephole LSTM over x (T, B, I); gate order i, f, g, o.
 
-    `active[t]` (non-increasing, at most B): step t runs on columns [0, active[t]) only; h of the
-    columns past it is 0 from that step on. None: every step runs on all B columns.
+    `segments`: (start, stop, width) runs of steps, in order, covering [0, stop of the last) with
+    non-increasing widths; the steps of a run compute the leading `width` columns only, and h is 0
+    for the columns (and steps) left out. None: one run of all T steps on all B columns.
 
     The per-step recurrences run in numpy on zero-copy views of the torch buffers: a numpy call on
-    a (16 x 221) slice costs ~1.5 us against ~3-6 us for the same torch eager op. The state is
-    unit-major, (H, B) per step, and the gates (T, 4, H, B), so every per-step slice (a gate block,
-    the (i, f) pair, the (i, f, g) triple) is contiguous. Whole-sequence work stays in torch.
+    a (16 x 221) slice costs ~1.5 us against ~3-6 us for the same torch eager op. Each run has its
+    own buffers, unit-major: the state (H, width) per step and the gates (steps, 4, H, width), so
+    every per-step slice (a gate block, the (i, f) pair, the (i, f, g) triple) is contiguous (a
+    strided view makes numpy's tanh ~2x slower). Whole-run work stays in torch.
     """
 
     @staticmethod
-    def forward(ctx, x, weight_ih, weight_hh, bias, peep_i, peep_f, peep_o, active=None):
+    def forward(ctx, x, weight_ih, weight_hh, bias, peep_i, peep_f, peep_o, segments=None):
         steps, batch, _ = x.shape
-        active = [batch] * steps if active is None else active
+        segments = ((0, steps, batch),) if segments is None else segments
         n = weight_hh.shape[1]
         scale = x.new_tensor(_TANH_ARG_SCALE).repeat_interleave(n)[:, None]  # (4H, 1)
-        # The input part of every step's pre-activations in one batched matmul.
-        gates = torch.matmul(weight_ih * scale, x.transpose(1, 2)).add_(bias[:, None] * scale)
-        cells = x.new_zeros(steps + 1, n, batch)  # cells[t + 1] = c(t); cells[0] = 0
-        hidden = x.new_zeros(steps + 1, n, batch)  # likewise h
-        tanh_c = x.new_zeros(steps, n, batch)
-        a = gates.view(steps, 4, n, batch).numpy()
-        c_all, h_all, tc = cells.numpy(), hidden.numpy(), tanh_c.numpy()
-        w_hh = weight_hh * scale
+        w_ih, b_ih, w_hh = weight_ih * scale, bias[:, None] * scale, weight_hh * scale
         p_if = (0.5 * torch.stack((peep_i, peep_f))[:, :, None]).numpy()  # (2, H, 1)
         p_o = (0.5 * peep_o[:, None]).numpy()
-        tmp_full = np.empty((2, n, batch), a.dtype)
-        a_steps, h_steps = gates.unbind(0), hidden.unbind(0)
+        out = x.new_zeros(steps, n, batch)
+        runs = []
         with _one_thread():
-            for t, b in enumerate(active):
-                if b == batch:
-                    c_prev, c, tc_t, h_next, at, tmp_if = c_all[t], c_all[t + 1], tc[t], h_all[t + 1], a[t], tmp_full
-                    a_steps[t].addmm_(w_hh, h_steps[t])
+            for start, stop, width in segments:
+                # The input part of the run's pre-activations in one batched matmul.
+                gates = torch.matmul(w_ih, x[start:stop, :width].transpose(1, 2)).add_(b_ih)
+                cells = x.new_empty(stop - start + 1, n, width)  # cells[k + 1] = c(start + k)
+                hidden = x.new_empty(stop - start + 1, n, width)  # likewise h
+                if runs:  # carry the state over from the (wider) run before
+                    cells[0], hidden[0] = runs[-1][1][-1, :, :width], runs[-1][2][-1, :, :width]
                 else:
-                    c_prev, c, tc_t, h_next = c_all[t, :, :b], c_all[t + 1, :, :b], tc[t, :, :b], h_all[t + 1, :, :b]
-                    at, tmp_if = a[t, :, :, :b], tmp_full[:, :, :b]
-                    a_steps[t][:, :b].addmm_(w_hh, h_steps[t][:, :b])
-                i, f, g, o = at
-                a_if, a_ifg, tmp = at[:2], at[:3], tmp_if[0]
-                np.multiply(p_if, c_prev, out=tmp_if)
-                np.add(a_if, tmp_if, out=a_if)
-                np.tanh(a_ifg, out=a_ifg)
-                np.multiply(a_if, 0.5, out=a_if)
-                np.add(a_if, 0.5, out=a_if)  # now sigmoid of the i, f pre-activations
-                np.multiply(f, c_prev, out=c)
-                np.multiply(i, g, out=tmp)
-                np.add(c, tmp, out=c)
-                np.multiply(p_o, c, out=tmp)
-                np.add(o, tmp, out=o)
-                np.tanh(o, out=o)
-                np.multiply(o, 0.5, out=o)
-                np.add(o, 0.5, out=o)
-                np.tanh(c, out=tc_t)
-                np.multiply(o, tc_t, out=h_next)
+                    cells[0], hidden[0] = 0.0, 0.0
+                tanh_c = x.new_empty(stop - start, n, width)
+                _forward_run(gates, cells, hidden, tanh_c, w_hh, p_if, p_o)
+                out[start:stop, :, :width] = hidden[1:]
+                runs.append((gates.view(stop - start, 4, n, width), cells, hidden, tanh_c))
         ctx.save_for_backward(x, weight_ih, weight_hh, peep_i, peep_f, peep_o)
-        ctx.activations = (gates.view(steps, 4, n, batch), cells, hidden, tanh_c)
-        ctx.active = active
-        return hidden[1:].transpose(1, 2)
+        ctx.runs, ctx.segments = runs, segments
+        return out.transpose(1, 2)
 
     @staticmethod
     @once_differentiable
     def backward(ctx, grad_out):
         x, weight_ih, weight_hh, peep_i, peep_f, peep_o = ctx.saved_tensors
-        gates, cells, hidden, tanh_c = ctx.activations  # gates hold the activations i, f, g, o
-        steps, n, batch = tanh_c.shape
-        grad_h = grad_out.transpose(1, 2).contiguous()  # (T, H, B); free when it comes from PouringNet
-        i, f, g, o = gates.unbind(1)
-        c_prev, c = cells[:-1], cells[1:]
-        sig_bw, tanh_bw = torch.ops.aten.sigmoid_backward, torch.ops.aten.tanh_backward
-        # The factors that turn dh(t) and dc(t) into gate gradients, for all steps at once
-        # (sigmoid_backward(g, s) = g s (1 - s), tanh_backward(g, t) = g (1 - t^2), one kernel each):
-        #   d a_o = dh k_o;  dc = dh k_c + carry;  carry(t-1) = dc k_carry;  d a_{i,f,g} = dc k_ifg.
-        k_o = sig_bw(tanh_c, o)
-        k_c = tanh_bw(o, tanh_c).addcmul_(k_o, peep_o[:, None])
-        k_ifg = gates.new_empty(steps, 3, n, batch)
-        k_i, k_f, k_g = k_ifg.unbind(1)
-        torch.ops.aten.sigmoid_backward.grad_input(g, i, grad_input=k_i)
-        torch.ops.aten.sigmoid_backward.grad_input(c_prev, f, grad_input=k_f)
-        torch.ops.aten.tanh_backward.grad_input(i, g, grad_input=k_g)
-        k_carry = torch.addcmul(f, k_i, peep_i[:, None]).addcmul_(k_f, peep_f[:, None])
-        active = ctx.active
-        # zeros: the columns a step skips have no gradient (and the weight gradients sum over all)
-        grad_a = gates.new_zeros(steps, 4, n, batch)
-        da = grad_a.numpy()
-        kc, kcarry, kifg, ko = k_c.numpy(), k_carry.numpy(), k_ifg.numpy(), k_o.numpy()
-        weight_hh_t = weight_hh.t()
-        dh_t = grad_h[steps - 1].clone()
-        dh = dh_t.numpy()
-        dc = np.empty_like(dh)
-        carry = np.zeros_like(dh)
-        da_steps, gh_steps = grad_a.view(steps, 4 * n, batch).unbind(0), grad_h.unbind(0)
+        grad_h_all = grad_out.transpose(1, 2)  # (T, H, B); contiguous when it comes from PouringNet
+        n = weight_hh.shape[1]
+        grad_x = torch.zeros_like(x) if ctx.needs_input_grad[0] else None
+        grad_w_ih, grad_w_hh = torch.zeros_like(weight_ih), torch.zeros_like(weight_hh)
+        grad_bias, grad_p_i, grad_p_f, grad_p_o = (x.new_zeros(4 * n), *(torch.zeros_like(peep_i) for _ in range(3)))
+        dh_in = carry_in = None  # what the first step of the run after hands back to the run before
         with _one_thread():
-            for t in range(steps - 1, -1, -1):
-                b = active[t]
-                if b == batch:
-                    if t < steps - 1:
-                        torch.addmm(gh_steps[t], weight_hh_t, da_steps[t + 1], out=dh_t)
-                    dh_b, dc_b, carry_b, da_t = dh, dc, carry, da[t]
-                    kc_t, kcarry_t, kifg_t, ko_t = kc[t], kcarry[t], kifg[t], ko[t]
-                else:  # the columns past b have ended: their dh, carry and da stay 0
-                    if t < steps - 1:
-                        torch.addmm(gh_steps[t][:, :b], weight_hh_t, da_steps[t + 1][:, :b], out=dh_t[:, :b])
-                    dh_b, dc_b, carry_b, da_t = dh[:, :b], dc[:, :b], carry[:, :b], da[t, :, :, :b]
-                    kc_t, kcarry_t, kifg_t, ko_t = kc[t, :, :b], kcarry[t, :, :b], kifg[t, :, :, :b], ko[t, :, :b]
-                np.multiply(dh_b, kc_t, out=dc_b)
-                np.add(dc_b, carry_b, out=dc_b)
-                np.multiply(dc_b, kcarry_t, out=carry_b)
-                np.multiply(dc_b, kifg_t, out=da_t[:3])
-                np.multiply(dh_b, ko_t, out=da_t[3])
-        da_all = grad_a.view(steps, 4 * n, batch)
-        grad_x = torch.matmul(weight_ih.t(), da_all).transpose(1, 2) if ctx.needs_input_grad[0] else None
-        grad_w_ih = torch.bmm(da_all, x).sum(0)
-        grad_w_hh = torch.bmm(da_all, hidden[:-1].transpose(1, 2)).sum(0)
-        grad_bias = da_all.sum((0, 2))
-        da_i, da_f, _, da_o = grad_a.unbind(1)
-        grad_p_i = (da_i * c_prev).sum((0, 2))
-        grad_p_f = (da_f * c_prev).sum((0, 2))
-        grad_p_o = (da_o * c).sum((0, 2))
+            for (start, stop, width), (gates, cells, hidden, tanh_c) in zip(
+                reversed(ctx.segments), reversed(ctx.runs), strict=True
+            ):
+                grad_h = grad_h_all[start:stop, :, :width].contiguous()
+                carry = x.new_zeros(n, width)
+                if dh_in is not None:
+                    grad_h[-1, :, : dh_in.shape[1]] += dh_in
+                    carry[:, : carry_in.shape[1]] = carry_in
+                grad_a = _backward_run(gates, cells, tanh_c, grad_h, carry, weight_hh, peep_i, peep_f, peep_o)
+                da_all = grad_a.view(stop - start, 4 * n, width)
+                dh_in, carry_in = weight_hh.t() @ da_all[0], carry
+                xs = x[start:stop, :width]
+                if grad_x is not None:
+                    grad_x[start:stop, :width] = torch.matmul(weight_ih.t(), da_all).transpose(1, 2)
+                grad_w_ih += torch.bmm(da_all, xs).sum(0)
+                grad_w_hh += torch.bmm(da_all, hidden[:-1].transpose(1, 2)).sum(0)
+                grad_bias += da_all.sum((0, 2))
+                da_i, da_f, _, da_o = grad_a.unbind(1)
+                grad_p_i += (da_i * cells[:-1]).sum((0, 2))
+                grad_p_f += (da_f * cells[:-1]).sum((0, 2))
+                grad_p_o += (da_o * cells[1:]).sum((0, 2))
         return grad_x, grad_w_ih, grad_w_hh, grad_bias, grad_p_i, grad_p_f, grad_p_o, None
+
+
+def _forward_run(gates, cells, hidden, tanh_c, w_hh, p_if, p_o) -> None:
+    """The recurrence over one run, in place: gates (steps, 4H, width) in pre-activations (input part)
+    out activations; cells[k + 1], hidden[k + 1] and tanh_c[k] of each step k."""
+    steps, _, width = gates.shape
+    n = w_hh.shape[1]
+    a = gates.view(steps, 4, n, width).numpy()
+    c_all, h_all, tc = cells.numpy(), hidden.numpy(), tanh_c.numpy()
+    tmp_if = np.empty((2, n, width), a.dtype)
+    tmp = tmp_if[0]
+    a_steps, h_steps = gates.unbind(0), hidden.unbind(0)
+    for t in range(steps):
+        c_prev, c = c_all[t], c_all[t + 1]
+        i, f, g, o = a[t]
+        a_if, a_ifg = a[t, :2], a[t, :3]
+        a_steps[t].addmm_(w_hh, h_steps[t])
+        np.multiply(p_if, c_prev, out=tmp_if)
+        np.add(a_if, tmp_if, out=a_if)
+        np.tanh(a_ifg, out=a_ifg)
+        np.multiply(a_if, 0.5, out=a_if)
+        np.add(a_if, 0.5, out=a_if)  # now sigmoid of the i, f pre-activations
+        np.multiply(f, c_prev, out=c)
+        np.multiply(i, g, out=tmp)
+        np.add(c, tmp, out=c)
+        np.multiply(p_o, c, out=tmp)
+        np.add(o, tmp, out=o)
+        np.tanh(o, out=o)
+        np.multiply(o, 0.5, out=o)
+        np.add(o, 0.5, out=o)
+        np.tanh(c, out=tc[t])
+        np.multiply(o, tc[t], out=h_all[t + 1])
+
+
+def _backward_run(gates, cells, tanh_c, grad_h, carry, weight_hh, peep_i, peep_f, peep_o) -> torch.Tensor:
+    """d loss / d pre-activations (steps, 4, H, width) of one run, given dh of its steps (including
+    what later runs hand back); `carry` enters as the dc that flows back into the run's last step
+    and leaves as the one that flows out of its first step into c of the step before."""
+    steps, n, width = tanh_c.shape
+    i, f, g, o = gates.unbind(1)  # the activations
+    c_prev = cells[:-1]
+    sig_bw, tanh_bw = torch.ops.aten.sigmoid_backward, torch.ops.aten.tanh_backward
+    # The factors that turn dh(t) and dc(t) into gate gradients, for all steps at once
+    # (sigmoid_backward(g, s) = g s (1 - s), tanh_backward(g, t) = g (1 - t^2), one kernel each):
+    #   d a_o = dh k_o;  dc = dh k_c + carry;  carry(t-1) = dc k_carry;  d a_{i,f,g} = dc k_ifg.
+    k_o = sig_bw(tanh_c, o)
+    k_c = tanh_bw(o, tanh_c).addcmul_(k_o, peep_o[:, None])
+    k_ifg = gates.new_empty(steps, 3, n, width)
+    k_i, k_f, k_g = k_ifg.unbind(1)
+    torch.ops.aten.sigmoid_backward.grad_input(g, i, grad_input=k_i)
+    torch.ops.aten.sigmoid_backward.grad_input(c_prev, f, grad_input=k_f)
+    torch.ops.aten.tanh_backward.grad_input(i, g, grad_input=k_g)
+    k_carry = torch.addcmul(f, k_i, peep_i[:, None]).addcmul_(k_f, peep_f[:, None])
+    grad_a = gates.new_empty(steps, 4, n, width)
+    da = grad_a.numpy()
+    kc, kcarry, kifg, ko = k_c.numpy(), k_carry.numpy(), k_ifg.numpy(), k_o.numpy()
+    weight_hh_t = weight_hh.t()
+    dh_t = grad_h[steps - 1].clone()
+    dh, cy = dh_t.numpy(), carry.numpy()
+    dc = np.empty_like(dh)
+    da_steps, gh_steps = grad_a.view(steps, 4 * n, width).unbind(0), grad_h.unbind(0)
+    for t in range(steps - 1, -1, -1):
+        if t < steps - 1:
+            torch.addmm(gh_steps[t], weight_hh_t, da_steps[t + 1], out=dh_t)
+        np.multiply(dh, kc[t], out=dc)
+        np.add(dc, cy, out=dc)
+        np.multiply(dc, kcarry[t], out=cy)
+        np.multiply(dc, kifg[t], out=da[t, :3])
+        np.multiply(dh, ko[t], out=da[t, 3])
+    return grad_a
 
 
 class PeepholeLSTM(nn.Module):
@@ -190,16 +217,30 @@ class PeepholeLSTM(nn.Module):
         """x (T, B, I) -> h (T, B, H); with `lengths`, h is 0 past each sequence's end."""
         return PeepholeLSTMFunction.apply(
             x, self.weight_ih, self.weight_hh, self.bias, self.peep_i, self.peep_f, self.peep_o,
-            None if lengths is None else active_columns(lengths, x.shape[0]),
+            None if lengths is None else runs_of(lengths, x.shape[0]),
         )
 
 
-def active_columns(lengths: Sequence[int], steps: int) -> list[int]:
-    """Per step, 1 + the last column whose sequence is still going (0 once all have ended)."""
-    last = np.zeros(steps + 1, dtype=np.int64)  # last[t]: 1 + the last column with length > t
+def runs_of(lengths: Sequence[int], steps: int, keep: float = RUN_KEEP) -> tuple[tuple[int, int, int], ...]:
+    """(start, stop, width) runs that cover every column's valid steps and little of the padding.
+
+    A step needs the columns up to the last one whose sequence is still going (all of them in a
+    batch sorted longest first, fewer further on); a new, narrower run starts once that is at most
+    `keep` of the current run's width. Each run costs a few whole-run ops, so widths shrink in steps.
+    """
+    need = np.zeros(steps + 1, dtype=np.int64)  # need[t]: 1 + the last column with length > t
     for column, length in enumerate(lengths):
-        last[: min(int(length), steps)] = column + 1
-    return last[:steps].tolist()
+        need[: min(int(length), steps)] = column + 1
+    if need[0] == 0:
+        return ()
+    runs, start = [], 0
+    for t in range(1, steps + 1):
+        if need[t] == 0 or (need[t] < need[start] and need[t] <= keep * need[start]):
+            runs.append((start, t, int(need[start])))
+            if need[t] == 0:
+                break
+            start = t
+    return tuple(runs)
 
 
 class PouringNet(nn.Module):
