@@ -3,8 +3,9 @@
 Under autograd a Python loop over 520 steps builds ~15 tiny nodes per step, and the per-op
 overhead dominates. `PeepholeLSTMFunction` instead runs the forward loop without autograd,
 computes every factor of the backward pass that does not depend on the incoming gradient in a
-few whole-sequence ops, and leaves only six small ops per step in the backward recurrence. The input
-projection for all steps is one matmul, and so are the weight gradients.
+few whole-sequence ops, and leaves only six small ops per step in the backward recurrence. Each
+step's one matmul takes [h(t-1); x(t)] (inputs and recurrent weights together), and the weight
+gradients are one batched matmul.
 
 Sequences are time-major (T, B, features), right-padded; the cell is causal, so padding after a
 sequence's end never reaches its valid steps, and only the loss needs a mask. Given the sequences'
@@ -60,29 +61,32 @@ class PeepholeLSTMFunction(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, x, weight_ih, weight_hh, bias, peep_i, peep_f, peep_o, segments=None):
-        steps, batch, _ = x.shape
+        steps, batch, inputs = x.shape
         segments = ((0, steps, batch),) if segments is None else segments
         n = weight_hh.shape[1]
         scale = x.new_tensor(_TANH_ARG_SCALE).repeat_interleave(n)[:, None]  # (4H, 1)
-        w_ih, b_ih, w_hh = weight_ih * scale, bias[:, None] * scale, weight_hh * scale
+        w_cat, b_ih = torch.cat((weight_hh, weight_ih), 1) * scale, bias[:, None] * scale
         p_if = (0.5 * torch.stack((peep_i, peep_f))[:, :, None]).numpy()  # (2, H, 1)
         p_o = (0.5 * peep_o[:, None]).numpy()
         out = x.new_zeros(steps, n, batch)
         runs = []
         with _one_thread():
             for start, stop, width in segments:
-                # The input part of the run's pre-activations in one batched matmul.
-                gates = torch.matmul(w_ih, x[start:stop, :width].transpose(1, 2)).add_(b_ih)
-                cells = x.new_empty(stop - start + 1, n, width)  # cells[k + 1] = c(start + k)
-                hidden = x.new_empty(stop - start + 1, n, width)  # likewise h
+                length = stop - start
+                gates = x.new_empty(length, 4 * n, width).copy_(b_ih)
+                cells = x.new_empty(length + 1, n, width)  # cells[k + 1] = c(start + k)
+                # hx[k] = [h(start + k - 1); x(start + k)]: one matmul per step for both weights
+                hx = x.new_empty(length + 1, n + inputs, width)
+                hx[:length, n:] = x[start:stop, :width].transpose(1, 2)
+                hx[length, n:] = 0.0
                 if runs:  # carry the state over from the (wider) run before
-                    cells[0], hidden[0] = runs[-1][1][-1, :, :width], runs[-1][2][-1, :, :width]
+                    cells[0], hx[0, :n] = runs[-1][1][-1, :, :width], runs[-1][2][-1, :n, :width]
                 else:
-                    cells[0], hidden[0] = 0.0, 0.0
-                tanh_c = x.new_empty(stop - start, n, width)
-                _forward_run(gates, cells, hidden, tanh_c, w_hh, p_if, p_o)
-                out[start:stop, :, :width] = hidden[1:]
-                runs.append((gates.view(stop - start, 4, n, width), cells, hidden, tanh_c))
+                    cells[0], hx[0, :n] = 0.0, 0.0
+                tanh_c = x.new_empty(length, n, width)
+                _forward_run(gates, cells, hx, tanh_c, w_cat, p_if, p_o)
+                out[start:stop, :, :width] = hx[1:, :n]
+                runs.append((gates.view(length, 4, n, width), cells, hx, tanh_c))
         ctx.save_for_backward(x, weight_ih, weight_hh, peep_i, peep_f, peep_o)
         ctx.runs, ctx.segments = runs, segments
         return out.transpose(1, 2)
@@ -98,7 +102,7 @@ class PeepholeLSTMFunction(torch.autograd.Function):
         grad_bias, grad_p_i, grad_p_f, grad_p_o = (x.new_zeros(4 * n), *(torch.zeros_like(peep_i) for _ in range(3)))
         dh_in = carry_in = None  # what the first step of the run after hands back to the run before
         with _one_thread():
-            for (start, stop, width), (gates, cells, hidden, tanh_c) in zip(
+            for (start, stop, width), (gates, cells, hx, tanh_c) in zip(
                 reversed(ctx.segments), reversed(ctx.runs), strict=True
             ):
                 grad_h = grad_h_all[start:stop, :, :width].contiguous()
@@ -109,11 +113,11 @@ class PeepholeLSTMFunction(torch.autograd.Function):
                 grad_a = _backward_run(gates, cells, tanh_c, grad_h, carry, weight_hh, peep_i, peep_f, peep_o)
                 da_all = grad_a.view(stop - start, 4 * n, width)
                 dh_in, carry_in = weight_hh.t() @ da_all[0], carry
-                xs = x[start:stop, :width]
                 if grad_x is not None:
                     grad_x[start:stop, :width] = torch.matmul(weight_ih.t(), da_all).transpose(1, 2)
-                grad_w_ih += torch.bmm(da_all, xs).sum(0)
-                grad_w_hh += torch.bmm(da_all, hidden[:-1].transpose(1, 2)).sum(0)
+                grad_w = torch.bmm(da_all, hx[:-1].transpose(1, 2)).sum(0)  # [d weight_hh | d weight_ih]
+                grad_w_hh += grad_w[:, :n]
+                grad_w_ih += grad_w[:, n:]
                 grad_bias += da_all.sum((0, 2))
                 da_i, da_f, _, da_o = grad_a.unbind(1)
                 grad_p_i += (da_i * cells[:-1]).sum((0, 2))
@@ -122,21 +126,21 @@ class PeepholeLSTMFunction(torch.autograd.Function):
         return grad_x, grad_w_ih, grad_w_hh, grad_bias, grad_p_i, grad_p_f, grad_p_o, None
 
 
-def _forward_run(gates, cells, hidden, tanh_c, w_hh, p_if, p_o) -> None:
-    """The recurrence over one run, in place: gates (steps, 4H, width) in pre-activations (input part)
-    out activations; cells[k + 1], hidden[k + 1] and tanh_c[k] of each step k."""
+def _forward_run(gates, cells, hx, tanh_c, w_cat, p_if, p_o) -> None:
+    """The recurrence over one run, in place: gates (steps, 4H, width) in biases, out activations;
+    cells[k + 1], h in hx[k + 1, :H] and tanh_c[k] of each step k."""
     steps, _, width = gates.shape
-    n = w_hh.shape[1]
+    n = tanh_c.shape[1]
     a = gates.view(steps, 4, n, width).numpy()
-    c_all, h_all, tc = cells.numpy(), hidden.numpy(), tanh_c.numpy()
+    c_all, h_all, tc = cells.numpy(), hx[:, :n].numpy(), tanh_c.numpy()
     tmp_if = np.empty((2, n, width), a.dtype)
     tmp = tmp_if[0]
-    a_steps, h_steps = gates.unbind(0), hidden.unbind(0)
+    a_steps, hx_steps = gates.unbind(0), hx.unbind(0)
     for t in range(steps):
         c_prev, c = c_all[t], c_all[t + 1]
         i, f, g, o = a[t]
         a_if, a_ifg = a[t, :2], a[t, :3]
-        a_steps[t].addmm_(w_hh, h_steps[t])
+        a_steps[t].addmm_(w_cat, hx_steps[t])
         np.multiply(p_if, c_prev, out=tmp_if)
         np.add(a_if, tmp_if, out=a_if)
         np.tanh(a_ifg, out=a_ifg)
