@@ -65,8 +65,9 @@ class PeepholeLSTMFunction(torch.autograd.Function):
         segments = ((0, steps, batch),) if segments is None else segments
         n = weight_hh.shape[1]
         scale = x.new_tensor(_TANH_ARG_SCALE).repeat_interleave(n)[:, None]  # (4H, 1)
-        w_cat, b_ih = torch.cat((weight_hh, weight_ih), 1) * scale, bias[:, None] * scale
-        p_if = (0.5 * torch.stack((peep_i, peep_f))[:, :, None]).numpy()  # (2, H, 1)
+        # [weight_hh | the i and f peepholes as diagonals | weight_ih]: they act on [h(t-1); c(t-1); x(t)]
+        peep_if = torch.cat((torch.diag(peep_i), torch.diag(peep_f), x.new_zeros(2 * n, n)))
+        w_cat, b_ih = torch.cat((weight_hh, peep_if, weight_ih), 1) * scale, bias[:, None] * scale
         p_o = (0.5 * peep_o[:, None]).numpy()
         out = x.new_zeros(steps, n, batch)
         runs = []
@@ -74,19 +75,16 @@ class PeepholeLSTMFunction(torch.autograd.Function):
             for start, stop, width in segments:
                 length = stop - start
                 gates = x.new_empty(length, 4 * n, width).copy_(b_ih)
-                cells = x.new_empty(length + 1, n, width)  # cells[k + 1] = c(start + k)
-                # hx[k] = [h(start + k - 1); x(start + k)]: one matmul per step for both weights
-                hx = x.new_empty(length + 1, n + inputs, width)
-                hx[:length, n:] = x[start:stop, :width].transpose(1, 2)
-                hx[length, n:] = 0.0
-                if runs:  # carry the state over from the (wider) run before
-                    cells[0], hx[0, :n] = runs[-1][1][-1, :, :width], runs[-1][2][-1, :n, :width]
-                else:
-                    cells[0], hx[0, :n] = 0.0, 0.0
+                # hx[k] = [h(start + k - 1); c(start + k - 1); x(start + k)]: one matmul per step
+                hx = x.new_empty(length + 1, 2 * n + inputs, width)
+                hx[:length, 2 * n :] = x[start:stop, :width].transpose(1, 2)
+                hx[length, 2 * n :] = 0.0
+                # the state carried over from the (wider) run before, or zero
+                hx[0, : 2 * n] = runs[-1][1][-1, : 2 * n, :width] if runs else 0.0
                 tanh_c = x.new_empty(length, n, width)
-                _forward_run(gates, cells, hx, tanh_c, w_cat, p_if, p_o)
+                _forward_run(gates, hx, tanh_c, w_cat, p_o)
                 out[start:stop, :, :width] = hx[1:, :n]
-                runs.append((gates.view(length, 4, n, width), cells, hx, tanh_c))
+                runs.append((gates.view(length, 4, n, width), hx, tanh_c))
         ctx.save_for_backward(x, weight_ih, weight_hh, peep_i, peep_f, peep_o)
         ctx.runs, ctx.segments = runs, segments
         return out.transpose(1, 2)
@@ -102,7 +100,7 @@ class PeepholeLSTMFunction(torch.autograd.Function):
         grad_bias, grad_p_i, grad_p_f, grad_p_o = (x.new_zeros(4 * n), *(torch.zeros_like(peep_i) for _ in range(3)))
         dh_in = carry_in = None  # what the first step of the run after hands back to the run before
         with _one_thread():
-            for (start, stop, width), (gates, cells, hx, tanh_c) in zip(
+            for (start, stop, width), (gates, hx, tanh_c) in zip(
                 reversed(ctx.segments), reversed(ctx.runs), strict=True
             ):
                 grad_h = grad_h_all[start:stop, :, :width].contiguous()
@@ -110,39 +108,36 @@ class PeepholeLSTMFunction(torch.autograd.Function):
                 if dh_in is not None:
                     grad_h[-1, :, : dh_in.shape[1]] += dh_in
                     carry[:, : carry_in.shape[1]] = carry_in
-                grad_a = _backward_run(gates, cells, tanh_c, grad_h, carry, weight_hh, peep_i, peep_f, peep_o)
+                c_prev, c = hx[:-1, n : 2 * n], hx[1:, n : 2 * n]
+                grad_a = _backward_run(gates, c_prev, tanh_c, grad_h, carry, weight_hh, peep_i, peep_f, peep_o)
                 da_all = grad_a.view(stop - start, 4 * n, width)
                 dh_in, carry_in = weight_hh.t() @ da_all[0], carry
                 if grad_x is not None:
                     grad_x[start:stop, :width] = torch.matmul(weight_ih.t(), da_all).transpose(1, 2)
-                grad_w = torch.bmm(da_all, hx[:-1].transpose(1, 2)).sum(0)  # [d weight_hh | d weight_ih]
+                grad_w = torch.bmm(da_all, hx[:-1].transpose(1, 2)).sum(0)  # d w_cat
                 grad_w_hh += grad_w[:, :n]
-                grad_w_ih += grad_w[:, n:]
+                grad_p_i += grad_w[:n, n : 2 * n].diagonal()
+                grad_p_f += grad_w[n : 2 * n, n : 2 * n].diagonal()
+                grad_w_ih += grad_w[:, 2 * n :]
                 grad_bias += da_all.sum((0, 2))
-                da_i, da_f, _, da_o = grad_a.unbind(1)
-                grad_p_i += (da_i * cells[:-1]).sum((0, 2))
-                grad_p_f += (da_f * cells[:-1]).sum((0, 2))
-                grad_p_o += (da_o * cells[1:]).sum((0, 2))
+                grad_p_o += (grad_a[:, 3] * c).sum((0, 2))
         return grad_x, grad_w_ih, grad_w_hh, grad_bias, grad_p_i, grad_p_f, grad_p_o, None
 
 
-def _forward_run(gates, cells, hx, tanh_c, w_cat, p_if, p_o) -> None:
+def _forward_run(gates, hx, tanh_c, w_cat, p_o) -> None:
     """The recurrence over one run, in place: gates (steps, 4H, width) in biases, out activations;
-    cells[k + 1], h in hx[k + 1, :H] and tanh_c[k] of each step k."""
+    h and c of each step k in hx[k + 1, :2H] and tanh(c) in tanh_c[k]."""
     steps, _, width = gates.shape
     n = tanh_c.shape[1]
     a = gates.view(steps, 4, n, width).numpy()
-    c_all, h_all, tc = cells.numpy(), hx[:, :n].numpy(), tanh_c.numpy()
-    tmp_if = np.empty((2, n, width), a.dtype)
-    tmp = tmp_if[0]
+    h_all, c_all, tc = hx[:, :n].numpy(), hx[:, n : 2 * n].numpy(), tanh_c.numpy()
+    tmp = np.empty((n, width), a.dtype)
     a_steps, hx_steps = gates.unbind(0), hx.unbind(0)
     for t in range(steps):
         c_prev, c = c_all[t], c_all[t + 1]
         i, f, g, o = a[t]
         a_if, a_ifg = a[t, :2], a[t, :3]
-        a_steps[t].addmm_(w_cat, hx_steps[t])
-        np.multiply(p_if, c_prev, out=tmp_if)
-        np.add(a_if, tmp_if, out=a_if)
+        a_steps[t].addmm_(w_cat, hx_steps[t])  # with the i and f peepholes
         np.tanh(a_ifg, out=a_ifg)
         np.multiply(a_if, 0.5, out=a_if)
         np.add(a_if, 0.5, out=a_if)  # now sigmoid of the i, f pre-activations
@@ -158,13 +153,12 @@ def _forward_run(gates, cells, hx, tanh_c, w_cat, p_if, p_o) -> None:
         np.multiply(o, tc[t], out=h_all[t + 1])
 
 
-def _backward_run(gates, cells, tanh_c, grad_h, carry, weight_hh, peep_i, peep_f, peep_o) -> torch.Tensor:
+def _backward_run(gates, c_prev, tanh_c, grad_h, carry, weight_hh, peep_i, peep_f, peep_o) -> torch.Tensor:
     """d loss / d pre-activations (steps, 4, H, width) of one run, given dh of its steps (including
     what later runs hand back); `carry` enters as the dc that flows back into the run's last step
     and leaves as the one that flows out of its first step into c of the step before."""
     steps, n, width = tanh_c.shape
     i, f, g, o = gates.unbind(1)  # the activations
-    c_prev = cells[:-1]
     sig_bw, tanh_bw = torch.ops.aten.sigmoid_backward, torch.ops.aten.tanh_backward
     # The factors that turn dh(t) and dc(t) into gate gradients, for all steps at once
     # (sigmoid_backward(g, s) = g s (1 - s), tanh_backward(g, t) = g (1 - t^2), one kernel each):
