@@ -118,7 +118,7 @@ def inference_latency_us(n_ticks: int) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=21)
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=1)  # as training (TrainConfig.threads)
     parser.add_argument("--steps", type=int, default=520)
     parser.add_argument("--batch", type=int, default=221)
     args = parser.parse_args()

@@ -125,7 +125,11 @@ def test_skipping_the_padding_changes_neither_the_valid_outputs_nor_the_masked_g
         outs.append(y.detach())
         grads.append({k: p.grad.clone() for k, p in net.named_parameters()})
     torch.testing.assert_close(outs[1][valid], outs[0][valid], rtol=0, atol=1e-12)
-    assert torch.all(outs[1][~valid] == net.head.bias.detach())  # h = 0 past the end
+    computed = torch.zeros(40, 5, dtype=torch.bool)
+    for start, stop, width in runs_of(lengths, 40):
+        computed[start:stop, :width] = True
+    assert torch.all(computed[valid]) and not torch.all(computed)
+    assert torch.all(outs[1][~computed] == net.head.bias.detach())  # h = 0 where no run went
     for k in grads[0]:
         torch.testing.assert_close(grads[1][k], grads[0][k], rtol=1e-10, atol=1e-12)
 

@@ -42,7 +42,7 @@ def _one_thread() -> Iterator[None]:
 # sigmoid(z) = (1 + tanh(z / 2)) / 2: numpy has a SIMD tanh but no sigmoid. The halving is folded
 # into the i, f, o rows of the weights (and the peepholes), so one tanh call covers i, f and g.
 _TANH_ARG_SCALE = (0.5, 0.5, 1.0, 0.5)  # per gate, order i, f, g, o
-RUN_KEEP = 0.85  # see `runs_of`: at most ~15% of a run's work is padding
+RUN_KEEP = 0.7  # see `runs_of`: at most ~30% of a run's work is padding (~10% for uniform lengths)
 
 
 class PeepholeLSTMFunction(torch.autograd.Function):
