@@ -1,9 +1,9 @@
 """The HDF5 trial store: one file per trial, written atomically, in `sessions/<name>/`.
 
-Layout (`pourcli.trial/1`, see DESIGN.md): root attributes describe the trial, float64
-datasets hold the 60 Hz ticks and the raw scale stream. A simulated trial also holds the truth:
-what the receiving container really got, per tick (dataset `true_poured_g`) and at the end
-(attribute `true_poured_g`). A hardware rig has no truth apart from its scale: its trials write
+Layout (`pourcli.trial/1`, see ARCHITECTURE.md "The trial file"): root attributes describe the
+trial, float64 datasets hold the 60 Hz ticks and the raw scale stream. A simulated trial also holds
+the truth: what the receiving container really got, per tick (dataset `true_poured_g`) and at the
+end (attribute `true_poured_g`). A hardware rig has no truth apart from its scale: its trials write
 the attribute as NaN and no dataset, and trials written before the truth existed read the same
 way. A trial is written to a hidden
 temporary file, flushed, closed and then linked to its final name, so a crash never leaves a
@@ -12,16 +12,19 @@ damaged trial and a finished trial is never overwritten.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
+import tempfile
 from dataclasses import dataclass, field, fields
 from datetime import UTC, datetime
+from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from pourcli import workspace
-from pourcli.errors import BadInput
+from pourcli.errors import BadInput, OperationFailed
 
 if TYPE_CHECKING:
     import numpy as np
@@ -31,7 +34,18 @@ if TYPE_CHECKING:
 
 SCHEMA = "pourcli.trial/1"
 KINDS = ("demo", "practice", "eval", "calibration")
-STATUSES = ("ok", "aborted", "fault")
+
+
+class Status(StrEnum):
+    """How a pour ended (the trial's `status` attribute)."""
+
+    OK = "ok"
+    ABORTED = "aborted"  # the operator (Ctrl-C, SIGTERM, abort) or the pour's timeout stopped it
+    FAULT = "fault"  # a device or the policy failed
+
+
+STATUSES = tuple(s.value for s in Status)
+TIMEOUT_PREFIX = "timeout"  # an aborted trial's status_reason starts with this when the pour ran out of time
 TICK_DATASETS = (
     "t_s",
     "angle_deg",
@@ -42,7 +56,6 @@ TICK_DATASETS = (
 )
 RAW_DATASETS = ("weight_raw_g", "weight_raw_t_s")
 TRUTH_DATASET = "true_poured_g"  # per tick, relative to the start; the field `true_poured_tick_g`
-OPTIONAL_ATTRS = {"true_poured_g": math.nan}  # absent from older trials: read as these defaults
 _TRIAL_NAME = re.compile(r"^(\d{4,})-([a-z]+)\.h5$")  # 0001 ... 9999, 10000, ...
 
 
@@ -67,7 +80,7 @@ class Trial:
     seed: int
     started_at: str
     duration_s: float
-    status: str
+    status: Status
     status_reason: str
     t_s: np.ndarray
     angle_deg: np.ndarray
@@ -81,9 +94,20 @@ class Trial:
     # really landed in the receiver, at the end of the trial and at every tick, relative to the start.
     true_poured_g: float = math.nan
     true_poured_tick_g: np.ndarray = field(default_factory=lambda: _no_ticks())
-    # Further root attributes (guard used, loop timing, ...): str, float, int or bool.
+    # What the pour loop records about itself (root attributes too; a trial made elsewhere has the defaults).
+    pour_ticks: int | None = None  # ticks of the pour phase (None: not recorded, every tick counts)
+    tare_g: float = math.nan
+    settled: bool = True  # the scale settled after the pour
+    guard: bool = False  # the overshoot guard was on
+    guard_tripped_s: float = math.nan
+    stall_guard: bool = False
+    stall_tripped_s: float = math.nan
+    tick_late_p99_ms: float = math.nan
+    tick_late_max_ms: float = math.nan
+    # Further root attributes (a demo's demonstrator and plan, ...): str, float, int or bool.
     extra: dict = field(default_factory=dict)
     path: Path | None = None
+    timed_out: bool = False  # aborted by the pour's own timeout (kept in the file as the status_reason)
 
     @property
     def n_ticks(self) -> int:
@@ -93,6 +117,21 @@ class Trial:
     def final_weight_g(self) -> float:
         """The last filtered weight the policy saw (NaN without ticks)."""
         return float(self.weight_g[-1]) if len(self.weight_g) else math.nan
+
+    @property
+    def pour_tick_count(self) -> int:
+        """The ticks of the pour phase (all of them when the loop did not record it)."""
+        return self.n_ticks if self.pour_ticks is None else min(int(self.pour_ticks), self.n_ticks)
+
+    def loop_attributes(self) -> dict:
+        """The pour loop's attributes as stored (those not recorded left out), then the further ones."""
+        recorded = {name: getattr(self, name) for name in LOOP_ATTRS if getattr(self, name) is not None}
+        return recorded | self.extra
+
+    @property
+    def interrupted(self) -> bool:
+        """The operator ended the pour (Ctrl-C, SIGTERM, abort), not its own timeout."""
+        return self.status == Status.ABORTED and not self.timed_out
 
 
 @dataclass(frozen=True)
@@ -121,6 +160,7 @@ class TrialSummary:
     max_angle_deg: float  # NaN without ticks
     raw_samples: int
     true_poured_g: float = math.nan
+    settled: bool = True
     extra: dict = field(default_factory=dict)
     path: Path | None = None
 
@@ -133,8 +173,12 @@ class UnreadableTrial:
     reason: str
 
 
-_NOT_ATTRS = (*TICK_DATASETS, *RAW_DATASETS, "true_poured_tick_g", "extra", "path")
-_ATTRS = [f.name for f in fields(Trial) if f.name not in _NOT_ATTRS and f.name not in OPTIONAL_ATTRS]
+LOOP_ATTRS = ("pour_ticks", "tare_g", "settled", "guard", "guard_tripped_s", "stall_guard", "stall_tripped_s",
+              "tick_late_p99_ms", "tick_late_max_ms")  # the typed attributes the pour loop records
+_NOT_ATTRS = (*TICK_DATASETS, *RAW_DATASETS, "true_poured_tick_g", "extra", "path", "timed_out")
+_ATTRS = [f.name for f in fields(Trial) if f.name not in _NOT_ATTRS]
+_REQUIRED = [f.name for f in fields(Trial) if f.name in _ATTRS and f.default is dataclasses.MISSING]
+_SUMMARY_ATTRS = [f.name for f in fields(TrialSummary) if f.name in _ATTRS]  # the rest go to its `extra`
 
 
 def _no_ticks() -> np.ndarray:
@@ -147,33 +191,110 @@ def now_iso() -> str:
     return datetime.now(UTC).astimezone().isoformat(timespec="seconds")
 
 
+SESSION_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+OUTSIDE_ENV = "POUR_OUTSIDE_WORKSPACE"  # set (by `pour --outside-workspace`): --session may be a folder elsewhere
+OUTSIDE_LIST = ".outside"  # in sessions/: the folders outside the workspace written to, one a line
+
+
+class SessionNotWritable(TrialError):
+    """The session folder cannot be written: found before anything moves."""
+
+
 def resolve_session(name_or_path: str | Path, *, create: bool = False) -> Path:
-    """A session by name (a folder of the workspace's `sessions/`) or by path (anything with a `/`)."""
+    """A session by name (a folder of the workspace's `sessions/`) or by path (anything with a `/`).
+
+    A name is letters, digits and `. _ -` (at most 100). A path never climbs with `..`. To write
+    (`create`), a path must be a folder of the workspace's `sessions/`, or an absolute folder when
+    a folder outside the workspace was asked for plainly (`pour --outside-workspace`); such a
+    folder is then listed with the workspace's sessions. Writing is checked before returning.
+    """
     text = str(name_or_path)
+    if not text.strip():
+        raise TrialError("a session needs a name (letters, digits, . _ -)")
     if "/" in text or text in (".", ".."):
         path = Path(text)
-        if path.is_dir():
-            return path
-        if create:
-            path.mkdir(parents=True, exist_ok=True)
-            return path
-        raise TrialError(f"no session folder {text!r}")
+        if ".." in path.parts or text == "..":
+            raise TrialError(f"session {text!r}: a session path may not climb with '..'")
+        if path.exists() and not path.is_dir():
+            raise TrialError(f"session {text!r} is a file, not a session folder")
+        if not create:
+            if path.is_dir():
+                return path
+            raise TrialError(f"no session folder {text!r}")
+        root = workspace.sessions_dir()
+        if path.resolve().parent == root.resolve():
+            return resolve_session(path.name, create=True)
+        if not path.is_absolute() or not (os.environ.get(OUTSIDE_ENV) or _is_listed_outside(path)):
+            raise TrialError(f"session {text!r} is outside the workspace's sessions/ ({root}): give a session "
+                             "name, or an absolute folder with `pour --outside-workspace ...`")
+        ensure_writable(path)
+        _list_outside(path)
+        return path
+    if not SESSION_NAME.fullmatch(text) and (create or len(text) > 100):
+        shown = text if len(text) <= 40 else text[:40] + "..."
+        raise TrialError(f"invalid session name {shown!r} (letters, digits, . _ -; at most 100)")
     candidate = workspace.sessions_dir() / text
-    if candidate.is_dir():
+    if candidate.exists() and not candidate.is_dir():
+        raise TrialError(f"session {text!r} is a file ({candidate}), not a session folder")
+    if candidate.is_dir() and not create:
         return candidate
     if create:
-        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", text):
-            raise TrialError(f"invalid session name {text!r} (letters, digits, . _ -)")
-        candidate.mkdir(parents=True, exist_ok=True)
+        ensure_writable(candidate)
         return candidate
     raise TrialError(f"no session {text!r} (looked in {workspace.sessions_dir()})")
 
 
-def list_sessions() -> list[Path]:
-    root = workspace.sessions_dir()
-    if not root.is_dir():
+def ensure_writable(folder: Path) -> None:
+    """Create `folder` if needed and prove a file can be written in it; one line if not."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        hint = "" if os.environ.get("POUR_HOME") else " (set POUR_HOME to a writable workspace folder)"
+        raise SessionNotWritable(f"cannot write to {folder}: {e.strerror or e}{hint}") from None
+
+
+def _outside_list() -> Path:
+    return workspace.sessions_dir() / OUTSIDE_LIST
+
+
+def _is_listed_outside(path: Path) -> bool:
+    return str(path.resolve()) in outside_sessions_text()
+
+
+def outside_sessions_text() -> list[str]:
+    """The folders outside the workspace that sessions were written to (absolute paths)."""
+    try:
+        return [line for line in _outside_list().read_text().splitlines() if line.strip()]
+    except OSError:
         return []
-    return sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+
+
+def _list_outside(path: Path) -> None:
+    resolved = str(path.resolve())
+    if resolved not in outside_sessions_text():
+        ensure_writable(workspace.sessions_dir())
+        with open(_outside_list(), "a") as f:
+            f.write(resolved + "\n")
+
+
+def is_outside(session: Path) -> bool:
+    """Whether a session folder lies outside the workspace's sessions/."""
+    return session.resolve().parent != workspace.sessions_dir().resolve()
+
+
+def list_sessions() -> list[Path]:
+    """The workspace's session folders, then the folders outside it that were written to."""
+    root = workspace.sessions_dir()
+    inside = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")) if root.is_dir() else []
+    return inside + [Path(p) for p in outside_sessions_text() if Path(p).is_dir()]
+
+
+def trial_index(path: Path) -> int:
+    """The number of a trial file (`0012-eval.h5` -> 12); trials past 9999 just have more digits."""
+    return int(_TRIAL_NAME.match(path.name)[1])
 
 
 def list_trials(session: Path) -> list[Path]:
@@ -198,6 +319,34 @@ def write_trial(session: Path, trial: Trial) -> Path:
         raise TrialError(f"unknown trial kind {trial.kind!r}")
     if trial.status not in STATUSES:
         raise TrialError(f"unknown trial status {trial.status!r}")
+    try:
+        final = _write_into(session, trial)
+    except OSError as e:  # the folder went away or filled up after the pour: the trial must survive
+        kept = _write_into(rescue_dir() / session.name, trial)
+        trial.path = kept
+        raise TrialRescued(f"could not write the trial into {session} ({e.strerror or e}); "
+                           f"it is kept in {kept}") from None
+    trial.path = final
+    return final
+
+
+class TrialRescued(OperationFailed):
+    """The trial could not be written into its session and was written elsewhere (exit code 1)."""
+
+
+def rescue_dir() -> Path:
+    """Where a trial goes when its session cannot take it: the user's state folder, else /tmp."""
+    base = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state")
+    for folder in (base / "pourcli" / "rescued", Path(tempfile.gettempdir()) / f"pourcli-rescued-{os.getuid()}"):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            return folder
+        except OSError:
+            continue
+    return Path(tempfile.gettempdir())
+
+
+def _write_into(session: Path, trial: Trial) -> Path:
     import h5py
     import numpy as np
 
@@ -206,8 +355,10 @@ def write_trial(session: Path, trial: Trial) -> Path:
     try:
         with h5py.File(tmp, "w") as f:
             f.attrs["schema"] = SCHEMA
-            for name in (*_ATTRS, *OPTIONAL_ATTRS):
-                f.attrs[name] = getattr(trial, name)
+            for name in _ATTRS:
+                value = getattr(trial, name)
+                if value is not None:
+                    f.attrs[name] = str(value) if isinstance(value, StrEnum) else value
             for name, value in trial.extra.items():
                 f.attrs[name] = value
             for name in (*TICK_DATASETS, *RAW_DATASETS):
@@ -220,16 +371,15 @@ def write_trial(session: Path, trial: Trial) -> Path:
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
         while True:
-            index = 1 + max((int(_TRIAL_NAME.match(p.name)[1]) for p in list_trials(session)), default=0)
+            index = 1 + max((trial_index(p) for p in list_trials(session)), default=0)
             final = session / f"{index:04d}-{trial.kind}.h5"
             try:
                 os.link(tmp, final)  # fails if the name exists: never overwrite a trial
                 break
             except FileExistsError:
-                continue
+                continue  # another process took that number meanwhile: the listing now shows it
     finally:
         tmp.unlink(missing_ok=True)
-    trial.path = final
     return final
 
 
@@ -250,13 +400,16 @@ def read_trial(path: str | Path) -> Trial:
         raise
     except (OSError, KeyError) as e:
         raise TrialError(f"{path}: unreadable trial ({e})") from None
-    try:
-        core = {name: attrs.pop(name) for name in _ATTRS}
-    except KeyError as e:
-        raise TrialError(f"{path}: missing attribute {e}") from None
-    core.update({name: attrs.pop(name, default) for name, default in OPTIONAL_ATTRS.items()})
+    missing = [name for name in _REQUIRED if name not in attrs]
+    if missing:
+        raise TrialError(f"{path}: missing attribute {missing[0]!r}")
+    core = {name: attrs.pop(name) for name in _ATTRS if name in attrs}
     attrs.pop("schema")
-    return Trial(**core, **data, extra=attrs, path=path)
+    if core["status"] not in STATUSES:
+        raise TrialError(f"{path}: unknown trial status {core['status']!r}")
+    core["status"] = Status(core["status"])
+    timed_out = core["status"] == Status.ABORTED and core["status_reason"].startswith(TIMEOUT_PREFIX)
+    return Trial(**core, **data, extra=attrs, path=path, timed_out=timed_out)
 
 
 def read_trial_summary(path: str | Path) -> TrialSummary:
@@ -279,11 +432,10 @@ def read_trial_summary(path: str | Path) -> TrialSummary:
         raise
     except (OSError, KeyError, ValueError, IndexError) as e:
         raise TrialError(f"{path}: unreadable trial ({e})") from None
-    try:
-        core = {name: attrs.pop(name) for name in _ATTRS}
-    except KeyError as e:
-        raise TrialError(f"{path}: missing attribute {e}") from None
-    core.update({name: attrs.pop(name, default) for name, default in OPTIONAL_ATTRS.items()})
+    missing = [name for name in _REQUIRED if name not in attrs]
+    if missing:
+        raise TrialError(f"{path}: missing attribute {missing[0]!r}")
+    core = {name: attrs.pop(name) for name in _SUMMARY_ATTRS if name in attrs}
     attrs.pop("schema")
     max_angle = float(angle.max()) if len(angle) else math.nan
     return TrialSummary(**core, n_ticks=int(n_ticks), final_weight_g=final, max_angle_deg=max_angle,
@@ -321,13 +473,18 @@ def readable_trials(session: Path, kind: str | None = None) -> tuple[list[Trial]
 
 
 
-def export_session(session: Path, out: Path) -> tuple[int, list[UnreadableTrial]]:
+def export_session(session: Path, out: Path, *, force: bool = False) -> tuple[int, list[UnreadableTrial]]:
     """Copy every readable trial of `session` into one HDF5 file (a group per trial).
 
     Returns the count and the files left out as unreadable. Each group keeps the trial's
-    attributes and datasets unchanged; the root says where it came from.
+    attributes and datasets unchanged; the root says where it came from. OUT is never a session
+    folder's file, and an existing OUT is replaced only with `force`; the file is written under a
+    temporary name and renamed, so OUT is either the old file or the whole export.
     """
     import h5py
+
+    out = Path(out)
+    check_export_target(out, force=force)
 
     paths = list_trials(session) if session.is_dir() else []
     unreadable, trials = [], []
@@ -353,7 +510,30 @@ def export_session(session: Path, out: Path) -> tuple[int, list[UnreadableTrial]
                         group.attrs[key] = value
                     for name in src:
                         src.copy(src[name], group, name=name)
-        os.replace(tmp, out)
+        if force:
+            os.replace(tmp, out)
+        else:
+            try:
+                os.link(tmp, out)  # fails if OUT appeared meanwhile: never overwrite without --force
+            except FileExistsError:
+                raise TrialError(f"{out} exists: pass --force to replace it") from None
     finally:
         tmp.unlink(missing_ok=True)
     return len(trials), unreadable
+
+
+def check_export_target(out: Path, *, force: bool) -> None:
+    """Bad input when OUT cannot or must not be written: before anything is read or written."""
+    if not str(out).strip() or out.name in ("", ".", ".."):
+        raise TrialError("give the file to write the export to (e.g. session.h5)")
+    if out.is_dir():
+        raise TrialError(f"{out} is a folder: give the file to write the export to")
+    parent = out.resolve().parent
+    if not parent.is_dir():
+        raise TrialError(f"cannot export to {out}: the folder {out.parent} does not exist")
+    if parent in {p.resolve() for p in list_sessions()} or any(_TRIAL_NAME.match(p.name) for p in parent.iterdir()):
+        raise TrialError(f"{out} is inside a session folder: export somewhere else")
+    if out.exists() and not force:
+        raise TrialError(f"{out} exists: pass --force to replace it")
+    if not os.access(parent, os.W_OK):
+        raise TrialError(f"cannot export to {out}: the folder {out.parent} is not writable")

@@ -19,7 +19,7 @@ def trial_flags(trial: Trial | TrialSummary) -> list[str]:
     flags = []
     if trial.status != "ok":
         flags.append(f"status {trial.status}: {trial.status_reason}")
-    if not trial.extra.get("settled", True):
+    if not trial.settled:
         flags.append("the scale never settled after the pour")
     if not math.isfinite(trial.poured_g):
         flags.append("no poured amount")

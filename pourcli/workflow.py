@@ -1,12 +1,13 @@
-"""One robot pour as a job: validate the request, build rig and policy, pour, write the trial.
+"""One robot pour as a job (`pour run`): validate the request, choose the policy, pour, write the trial.
 
-A `PourJob` is plain data (picklable), so the same job runs in-process (`--no-tui`, `--json`,
-tests) or in a child process that streams tick records to the dashboard.
+A `PourRequest` says what to pour (validated into a `PourTask` by `build_task`); a `PourJob` adds
+the policy, the rig, the loop limits and where the trial goes. Both are plain data (picklable), so
+the same job runs in-process (`--no-tui`, `--json`, tests) or in a child process that streams
+its records to the dashboard (`pourcli.jobs.pour_job`).
 """
 
 from __future__ import annotations
 
-import logging
 import math
 import random
 import threading
@@ -15,16 +16,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pourcli import sessions
-from pourcli.containers import Library, Material, load_library
-from pourcli.control import LoopConfig, TickRecord, pour
+from pourcli.containers import Library, Material, capacity_in_unit, load_library
+from pourcli.control import LoopConfig, TickRecord
 from pourcli.errors import BadInput
 from pourcli.policy.base import Policy
 from pourcli.policy.baselines import BASELINES, make_baseline
-from pourcli.rig.base import Rig
+from pourcli.pouring import PourResult, pour_and_write, result_of
+from pourcli.rig.factory import RigSettings, make_rig
 from pourcli.sessions import Trial
 from pourcli.task import PourTask
-
-log = logging.getLogger("pourcli")
 
 DEFAULT_BASELINE = "switch-slow"  # used until a learned model is available
 
@@ -33,97 +33,111 @@ class JobError(BadInput):
     """The request cannot be carried out as given (bad input: exit code 2)."""
 
 
+SEED_LIMIT = 2**63  # seeds are stored in the trial as a 64-bit integer
+# The finest step a scale reports (the simulated scale's quantization): a smaller target cannot be seen.
+SCALE_RESOLUTION_G = 0.05
+
+
+def check_seed(seed: int | None, option: str = "--seed") -> None:
+    """A seed the rig and the trial file can both take (0 <= seed < 2**63); None = a random one."""
+    if seed is not None and not 0 <= seed < SEED_LIMIT:
+        raise JobError(f"{option} must be between 0 and {SEED_LIMIT - 1}, got {seed}")
+
+
 @dataclass(frozen=True)
-class PourJob:
-    target: float  # mL for liquids, g for grains
+class PourRequest:
+    """What to pour: the amounts in the material's unit (mL for liquids, g for grains)."""
+
+    target: float
     container: str = "red-cup"
     material: str = "water"
-    initial: float | None = None  # mL / g; None = the container's default fill
+    initial: float | None = None  # None = the container's default fill
+
+
+@dataclass(frozen=True)
+class PourJob:
+    """`pour run`: one request, the policy that pours it, on which rig, and where the trial goes."""
+
+    request: PourRequest
     policy: str | None = None  # a baseline name; None = the learned model
     model: str | None = None  # model id; None or "auto" = the model selected for the container and material
     session: str = "runs"
     seed: int | None = None  # None = a fresh random seed (recorded in the trial)
-    rig: str = "sim"  # "sim" | "hardware"
-    config: str | None = None  # rig configuration file (default: $POUR_RIG_CONFIG or the per-user file)
-    realtime: bool = False
-    scale: str | None = None  # the simulated scale's class; None = [sim] scale of the rig configuration
     kind: str = "eval"
+    rig: RigSettings = field(default_factory=RigSettings)
     loop: LoopConfig = field(default_factory=LoopConfig)
 
 
 @dataclass(frozen=True)
 class PourOutcome:
+    """A finished `pour run`: its result, the trial, the `--json` document and the notes on the policy."""
+
+    result: PourResult
     trial: Trial
-    path: Path
     summary: dict
     notes: list[str] = field(default_factory=list)  # which model was picked and why, range warnings
 
 
-def build_task(job: PourJob, library: Library | None = None) -> PourTask:
-    """The validated task of a job; raises JobError (or LibraryError) for bad input."""
+def build_task(request: PourRequest, library: Library | None = None) -> PourTask:
+    """The validated task of a request; raises JobError (or LibraryError) for bad input."""
     lib = library or load_library()
-    container = lib.container(job.container)
-    material = lib.material(job.material)
+    container = lib.container(request.container)
+    material = lib.material(request.material)
     unit = material.unit
-    capacity = container.capacity_ml if unit == "mL" else container.capacity_ml * material.density_g_per_ml
-    initial = job.initial if job.initial is not None else _default_fill(container.default_fill_ml, material)
-    for name, value in (("target", job.target), ("initial", initial)):
+    capacity = capacity_in_unit(container, material)
+    initial = request.initial if request.initial is not None else _default_fill(container.default_fill_ml, material)
+    for name, value in (("target", request.target), ("initial", initial)):
         if not math.isfinite(value) or value <= 0:
             raise JobError(f"--{name} must be a positive number of {unit}, got {value:g}")
     if initial > capacity:
         raise JobError(f"--initial {initial:g} {unit} does not fit the {container.id} ({capacity:.0f} {unit})")
-    if job.target >= initial:
-        raise JobError(f"--target {job.target:g} {unit} must be below the initial amount ({initial:g} {unit})")
-    return PourTask(container, material, material.to_grams(initial), material.to_grams(job.target))
+    if request.target >= initial:
+        raise JobError(f"--target {request.target:g} {unit} must be below the initial amount ({initial:g} {unit})")
+    if material.to_grams(request.target) < SCALE_RESOLUTION_G:
+        raise JobError(f"--target {request.target:g} {unit} is below what the scale resolves "
+                       f"({SCALE_RESOLUTION_G:g} g)")
+    return PourTask(container, material, material.to_grams(initial), material.to_grams(request.target))
 
 
 def _default_fill(fill_ml: float, material: Material) -> float:
     return fill_ml if material.unit == "mL" else round(fill_ml * material.density_g_per_ml, -1)
 
 
-def build_policy(job: PourJob, notes: list[str] | None = None) -> Policy:
+def named_policy(policy: str | None = None, model: str | None = None) -> Policy:
+    """The baseline named `policy`, else the learned model `model` (an id: no selection here)."""
+    if policy is not None:
+        if policy not in BASELINES:
+            raise JobError(f"unknown policy {policy!r} (known: {', '.join(BASELINES)})")
+        return make_baseline(policy)
+    from pourcli.learn import registry  # torch is imported only when a model is used
+
+    return registry.load_model(model).policy()
+
+
+def build_policy(job: PourJob, task: PourTask, notes: list[str] | None = None) -> Policy:
     """A baseline when one is named, else a learned model: the one named, or with none (or "auto")
     the one `registry.select_model` picks for the container and material (the GSSP-specialized
     model, else the default). Until a learned model exists, the default is a baseline.
     Appends to `notes` which model was picked and why, and a warning when the task is outside
-    the ranges the model was trained on.
+    the ranges the model was trained on. The model is loaded once.
     """
     if job.policy is not None:
-        if job.policy not in BASELINES:
-            raise JobError(f"unknown policy {job.policy!r} (known: {', '.join(BASELINES)})")
-        return make_baseline(job.policy)
+        return named_policy(job.policy)
     from pourcli.learn import registry  # torch is imported only when a model is used
     from pourcli.learn.card import range_warning
 
     notes = notes if notes is not None else []
     model_id = job.model
     if model_id in (None, "auto"):
-        model_id, why = registry.select_model(job.container, job.material)
+        model_id, why = registry.select_model(task.container.id, task.material.id)
         if model_id is None:
             notes.append(f"{why}: pouring with the baseline {DEFAULT_BASELINE}")
             return make_baseline(DEFAULT_BASELINE)
         notes.append(f"model {why}")
     model = registry.load_model(model_id)
-    if (warning := range_warning(model.card, build_task(job))) is not None:
+    if (warning := range_warning(model.card, task)) is not None:
         notes.append(f"warning: {warning}")
     return model.policy()
-
-
-def build_rig(job: PourJob, task: PourTask, seed: int) -> Rig:
-    """The job's rig, with the stored scale calibration applied to every reading."""
-    if job.rig == "sim":
-        from pourcli.calibration import load_calibration
-        from pourcli.rig.config import resolve_scale_class
-        from pourcli.rig.sim import SimRig
-
-        return SimRig(task, seed=seed, realtime=job.realtime, calibration=load_calibration("sim", job.config),
-                      scale=resolve_scale_class("sim", job.scale, job.config))
-    if job.rig == "hardware":
-        from pourcli.rig.config import load_rig_config
-        from pourcli.rig.hardware import HardwareRig
-
-        return HardwareRig(load_rig_config(job.config))
-    raise JobError(f"unknown rig {job.rig!r} (known: sim, hardware)")
 
 
 def run_job(
@@ -131,39 +145,30 @@ def run_job(
     *,
     on_tick: Callable[[TickRecord], None] | None = None,
     abort: threading.Event | None = None,
+    on_start: Callable[[PourTask, Policy], None] | None = None,
 ) -> PourOutcome:
-    """Validate, pour and write the trial. Bad input raises before anything moves."""
-    task = build_task(job)
+    """Validate, pour and write the trial. Bad input raises before anything moves.
+
+    `on_start` hears the validated task and the chosen policy just before the pour (the
+    dashboard's job announces the pour with them: the model is loaded once).
+    """
+    task = build_task(job.request)
+    check_seed(job.seed)
+    job.rig.check()
     notes: list[str] = []
-    policy = build_policy(job, notes)
+    policy = build_policy(job, task, notes)
     session = sessions.resolve_session(job.session, create=True)
     seed = job.seed if job.seed is not None else random.SystemRandom().randrange(2**31)
-    trial, path = pour_and_write(job, task, policy, session, seed, on_tick=on_tick, abort=abort)
-    return PourOutcome(trial, path, {**summarize(trial, session, task), "notes": notes}, notes)
-
-
-def pour_and_write(
-    job: PourJob,
-    task: PourTask,
-    policy: Policy,
-    session: Path,
-    seed: int,
-    *,
-    on_tick: Callable[[TickRecord], None] | None = None,
-    abort: threading.Event | None = None,
-) -> tuple[Trial, Path]:
-    """One pour of `task` on the job's rig; the trial is written whatever the outcome."""
-    rig = build_rig(job, task, seed)
-    with rig:
-        rig.connect()
-        for warning in getattr(rig, "warnings", ()):
-            log.warning("%s", warning)
-        trial = pour(rig, policy, task, config=job.loop, on_tick=on_tick, abort=abort, kind=job.kind, seed=seed)
-    return trial, sessions.write_trial(session, trial)
+    if on_start is not None:
+        on_start(task, policy)
+    trial = pour_and_write(make_rig(job.rig, task, seed), policy, task, session, loop=job.loop, kind=job.kind,
+                           seed=seed, on_tick=on_tick, abort=abort)
+    result = result_of(trial, task.material.unit)
+    return PourOutcome(result, trial, {**summarize(trial, session, task), "notes": notes}, notes)
 
 
 def summarize(trial: Trial, session: Path, task: PourTask) -> dict:
-    """The `pour run --json` document (DESIGN.md "Machine-readable output").
+    """The `pour run --json` document (ARCHITECTURE.md "Machine-readable output").
 
     `poured_*` and `error_*` are what the scale read; `true_poured_*` and `true_error_*` what the
     receiver really got, known on the simulated rig only: null on hardware, whose scale is the
@@ -195,9 +200,10 @@ def summarize(trial: Trial, session: Path, task: PourTask) -> dict:
         "policy": trial.policy,
         "model": trial.model,
         "seed": trial.seed,
-        "guard": bool(trial.extra.get("guard", False)),
+        "guard": trial.guard,
         "status": trial.status,
         "status_reason": trial.status_reason,
+        "late_ticks": int(trial.extra.get("late_ticks", 0)),  # host stalls the pour rode out
     }
 
 

@@ -13,7 +13,8 @@ from pourcli.cli.options import ScaleOpt
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig, TickRecord
-from pourcli.workflow import PourJob, run_job
+from pourcli.rig.factory import RigSettings
+from pourcli.workflow import PourJob, PourRequest, run_job
 
 
 class TickLine:
@@ -61,18 +62,12 @@ def run(
     scale_class = resolve_scale_class(rig, scale, config) if rig in ("sim", "hardware") else None
     watching = is_interactive() and not json
     job = PourJob(
-        target=target,
-        container=container,
-        material=material,
-        initial=initial,
+        PourRequest(target, container, material, initial),
         policy=policy,
         model=model,
         session=session,
         seed=seed,
-        rig=rig,
-        config=config,
-        realtime=realtime or watching,
-        scale=scale_class,
+        rig=RigSettings(rig, config, realtime=realtime or watching, scale=scale_class),
         loop=_loop_config(rig, config, guard=not no_guard, timeout_s=timeout),
     )
     if watching and not no_tui:
@@ -101,8 +96,9 @@ def _loop_config(rig: str, config: str | None, *, guard: bool, timeout_s: float)
         return LoopConfig(guard=guard, timeout_s=timeout_s)
     from pourcli.rig.config import load_rig_config
 
-    overrun_s = load_rig_config(config).loop.overrun_ms / 1000
-    return LoopConfig(guard=guard, timeout_s=timeout_s, overrun_s=overrun_s)
+    loop = load_rig_config(config).loop
+    return LoopConfig(guard=guard, timeout_s=timeout_s, overrun_s=loop.overrun_ms / 1000,
+                      max_drift_deg=loop.max_drift_deg)
 
 
 def _print_result(s: dict) -> None:
@@ -124,6 +120,8 @@ def _print_result(s: dict) -> None:
             f"{measured}   {s['duration_s']:.1f} s   {status}",
             soft_wrap=True,
         )
+    if s.get("late_ticks"):
+        stdout.print(f"{s['late_ticks']} late control tick(s): the host paused; see `pour doctor`", style="yellow")
     stdout.print(f"trial: {s['trial']}", style="dim", soft_wrap=True)
 
 

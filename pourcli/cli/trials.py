@@ -39,7 +39,7 @@ def _trial_row(t: TrialSummary) -> dict:
         "duration_s": round(t.duration_s, 3),
         "status": t.status,
         "status_reason": t.status_reason,
-        "settled": bool(t.extra.get("settled", True)),
+        "settled": t.settled,
         "flags": trial_flags(t),
     }
 
@@ -74,7 +74,8 @@ def _print_sessions_json(folders: list[Path]) -> None:
     out = sys.stdout
     out.write("[")
     for k, folder in enumerate(folders):
-        out.write(("," if k else "") + "\n  {" + f'"session": {_dumps(folder.name)}, "path": {_dumps(str(folder))},')
+        out.write(("," if k else "") + "\n  {" + f'"session": {_dumps(folder.name)}, "path": {_dumps(str(folder))}, '
+                  f'"outside": {_dumps(sessions.is_outside(folder))},')
         summary, unreadable, first = SessionSummary(), [], True
         out.write('\n   "trials": [')
         for t in _listing(folder):
@@ -108,7 +109,8 @@ def _print_session(folder: Path) -> None:
         return "  ".join(c.rjust(w) if k in _NUMERIC else c.ljust(w)
                          for k, (c, (_, w)) in enumerate(zip(cells, _COLUMNS, strict=True))).rstrip()
 
-    stdout.print(f"[bold]{escape(folder.name)}[/]")
+    outside = f"  (outside the workspace: {escape(str(folder))})" if sessions.is_outside(folder) else ""
+    stdout.print(f"[bold]{escape(folder.name)}[/]{outside}")
     stdout.print(line(tuple(name for name, _ in _COLUMNS)), style="bold", markup=False, highlight=False, soft_wrap=True)
     summary, unreadable = SessionSummary(), []
     for t in _listing(folder):
@@ -145,7 +147,8 @@ def show(trial: Annotated[str, typer.Argument(help="Path of a trial file.")], js
         "n_ticks": t.n_ticks,
         "max_angle_deg": round(t.max_angle_deg, 2) if t.n_ticks else None,
         "raw_samples": t.raw_samples,
-        "extra": {k: _finite_or_none(v) for k, v in t.extra.items()},
+        "true_poured_g": _finite_or_none(t.true_poured_g),
+        "extra": {k: _finite_or_none(v) for k, v in ({"settled": t.settled} | t.extra).items()},
     }
     if json:
         print_json(row)

@@ -191,7 +191,7 @@ def _backward_run(gates, c_prev, tanh_c, grad_h, carry, weight_hh, peep_i, peep_
 
 
 class PeepholeLSTM(nn.Module):
-    """One layer of peephole LSTM units; parameters named as DESIGN.md fixes them."""
+    """One layer of peephole LSTM units; parameters named as ARCHITECTURE.md "Model files" fixes them."""
 
     def __init__(self, input_size: int, hidden_size: int) -> None:
         super().__init__()
