@@ -105,14 +105,24 @@ class PaddedBatch:
 
 
 def pad(sequences: Sequence[TrialSequence], norm: Normalization, dtype: torch.dtype = torch.float32) -> PaddedBatch:
-    sequences = sorted(sequences, key=len, reverse=True)  # stable: equal lengths keep their order
-    n, steps = len(sequences), len(sequences[0])
+    return pad_together([sequences], norm, dtype)[0]
+
+
+def pad_together(
+    groups: Sequence[Sequence[TrialSequence]], norm: Normalization, dtype: torch.dtype = torch.float32
+) -> list[PaddedBatch]:
+    """The groups' sequences in one padded batch, and per group a PaddedBatch of it whose weights
+    cover only the group's own columns (its loss is the mean over its own trials)."""
+    tagged = sorted(((s, g) for g, seqs in enumerate(groups) for s in seqs), key=lambda p: len(p[0]), reverse=True)
+    n, steps = len(tagged), len(tagged[0][0])  # sorted stably, longest first
     mean, std = np.asarray(norm.mean), np.asarray(norm.std)
     x = np.zeros((steps, n, N_FEATURES))
     y = np.zeros((steps, n))
-    weights = np.zeros((steps, n))
-    for k, s in enumerate(sequences):
+    weights = np.zeros((len(groups), steps, n))
+    for k, (s, g) in enumerate(tagged):
         x[: len(s), k] = (s.x - mean) / std
         y[: len(s), k] = (s.y - norm.y_mean) / norm.y_std
-        weights[: len(s), k] = 1.0 / (len(s) * n)
-    return PaddedBatch(*(torch.from_numpy(a).to(dtype) for a in (x, y, weights)), tuple(len(s) for s in sequences))
+        weights[g, : len(s), k] = 1.0 / (len(s) * len(groups[g]))
+    x_t, y_t = torch.from_numpy(x).to(dtype), torch.from_numpy(y).to(dtype)
+    lengths = tuple(len(s) for s, _ in tagged)
+    return [PaddedBatch(x_t, y_t, torch.from_numpy(w).to(dtype), lengths) for w in weights]

@@ -212,7 +212,8 @@ class PeepholeLSTM(nn.Module):
             nn.init.uniform_(p, -bound, bound)
 
     def forward(self, x: torch.Tensor, lengths: Sequence[int] | None = None) -> torch.Tensor:
-        """x (T, B, I) -> h (T, B, H); with `lengths`, h is 0 past each sequence's end."""
+        """x (T, B, I) -> h (T, B, H); with `lengths`, only the runs of `runs_of` are computed (h = 0
+        elsewhere): every sequence's own steps, and a little of the padding."""
         return PeepholeLSTMFunction.apply(
             x, self.weight_ih, self.weight_hh, self.bias, self.peep_i, self.peep_f, self.peep_o,
             None if lengths is None else runs_of(lengths, x.shape[0]),
@@ -253,10 +254,24 @@ class PouringNet(nn.Module):
         self.head = nn.Linear(hidden_size, 1)
 
     def forward(self, x: torch.Tensor, lengths: Sequence[int] | None = None) -> torch.Tensor:
-        """x (T, B, I) -> y (T, B); with `lengths`, steps past a sequence's end are not computed (y = bias)."""
+        """x (T, B, I) -> y (T, B); with `lengths`, most of the padding is skipped (y = bias there)."""
         h = self.cell(x, lengths).transpose(1, 2)  # (T, H, B): the cell's own memory layout, no copy either way
-        if self.training and self.dropout_p > 0:
-            # rand < p is ~3x faster than nn.Dropout's bernoulli_ here (7 vs 22 ms per epoch).
-            keep = torch.rand_like(h) >= self.dropout_p
-            h = h * keep.to(h.dtype).mul_(1.0 / (1.0 - self.dropout_p))
+        return self._head(self._dropout(h) if self.training else h)
+
+    def forward_pair(self, x: torch.Tensor, lengths: Sequence[int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """One pass of the cell, two outputs: y with dropout (as in training) and without (as in eval).
+
+        Dropout acts after the cell, so one batch can hold the training and the validation trials.
+        """
+        h = self.cell(x, lengths).transpose(1, 2)
+        return self._head(self._dropout(h)), self._head(h)
+
+    def _dropout(self, h: torch.Tensor) -> torch.Tensor:
+        if self.dropout_p == 0:
+            return h
+        # rand < p is ~3x faster than nn.Dropout's bernoulli_ here (7 vs 22 ms per epoch).
+        keep = torch.rand_like(h) >= self.dropout_p
+        return h * keep.to(h.dtype).mul_(1.0 / (1.0 - self.dropout_p))
+
+    def _head(self, h: torch.Tensor) -> torch.Tensor:
         return torch.matmul(self.head.weight, h).squeeze(1) + self.head.bias

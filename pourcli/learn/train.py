@@ -25,7 +25,7 @@ from pourcli.learn.dataset import (
     VAL_FRACTION,
     TrialSequence,
     fit_normalization,
-    pad,
+    pad_together,
     split,
     static_ranges,
     trial_sequence,
@@ -119,39 +119,53 @@ def fit(
         net = PouringNet(config.hidden_size, config.dropout)
         if init_state is not None:
             net.load_state_dict({k: torch.as_tensor(v) for k, v in init_state.items()})
-        train_batch, val_batch = pad(train_seqs, norm), pad(val_seqs, norm)
+        # One batch for both: a pass of the cell on the weights after epoch k gives epoch k+1's training
+        # output (with dropout) and epoch k's validation output (without), for little more than one.
+        train_batch, val_batch = pad_together([train_seqs, val_seqs], norm)
+        x, lengths = train_batch.x, train_batch.lengths
         opt = torch.optim.Adam(net.parameters(), lr=config.lr)
         best = (math.inf, 0, math.nan)  # (val loss, epoch, train loss)
         best_state = copy.deepcopy(net.state_dict())
-        epoch, interrupted, start = 0, False, time.perf_counter()
+        epoch, interrupted, start = 0, False, time.perf_counter()  # epoch: Adam steps taken
+        train_loss = math.nan  # of the epoch whose validation comes next
+        done = 0  # the last epoch validated
+
+        def validated(val_loss: float) -> bool:
+            """Epoch `epoch` is done and validated (the weights now are its own); True: stop."""
+            nonlocal best, best_state, done
+            if not (math.isfinite(train_loss) and math.isfinite(val_loss)):
+                raise TrainingDiverged(
+                    f"training diverged at epoch {epoch} (train loss {train_loss:g}, validation loss "
+                    f"{val_loss:g}): no model saved; try a lower learning rate or check the training data")
+            if val_loss < best[0]:
+                best = (val_loss, epoch, train_loss)
+                best_state = copy.deepcopy(net.state_dict())
+            if on_epoch is not None:
+                on_epoch(EpochReport(epoch, config.epochs, train_loss, val_loss, best[0], best[1]))
+            done = epoch  # once reported (an interrupt in the report leaves it unfinished)
+            return bool(config.patience) and epoch - best[1] >= config.patience
+
+        net.train()
         try:
-            for epoch in range(1, config.epochs + 1):
-                net.train()
+            while True:
+                if epoch == config.epochs:  # the last epoch's validation alone
+                    with torch.no_grad():
+                        validated(float(val_batch.loss(net.forward_pair(x, lengths)[1])))
+                    break
+                y_train, y_val = net.forward_pair(x, lengths)
+                if epoch > 0 and validated(float(val_batch.loss(y_val.detach()))):
+                    break  # the validation loss stopped improving
                 opt.zero_grad(set_to_none=True)
-                loss = train_batch.loss(net(train_batch.x, train_batch.lengths))
+                loss = train_batch.loss(y_train)
                 loss.backward()
                 opt.step()
                 train_loss = loss.item()
-                net.eval()
-                with torch.no_grad():
-                    val_loss = float(val_batch.loss(net(val_batch.x, val_batch.lengths)))
-                if not (math.isfinite(train_loss) and math.isfinite(val_loss)):
-                    raise TrainingDiverged(
-                        f"training diverged at epoch {epoch} (train loss {train_loss:g}, validation loss "
-                        f"{val_loss:g}): no model saved; try a lower learning rate or check the training data")
-                if val_loss < best[0]:
-                    best = (val_loss, epoch, train_loss)
-                    best_state = copy.deepcopy(net.state_dict())
-                if on_epoch is not None:
-                    on_epoch(EpochReport(epoch, config.epochs, train_loss, val_loss, best[0], best[1]))
-                if config.patience and epoch - best[1] >= config.patience:
-                    break  # the validation loss stopped improving
+                epoch += 1
         except KeyboardInterrupt:
             interrupted = True
-            epoch -= 1  # the interrupted epoch did not finish
             if best[1] == 0:
                 raise
-        return FitResult(best_state, best[0], best[1], best[2], epoch, interrupted, time.perf_counter() - start)
+        return FitResult(best_state, best[0], best[1], best[2], done, interrupted, time.perf_counter() - start)
     finally:
         torch.set_num_threads(threads)
 

@@ -15,7 +15,15 @@ from pourcli.learn import card as card_mod
 from pourcli.learn.dataset import fit_normalization, pad, split, static_ranges, trial_sequence, unusable_reason
 from pourcli.learn.peephole import PouringNet
 from pourcli.learn.registry import DEFAULT_MODEL_ID, ModelError, list_models, load_model, save_model
-from pourcli.learn.train import FINE_TUNE_LR, FINE_TUNE_PATIENCE, SCRATCH_LR, TrainConfig, fine_tune, train_model
+from pourcli.learn.train import (
+    FINE_TUNE_LR,
+    FINE_TUNE_PATIENCE,
+    SCRATCH_LR,
+    TrainConfig,
+    fine_tune,
+    fit,
+    train_model,
+)
 
 
 def pour_trial(rng: np.random.Generator, *, H: float = 120.0, D: float = 80.0, kind: str = "demo") -> sessions.Trial:
@@ -96,6 +104,22 @@ def test_split_is_the_papers_and_seeded() -> None:
     assert np.array_equal(split(284, 3)[1], val) and not np.array_equal(split(284, 4)[1], val)
     with pytest.raises(ValueError):
         split(1, 0)
+
+
+def test_validation_in_the_training_pass_is_that_of_the_kept_weights() -> None:
+    rng = np.random.default_rng(2)
+    seqs = [trial_sequence(pour_trial(rng)) for _ in range(6)]
+    norm = fit_normalization(seqs)
+    reports = []
+    result = fit(seqs[:4], seqs[4:], norm, TrainConfig(epochs=8, lr=2e-2), on_epoch=reports.append)
+    assert [r.epoch for r in reports] == list(range(1, 9)) and result.epochs_run == 8
+    net = PouringNet().eval()
+    net.load_state_dict(result.state_dict)
+    with torch.no_grad():
+        alone = float(pad(seqs[4:], norm).loss(net(pad(seqs[4:], norm).x)))
+    assert alone == pytest.approx(result.best_val_loss, rel=1e-5)
+    assert result.best_val_loss == min(r.val_loss for r in reports) < reports[0].val_loss
+    assert reports[result.best_epoch - 1].val_loss == result.best_val_loss
 
 
 def test_padding_and_the_per_trial_loss() -> None:
