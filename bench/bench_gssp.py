@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import subprocess
@@ -48,8 +49,13 @@ def one_run(policy: str, seed: int) -> dict:
             raise SystemExit(f"{policy}: pour gssp exited with {proc.returncode}: {proc.stderr.strip()[-300:]}")
         doc = json.loads(proc.stdout)
         card = json.loads((Path(home) / "models" / doc["new_model"] / "card.json").read_text())
+        state = json.loads((Path(home) / "sessions" / "bench" / "gssp-state.json").read_text())
+    after = state["after"]["pours"]
+    ok = [abs(p["error"]) for p in after if p["status"] == "ok"]
     return {"wall": wall, "epochs": card["epochs_run"], "train_s": card["metrics"]["train_seconds"],
-            "before": doc["before"], "after": doc["after"]}
+            "before": doc["before"], "after": doc["after"], "mu_e_ok": statistics.mean(ok) if ok else math.nan,
+            "not_ok": [f"{p['target']:g} of {p['initial']:g}: {p['status']} ({p['status_reason']})"
+                       for p in after if p["status"] != "ok"]}
 
 
 def main() -> None:
@@ -65,12 +71,16 @@ def main() -> None:
             b, a = r["before"], r["after"]
             print(f"  seed {seed}  {policy:<10}  {r['wall']:6.1f} s (fine-tune {r['train_s']:5.1f} s, "
                   f"{r['epochs']:3d} epochs)   mu_e before {b['mu_e']:6.2f} mL -> after {a['mu_e']:6.2f} mL "
-                  f"(sigma_e {a['sigma_e']:.2f}, {a['n_not_ok']} not ok)", flush=True)
+                  f"(sigma_e {a['sigma_e']:.2f}; {r['mu_e_ok']:.2f} mL over the ok pours; not ok: "
+                  f"{'; '.join(r['not_ok']) or 'none'})", flush=True)
     fixed, early = runs["fixed"], runs["early stop"]
     wall_f, wall_e = (statistics.median(r["wall"] for r in rs) for rs in (fixed, early))
     mu_f, mu_e = (statistics.mean(r["after"]["mu_e"] for r in rs) for rs in (fixed, early))
-    print(f"median wall: fixed {wall_f:.1f} s, early stop {wall_e:.1f} s (ratio {wall_e / wall_f:.2f}x); "
-          f"mean mu_e after: fixed {mu_f:.2f} mL, early stop {mu_e:.2f} mL")
+    ok_f, ok_e = (statistics.mean(r["mu_e_ok"] for r in rs) for rs in (fixed, early))
+    train_f, train_e = (statistics.median(r["train_s"] for r in rs) for rs in (fixed, early))
+    print(f"median wall: fixed {wall_f:.1f} s, early stop {wall_e:.1f} s (ratio {wall_e / wall_f:.2f}x); fine-tune "
+          f"{train_f:.1f} s -> {train_e:.1f} s; mean mu_e after: fixed {mu_f:.2f} mL, early stop {mu_e:.2f} mL "
+          f"(ok pours: {ok_f:.2f} / {ok_e:.2f} mL)")
 
 
 if __name__ == "__main__":
