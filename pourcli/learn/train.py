@@ -44,10 +44,10 @@ from pourcli.policy.lstm import Normalization
 from pourcli.sessions import Trial, TrialError
 
 SCRATCH_LR = 1e-3
-# A fine-tune starts near a good model: a larger step with early stopping reaches the same accuracy
-# in a fraction of the epochs (wine bottle, 36 practices: best validation loss by epoch ~70 at 1e-2
-# against ~300 at 1e-3, and the evaluation error no worse; bench/bench_gssp.py measures it).
-FINE_TUNE_LR = 1e-2
+# A fine-tune starts near a good model: a larger step with early stopping reaches the same validation
+# loss in about half the epochs (wine bottle, 36 practices: ~150 epochs at 3e-3 against 300 at 1e-3;
+# 1e-2 stopped sooner but at a worse loss and evaluation error). bench/bench_gssp.py measures it.
+FINE_TUNE_LR = 3e-3
 FINE_TUNE_PATIENCE = 20
 
 
