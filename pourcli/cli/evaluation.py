@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Annotated
 
@@ -14,8 +15,10 @@ from pourcli.cli.options import ScaleOpt
 from pourcli.cli.output import print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig
-from pourcli.rig.factory import RigSettings
-from pourcli.workflow import DEFAULT_BASELINE, JobError, named_policy
+from pourcli.errors import Interrupted
+from pourcli.pouring import PourStopped
+from pourcli.rig.factory import RigSettings, calibration_note
+from pourcli.workflow import DEFAULT_BASELINE, JobError, check_seed, named_policy
 
 
 def _split(value: str | None) -> list[str]:
@@ -29,6 +32,20 @@ def _default_spec() -> dict:
     if registry.model_exists(registry.DEFAULT_MODEL_ID):
         return {"model": registry.DEFAULT_MODEL_ID}
     return {"policy": DEFAULT_BASELINE}
+
+
+PLOT_FORMATS = (".png", ".pdf", ".svg")
+
+
+def check_plot_path(path: Path) -> None:
+    """Bad input unless the plot can be written there: a known image format, in a writable folder."""
+    if path.suffix.lower() not in PLOT_FORMATS:
+        raise JobError(f"--plot {path}: the file must end in {', '.join(PLOT_FORMATS)}")
+    folder = path.parent
+    if not folder.is_dir():
+        raise JobError(f"--plot {path}: the folder {folder} does not exist")
+    if path.is_dir() or not os.access(folder, os.W_OK):
+        raise JobError(f"--plot {path}: cannot write there")
 
 
 def eval_cmd(
@@ -54,6 +71,9 @@ def eval_cmd(
     """
     from pourcli.rig.config import resolve_scale_class
 
+    check_seed(seed)
+    if plot is not None:
+        check_plot_path(plot)  # before the pours: a bad path must not cost the table
     scale_class = resolve_scale_class("sim", scale)
     lib = load_library()
     cases = [(lib.container(c), lib.material(m)) for c in _split(containers) for m in _split(materials)]
@@ -62,15 +82,26 @@ def eval_cmd(
     specs = [{"model": m} for m in _split(model)] + [{"policy": p} for p in _split(policy)]
     policies = [named_policy(**spec) for spec in (specs or [_default_spec()])]
     folder = sessions.resolve_session(session or evaluate.eval_session_name(), create=True)
+    if note := calibration_note(RigSettings(scale=scale_class)):
+        stderr.print(note)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     with Progress(*columns, console=stderr, transient=True) as progress:
         task_id = progress.add_task("evaluating", total=len(cases) * len(policies) * pours)
 
+        finished = [0]
+
         def on_pour(label: str, done: int, total: int) -> None:
             progress.update(task_id, completed=done, description=label)
+            finished[0] = done
 
-        rows = evaluate.evaluate(cases, policies, rig=RigSettings(scale=scale_class), loop=LoopConfig(guard=guard),
-                                 pours=pours, seed=seed, session=folder, on_pour=on_pour)
+        try:
+            rows = evaluate.evaluate(cases, policies, rig=RigSettings(scale=scale_class),
+                                     loop=LoopConfig(guard=guard), pours=pours, seed=seed, session=folder,
+                                     on_pour=on_pour)
+        except (PourStopped, KeyboardInterrupt):  # the stopped pour ended upright and its trial is written
+            total = len(cases) * len(policies) * pours
+            raise Interrupted(f"stopped after {finished[0]} of {total} pours; their trials are in {folder}",
+                              {"session": folder.name, "pours_done": finished[0], "pours": total}) from None
     if plot is not None:
         evaluate.plot(rows, plot)
     if json:

@@ -28,8 +28,9 @@ from pourcli.record.hardware import HardwareDemonstrator
 from pourcli.record.loop import DemoResult, RecordReport
 from pourcli.record.loop import record as record_demos
 from pourcli.record.plans import DemoPlan, instructions, plan_demos
-from pourcli.rig.config import load_rig_config, resolve_scale_class
+from pourcli.rig.config import check_config_writable, load_rig_config, resolve_scale_class
 from pourcli.rig.factory import RIG_KINDS, calibration_scale
+from pourcli.workflow import check_seed
 
 DEMONSTRATORS = ("synthetic", "keyboard", "hardware")
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON document with the result.")]
@@ -149,6 +150,7 @@ def record(
     """Record human demonstrations (kind=demo trials) for training."""
     if demonstrator not in DEMONSTRATORS:
         raise BadInput(f"--demonstrator must be one of {', '.join(DEMONSTRATORS)}, got {demonstrator!r}")
+    check_seed(seed)
     scale_class = resolve_scale_class("hardware" if demonstrator == "hardware" else "sim", scale, config)
     if yes and demonstrator == "keyboard":
         raise BadInput("--yes does not apply to the keyboard demonstrator: it reads the pour's keys from a terminal")
@@ -166,6 +168,8 @@ def record(
     folder = sessions.resolve_session(session, create=True)
     density = 1.0 if mat.is_granular else mat.density_g_per_ml
     stderr.print(f"recording {len(plans)} {demonstrator} demos into {folder} (seed {seed})", style="dim")
+    if scale_class is not None and (note := load_rig_config(config).calibration_note("sim", scale_class)):
+        stderr.print(note)
     if demonstrator == "keyboard" and is_interactive() and not json and not no_tui:
         doc = _record_with_dashboard(plans, folder, config, scale_class)
     elif demonstrator == "synthetic":
@@ -192,7 +196,7 @@ def _record_with_dashboard(plans, folder, config: str | None, scale: str | None)
 
 
 def _record_synthetic(plans, folder, seed: int, unit: str, config: str | None, scale: str | None) -> RecordReport:
-    demonstrator = SyntheticDemonstrator(seed=seed, calibration=cal.load_calibration("sim", config), scale=scale)
+    demonstrator = SyntheticDemonstrator(seed=seed, calibration=cal.load_calibration("sim", config, scale), scale=scale)
     columns = (TextColumn("demos"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
                TextColumn("{task.fields[info]}"))
     with Progress(*columns, console=stderr, transient=False, disable=not stderr.is_terminal) as progress:
@@ -204,7 +208,8 @@ def _record_interactive(plans, folder, unit: str, density: float, config: str | 
                         hardware: HardwareDemonstrator | None, scale: str | None) -> RecordReport:
     """At the terminal: the keyboard demonstrator (`hardware` None), or a person at the real rig."""
     keys = TerminalKeys()
-    demonstrator = hardware or KeyboardDemonstrator(keys, calibration=cal.load_calibration("sim", config), scale=scale)
+    calibration = cal.load_calibration("sim", config, scale)
+    demonstrator = hardware or KeyboardDemonstrator(keys, calibration=calibration, scale=scale)
     with keys.cbreak(), Live(Text(""), console=stderr, transient=True, auto_refresh=False) as live:
         screen = PourScreen(live, unit, density)
 
@@ -219,8 +224,9 @@ def _record_interactive(plans, folder, unit: str, density: float, config: str | 
 def _hardware_demonstrator(config: str | None) -> HardwareDemonstrator:
     """Checks the configuration before any demo: a scale and an angle source are needed."""
     rig_config = load_rig_config(config)
-    rig_config.require_scale()
-    rig_config.resolved_angle_source()
+    scale = rig_config.require_scale()
+    angle = rig_config.resolved_angle_source()
+    rig_config.check_ports_exist({"scale": scale.port, "angle source": angle.port})
     return HardwareDemonstrator(rig_config)
 
 
@@ -291,6 +297,8 @@ def calibrate(
     """
     if rig not in RIG_KINDS:
         raise BadInput(f"--rig must be {' or '.join(RIG_KINDS)}, got {rig!r}")
+    if model not in cal.MODELS:
+        raise BadInput(f"--model must be one of {', '.join(cal.MODELS)}, got {model!r}")
     if not mass and drift is None:
         raise BadInput("give at least one known mass (--mass GRAMS, repeatable), or --drift SECONDS")
     if not (math.isfinite(tolerance) and tolerance > 0 and math.isfinite(settle_timeout) and settle_timeout > 0):
@@ -303,7 +311,9 @@ def calibrate(
             raise BadInput(f"--drift-mass must be a positive number of grams, got {drift_mass:g}")
     scale_class = resolve_scale_class(rig, scale, config)
     rig_config = load_rig_config(config)
-    current = rig_config.calibration_for(rig)
+    if store and masses:
+        check_config_writable(config)  # before anything is measured: the fit must have somewhere to go
+    current = rig_config.calibration_for(rig, scale_class)
     rule = cal.SettleRule(tolerance_g=tolerance, timeout_s=settle_timeout)
     doc: dict = {"rig": rig, "scale": scale_class if rig == "sim" else rig_config.require_scale().protocol}
     with calibration_scale(rig, rig_config, seed, OperatorPlacer(), scale_class) as (source, place):
@@ -312,7 +322,7 @@ def calibrate(
                                    on_point=lambda p: stderr.print(f"{p.mass_g:8.1f} g  raw {p.raw.mean:10.3f}"
                                                                    f"  ± {p.raw.std:.3f} (n {p.raw.n})", style="dim"))
             doc |= _report_doc(report)
-            doc["stored"] = cal.store(report, rig, config) if store else None
+            doc["stored"] = cal.store(report, rig, config, scale_class or "") if store else None
             current = report.chosen.calibration
         if drift is not None:
             with Progress(TextColumn("holding {task.fields[mass]:g} g"), BarColumn(), TimeElapsedColumn(),
@@ -364,7 +374,8 @@ def _print_calibration(doc: dict) -> None:
                 res = ", ".join(f"{r:+.3f}" for r in f["residuals_g"])
                 stdout.print(f"  {name:<9} rms {f['rms_g']:8.3f}  [{res}]{exact}")
         stdout.print(f"chosen: {doc['chosen']} ({doc['reason']})")
-        stdout.print(f"stored in {doc['stored']}" if doc["stored"] else "not stored (--no-store)")
+        for_class = f" (for the {doc['scale']} scale class only)" if doc["rig"] == "sim" else ""
+        stdout.print(f"stored in {doc['stored']}{for_class}" if doc["stored"] else "not stored (--no-store)")
     if "drift" in doc:
         d = doc["drift"]
         stdout.print(f"drift over {d['duration_s']:.0f} s with {d['mass_g']:g} g: {d['drift_g']:+.2f} g "

@@ -74,7 +74,8 @@ def _print_sessions_json(folders: list[Path]) -> None:
     out = sys.stdout
     out.write("[")
     for k, folder in enumerate(folders):
-        out.write(("," if k else "") + "\n  {" + f'"session": {_dumps(folder.name)}, "path": {_dumps(str(folder))},')
+        out.write(("," if k else "") + "\n  {" + f'"session": {_dumps(folder.name)}, "path": {_dumps(str(folder))}, '
+                  f'"outside": {_dumps(sessions.is_outside(folder))},')
         summary, unreadable, first = SessionSummary(), [], True
         out.write('\n   "trials": [')
         for t in _listing(folder):
@@ -108,7 +109,8 @@ def _print_session(folder: Path) -> None:
         return "  ".join(c.rjust(w) if k in _NUMERIC else c.ljust(w)
                          for k, (c, (_, w)) in enumerate(zip(cells, _COLUMNS, strict=True))).rstrip()
 
-    stdout.print(f"[bold]{escape(folder.name)}[/]")
+    outside = f"  (outside the workspace: {escape(str(folder))})" if sessions.is_outside(folder) else ""
+    stdout.print(f"[bold]{escape(folder.name)}[/]{outside}")
     stdout.print(line(tuple(name for name, _ in _COLUMNS)), style="bold", markup=False, highlight=False, soft_wrap=True)
     summary, unreadable = SessionSummary(), []
     for t in _listing(folder):

@@ -19,32 +19,62 @@ import numpy as np
 import torch
 
 from pourcli import sessions
+from pourcli.errors import OperationFailed
 from pourcli.learn.card import ModelCard
 from pourcli.learn.dataset import (
     VAL_FRACTION,
     TrialSequence,
     fit_normalization,
-    pad,
+    pad_together,
     split,
     static_ranges,
     trial_sequence,
     unusable_reason,
 )
 from pourcli.learn.peephole import PouringNet
-from pourcli.learn.registry import Model, check_new_model_id, load_model, next_model_id, save_model
+from pourcli.learn.registry import (
+    Model,
+    check_models_writable,
+    check_new_model_id,
+    load_model,
+    next_model_id,
+    save_model,
+)
 from pourcli.policy.lstm import Normalization
 from pourcli.sessions import Trial, TrialError
+
+SCRATCH_LR = 1e-3
+# A fine-tune starts near a good model: a larger step with early stopping reaches the same validation
+# loss in about half the epochs (wine bottle, 36 practices: ~150 epochs at 3e-3 against 300 at 1e-3;
+# 1e-2 stopped sooner but at a worse loss and evaluation error). bench/bench_gssp.py measures it.
+FINE_TUNE_LR = 3e-3
+FINE_TUNE_PATIENCE = 20
+
+
+class TrainingDiverged(OperationFailed):
+    """The loss became NaN or infinite: nothing is saved (exit code 1)."""
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    epochs: int = 2000
-    lr: float = 1e-3
+    epochs: int = 2000  # at most
+    lr: float | None = None  # None: SCRATCH_LR from scratch, FINE_TUNE_LR from a parent's weights
     seed: int = 0
     hidden_size: int = 16
     dropout: float = 0.5
     val_fraction: float = VAL_FRACTION
-    threads: int = 2  # the per-step ops run on one thread anyway; the whole-sequence ops use these
+    # One thread: the per-step ops run on one anyway, and on a busy 2-core machine a second thread
+    # made the whole-sequence ops several times slower (bench/bench_lstm.py --threads 2).
+    threads: int = 1
+    # Stop once the validation loss has not improved for this many epochs; 0: never.
+    # None: never from scratch, FINE_TUNE_PATIENCE from a parent's weights.
+    patience: int | None = None
+
+    def resolved(self, fine_tune: bool) -> TrainConfig:
+        """The config with the defaults of a fine-tune or of training from scratch filled in."""
+        lr = self.lr if self.lr is not None else FINE_TUNE_LR if fine_tune else SCRATCH_LR
+        patience = self.patience if self.patience is not None else FINE_TUNE_PATIENCE if fine_tune else 0
+        return replace(self, lr=lr, patience=patience)
 
 
 @dataclass(frozen=True)
@@ -77,7 +107,11 @@ def fit(
     init_state: Mapping[str, torch.Tensor | np.ndarray] | None = None,
     on_epoch: Callable[[EpochReport], None] | None = None,
 ) -> FitResult:
-    """Full-batch Adam on the padded, masked training set; keeps the model with the lowest validation loss."""
+    """Full-batch Adam on the padded, masked training set; keeps the model with the lowest validation loss.
+
+    Starting from `init_state` is a fine-tune (see `TrainConfig.resolved`).
+    """
+    config = config.resolved(fine_tune=init_state is not None)
     threads = torch.get_num_threads()
     torch.set_num_threads(max(1, config.threads))
     try:
@@ -85,33 +119,53 @@ def fit(
         net = PouringNet(config.hidden_size, config.dropout)
         if init_state is not None:
             net.load_state_dict({k: torch.as_tensor(v) for k, v in init_state.items()})
-        train_batch, val_batch = pad(train_seqs, norm), pad(val_seqs, norm)
+        # One batch for both: a pass of the cell on the weights after epoch k gives epoch k+1's training
+        # output (with dropout) and epoch k's validation output (without), for little more than one.
+        train_batch, val_batch = pad_together([train_seqs, val_seqs], norm)
+        x, lengths = train_batch.x, train_batch.lengths
         opt = torch.optim.Adam(net.parameters(), lr=config.lr)
         best = (math.inf, 0, math.nan)  # (val loss, epoch, train loss)
         best_state = copy.deepcopy(net.state_dict())
-        epoch, interrupted, start = 0, False, time.perf_counter()
+        epoch, interrupted, start = 0, False, time.perf_counter()  # epoch: Adam steps taken
+        train_loss = math.nan  # of the epoch whose validation comes next
+        done = 0  # the last epoch validated
+
+        def validated(val_loss: float) -> bool:
+            """Epoch `epoch` is done and validated (the weights now are its own); True: stop."""
+            nonlocal best, best_state, done
+            if not (math.isfinite(train_loss) and math.isfinite(val_loss)):
+                raise TrainingDiverged(
+                    f"training diverged at epoch {epoch} (train loss {train_loss:g}, validation loss "
+                    f"{val_loss:g}): no model saved; try a lower learning rate or check the training data")
+            if val_loss < best[0]:
+                best = (val_loss, epoch, train_loss)
+                best_state = copy.deepcopy(net.state_dict())
+            if on_epoch is not None:
+                on_epoch(EpochReport(epoch, config.epochs, train_loss, val_loss, best[0], best[1]))
+            done = epoch  # once reported (an interrupt in the report leaves it unfinished)
+            return bool(config.patience) and epoch - best[1] >= config.patience
+
+        net.train()
         try:
-            for epoch in range(1, config.epochs + 1):
-                net.train()
+            while True:
+                if epoch == config.epochs:  # the last epoch's validation alone
+                    with torch.no_grad():
+                        validated(float(val_batch.loss(net.forward_pair(x, lengths)[1])))
+                    break
+                y_train, y_val = net.forward_pair(x, lengths)
+                if epoch > 0 and validated(float(val_batch.loss(y_val.detach()))):
+                    break  # the validation loss stopped improving
                 opt.zero_grad(set_to_none=True)
-                loss = train_batch.loss(net(train_batch.x))
+                loss = train_batch.loss(y_train)
                 loss.backward()
                 opt.step()
                 train_loss = loss.item()
-                net.eval()
-                with torch.no_grad():
-                    val_loss = float(val_batch.loss(net(val_batch.x)))
-                if val_loss < best[0]:
-                    best = (val_loss, epoch, train_loss)
-                    best_state = copy.deepcopy(net.state_dict())
-                if on_epoch is not None:
-                    on_epoch(EpochReport(epoch, config.epochs, train_loss, val_loss, best[0], best[1]))
+                epoch += 1
         except KeyboardInterrupt:
             interrupted = True
-            epoch -= 1  # the interrupted epoch did not finish
             if best[1] == 0:
                 raise
-        return FitResult(best_state, best[0], best[1], best[2], epoch, interrupted, time.perf_counter() - start)
+        return FitResult(best_state, best[0], best[1], best[2], done, interrupted, time.perf_counter() - start)
     finally:
         torch.set_num_threads(threads)
 
@@ -162,6 +216,19 @@ class Trained:
     skipped: list[str]
 
 
+def _unique(trials: Sequence[Trial]) -> list[Trial]:
+    """Each trial file once (the same session named twice would put its trials in training and validation)."""
+    seen: set[Path] = set()
+    out = []
+    for t in trials:
+        key = t.path.resolve() if t.path is not None else None
+        if key is None or key not in seen:
+            out.append(t)
+            if key is not None:
+                seen.add(key)
+    return out
+
+
 def _merge_ranges(a: dict[str, list[float]], b: dict[str, list[float]]) -> dict[str, list[float]]:
     return {k: [min(a[k][0], b[k][0]), max(a[k][1], b[k][1])] if k in a else b[k] for k in b}
 
@@ -176,7 +243,8 @@ def _train_and_save(
     gssp: dict | None = None,
 ) -> Trained:
     model_id = check_new_model_id(model_id) if model_id else next_model_id()
-    kept, skipped = usable_trials(trials)
+    check_models_writable()  # before the epochs: the model must have somewhere to go
+    kept, skipped = usable_trials(_unique(trials))
     seqs = [trial_sequence(t) for t in kept]
     train_idx, val_idx = split(len(seqs), config.seed, config.val_fraction)
     train_seqs, val_seqs = [seqs[k] for k in train_idx], [seqs[k] for k in val_idx]
@@ -187,6 +255,7 @@ def _train_and_save(
         norm, init_state = parent.card.normalization, parent.state_dict
         config = replace(config, hidden_size=parent.card.hidden_size, dropout=parent.card.dropout)
         ranges = _merge_ranges(parent.card.ranges, static_ranges(seqs))
+    config = config.resolved(fine_tune=parent is not None)
     result = fit(train_seqs, val_seqs, norm, config, init_state=init_state, on_epoch=on_epoch)
     card = ModelCard(
         id=model_id,
@@ -208,6 +277,7 @@ def _train_and_save(
             "interrupted": result.interrupted,
             "train_seconds": round(result.seconds, 2),
             "lr": config.lr,
+            "patience": config.patience,
         },
         parent=parent.id if parent else None,
         created_at=sessions.now_iso(),
@@ -234,7 +304,7 @@ def train_model(
     refused before anything is trained.
     """
     trials, unreadable = [], []
-    for p in session_paths:
+    for p in dict.fromkeys(Path(p).resolve() for p in session_paths):  # `train good good` = `train good`
         readable, bad = sessions.readable_trials(p)
         trials += [t for t in readable if t.kind in kinds]
         unreadable += bad

@@ -21,13 +21,18 @@ One TOML file, given with `--config FILE` or found at the default per user
     kind = "dynamixel"    # the motor with torque off as a passive encoder, or "imu" (angles, one per line)
 
     [loop]
-    overrun_ms = 100      # a control tick later than this ends the pour as a fault
+    overrun_ms = 100      # a control tick later than this is late: counted; see max_drift_deg
+    max_drift_deg = 3.0   # a late tick faults the pour when the angle may have drifted further
 
     [sim]                 # the simulated rig
     scale = "ft-sensor"   # its scale class: ft-sensor, lab-balance, load-cell (10/s), load-cell-80
 
     [calibration.hardware]  # raw reading -> grams: c0 + c1*raw + c2*raw^2 ...
     coefficients = [0.0, 1.0]
+
+    [calibration.sim]     # the simulated scale's, as `pour calibrate` stores it
+    coefficients = [0.0, 1.0]
+    scale = "lab-balance" # the class it was fitted on (absent: the default class); others read raw
 
 Every section is optional; a missing one only matters to the command that needs it.
 """
@@ -94,6 +99,7 @@ class ScaleCalibration:
     coefficients: tuple[float, ...] = (0.0, 1.0)
     fitted_at: str = ""  # ISO 8601, when `pour calibrate` fitted it
     note: str = ""
+    scale_class: str = ""  # the simulated rig's: the scale class it was fitted on ("" on hardware)
 
     def apply(self, raw: Any) -> Any:
         """Grams for a raw value or a numpy array of them (Horner's scheme)."""
@@ -105,7 +111,8 @@ class ScaleCalibration:
 
 @dataclass(frozen=True)
 class LoopSettings:
-    overrun_ms: float = 100.0  # a tick later than this ends the pour as a fault (see LoopConfig.overrun_s)
+    overrun_ms: float = 100.0  # a tick later than this is late (see LoopConfig.overrun_s)
+    max_drift_deg: float = 3.0  # |omega| x lateness past this faults the pour (see LoopConfig.max_drift_deg)
 
 
 @dataclass(frozen=True)
@@ -123,9 +130,25 @@ class RigConfig:
     loop: LoopSettings = field(default_factory=LoopSettings)
     sim: SimSettings = field(default_factory=SimSettings)
 
-    def calibration_for(self, rig_kind: str) -> ScaleCalibration:
-        """The stored calibration of a rig kind, identity when none is stored."""
-        return self.calibration.get(rig_kind, ScaleCalibration())
+    def calibration_for(self, rig_kind: str, scale_class: str | None = None) -> ScaleCalibration:
+        """The stored calibration of a rig kind, identity when none is stored.
+
+        A simulated scale's fit belongs to the scale class it was made on: for another class
+        (`scale_class`; None = `[sim] scale`) it is identity too, see `calibration_note`.
+        """
+        cal = self.calibration.get(rig_kind)
+        if cal is None or (rig_kind == "sim" and cal.scale_class != (scale_class or self.sim.scale)):
+            return ScaleCalibration()
+        return cal
+
+    def calibration_note(self, rig_kind: str, scale_class: str | None = None) -> str:
+        """Why the stored calibration is not applied to this scale class ("" when it is, or none is stored)."""
+        cal = self.calibration.get(rig_kind)
+        wanted = scale_class or self.sim.scale
+        if rig_kind != "sim" or cal is None or cal.scale_class == wanted:
+            return ""
+        return (f"note: the stored scale calibration was fitted on the {cal.scale_class} scale class, so the "
+                f"{wanted} scale reads uncalibrated (`pour calibrate --scale {wanted}` fits it)")
 
     def require_motor(self) -> MotorConfig:
         if self.motor is None:
@@ -157,6 +180,13 @@ class RigConfig:
             upright_deg=src.upright_deg if src.upright_deg is not None else (motor.upright_deg if motor else None),
         )
 
+    def check_ports_exist(self, ports: dict[str, str]) -> None:
+        """RigConfigError naming the first device whose serial port is not there (URLs are not checked)."""
+        for device, port in ports.items():
+            if port and "://" not in port and not Path(port).exists():
+                raise RigConfigError(f"the {device} port {port} does not exist (see `pour ports`; set it in "
+                                     f"{self._where()})")
+
     def _where(self) -> str:
         return str(self.path) if self.path else "the rig configuration (none found; pass --config FILE)"
 
@@ -172,6 +202,7 @@ def load_rig_config(path: str | Path | None = None) -> RigConfig:
     """Read the rig configuration. `None` = the default file, or an empty config when it does not exist."""
     if path is None:
         path = default_config_path()
+        check_config_path(path)
         if not path.is_file():
             return RigConfig()
     path = Path(path)
@@ -184,6 +215,25 @@ def load_rig_config(path: str | Path | None = None) -> RigConfig:
     except tomllib.TOMLDecodeError as e:
         raise RigConfigError(f"{path}: not valid TOML ({e})") from None
     return _parse(data, path)
+
+
+def check_config_path(path: Path) -> None:
+    """A rig configuration path that names a folder (or a file inside a file) is bad input."""
+    if path.is_dir() or (not path.exists() and path.parent.exists() and not path.parent.is_dir()):
+        raise RigConfigError(f"the rig configuration {path} is not a file (check --config or POUR_RIG_CONFIG)")
+
+
+def check_config_writable(path: str | Path | None) -> Path:
+    """The file a calibration will be stored in, checked before anything is measured."""
+    target = Path(path) if path is not None else default_config_path()
+    check_config_path(target)
+    folder = target.parent
+    existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
+    if existing is None or not existing.is_dir() or not os.access(existing, os.W_OK):
+        raise RigConfigError(f"cannot store the calibration in {target}: {existing or folder} is not writable")
+    if target.exists() and not os.access(target, os.W_OK):
+        raise RigConfigError(f"cannot store the calibration in {target}: the file is not writable")
+    return target
 
 
 def _parse(data: dict[str, Any], path: Path) -> RigConfig:
@@ -262,10 +312,23 @@ def _calibrations(raw: Any, path: Path) -> dict[str, ScaleCalibration]:
             or not all(isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in coeffs)
         ):
             raise RigConfigError(f"{path}: [calibration.{kind}] coefficients must be a non-empty list of numbers")
-        out[kind] = ScaleCalibration(
-            tuple(float(c) for c in coeffs), str(section.get("fitted_at", "")), str(section.get("note", ""))
-        )
+        out[kind] = ScaleCalibration(tuple(float(c) for c in coeffs), str(section.get("fitted_at", "")),
+                                     str(section.get("note", "")), _fitted_class(kind, section, path))
     return out
+
+
+def _fitted_class(kind: str, section: dict[str, Any], path: Path) -> str:
+    """The scale class a `[calibration.sim]` was fitted on; files from before it was stored: the default."""
+    if kind != "sim":
+        if "scale" in section:
+            raise RigConfigError(f"{path}: [calibration.{kind}] scale: only the simulated rig's calibration names "
+                                 "a scale class (the hardware scale is the one in [scale])")
+        return ""
+    cls = section.get("scale", DEFAULT_SCALE_CLASS)
+    if cls not in SCALE_CLASSES:
+        raise RigConfigError(f"{path}: [calibration.sim] scale {cls!r} is not a scale class "
+                             f"(known: {', '.join(SCALE_CLASSES)})")
+    return str(cls)
 
 
 def _check(ok: bool, path: Path, message: str) -> None:
@@ -297,11 +360,13 @@ def resolve_scale_class(rig_kind: str, flag: str | None, path: str | Path | None
 # -- the stored calibration -------------------------------------------------------------------
 
 
-def load_calibration(rig_kind: str, path: str | Path | None = None) -> ScaleCalibration:
-    """The stored scale calibration of `rig_kind` ("sim" | "hardware"); identity when none is stored."""
+def load_calibration(rig_kind: str, path: str | Path | None = None, scale_class: str | None = None
+                     ) -> ScaleCalibration:
+    """The stored scale calibration of `rig_kind` ("sim" | "hardware"); identity when none is stored,
+    or on the simulated rig when it was fitted on another scale class than `scale_class`."""
     if rig_kind not in RIG_KINDS:
         raise RigConfigError(f"unknown rig kind {rig_kind!r} (one of {', '.join(RIG_KINDS)})")
-    return load_rig_config(path).calibration_for(rig_kind)
+    return load_rig_config(path).calibration_for(rig_kind, scale_class)
 
 
 def save_calibration(rig_kind: str, calibration: ScaleCalibration, path: str | Path | None = None) -> Path:
@@ -323,12 +388,17 @@ def save_calibration(rig_kind: str, calibration: ScaleCalibration, path: str | P
         section.append(f"fitted_at = {_toml_string(calibration.fitted_at)}")
     if calibration.note:
         section.append(f"note = {_toml_string(calibration.note)}")
+    if rig_kind == "sim":
+        section.append(f"scale = {_toml_string(calibration.scale_class or DEFAULT_SCALE_CLASS)}")
     new_text = (kept + "\n\n" if kept else "") + "\n".join(section) + "\n"
     tomllib.loads(new_text)  # never write a file we could not read back
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(new_text)
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(new_text)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
 
 

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import functools
 import math
+from bisect import bisect_right
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -136,8 +137,6 @@ _BLOCKS: dict[tuple[ScaleSpec, float], dict[tuple[int, tuple[int, ...]], np.ndar
 @functools.cache
 def _linear_chain(spec: ScaleSpec, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(A, B, C) of platform + lags, discretized with a zero-order hold at `dt`."""
-    from scipy.linalg import expm  # scipy only when a scale is built
-
     wn = 2.0 * math.pi * spec.natural_hz
     p = 2 + len(spec.filter_tau_s)
     a = np.zeros((p, p))
@@ -150,8 +149,28 @@ def _linear_chain(spec: ScaleSpec, dt: float) -> tuple[np.ndarray, np.ndarray, n
     c[-1 if spec.filter_tau_s else 0] = spec.gain
     m = np.zeros((p + 1, p + 1))
     m[:p, :p], m[:p, p] = a * dt, b * dt
-    e = expm(m)
+    e = _expm(m)
     return e[:p, :p], e[:p, p], c
+
+
+def _expm(m: np.ndarray) -> np.ndarray:
+    """exp(m) of a small matrix by scaling and squaring a Taylor series, in numpy.
+
+    scipy.linalg.expm would do, but importing scipy.linalg costs ~0.2 s, more than a simulated
+    pour; the chain's matrices are at most 6 x 6. Scaled to norm <= 1/2, 20 Taylor terms are past
+    float64 precision (0.5^20 / 20! ~ 4e-25), and the squarings keep it to ~1e-14 for these matrices.
+    """
+    norm = float(np.abs(m).sum(axis=0).max())  # the 1-norm
+    squarings = max(0, math.ceil(math.log2(norm / 0.5))) if norm > 0.5 else 0
+    a = m / 2.0**squarings
+    term = np.eye(len(m))
+    e = term.copy()
+    for k in range(1, 21):
+        term = term @ a / k
+        e += term
+    for _ in range(squarings):
+        e = e @ e
+    return e
 
 
 class SimScale:
@@ -179,6 +198,8 @@ class SimScale:
         self._per_substep = spec.rate_hz * dt_s >= 1.0 - 1e-9
         self.period_s = dt_s if self._per_substep else 1.0 / spec.rate_hz
         self._inv_res = 1.0 / spec.resolution_g
+        self._resolution = spec.resolution_g
+        self._flags = spec.stability_band_g is not None
         self._k_scale = spec.nonlinearity / spec.full_scale_g
         self._k_res = self._k_scale * spec.resolution_g  # the nonlinearity for values in resolution steps
         # [state; running sum of the update period (slow classes); inputs] of one block product
@@ -234,7 +255,9 @@ class SimScale:
                 arrive *= period
                 arrive += phase
         self._buf = np.concatenate([self._buf[:, keep:], new], axis=1)
-        self._stamps, self._values = self._buf[1], self._buf[2]
+        self._add, self._stamps, self._values = self._buf[0], self._buf[1], self._buf[2]
+        self._stamp_list = self._stamps.tolist()  # bisect on a list beats a numpy call per read
+        self._width = self._buf.shape[1]
         self._base = self._n_sent
         if not self._per_substep:
             self._add_list = self._buf[0].tolist()  # the slow classes work in plain floats
@@ -290,31 +313,33 @@ class SimScale:
             for start in range(0, n, _MAX_CHUNK):
                 chunk = load_g[start:start + _MAX_CHUNK]
                 self._feed(chunk, len(chunk))
-        base, stamps = self._base, self._stamps
-        end = min(int(stamps.searchsorted(now_s, "right")) + base, self._n_out)
-        lo, hi = self._n_sent - base, end - base
-        self._n_sent = end
-        stable = self._buf[3, lo:hi] > 0.5 if self.spec.stability_band_g is not None else None
-        return stamps[lo:hi], self._values[lo:hi], stable
+        base = self._base
+        lo = self._n_sent - base
+        hi = min(bisect_right(self._stamp_list, now_s, lo), self._n_out - base)
+        self._n_sent = hi + base
+        stable = self._buf[3, lo:hi] > 0.5 if self._flags else None
+        return self._stamps[lo:hi], self._values[lo:hi], stable
 
     def _feed_fast(self, load: np.ndarray, n: int) -> None:
         """One output per substep: one block product, then elementwise work in place."""
         i = self._n_out - self._base
-        if i + n > self._buf.shape[1]:
+        if i + n > self._width:
             self._extend(_BLOCK)
             i = self._n_out - self._base
         p, z = self._p, self._z
         z[p:p + n] = load
-        out = self._block(n) @ z[:p + n]  # outputs already in resolution steps
+        m = self._blocks.get((n, ()))
+        out = np.dot(self._block(n) if m is None else m, z[:p + n])  # outputs already in resolution steps
         z[:p] = out[n:]
         y = out[:n]
         dest = self._values[i:i + n]
-        np.multiply(y, self._k_res, out=dest)  # y (1 + k y): the quadratic nonlinearity
-        dest += 1.0
-        dest *= y
-        dest += self._buf[0, i:i + n]
+        # y + k y^2 (the quadratic nonlinearity) + drift and noise, rounded to whole resolution steps
+        np.multiply(y, y, out=dest)
+        np.multiply(dest, self._k_res, out=dest)
+        np.add(dest, y, out=dest)
+        np.add(dest, self._add[i:i + n], out=dest)
         np.rint(dest, out=dest)
-        dest *= self.spec.resolution_g
+        np.multiply(dest, self._resolution, out=dest)
         self._n_in += n
         self._n_out += n
 
@@ -365,7 +390,7 @@ class SimScale:
         self._sum_total += period_sum
         self._n_total += period_n
         x = self._sum_total / self._n_total
-        if self._n_out + 1 > self._base + self._buf.shape[1]:
+        if self._n_out + 1 > self._base + self._width:
             self._extend(_BLOCK // 16)
         i = self._n_out - self._base
         buf = self._buf
