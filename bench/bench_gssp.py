@@ -4,8 +4,10 @@ One run is `pour gssp --mode batch --container wine-bottle --eval-pours 10 --jso
 with M0, 10 evaluation pours before and 10 after, and one fine-tune, in a fresh process and
 workspace. The practices and evaluation pours are the same in both (fixed seeds), so only the
 fine-tune differs:
-- fixed: the policy before early stopping (lr 1e-3, all 300 epochs of `gssp.DEFAULT_EPOCHS`),
-- early stop: the fine-tune's defaults (`learn.train.FINE_TUNE_LR`, `FINE_TUNE_PATIENCE`).
+- fixed: the fine-tune's defaults (`learn.train.FINE_TUNE_LR`, `FINE_TUNE_PATIENCE`: lr 1e-3, all
+  300 epochs of `gssp.DEFAULT_EPOCHS`),
+- early stop: lr 3e-3, stopping after 20 epochs without a better validation loss (faster; it kept
+  less of GSSP's gain on the bottles, hence not the default).
 The two alternate per seed (A/B), and each run prints its wall time, epochs and the evaluation's
 mu_e before and after. Run: .venv/bin/python bench/bench_gssp.py [--seeds 0 1]
 """
@@ -24,8 +26,8 @@ import time
 from pathlib import Path
 
 POLICIES = {
-    "fixed": "train.FINE_TUNE_LR, train.FINE_TUNE_PATIENCE = 1e-3, 0\n",
-    "early stop": "",
+    "fixed": "",
+    "early stop": "train.FINE_TUNE_LR, train.FINE_TUNE_PATIENCE = 3e-3, 20\n",
 }
 RUN = """\
 import sys

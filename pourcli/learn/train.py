@@ -44,11 +44,12 @@ from pourcli.policy.lstm import Normalization
 from pourcli.sessions import Trial, TrialError
 
 SCRATCH_LR = 1e-3
-# A fine-tune starts near a good model: a larger step with early stopping reaches the same validation
-# loss in about half the epochs (wine bottle, 36 practices: ~150 epochs at 3e-3 against 300 at 1e-3;
-# 1e-2 stopped sooner but at a worse loss and evaluation error). bench/bench_gssp.py measures it.
-FINE_TUNE_LR = 3e-3
-FINE_TUNE_PATIENCE = 20
+# A fine-tune runs its epochs at the scratch rate, without early stopping: 3e-3 with a patience of 20
+# stopped at epoch 36-40 and kept less of GSSP's gain on the honest rig (batch, 36 practices, eval
+# seeds 0-2: wine 52 % -> 35 % cut, blue 66 % -> 40 %), though it halved the epochs. `--patience`-like
+# early stopping stays available through `TrainConfig.patience`; bench/bench_gssp.py compares them.
+FINE_TUNE_LR = 1e-3
+FINE_TUNE_PATIENCE = 0  # never stop early
 
 
 class TrainingDiverged(OperationFailed):
@@ -67,7 +68,7 @@ class TrainConfig:
     # made the whole-sequence ops several times slower (bench/bench_lstm.py --threads 2).
     threads: int = 1
     # Stop once the validation loss has not improved for this many epochs; 0: never.
-    # None: never from scratch, FINE_TUNE_PATIENCE from a parent's weights.
+    # None: the default of training from scratch (never) or of a fine-tune (FINE_TUNE_PATIENCE).
     patience: int | None = None
 
     def resolved(self, fine_tune: bool) -> TrainConfig:
