@@ -379,6 +379,7 @@ def _trial(
         weight_raw_t_s=raw_t,
         extra={
             "pour_ticks": loop.pour_ticks,
+            "twin": getattr(rig, "twin", ""),  # the twin the simulated rig behaved as ("" for none)
             "tare_g": loop.tare_g,
             "settled": settled,
             "guard": loop.cfg.guard,

@@ -129,14 +129,15 @@ def pour_amounts(
     guard: bool = True,
     on_pour: Callable[[PourRecord], None] | None = None,
     watch: Watch | None = None,
+    twin: str | None = None,
 ) -> list[PourRecord]:
-    """Pour each requirement once with `policy`, writing `kind` trials to `session`.
+    """Pour each requirement once with `policy`, writing `kind` trials to `session` (on `twin`'s rig if given).
 
     A pour stopped by the operator (Ctrl-C, SIGTERM, abort) raises PracticeInterrupted: its trial
     is on disk (status aborted) but is not part of the result, so a resumed run pours it again.
     """
     job = PourJob(target=1.0, container=container.id, material=material.id, kind=kind, loop=LoopConfig(guard=guard),
-                  realtime=watch is not None and watch.realtime)
+                  realtime=watch is not None and watch.realtime, twin=twin)
     out = []
     for a, seed in zip(amounts, seeds, strict=True):
         task = PourTask(container, material, material.to_grams(a.initial), material.to_grams(a.target))
@@ -168,11 +169,12 @@ def practice(
     guard: bool = True,
     on_pour: Callable[[PourRecord], None] | None = None,
     watch: Watch | None = None,
+    twin: str | None = None,
 ) -> list[PourRecord]:
     """`pour practice`: pour each requirement once as a practice (rig seeds fixed by `seed`)."""
     seeds = [practice_seed(seed, 0, k) for k in range(len(amounts))]
     return pour_amounts(policy, container, material, amounts, seeds, session=session, guard=guard, on_pour=on_pour,
-                        watch=watch)
+                        watch=watch, twin=twin)
 
 
 def parse_amounts(text: str, container: Container, material: Material) -> list[Amounts]:
@@ -210,6 +212,7 @@ class GsspConfig:
     seed: int = 0
     with_demos: tuple[str, ...] = ()  # session folders whose demos are added to the practices
     guard: bool = True
+    twin: str | None = None  # practice and evaluate on this twin's rig
 
     def check(self) -> GsspConfig:
         if self.mode not in MODES:
@@ -481,7 +484,7 @@ def _evaluate(
         listen.pour_done(record, len(ev.pours), len(amounts))
 
     pour_amounts(policy, container, material, amounts[done:], seeds[done:], session=session, kind="eval",
-                 guard=cfg.guard, on_pour=keep, watch=listen.watch)
+                 guard=cfg.guard, on_pour=keep, watch=listen.watch, twin=cfg.twin)
 
 
 def _practice(
@@ -505,7 +508,7 @@ def _practice(
 
         seeds = [practice_seed(cfg.seed, it.index, k) for k in range(done, total)]
         pour_amounts(_policy(it.model), container, material, it.requirements[done:], seeds, session=session,
-                     kind="practice", guard=cfg.guard, on_pour=keep, watch=listen.watch)
+                     kind="practice", guard=cfg.guard, on_pour=keep, watch=listen.watch, twin=cfg.twin)
     if it.mean_error is None:
         it.mean_error = error_stats(it.pours, material.unit)["mu_e"]
         save(None)
@@ -713,6 +716,7 @@ class PracticeJob:
     seed: int
     guard: bool = True
     realtime: bool = True
+    twin: str | None = None
 
 
 def practice_job(job: PracticeJob, *, on_tick: Callable[[LiveRecord], None],
@@ -728,7 +732,7 @@ def practice_job(job: PracticeJob, *, on_tick: Callable[[LiveRecord], None],
     watch = replace(listener.watch, realtime=job.realtime)
     try:
         return practice(policy, container, material, job.amounts, session=Path(job.session), seed=job.seed,
-                        guard=job.guard, on_pour=lambda r: listener.pour_done(r, 0, 0), watch=watch)
+                        guard=job.guard, on_pour=lambda r: listener.pour_done(r, 0, 0), watch=watch, twin=job.twin)
     except PracticeInterrupted as e:
         return Stopped(str(e), tuple(listener.finished))
 

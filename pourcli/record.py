@@ -135,6 +135,7 @@ class SyntheticDemonstrator:
 
     seed: int = 0
     calibration: Calibration = None
+    twin: str | None = None  # demonstrate on this twin's rig
     name: str = "synthetic"
     loop: LoopConfig = field(default_factory=lambda: LoopConfig(guard=False))
 
@@ -145,9 +146,9 @@ class SyntheticDemonstrator:
         return SyntheticHuman(self.people[plan.person % len(self.people)], plan.seed)
 
     def rig(self, plan: DemoPlan, task: PourTask) -> Rig:
-        from pourcli.rig.sim import SimRig
+        from pourcli.twin.rig import sim_rig
 
-        return SimRig(task, seed=plan.seed, realtime=False, calibration=self.calibration)
+        return sim_rig(task, seed=plan.seed, realtime=False, calibration=self.calibration, twin=self.twin)
 
 
 @dataclass

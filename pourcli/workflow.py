@@ -46,6 +46,7 @@ class PourJob:
     rig: str = "sim"  # "sim" | "hardware"
     config: str | None = None  # rig configuration file (default: $POUR_RIG_CONFIG or the per-user file)
     realtime: bool = False
+    twin: str | None = None  # the simulated rig behaves as this twin (`pour twin fit`)
     kind: str = "eval"
     loop: LoopConfig = field(default_factory=LoopConfig)
 
@@ -112,9 +113,12 @@ def build_rig(job: PourJob, task: PourTask, seed: int) -> Rig:
     """The job's rig, with the stored scale calibration applied to every reading."""
     if job.rig == "sim":
         from pourcli.calibration import load_calibration
-        from pourcli.rig.sim import SimRig
+        from pourcli.twin.rig import sim_rig
 
-        return SimRig(task, seed=seed, realtime=job.realtime, calibration=load_calibration("sim", job.config))
+        return sim_rig(task, seed=seed, realtime=job.realtime, calibration=load_calibration("sim", job.config),
+                       twin=job.twin)
+    if job.twin is not None:
+        raise JobError("--twin needs the simulated rig (--rig sim)")
     if job.rig == "hardware":
         from pourcli.rig.config import load_rig_config
         from pourcli.rig.hardware import HardwareRig

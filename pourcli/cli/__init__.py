@@ -11,7 +11,7 @@ import sys
 
 import typer
 
-from pourcli.cli import evaluation, export, gssp, hardware, library, record, run, train, trials, view
+from pourcli.cli import evaluation, export, gssp, hardware, library, record, run, train, trials, twin, view
 from pourcli.errors import BadInput
 from pourcli.live import JobFailed
 from pourcli.rig.base import RigFault
@@ -22,7 +22,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     help="Teach a robot to pour accurately: record, train, run, practice (GSSP), evaluate.",
 )
-for module in (run, record, train, evaluation, gssp, view, library, trials, export, hardware):
+for module in (run, record, train, evaluation, gssp, view, library, trials, export, hardware, twin):
     module.register(app)
 
 

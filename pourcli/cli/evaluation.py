@@ -11,6 +11,7 @@ from rich.table import Table
 
 from pourcli import evaluate, sessions
 from pourcli.cli.output import print_json, stderr, stdout
+from pourcli.cli.twin import check_twin
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig
 from pourcli.workflow import DEFAULT_BASELINE, JobError, PourJob, build_policy
@@ -39,6 +40,7 @@ def eval_cmd(
     plot: Annotated[Path | None, typer.Option(help="Write actual-vs-target scatter plots to this PNG.")] = None,
     session: Annotated[str | None, typer.Option(help="Session for the eval trials [default: eval-<time>].")] = None,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    twin: Annotated[str | None, typer.Option(help="Pour on this twin's simulated rig (`pour twin list`).")] = None,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
     """Pour N times per container/material with random amounts and report mu_e, sigma_e, duration."""
@@ -51,7 +53,7 @@ def eval_cmd(
     ]
     policies = [build_policy(job) for job in (specs or [_default_spec()])]
     guard = not no_guard
-    base_job = PourJob(target=1.0, loop=LoopConfig(guard=guard))
+    base_job = PourJob(target=1.0, loop=LoopConfig(guard=guard), twin=check_twin(twin))
     folder = sessions.resolve_session(session or evaluate.eval_session_name(), create=True)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     with Progress(*columns, console=stderr, transient=True) as progress:
@@ -64,7 +66,7 @@ def eval_cmd(
     if plot is not None:
         evaluate.plot(rows, plot)
     if json:
-        print_json({"session": folder.name, "seed": seed, "pours": pours, "guard": guard,
+        print_json({"session": folder.name, "seed": seed, "pours": pours, "guard": guard, "twin": twin or "",
                     "plot": str(plot) if plot else None, "results": [r.to_json() for r in rows]})
         return
     table = Table("container", "material", "policy / model", "n", "μe", "σe", "mean duration (s)",

@@ -14,6 +14,7 @@ from rich.tree import Tree
 
 from pourcli import gssp, sessions
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
+from pourcli.cli.twin import check_twin
 from pourcli.containers import load_library
 
 
@@ -59,6 +60,7 @@ def practice_cmd(
     session: Annotated[str | None, typer.Option(help="Session for the trials [default: practice-<time>].")] = None,
     seed: Annotated[int | None, typer.Option(help="Seed of the amounts and the rig [default: random].")] = None,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    twin: Annotated[str | None, typer.Option(help="Pour on this twin's simulated rig (`pour twin list`).")] = None,
     no_tui: NoTuiOpt = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
@@ -71,11 +73,12 @@ def practice_cmd(
     reqs = gssp.parse_amounts(amounts, c, m) if amounts else gssp.practice_amounts(c, m, n, seed)
     model_id = model or _default_model()
     policy = registry.load_model(model_id).policy()
+    twin = check_twin(twin)
     folder = sessions.resolve_session(session or _stamp("practice"), create=True)
     if _watching(json, no_tui):
         from pourcli.tui import run_with_dashboard
 
-        job = gssp.PracticeJob(model_id, c.id, m.id, tuple(reqs), str(folder), seed, guard=not no_guard)
+        job = gssp.PracticeJob(model_id, c.id, m.id, tuple(reqs), str(folder), seed, guard=not no_guard, twin=twin)
         outcome = run_with_dashboard(job, gssp.practice_job)
         done = outcome.done if isinstance(outcome, gssp.Stopped) else outcome
         for k, r in enumerate(done):
@@ -85,10 +88,10 @@ def practice_cmd(
             raise typer.Exit(130)
         records = outcome
     else:
-        records = _practice_with_progress(policy, c, m, reqs, folder, seed, guard=not no_guard, quiet=json)
+        records = _practice_with_progress(policy, c, m, reqs, folder, seed, guard=not no_guard, quiet=json, twin=twin)
     stats = gssp.error_stats(records, m.unit)
     if json:
-        print_json({"session": folder.name, "model": model_id, "container": c.id, "material": m.id,
+        print_json({"session": folder.name, "model": model_id, "twin": twin or "", "container": c.id, "material": m.id,
                     "unit": m.unit, "seed": seed, "guard": not no_guard, **stats,
                     "practices": [r.to_json() for r in records]})
         return
@@ -97,7 +100,7 @@ def practice_cmd(
 
 
 def _practice_with_progress(policy, c, m, reqs, folder: Path, seed: int, *, guard: bool,
-                            quiet: bool) -> list[gssp.PourRecord]:
+                            quiet: bool, twin: str | None) -> list[gssp.PourRecord]:
     """Practice with a progress bar and one line per practice on stderr."""
     with _pour_progress() as progress:
         task = progress.add_task(f"practising {c.id} · {m.id}", total=len(reqs))
@@ -110,7 +113,8 @@ def _practice_with_progress(policy, c, m, reqs, folder: Path, seed: int, *, guar
             done.append(r)
 
         try:
-            return gssp.practice(policy, c, m, reqs, session=folder, seed=seed, guard=guard, on_pour=on_pour)
+            return gssp.practice(policy, c, m, reqs, session=folder, seed=seed, guard=guard, on_pour=on_pour,
+                                 twin=twin)
         except gssp.PracticeInterrupted as e:
             stderr.print(f"stopped: {e}; the finished practices are in {folder}")
             raise typer.Exit(130) from None
@@ -197,6 +201,7 @@ def gssp_cmd(
     ] = None,
     resume: Annotated[str | None, typer.Option(help="Continue the GSSP run stored in this session.")] = None,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
+    twin: Annotated[str | None, typer.Option(help="Practise and evaluate on this twin's simulated rig.")] = None,
     no_tui: NoTuiOpt = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
@@ -212,13 +217,14 @@ def gssp_cmd(
             mode=mode, container=container, material=material, base_model=model or _default_model(),
             n=n if n is not None else gssp.DEFAULT_N.get(mode, 10), threshold=threshold,
             max_iterations=max_iterations, epochs=epochs, eval_pours=eval_pours, eval_seed=eval_seed,
-            seed=seed, with_demos=demos, guard=not no_guard,
+            seed=seed, with_demos=demos, guard=not no_guard, twin=check_twin(twin),
         ).check()
         folder = sessions.resolve_session(session or _stamp("gssp"), create=True)
         state = gssp.start(config, folder)
     if not json:
         c = state.config
-        stderr.print(f"GSSP ({c.mode}) of {c.base_model} on {c.container} · {c.material}; session {folder}")
+        on = f" on twin {c.twin}" if c.twin else ""
+        stderr.print(f"GSSP ({c.mode}) of {c.base_model} on {c.container} · {c.material}{on}; session {folder}")
     if _watching(json, no_tui):
         from pourcli.tui import run_with_dashboard
 

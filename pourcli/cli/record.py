@@ -18,6 +18,7 @@ from pourcli import calibration as cal
 from pourcli import record as rec
 from pourcli import sessions
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
+from pourcli.cli.twin import check_twin
 from pourcli.containers import load_library
 from pourcli.control import TickRecord
 from pourcli.errors import BadInput
@@ -137,6 +138,7 @@ def record(
                                                     "as soon as the one before is written: have the rig ready.")
                    ] = False,
     no_tui: Annotated[bool, typer.Option("--no-tui", help="Keyboard: no dashboard, a one-line display.")] = False,
+    twin: Annotated[str | None, typer.Option(help="Synthetic: demonstrate on this twin's simulated rig.")] = None,
     json: JsonOpt = False,
 ) -> None:
     """Record human demonstrations (kind=demo trials) for training."""
@@ -144,6 +146,9 @@ def record(
         raise BadInput(f"--demonstrator must be one of {', '.join(DEMONSTRATORS)}, got {demonstrator!r}")
     if yes and demonstrator == "keyboard":
         raise BadInput("--yes does not apply to the keyboard demonstrator: it reads the pour's keys from a terminal")
+    if twin is not None and demonstrator != "synthetic":
+        raise BadInput("--twin applies to the synthetic demonstrator only (the others pour on their own rig)")
+    twin = check_twin(twin)
     lib = load_library()
     mat = lib.material(material)
     count = n if n is not None else (284 if demonstrator == "synthetic" else 10)
@@ -161,7 +166,7 @@ def record(
     if demonstrator == "keyboard" and is_interactive() and not json and not no_tui:
         doc = _record_with_dashboard(plans, folder, config)
     elif demonstrator == "synthetic":
-        doc = _record_synthetic(plans, folder, seed, mat.unit, config).as_dict()
+        doc = _record_synthetic(plans, folder, seed, mat.unit, config, twin).as_dict()
     elif yes:
         doc = rec.record(plans, hardware, folder, operator=AnnouncingOperator(len(plans), mat.unit)).as_dict()
     else:
@@ -183,8 +188,9 @@ def _record_with_dashboard(plans, folder, config: str | None) -> dict:
     return run_with_dashboard(job, rec.keyboard_record_job, dashboard=RecordDashboard, keys=True)
 
 
-def _record_synthetic(plans, folder, seed: int, unit: str, config: str | None) -> rec.RecordReport:
-    demonstrator = rec.SyntheticDemonstrator(seed=seed, calibration=cal.load_calibration("sim", config))
+def _record_synthetic(plans, folder, seed: int, unit: str, config: str | None,
+                      twin: str | None) -> rec.RecordReport:
+    demonstrator = rec.SyntheticDemonstrator(seed=seed, calibration=cal.load_calibration("sim", config), twin=twin)
     columns = (TextColumn("demos"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
                TextColumn("{task.fields[info]}"))
     with Progress(*columns, console=stderr, transient=False, disable=not stderr.is_terminal) as progress:

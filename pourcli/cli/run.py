@@ -10,6 +10,7 @@ from rich.live import Live
 from rich.text import Text
 
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
+from pourcli.cli.twin import check_twin
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig, TickRecord
 from pourcli.workflow import PourJob, run_job
@@ -48,6 +49,7 @@ def run(
     rig: Annotated[str, typer.Option(help="sim (the simulated rig) or hardware (see `pour doctor`).")] = "sim",
     config: Annotated[str | None, typer.Option(help="Rig configuration file [default: per-user rig.toml].")] = None,
     realtime: Annotated[bool, typer.Option("--realtime", help="Pace the simulated rig in real time.")] = False,
+    twin: Annotated[str | None, typer.Option(help="Pour on this twin's simulated rig (`pour twin list`).")] = None,
     timeout: Annotated[float, typer.Option(min=1.0, help="Bring the container back after this many seconds.")] = 30.0,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
     no_tui: Annotated[bool, typer.Option("--no-tui", help="No dashboard: a one-line progress display.")] = False,
@@ -67,6 +69,7 @@ def run(
         rig=rig,
         config=config,
         realtime=realtime or watching,
+        twin=check_twin(twin, rig),
         loop=_loop_config(rig, config, guard=not no_guard, timeout_s=timeout),
     )
     if watching and not no_tui:

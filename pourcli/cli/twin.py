@@ -1,0 +1,178 @@
+"""`pour twin fit|list|show`: a digital twin of the user's own rig, and the `--twin` check of other commands."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.status import Status
+from rich.table import Table
+
+from pourcli import sessions
+from pourcli.cli.output import print_json, stderr, stdout
+from pourcli.containers import load_library
+from pourcli.errors import BadInput
+
+app = typer.Typer(no_args_is_help=True, help="Digital twins: the simulated rig fitted to your own rig's pours.")
+
+
+def register(root: typer.Typer) -> None:
+    root.add_typer(app, name="twin")
+
+
+def check_twin(name: str | None, rig: str = "sim") -> str | None:
+    """`--twin NAME` of a pouring command: the twin must exist and the rig be the simulated one."""
+    if name is None:
+        return None
+    if rig != "sim":
+        raise BadInput("--twin needs the simulated rig (--rig sim)")
+    from pourcli.twin import store
+
+    return store.load(name).name
+
+
+def _trials(session_names: list[str], container: str) -> list[tuple[str, sessions.Trial]]:
+    """The pours of the sessions (demos, runs, practices that ended ok), named session/file."""
+    out = []
+    for name in session_names:
+        folder = sessions.resolve_session(name)
+        found = [(f"{folder.name}/{p.name}", sessions.read_trial(p)) for p in sessions.list_trials(folder)]
+        pours = [(n, t) for n, t in found if t.kind != "calibration" and t.status == "ok"]
+        if not pours:
+            raise BadInput(f"session {folder.name}: no usable raw weight data (no finished pour)")
+        other = sorted({t.container for _, t in pours} - {container})
+        if other:
+            raise BadInput(f"session {folder.name} holds trials of another container ({', '.join(other)}), "
+                           f"not only the {container}")
+        out += pours
+    return out
+
+
+@app.command("fit")
+def fit_cmd(
+    session_names: Annotated[list[str], typer.Argument(metavar="SESSION...", help="Sessions recorded on the rig.")],
+    container: Annotated[str, typer.Option(help="The source container the pours were made with.")],
+    out: Annotated[str, typer.Option(help="Name of the new twin (twins/<name>/).")],
+    material: Annotated[str | None, typer.Option(help="The liquid [default: the trials' own].")] = None,
+    max_evaluations: Annotated[int, typer.Option(min=4, help="Budget of physics runs of the fit.")] = 200,
+    plot: Annotated[Path | None, typer.Option(help="Also write the held-out traces to this PNG.")] = None,
+    json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
+) -> None:
+    """Fit the simulated rig to pours recorded on a real rig; writes twins/<name>/ with the fit report."""
+    from pourcli.twin import fit, report, store
+
+    store.check_new_name(out)
+    lib = load_library()
+    c = lib.container(container)
+    trials = _trials(session_names, c.id)
+    liquids = sorted({t.material for _, t in trials})
+    if material is None and len(liquids) > 1:
+        raise BadInput(f"the trials pour several materials ({', '.join(liquids)}): choose one with --material")
+    m = lib.material(material or liquids[0])
+    with Status("fitting the twin...", console=stderr, spinner="dots") as status:
+
+        def on_progress(p: fit.FitProgress) -> None:
+            best = f", objective {p.best:.4g} g^2" if p.best == p.best else ""
+            status.update(f"fitting the twin: {p.stage} (physics run {p.evaluations}/{max_evaluations}{best})")
+
+        result = fit.fit(trials, c, m, max_evaluations=max_evaluations, on_progress=on_progress)
+    doc = report.fit_report(result)
+    held = {r.name for r in result.held_out}
+    sources = [{"trial": n, "path": str(t.path), "kind": t.kind, "rig": t.rig, "sha256": store.sha256_of(t.path),
+                "held_out": n in held} for n, t in trials]
+    twin_doc = {"container": c.id, "material": m.id, "created_at": sessions.now_iso(),
+                "params": doc["params"], "defaults": doc["defaults"], "trials": sources, "report": doc}
+    with tempfile.TemporaryDirectory() as tmp:
+        attachments = {}
+        if plot is not None:
+            report.plot(result, Path(tmp) / "fit.png")
+            attachments["fit.png"] = Path(tmp) / "fit.png"
+        folder = store.save(out, twin_doc, attachments)
+        if plot is not None:
+            plot.parent.mkdir(parents=True, exist_ok=True)
+            plot.write_bytes((folder / "fit.png").read_bytes())
+    if json:
+        print_json({"twin": out, "path": str(folder), "plot": str(plot) if plot else None, **twin_doc})
+        return
+    _print_twin(out, twin_doc)
+    stdout.print(f"twin: {folder}" + (f"   plot: {plot}" if plot else ""), style="dim")
+
+
+@app.command("list")
+def list_cmd(json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False) -> None:
+    """The twins of the workspace."""
+    from pourcli.twin import store
+
+    rows = []
+    for t in store.list_twins():
+        summary = t.doc["report"]["held_out_summary"]["twin"]
+        rows.append({"name": t.name, "container": t.container, "material": t.material,
+                     "created_at": t.doc.get("created_at", ""), "trials": len(t.doc.get("trials", [])),
+                     "held_out_max_abs_final_error_ml": summary["max_abs_final_error_ml"]})
+    if json:
+        print_json(rows)
+        return
+    if not rows:
+        stdout.print("no twins yet: pour twin fit SESSION... --container ID --out NAME")
+        return
+    table = Table("name", "container", "material", "trials", "held-out max |final error|", "created",
+                  title="Twins")
+    for r in rows:
+        table.add_row(r["name"], r["container"], r["material"], str(r["trials"]),
+                      f"{r['held_out_max_abs_final_error_ml']:.2f} mL", r["created_at"])
+    stdout.print(table)
+
+
+@app.command("show")
+def show_cmd(
+    name: Annotated[str, typer.Argument(help="The twin's name.")],
+    json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
+) -> None:
+    """A twin's parameters against the defaults, its trials and its held-out check."""
+    from pourcli.twin import store
+
+    t = store.load(name)
+    if json:
+        print_json({**t.doc, "path": str(t.path)})
+        return
+    _print_twin(name, t.doc)
+    stdout.print(f"twin: {t.path}", style="dim")
+
+
+_LABELS = {
+    "lip_cd": ("lip discharge coefficient", "", 3),
+    "capillary_mm": ("capillary hold-back", "mm", 2),
+    "drop_mm": ("drop height", "mm", 0),
+    "motor_lag_s": ("motor lag", "s", 3),
+    "scale_natural_hz": ("scale natural frequency", "Hz", 2),
+    "scale_damping": ("scale damping", "", 2),
+    "scale_delay_s": ("scale delay", "s", 3),
+    "scale_rate_hz": ("scale rate", "Hz", 1),
+    "scale_nonlinearity": ("scale nonlinearity", "", 4),
+    "scale_noise_g": ("scale noise", "g", 3),
+}
+
+
+def _print_twin(name: str, doc: dict) -> None:
+    rep = doc["report"]
+    params = Table("parameter", "default", "twin", title=f"Twin {name}: {doc['container']} · {doc['material']}")
+    for key, (label, unit, digits) in _LABELS.items():
+        if key in doc["params"]:
+            suffix = f" {unit}" if unit else ""
+            default, fitted = doc["defaults"][key], doc["params"][key]
+            params.add_row(label, f"{default:.{digits}f}{suffix}", f"{fitted:.{digits}f}{suffix}")
+    stdout.print(params)
+    held = Table("held-out trial", "recorded (g)", "RMS default (g)", "RMS twin (g)", "final default (mL)",
+                 "final twin (mL)", title="Held-out pours: default simulator vs twin")
+    for r in rep["held_out"]:
+        held.add_row(r["trial"], f"{r['recorded_g']:.1f}", f"{r['default']['trace_rms_g']:.2f}",
+                     f"{r['twin']['trace_rms_g']:.2f}", f"{r['default']['final_error_ml']:+.2f}",
+                     f"{r['twin']['final_error_ml']:+.2f}")
+    stdout.print(held)
+    s = rep["held_out_summary"]
+    lag = "" if rep["motor_lag_identified"] else " (motor lag: no motor commands in the trials, default kept)"
+    worst_default, worst_twin = s["default"]["max_abs_final_error_ml"], s["twin"]["max_abs_final_error_ml"]
+    stdout.print(f"{rep['train_trials']} trials fitted, {rep['held_out_trials']} held out; max |final error| "
+                 f"default {worst_default:.2f} mL, twin {worst_twin:.2f} mL{lag}")

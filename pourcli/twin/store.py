@@ -1,0 +1,106 @@
+"""Twins in the workspace: `twins/<name>/twin.json` (schema `pourcli.twin/1`).
+
+The file holds the fitted parameters, the default simulator's values they replace, the trials the
+twin came from (with content hashes, and which were held out) and the fit report. It is written to
+a temporary folder and renamed into place: a twin is complete or absent, and never overwritten.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+from pourcli import workspace
+from pourcli.errors import BadInput
+from pourcli.twin.params import TwinParams
+
+SCHEMA = "pourcli.twin/1"
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+
+
+class TwinStoreError(BadInput):
+    """An unknown, invalid or unreadable twin."""
+
+
+@dataclass(frozen=True)
+class Twin:
+    name: str
+    container: str
+    material: str
+    params: TwinParams
+    doc: dict  # the whole twin.json
+
+    @property
+    def path(self) -> Path:
+        return twins_dir() / self.name
+
+
+def twins_dir() -> Path:
+    return workspace.home() / "twins"
+
+
+def sha256_of(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def check_new_name(name: str) -> Path:
+    """The folder a new twin `name` goes to; bad input if the name is invalid or taken."""
+    if not _NAME.fullmatch(name):
+        raise TwinStoreError(f"invalid twin name {name!r} (letters, digits, . _ -)")
+    folder = twins_dir() / name
+    if folder.exists():
+        raise TwinStoreError(f"twin {name!r} exists ({folder}); choose another --out")
+    return folder
+
+
+def save(name: str, doc: dict, attachments: dict[str, Path] | None = None) -> Path:
+    """Write `doc` as twin `name` (plus files to copy in, by their names in the folder). Returns the folder."""
+    folder = check_new_name(name)
+    root = twins_dir()
+    root.mkdir(parents=True, exist_ok=True)
+    tmp = root / f".tmp-{name}-{os.getpid()}"
+    try:
+        tmp.mkdir()
+        (tmp / "twin.json").write_text(json.dumps({"schema": SCHEMA, "name": name, **doc}, indent=2) + "\n")
+        for target, source in (attachments or {}).items():
+            shutil.copyfile(source, tmp / target)
+        os.rename(tmp, folder)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return folder
+
+
+def load(name: str) -> Twin:
+    path = twins_dir() / name / "twin.json"
+    if not _NAME.fullmatch(name) or not path.is_file():
+        known = ", ".join(t.name for t in list_twins()) or "none yet: pour twin fit"
+        raise TwinStoreError(f"no twin {name!r} (known: {known})")
+    try:
+        doc = json.loads(path.read_text())
+        if doc.get("schema") != SCHEMA:
+            raise ValueError(f"schema {doc.get('schema')!r}")
+        return Twin(name, str(doc["container"]), str(doc["material"]), TwinParams.from_json(doc["params"]), doc)
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise TwinStoreError(f"{path}: unreadable twin ({e})") from None
+
+
+def list_twins() -> list[Twin]:
+    root = twins_dir()
+    if not root.is_dir():
+        return []
+    out = []
+    for folder in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        try:
+            out.append(load(folder.name))
+        except TwinStoreError:
+            continue
+    return out
