@@ -558,6 +558,7 @@ def _fine_tune(
         "with_demos": list(cfg.with_demos),
         "practice_mean_error": it.mean_error,
         "unit": unit,
+        "twin": cfg.twin or "",  # the twin's rig the practices were poured on ("" for the default simulator)
     }
     trained = fine_tune(it.model, trials, model_id=it.fine_tuned, config=TrainConfig(epochs=cfg.epochs, seed=cfg.seed),
                         on_epoch=on_epoch, gssp=provenance)

@@ -12,6 +12,7 @@ check the SDK path against the protocol rather than against itself.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -58,8 +59,10 @@ def unstuff(body: bytes) -> bytes:
 
 class DynamixelEmulator(PtyDevice):
     def __init__(self, protocol: int = 2, motor_id: int = 1, firmware: int = 41, position_deg: float = 90.0,
-                 model_number: int | None = None) -> None:
+                 model_number: int | None = None, lag_s: float = 0.0) -> None:
         super().__init__()
+        self.lag_s = lag_s  # the shaft's velocity follows the goal through a first-order lag (0: at once)
+        self._vel_counts_s = 0.0
         self.protocol = protocol
         self.model_number = model_number or (311 if protocol == 2 else 310)
         self.drop_replies = 0  # fault hook: swallow this many status packets (a reply that never comes)
@@ -116,6 +119,7 @@ class DynamixelEmulator(PtyDevice):
                 raise RuntimeError("the motor holds torque: a hand cannot turn it")
             self._integrate(time.monotonic())
             self._pos_counts = position_deg * 4096 / 360
+            self._vel_counts_s = 0.0
             self._integrate(time.monotonic())
 
     def inject_hardware_error(self, bits: int) -> None:
@@ -146,7 +150,15 @@ class DynamixelEmulator(PtyDevice):
         return -(raw & 0x3FF) if raw & 0x400 else raw & 0x3FF
 
     def _integrate(self, now: float) -> None:
-        self._pos_counts += self._velocity_units() * self._unit_rpm / 60 * 4096 * (now - self._t_last)
+        goal = self._velocity_units() * self._unit_rpm / 60 * 4096  # counts/s
+        dt = now - self._t_last
+        if self.lag_s > 0.0:  # exact for a goal held over dt: v = goal + (v0 - goal) e^(-t / lag)
+            decay = 1.0 - math.exp(-dt / self.lag_s)
+            self._pos_counts += goal * dt + (self._vel_counts_s - goal) * self.lag_s * decay
+            self._vel_counts_s += (goal - self._vel_counts_s) * decay
+        else:
+            self._pos_counts += goal * dt
+            self._vel_counts_s = goal
         self._t_last = now
         counts = round(self._pos_counts)
         self._set("pos", counts & 0xFFFFFFFF if self.protocol == 2 else counts % 4096)

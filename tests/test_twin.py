@@ -1,0 +1,173 @@
+"""The digital twin: parameters onto the simulated rig, the replay, a small fit, the CLI and its bad input.
+
+The long proof against the hardware emulators is tests/test_twin_real_rig.py (slow).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import h5py
+import numpy as np
+import pytest
+
+from pourcli import sessions
+from pourcli.containers import load_library
+from pourcli.control import pour
+from pourcli.policy.baselines import make_baseline
+from pourcli.rig.sim.scale import SimScale
+from pourcli.task import PourTask
+from pourcli.twin import store
+from pourcli.twin.params import TwinParams
+from pourcli.twin.replay import LoadTrace, scale_reading
+from pourcli.twin.rig import ReadingDelay, TwinRig
+
+LIB = load_library()
+CUP, WATER = LIB.container("red-cup"), LIB.material("water")
+DEFAULTS = TwinParams.defaults(CUP, WATER)
+# A rig unlike the default: a sharper lip, a slow balance with a delay, 50 readings a second.
+TRUE = replace(DEFAULTS, lip_cd=0.6, capillary_mm=3.4, scale_natural_hz=5.0, scale_damping=0.8,
+               scale_delay_s=0.12, scale_rate_hz=50.0, scale_noise_g=0.05)
+
+
+def record_pours(session: str, params: TwinParams, amounts: list[tuple[float, float]], twin: str = "truth") -> None:
+    folder = sessions.resolve_session(session, create=True)
+    for k, (initial, target) in enumerate(amounts):
+        task = PourTask(CUP, WATER, WATER.to_grams(initial), WATER.to_grams(target))
+        with TwinRig(task, params, twin, container=CUP.id, material=WATER.id, seed=k) as rig:
+            trial = pour(rig, make_baseline("switch-fast"), task, seed=k)
+        sessions.write_trial(folder, trial)
+
+
+def test_params_map_onto_the_simulated_rig():
+    t = replace(TRUE, drop_mm=150.0, motor_lag_s=0.07)
+    task = t.task(PourTask(CUP, WATER, 300.0, 100.0))
+    assert task.container.lip_cd == 0.6 and task.container.profile_mm == CUP.profile_mm
+    assert task.material.capillary_length_mm == pytest.approx(3.4)
+    config = t.rig_config()
+    assert (config.drop_mm, config.motor.lag_s, config.scale.natural_hz, config.scale.noise_g) == (150.0, 0.07, 5.0,
+                                                                                                   0.05)
+    assert DEFAULTS.lip_cd == CUP.lip_cd and DEFAULTS.capillary_mm == pytest.approx(WATER.capillary_length_mm)
+    assert TwinParams.from_json(json.loads(json.dumps(t.to_json()))) == pytest.approx(t)
+
+
+def test_the_fit_s_scale_model_is_the_simulated_scale():
+    load = np.concatenate((np.full(300, 120.0), np.linspace(120, 220, 700), np.full(1000, 220.0)))
+    t = (np.arange(len(load)) + 1) * 0.001
+    spec = TRUE.rig_config(noise=False).scale
+    expected = SimScale(spec, np.random.default_rng(0), 120.0).sample(load)
+    got = scale_reading(LoadTrace(t, load), replace(TRUE, scale_delay_s=0.0), t)
+    assert np.max(np.abs(got - expected)) < 1e-6
+    delayed = scale_reading(LoadTrace(t, load), TRUE, t)
+    assert delayed[1500] == pytest.approx(expected[1500 - 120], abs=1e-6)
+
+
+def test_reading_delay_delays_and_decimates():
+    delay = ReadingDelay(0.005, 100.0, 0.001)
+    t = (np.arange(40) + 1) * 0.001
+    out_t, out_g = delay.take(t[:25], np.arange(25.0))
+    more_t, more_g = delay.take(t[25:], np.arange(25.0, 40.0))
+    times, values = np.concatenate((out_t, more_t)), np.concatenate((out_g, more_g))
+    assert np.all(np.diff(np.floor(times * 100 + 1e-6)) == 1)  # one reading per 10 ms slot
+    assert values[0] == 0.0 and np.all(values[1:] == np.round(times[1:] * 1000) - 1 - 5)
+
+
+def test_fit_recovers_a_rig_and_predicts_held_out_pours(pour_cli, workspace):
+    record_pours("real", TRUE, [(300, 60), (300, 90), (280, 70)])
+    code, out, err = pour_cli("twin", "fit", "real", "--container", "red-cup", "--out", "rig1", "--json",
+                              "--plot", str(workspace / "fit.png"))
+    assert code == 0, err
+    doc = json.loads(out)  # one JSON document on stdout, the progress went to stderr
+    p = doc["params"]
+    assert p["lip_cd"] == pytest.approx(0.6, abs=0.05)
+    assert p["scale_delay_s"] == pytest.approx(0.12, abs=0.06)
+    assert p["scale_rate_hz"] == pytest.approx(50.0, rel=0.05)
+    held = doc["report"]["held_out"]
+    assert len(held) == 1 and doc["report"]["train_trials"] == 2
+    assert abs(held[0]["twin"]["final_error_ml"]) < 1.0
+    assert held[0]["twin"]["trace_rms_g"] < held[0]["default"]["trace_rms_g"]
+    assert (workspace / "twins" / "rig1" / "fit.png").is_file() and (workspace / "fit.png").is_file()
+    trials = doc["trials"]
+    assert len(trials) == 3 and all(len(t["sha256"]) == 64 for t in trials)
+    assert store.load("rig1").params.lip_cd == pytest.approx(p["lip_cd"])
+
+    code, out, _ = pour_cli("twin", "list", "--json")
+    assert code == 0 and [t["name"] for t in json.loads(out)] == ["rig1"]
+    code, out, _ = pour_cli("twin", "show", "rig1")
+    assert code == 0 and "lip discharge coefficient" in out and "Held-out" in out
+
+
+def write_twin(name: str, params: TwinParams) -> None:
+    store.save(name, {"container": "red-cup", "material": "water", "params": params.to_json(),
+                      "defaults": DEFAULTS.to_json(), "trials": [], "report": {}})
+
+
+def test_run_on_a_twin_says_so_in_the_trial(pour_cli):
+    write_twin("slow-balance", TRUE)
+    code, out, err = pour_cli("run", "--target", "60", "--initial", "300", "--policy", "switch-fast", "--seed", "1",
+                              "--twin", "slow-balance", "--json")
+    assert code == 0, err
+    on_twin = sessions.read_trial(json.loads(out)["trial"])
+    code, out, _ = pour_cli("run", "--target", "60", "--initial", "300", "--policy", "switch-fast", "--seed", "1",
+                            "--json")
+    default = sessions.read_trial(json.loads(out)["trial"])
+    assert on_twin.extra["twin"] == "slow-balance" and default.extra["twin"] == ""
+    assert 45 <= np.median(1 / np.diff(on_twin.weight_raw_t_s)) <= 55  # the twin's 50 Hz balance
+    assert on_twin.poured_g > default.poured_g + 2  # the delayed balance lets it over-pour
+
+    code, _, err = pour_cli("run", "--target", "60", "--twin", "nope")
+    assert code == 2 and "no twin 'nope'" in err
+    code, _, err = pour_cli("run", "--target", "60", "--twin", "slow-balance", "--rig", "hardware")
+    assert code == 2 and "--twin needs the simulated rig" in err
+
+
+def test_practice_and_synthetic_demos_on_a_twin(pour_cli):
+    write_twin("slow-balance", TRUE)
+    code, out, err = pour_cli("practice", "--n", "1", "--twin", "slow-balance",
+                              "--session", "p", "--json")
+    assert code == 0, err
+    trial = sessions.session_trials(sessions.resolve_session("p"))[0]
+    assert trial.extra["twin"] == "slow-balance"
+    code, out, err = pour_cli("record", "--n", "1", "--containers", "red-cup", "--twin", "slow-balance",
+                              "--session", "d", "--seed", "3", "--json")
+    assert code == 0, err
+    assert sessions.session_trials(sessions.resolve_session("d"))[0].extra["twin"] == "slow-balance"
+    code, _, err = pour_cli("record", "--demonstrator", "hardware", "--yes", "--twin", "slow-balance")
+    assert code == 2 and "synthetic demonstrator only" in err
+
+
+def no_twin_written(workspace) -> bool:
+    folder = workspace / "twins"
+    return not folder.exists() or not any(folder.iterdir())
+
+
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(pour_cli, workspace):
+    record_pours("real", TRUE, [(300, 60), (300, 90)])
+    record_pours("glass", TRUE, [(300, 60)])
+    # trials of another container
+    code, out, err = pour_cli("twin", "fit", "real", "--container", "glass", "--out", "x")
+    assert code == 2 and err.count("\n") == 1 and "another container (red-cup)" in err and out == ""
+    # no usable raw weight data: a session whose trials lost their raw stream
+    broken = sessions.resolve_session("broken", create=True)
+    for path in sessions.list_trials(sessions.resolve_session("real")):
+        target = broken / path.name
+        target.write_bytes(path.read_bytes())
+        with h5py.File(target, "r+") as f:
+            del f["weight_raw_g"], f["weight_raw_t_s"]
+            f["weight_raw_g"], f["weight_raw_t_s"] = np.zeros(0), np.zeros(0)
+    code, _, err = pour_cli("twin", "fit", "broken", "--container", "red-cup", "--out", "x")
+    assert code == 2 and err.count("\n") == 1 and "no usable raw weight data" in err
+    empty = sessions.resolve_session("empty", create=True)
+    code, _, err = pour_cli("twin", "fit", str(empty), "--container", "red-cup", "--out", "x")
+    assert code == 2 and "no usable raw weight data" in err
+    # a fit that does not converge within its budget
+    code, _, err = pour_cli("twin", "fit", "real", "--container", "red-cup", "--out", "x", "--max-evaluations", "4")
+    assert code == 2 and err.strip().endswith(")") and "did not converge" in err
+    assert no_twin_written(workspace)
+    # an existing twin is never overwritten
+    write_twin("taken", TRUE)
+    code, _, err = pour_cli("twin", "fit", "real", "--container", "red-cup", "--out", "taken")
+    assert code == 2 and "exists" in err
+    code, _, err = pour_cli("twin", "show", "nope")
+    assert code == 2 and "no twin 'nope'" in err

@@ -1,0 +1,85 @@
+"""The digital-twin workflow end to end, against a "real" rig that is not the simulator's default.
+
+The real rig: the hardware emulators (a Dynamixel with a velocity lag, an MT-SICS balance at 50 Hz)
+on the simulator's physics with parameters of their own (`RealRig`: a sharper lip, more capillary
+hold-back, a higher drop, a slow balance with a 0.15 s filter delay). The workflow: record pours
+with M0 through `pour run --rig hardware` -> `pour twin fit` -> `pour gssp --twin` fine-tunes M0
+in the twin -> the new model pours on the real rig, with a smaller error than M0.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from emulators.dynamixel import DynamixelEmulator
+from emulators.rig_world import RealRig, RigWorld
+from emulators.scale import MtSicsEmulator
+from test_hw_rig import write_config
+
+from pourcli.containers import load_library
+
+pytestmark = pytest.mark.slow
+
+# (initial, target) mL: ten pours of M0 on the real rig, and the same ten of the twin-tuned model.
+AMOUNTS = [(400, 60), (350, 150), (300, 100), (400, 180), (380, 80), (320, 120), (400, 140), (360, 70),
+           (300, 160), (340, 110)]
+# How closely the twin must recover the real rig (those the recorded pours determine).
+TOLERANCE = {"lip_cd": 0.05, "capillary_mm": 0.6, "motor_lag_s": 0.03, "scale_delay_s": 0.06}
+
+
+def pour_all(pour_cli, world: RigWorld, config_path: str, model: str, session: str) -> list[float]:
+    errors = []
+    for initial, target in AMOUNTS:
+        world.refill(initial)
+        code, out, err = pour_cli("run", "--rig", "hardware", "--config", config_path, "--target", str(target),
+                                  "--initial", str(initial), "--model", model, "--session", session, "--json")
+        doc = json.loads(out)
+        assert code == 0 and doc["status"] == "ok", (err, doc["status_reason"])
+        errors.append(doc["error_ml"])
+    return errors
+
+
+def test_a_twin_of_the_real_rig_makes_a_model_that_pours_better_there(pour_cli, tmp_path, workspace):
+    lib = load_library()
+    real = RealRig()
+    with DynamixelEmulator(protocol=2, position_deg=200.0, lag_s=real.motor_lag_s) as motor:
+        world = RigWorld(motor, lib.container("red-cup"), lib.material("water"), real)
+        with MtSicsEmulator(world.scale_g, rate_hz=50) as scale:
+            config = write_config(tmp_path, motor, scale.port, "mt-sics")
+            # Two shared cores: a descheduled loop must not trip the motor's 200 ms bus watchdog mid-pour.
+            config.path.write_text(config.path.read_text().replace("retries = 4", "retries = 4\nwatchdog_ms = 1000"))
+            m0_errors = pour_all(pour_cli, world, str(config.path), "M0", "real")
+
+            code, out, err = pour_cli("twin", "fit", "real", "--container", "red-cup", "--out", "myrig",
+                                      "--plot", str(tmp_path / "fit.png"), "--json")
+            assert code == 0, err
+            twin = json.loads(out)
+            fitted = twin["params"]
+            truth = {"lip_cd": real.lip_cd, "capillary_mm": world.material.capillary_length_mm,
+                     "motor_lag_s": real.motor_lag_s, "scale_delay_s": real.scale_delay_s}
+            for name, tol in TOLERANCE.items():
+                assert fitted[name] == pytest.approx(truth[name], abs=tol), (name, fitted)
+            # the balance's lag as a whole: filter group delay 2 zeta / wn plus the pure delay
+            group = lambda z, hz: 2 * z / (2 * np.pi * hz)  # noqa: E731
+            assert fitted["scale_delay_s"] + group(fitted["scale_damping"], fitted["scale_natural_hz"]) == (
+                pytest.approx(real.scale_delay_s + group(real.scale.damping, real.scale.natural_hz), abs=0.04))
+            assert fitted["scale_rate_hz"] == pytest.approx(50.0, rel=0.1)
+            summary = twin["report"]["held_out_summary"]
+            assert summary["twin"]["max_abs_final_error_ml"] <= 3.0, twin["report"]["held_out"]
+            assert summary["twin"]["trace_rms_g"] < summary["default"]["trace_rms_g"]
+            assert (tmp_path / "fit.png").stat().st_size > 0
+
+            code, out, err = pour_cli("gssp", "--mode", "batch", "--container", "red-cup", "--model", "M0",
+                                      "--twin", "myrig", "--eval-pours", "0", "--session", "tuning", "--json")
+            assert code == 0, err
+            new_model = json.loads(out)["new_model"]
+
+            tuned_errors = pour_all(pour_cli, world, str(config.path), new_model, "real-after")
+    mu_m0, mu_tuned = np.mean(np.abs(m0_errors)), np.mean(np.abs(tuned_errors))
+    print(f"\nM0 on the real rig: errors {m0_errors} mL, mu_e {mu_m0:.2f} mL")
+    print(f"{new_model} (GSSP in twin myrig): errors {tuned_errors} mL, mu_e {mu_tuned:.2f} mL")
+    print(f"twin: {json.dumps(fitted)}\nheld out: {json.dumps(twin['report']['held_out_summary'])}")
+    assert mu_tuned < mu_m0
+    assert mu_tuned <= 5.0
