@@ -90,7 +90,7 @@ def recording_of(trial: Trial, name: str, container: Container, material: Materi
     tare = trial.extra.get("tare_g", math.nan)
     usable = (
         len(t) >= MIN_RAW_SAMPLES and len(t) == len(g) and np.all(np.isfinite(t)) and np.all(np.isfinite(g))
-        and np.all(np.diff(t) > 0) and (t < 0).any() and trial.n_ticks > 1 and math.isfinite(tare)
+        and np.all(np.diff(t) >= 0) and (t < 0).any() and trial.n_ticks > 1 and math.isfinite(tare)
         and math.isfinite(trial.poured_g)
     )
     if not usable:
