@@ -46,7 +46,8 @@ class PourJob:
     rig: str = "sim"  # "sim" | "hardware"
     config: str | None = None  # rig configuration file (default: $POUR_RIG_CONFIG or the per-user file)
     realtime: bool = False
-    twin: str | None = None  # the simulated rig behaves as this twin (`pour twin fit`)
+    scale: str | None = None  # the simulated scale's class; None = [sim] scale of the rig configuration
+    twin: str | None = None  # the simulated rig behaves as this twin (`pour twin fit`; its scale is the twin's)
     kind: str = "eval"
     loop: LoopConfig = field(default_factory=LoopConfig)
 
@@ -113,10 +114,11 @@ def build_rig(job: PourJob, task: PourTask, seed: int) -> Rig:
     """The job's rig, with the stored scale calibration applied to every reading."""
     if job.rig == "sim":
         from pourcli.calibration import load_calibration
+        from pourcli.rig.config import resolve_scale_class
         from pourcli.twin.rig import sim_rig
 
         return sim_rig(task, seed=seed, realtime=job.realtime, calibration=load_calibration("sim", job.config),
-                       twin=job.twin)
+                       scale=resolve_scale_class("sim", job.scale, job.config), twin=job.twin)
     if job.twin is not None:
         raise JobError("--twin needs the simulated rig (--rig sim)")
     if job.rig == "hardware":
@@ -164,10 +166,16 @@ def pour_and_write(
 
 
 def summarize(trial: Trial, session: Path, task: PourTask) -> dict:
-    """The `pour run --json` document (DESIGN.md "Machine-readable output")."""
+    """The `pour run --json` document (DESIGN.md "Machine-readable output").
+
+    `poured_*` and `error_*` are what the scale read; `true_poured_*` and `true_error_*` what the
+    receiver really got, known on the simulated rig only: null on hardware, whose scale is the
+    only measurement there is.
+    """
     m = task.material
     density = m.density_g_per_ml
     error_g = trial.poured_g - trial.target_g
+    true_error_g = trial.true_poured_g - trial.target_g
     return {
         "session": session.name,
         "trial": str(trial.path),
@@ -182,6 +190,10 @@ def summarize(trial: Trial, session: Path, task: PourTask) -> dict:
         "target_g": round(trial.target_g, 2),
         "poured_g": _round(trial.poured_g),
         "error_g": _round(error_g),
+        "true_poured_ml": _round(trial.true_poured_g / density),
+        "true_error_ml": _round(true_error_g / density),
+        "true_poured_g": _round(trial.true_poured_g),
+        "true_error_g": _round(true_error_g),
         "duration_s": round(trial.duration_s, 3),
         "policy": trial.policy,
         "model": trial.model,

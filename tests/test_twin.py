@@ -16,19 +16,19 @@ from pourcli import sessions
 from pourcli.containers import load_library
 from pourcli.control import pour
 from pourcli.policy.baselines import make_baseline
-from pourcli.rig.sim.scale import SimScale
+from pourcli.rig.sim.scale import SCALE_CLASSES, SimScale
 from pourcli.task import PourTask
 from pourcli.twin import store
 from pourcli.twin.params import TwinParams
 from pourcli.twin.replay import LoadTrace, scale_reading
-from pourcli.twin.rig import ReadingDelay, TwinRig
+from pourcli.twin.rig import TwinRig
 
 LIB = load_library()
 CUP, WATER = LIB.container("red-cup"), LIB.material("water")
 DEFAULTS = TwinParams.defaults(CUP, WATER)
 # A rig unlike the default: a sharper lip, a slow balance with a delay, 50 readings a second.
-TRUE = replace(DEFAULTS, lip_cd=0.6, capillary_mm=3.4, scale_natural_hz=5.0, scale_damping=0.8,
-               scale_delay_s=0.12, scale_rate_hz=50.0, scale_noise_g=0.05)
+TRUE = replace(TwinParams.defaults(CUP, WATER, "lab-balance"), lip_cd=0.6, capillary_mm=3.4, scale_natural_hz=5.0,
+               scale_damping=0.8, scale_filter_tau_s=0.03, scale_delay_s=0.1, scale_rate_hz=50.0, scale_noise_g=0.02)
 
 
 def record_pours(session: str, params: TwinParams, amounts: list[tuple[float, float]], twin: str = "truth") -> None:
@@ -47,30 +47,23 @@ def test_params_map_onto_the_simulated_rig():
     assert task.material.capillary_length_mm == pytest.approx(3.4)
     config = t.rig_config()
     assert (config.drop_mm, config.motor.lag_s, config.scale.natural_hz, config.scale.noise_g) == (150.0, 0.07, 5.0,
-                                                                                                   0.05)
+                                                                                                   0.02)
+    assert config.scale.filter_tau_s == (0.03, 0.03, 0.03) and config.scale.link.fixed_s == 0.1
+    assert config.scale.rate_hz == 50.0 and config.scale.name == "lab-balance"
     assert DEFAULTS.lip_cd == CUP.lip_cd and DEFAULTS.capillary_mm == pytest.approx(WATER.capillary_length_mm)
     assert TwinParams.from_json(json.loads(json.dumps(t.to_json()))) == pytest.approx(t)
 
 
-def test_the_fit_s_scale_model_is_the_simulated_scale():
-    load = np.concatenate((np.full(300, 120.0), np.linspace(120, 220, 700), np.full(1000, 220.0)))
+@pytest.mark.parametrize("scale_class", list(SCALE_CLASSES))
+def test_the_fit_s_scale_model_is_the_simulated_scale(scale_class):
+    load = np.concatenate((np.full(1000, 120.0), np.linspace(120, 220, 1500), np.full(1500, 220.0)))
     t = (np.arange(len(load)) + 1) * 0.001
-    spec = TRUE.rig_config(noise=False).scale
-    expected = SimScale(spec, np.random.default_rng(0), 120.0).sample(load)
-    got = scale_reading(LoadTrace(t, load), replace(TRUE, scale_delay_s=0.0), t)
-    assert np.max(np.abs(got - expected)) < 1e-6
-    delayed = scale_reading(LoadTrace(t, load), TRUE, t)
-    assert delayed[1500] == pytest.approx(expected[1500 - 120], abs=1e-6)
-
-
-def test_reading_delay_delays_and_decimates():
-    delay = ReadingDelay(0.005, 100.0, 0.001)
-    t = (np.arange(40) + 1) * 0.001
-    out_t, out_g = delay.take(t[:25], np.arange(25.0))
-    more_t, more_g = delay.take(t[25:], np.arange(25.0, 40.0))
-    times, values = np.concatenate((out_t, more_t)), np.concatenate((out_g, more_g))
-    assert np.all(np.diff(np.floor(times * 100 + 1e-6)) == 1)  # one reading per 10 ms slot
-    assert values[0] == 0.0 and np.all(values[1:] == np.round(times[1:] * 1000) - 1 - 5)
+    params = replace(TwinParams.defaults(CUP, WATER, scale_class), scale_delay_s=0.05)
+    stamps, expected, _ = SimScale(params.scale_spec(noise=False), np.random.default_rng(0), 120.0).sample(load, 3.9)
+    got = scale_reading(LoadTrace(t, load), params, stamps)
+    # the model takes the link's mean wait and the mean over an update period: on the 67 g/s ramp
+    # the adapter's latency timer and the output grid are worth up to +-15 ms
+    assert np.max(np.abs(got - expected)) < 1.0
 
 
 def test_fit_recovers_a_rig_and_predicts_held_out_pours(pour_cli, workspace):
@@ -81,7 +74,7 @@ def test_fit_recovers_a_rig_and_predicts_held_out_pours(pour_cli, workspace):
     doc = json.loads(out)  # one JSON document on stdout, the progress went to stderr
     p = doc["params"]
     assert p["lip_cd"] == pytest.approx(0.6, abs=0.05)
-    assert p["scale_delay_s"] == pytest.approx(0.12, abs=0.06)
+    assert p["scale_class"] == "lab-balance"
     assert p["scale_rate_hz"] == pytest.approx(50.0, rel=0.05)
     held = doc["report"]["held_out"]
     assert len(held) == 1 and doc["report"]["train_trials"] == 2
@@ -113,7 +106,8 @@ def test_run_on_a_twin_says_so_in_the_trial(pour_cli):
                             "--json")
     default = sessions.read_trial(json.loads(out)["trial"])
     assert on_twin.extra["twin"] == "slow-balance" and default.extra["twin"] == ""
-    assert 45 <= np.median(1 / np.diff(on_twin.weight_raw_t_s)) <= 55  # the twin's 50 Hz balance
+    raw_t = on_twin.weight_raw_t_s
+    assert (len(raw_t) - 1) / (raw_t[-1] - raw_t[0]) == pytest.approx(50.0, rel=0.02)  # the twin's 50 Hz balance
     assert on_twin.poured_g > default.poured_g + 2  # the delayed balance lets it over-pour
 
     code, _, err = pour_cli("run", "--target", "60", "--twin", "nope")

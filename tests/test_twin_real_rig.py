@@ -19,6 +19,7 @@ from emulators.scale import MtSicsEmulator
 from test_hw_rig import write_config
 
 from pourcli.containers import load_library
+from pourcli.twin.params import TwinParams
 
 pytestmark = pytest.mark.slow
 
@@ -26,7 +27,15 @@ pytestmark = pytest.mark.slow
 AMOUNTS = [(400, 60), (350, 150), (300, 100), (400, 180), (380, 80), (320, 120), (400, 140), (360, 70),
            (300, 160), (340, 110)]
 # How closely the twin must recover the real rig (those the recorded pours determine).
-TOLERANCE = {"lip_cd": 0.05, "capillary_mm": 0.6, "motor_lag_s": 0.03, "scale_delay_s": 0.06}
+TOLERANCE = {"lip_cd": 0.05, "capillary_mm": 0.6, "motor_lag_s": 0.03}
+
+
+def scale_lag_s(params: TwinParams) -> float:
+    """The twin's scale lag as a whole: its link (mean waits), low-pass, platform group delay, averaging."""
+    s = params.scale_spec()
+    link = s.link.fixed_s + s.link.wire_s + 0.5 * (s.link.latency_timer_s + s.link.usb_frame_s)
+    averaging = 0.5 * s.average_updates / s.rate_hz if s.rate_hz < 1000.0 else 0.0
+    return link + sum(s.filter_tau_s) + 2.0 * s.damping / (2.0 * np.pi * s.natural_hz) + averaging
 
 
 def pour_all(pour_cli, world: RigWorld, config_path: str, model: str, session: str) -> list[float]:
@@ -58,13 +67,10 @@ def test_a_twin_of_the_real_rig_makes_a_model_that_pours_better_there(pour_cli, 
             twin = json.loads(out)
             fitted = twin["params"]
             truth = {"lip_cd": real.lip_cd, "capillary_mm": world.material.capillary_length_mm,
-                     "motor_lag_s": real.motor_lag_s, "scale_delay_s": real.scale_delay_s}
+                     "motor_lag_s": real.motor_lag_s}
             for name, tol in TOLERANCE.items():
                 assert fitted[name] == pytest.approx(truth[name], abs=tol), (name, fitted)
-            # the balance's lag as a whole: filter group delay 2 zeta / wn plus the pure delay
-            group = lambda z, hz: 2 * z / (2 * np.pi * hz)  # noqa: E731
-            assert fitted["scale_delay_s"] + group(fitted["scale_damping"], fitted["scale_natural_hz"]) == (
-                pytest.approx(real.scale_delay_s + group(real.scale.damping, real.scale.natural_hz), abs=0.04))
+            assert scale_lag_s(TwinParams.from_json(fitted)) == pytest.approx(real.scale_lag_s, abs=0.04)
             assert fitted["scale_rate_hz"] == pytest.approx(50.0, rel=0.1)
             summary = twin["report"]["held_out_summary"]
             assert summary["twin"]["max_abs_final_error_ml"] <= 3.0, twin["report"]["held_out"]

@@ -148,7 +148,8 @@ _LABELS = {
     "motor_lag_s": ("motor lag", "s", 3),
     "scale_natural_hz": ("scale natural frequency", "Hz", 2),
     "scale_damping": ("scale damping", "", 2),
-    "scale_delay_s": ("scale delay", "s", 3),
+    "scale_filter_tau_s": ("scale low-pass (each stage)", "s", 3),
+    "scale_delay_s": ("scale delay (beyond its link)", "s", 3),
     "scale_rate_hz": ("scale rate", "Hz", 1),
     "scale_nonlinearity": ("scale nonlinearity", "", 4),
     "scale_noise_g": ("scale noise", "g", 3),
@@ -158,6 +159,7 @@ _LABELS = {
 def _print_twin(name: str, doc: dict) -> None:
     rep = doc["report"]
     params = Table("parameter", "default", "twin", title=f"Twin {name}: {doc['container']} · {doc['material']}")
+    params.add_row("scale class", doc["defaults"]["scale_class"], doc["params"]["scale_class"])
     for key, (label, unit, digits) in _LABELS.items():
         if key in doc["params"]:
             suffix = f" {unit}" if unit else ""

@@ -33,6 +33,7 @@ class RigReading:
     angle_deg: float  # 0 = upright, positive = tilted toward pouring
     weight_t_s: np.ndarray  # timestamps of the raw samples (clock seconds), ascending
     weight_g: np.ndarray  # raw scale samples in grams (calibration applied)
+    weight_stable: np.ndarray | None = None  # the scale's stability flag per sample; None: it sends none
 
 
 class Clock(Protocol):
@@ -147,3 +148,18 @@ class Rig(Protocol):
     def __enter__(self) -> Rig: ...
 
     def __exit__(self, *exc: object) -> None: ...
+
+
+class ReceivedMass(Protocol):
+    received_g: float  # mass landed in the receiving container so far
+
+
+@runtime_checkable
+class KnowsTruth(Protocol):
+    """A rig that knows what the receiving container really holds, apart from its scale.
+
+    The simulated rig does (`SimRig.truth()`); a hardware rig does not: there the scale is the
+    only measurement of the poured mass. The pour loop records the truth when the rig has it.
+    """
+
+    def truth(self) -> ReceivedMass: ...

@@ -26,6 +26,7 @@ from pourcli.containers import Container, Material
 from pourcli.errors import BadInput
 from pourcli.rig.sim.motor import SimMotor
 from pourcli.rig.sim.rig import SimRigConfig
+from pourcli.rig.sim.scale import SCALE_CLASSES
 from pourcli.sessions import Trial
 from pourcli.twin.params import TwinParams
 from pourcli.twin.replay import LoadTrace, Prediction, Recording, predict, replay_load
@@ -38,9 +39,12 @@ PHYSICS_BOUNDS = {"lip_cd": (0.3, 1.0), "capillary_mm": (0.5, 6.0), "drop_mm": (
 SCALE_BOUNDS = {
     "scale_natural_hz": (0.5, 40.0),
     "scale_damping": (0.1, 2.0),
+    "scale_filter_tau_s": (0.0005, 0.3),
     "scale_delay_s": (0.0, 0.5),
     "scale_nonlinearity": (-0.05, 0.05),
 }
+# What a hardware trial's `scale` attribute (its wire protocol) says about the class of scale it is.
+PROTOCOL_CLASSES = {"mt-sics": ("lab-balance",), "stream": ("load-cell", "load-cell-80")}
 LAG_BOUNDS_S = (0.002, 0.5)
 # A twin whose training traces miss the recordings by more than this fraction of the poured amount
 # (or than 2 g) has not found the rig: the simulator's structure cannot reproduce these pours.
@@ -99,7 +103,7 @@ def recording_of(trial: Trial, name: str, container: Container, material: Materi
         raise TwinError(f"{name}: poured only {trial.poured_g:.1f} g, too little to show the flow")
     return Recording(name, container, material, trial.initial_g, float(tare), np.asarray(trial.t_s, float),
                      np.asarray(trial.angle_deg, float), np.asarray(trial.omega_cmd_deg_s, float), t, g,
-                     float(trial.poured_g))
+                     float(trial.poured_g), str(trial.extra.get("scale", "")))
 
 
 def split(recordings: Sequence[Recording]) -> tuple[list[Recording], list[Recording]]:
@@ -111,7 +115,18 @@ def split(recordings: Sequence[Recording]) -> tuple[list[Recording], list[Record
 
 
 def scale_rate_hz(recordings: Sequence[Recording]) -> float:
-    return float(1.0 / np.median(np.concatenate([np.diff(r.raw_t_s) for r in recordings])))
+    """Readings per second (by count: arrival stamps bunch on a USB adapter's latency timer)."""
+    return float(np.median([(len(r.raw_t_s) - 1) / (r.raw_t_s[-1] - r.raw_t_s[0]) for r in recordings]))
+
+
+def scale_class_of(recordings: Sequence[Recording], rate_hz: float) -> str:
+    """The class of scale the trials were recorded with: named (sim), implied by the protocol, else by the rate."""
+    named = {r.scale for r in recordings}
+    only = named.pop() if len(named) == 1 else ""
+    if only in SCALE_CLASSES:
+        return only
+    candidates = PROTOCOL_CLASSES.get(only, tuple(SCALE_CLASSES))
+    return min(candidates, key=lambda c: abs(math.log(SCALE_CLASSES[c].rate_hz / rate_hz)))
 
 
 def scale_noise_g(recordings: Sequence[Recording]) -> float:
@@ -198,7 +213,9 @@ def fit(
     train, held = split(recordings)
     report = on_progress or (lambda p: None)
     defaults = TwinParams.defaults(container, material)
-    base = replace(defaults, scale_rate_hz=scale_rate_hz(recordings), scale_noise_g=scale_noise_g(recordings))
+    rate = scale_rate_hz(recordings)
+    base = replace(TwinParams.defaults(container, material, scale_class_of(recordings, rate)), scale_rate_hz=rate,
+                   scale_noise_g=scale_noise_g(recordings))
     report(FitProgress("motor lag", 0, math.nan))
     lag = fit_motor_lag(train)
     if lag is not None:

@@ -3,21 +3,21 @@
 Each field replaces one default of the simulator: the container's lip discharge coefficient
 (`Container.lip_cd`), the liquid's capillary hold-back (the capillary length, set through the
 material's surface tension), the drop height (the stream's fall time), the motor's velocity lag
-(`MotorSpec.lag_s`), and the scale: platform dynamics, nonlinearity and noise (`ScaleSpec`), plus
-the pure delay and the sample rate of the reading (applied by `TwinRig.read`).
+(`MotorSpec.lag_s`), and the scale: a class of `SCALE_CLASSES` whose platform dynamics, low-pass
+time constant (each stage of its cascade), extra delay (`LinkSpec.fixed_s`), output rate,
+nonlinearity and noise are the twin's (`ScaleSpec`).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass, fields, replace
 
 from pourcli.containers import Container, Material
 from pourcli.rig.sim.geometry import G_MM_S2
 from pourcli.rig.sim.rig import SimRigConfig
+from pourcli.rig.sim.scale import DEFAULT_SCALE_CLASS, SCALE_CLASSES, ScaleSpec
 from pourcli.task import PourTask
-
-PHYSICS_RATE_HZ = 1000.0  # the simulator's substep rate, at which its scale is sampled
 
 
 @dataclass(frozen=True)
@@ -26,28 +26,33 @@ class TwinParams:
     capillary_mm: float  # head the liquid holds above the lip before it spills
     drop_mm: float  # lip to receiver: the stream's fall time sqrt(2 dz / g)
     motor_lag_s: float  # first-order lag of the motor's velocity behind the command
-    scale_natural_hz: float  # platform (or the balance's filter): second-order response
+    scale_class: str  # the class of scale it is (`SCALE_CLASSES`): its cascade, averaging, link
+    scale_natural_hz: float  # platform: second-order response
     scale_damping: float
-    scale_delay_s: float  # pure delay of the reading (filtering, transmission)
+    scale_filter_tau_s: float  # each first-order stage of the instrument's low-pass
+    scale_delay_s: float  # fixed delay of the reading on top of the class's link (filtering, buffering)
     scale_rate_hz: float  # readings per second
     scale_nonlinearity: float  # y = x (1 + n x / full scale)
     scale_noise_g: float  # white noise, 1 sigma
 
     @classmethod
-    def defaults(cls, container: Container, material: Material) -> TwinParams:
-        """The default simulator's values for this container and material."""
+    def defaults(cls, container: Container, material: Material, scale_class: str = DEFAULT_SCALE_CLASS) -> TwinParams:
+        """The default simulator's values for this container and material (and a scale class)."""
         config = SimRigConfig()
+        spec = SCALE_CLASSES[scale_class]
         return cls(
             lip_cd=container.lip_cd,
             capillary_mm=material.capillary_length_mm,
             drop_mm=config.drop_mm,
             motor_lag_s=config.motor.lag_s,
-            scale_natural_hz=config.scale.natural_hz,
-            scale_damping=config.scale.damping,
-            scale_delay_s=0.0,
-            scale_rate_hz=PHYSICS_RATE_HZ,
-            scale_nonlinearity=config.scale.nonlinearity,
-            scale_noise_g=config.scale.noise_g,
+            scale_class=scale_class,
+            scale_natural_hz=spec.natural_hz,
+            scale_damping=spec.damping,
+            scale_filter_tau_s=spec.filter_tau_s[0] if spec.filter_tau_s else 0.0,
+            scale_delay_s=spec.link.fixed_s,
+            scale_rate_hz=spec.rate_hz,
+            scale_nonlinearity=spec.nonlinearity,
+            scale_noise_g=spec.noise_g,
         )
 
     @property
@@ -65,28 +70,38 @@ class TwinParams:
         sigma = (self.capillary_mm / 1000.0) ** 2 * rho_kg_m3 * (G_MM_S2 / 1000.0)
         return replace(material, surface_tension_N_m=sigma)
 
+    def scale_spec(self, *, noise: bool = True) -> ScaleSpec:
+        """The twin's scale: its class with the fitted values (`noise=False`: a clean, unquantized copy)."""
+        base = SCALE_CLASSES[self.scale_class]
+        stages = max(1, len(base.filter_tau_s))
+        spec = replace(
+            base,
+            name=self.scale_class,
+            rate_hz=self.scale_rate_hz,
+            natural_hz=self.scale_natural_hz,
+            damping=self.scale_damping,
+            filter_tau_s=(self.scale_filter_tau_s,) * stages if self.scale_filter_tau_s > 0 else (),
+            nonlinearity=self.scale_nonlinearity,
+            noise_g=self.scale_noise_g,
+            link=replace(base.link, fixed_s=self.scale_delay_s),
+        )
+        if not noise:
+            spec = replace(spec, noise_g=0.0, drift_g_s=0.0, drift_walk_g_sqrt_s=0.0, resolution_g=1e-6)
+        return spec
+
     def rig_config(self, *, tare_g: float | None = None, noise: bool = True) -> SimRigConfig:
         """The `SimRigConfig` of this twin (`tare_g` fixes the empty receiver; `noise=False`: a clean scale)."""
         base = SimRigConfig()
-        scale = replace(
-            base.scale,
-            natural_hz=self.scale_natural_hz,
-            damping=self.scale_damping,
-            nonlinearity=self.scale_nonlinearity,
-            noise_g=self.scale_noise_g if noise else 0.0,
-        )
-        if not noise:
-            scale = replace(scale, drift_g_s=0.0, drift_walk_g_sqrt_s=0.0, resolution_g=1e-9)
         return replace(
             base,
             drop_mm=self.drop_mm,
             motor=replace(base.motor, lag_s=self.motor_lag_s),
-            scale=scale,
+            scale=self.scale_spec(noise=noise),
             tare_range_g=(tare_g, tare_g) if tare_g is not None else base.tare_range_g,
         )
 
-    def to_json(self) -> dict[str, float]:
-        return {k: round(v, 6) for k, v in asdict(self).items()}
+    def to_json(self) -> dict[str, float | str]:
+        return {f.name: v if isinstance(v := getattr(self, f.name), str) else round(v, 6) for f in fields(self)}
 
     @classmethod
     def from_json(cls, raw: dict) -> TwinParams:
@@ -94,4 +109,6 @@ class TwinParams:
         missing = names - set(raw)
         if missing:
             raise ValueError(f"missing parameters: {', '.join(sorted(missing))}")
-        return cls(**{k: float(raw[k]) for k in names})
+        if raw["scale_class"] not in SCALE_CLASSES:
+            raise ValueError(f"unknown scale class {raw['scale_class']!r}")
+        return cls(**{k: str(raw[k]) if k == "scale_class" else float(raw[k]) for k in names})

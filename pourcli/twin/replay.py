@@ -38,6 +38,7 @@ class Recording:
     raw_t_s: np.ndarray
     raw_g: np.ndarray  # untared, as recorded
     poured_g: float
+    scale: str = ""  # the trial's `scale` attribute: a scale class (sim) or a wire protocol (hardware)
 
     @property
     def tare_window(self) -> np.ndarray:
@@ -81,10 +82,15 @@ class _ImposedAngle:
 
 
 class _LoadTap:
-    """Stands in for the simulated scale: the readings are the true load itself."""
+    """Stands in for the simulated scale: the readings are the true load itself, one per substep."""
 
-    def sample(self, load_g: np.ndarray) -> np.ndarray:
-        return np.asarray(load_g, dtype=float)
+    def __init__(self, dt_s: float) -> None:
+        self._dt, self._n = dt_s, 0
+
+    def sample(self, load_g: list[float], now_s: float) -> tuple[np.ndarray, np.ndarray, None]:
+        t = (self._n + 1 + np.arange(len(load_g))) * self._dt
+        self._n += len(load_g)
+        return t, np.array(load_g, dtype=float), None
 
 
 @dataclass(frozen=True)
@@ -107,7 +113,7 @@ def replay_load(rec: Recording, params: TwinParams) -> LoadTrace:
     t = np.concatenate(([start_s], rec.tick_t_s))
     angle = np.concatenate(([rec.angle_deg[0] if len(rec.angle_deg) else 0.0], rec.angle_deg))
     rig._motor = _ImposedAngle(t, angle, start_s)  # noqa: SLF001 - the replay's whole point
-    rig._scale = _LoadTap()  # noqa: SLF001
+    rig._scale = _LoadTap(dt)  # noqa: SLF001
     with rig:
         rig.clock.sleep_until(rec.raw_t_s[-1] - start_s + 2.0 * dt)
         reading = rig.read()
@@ -138,13 +144,40 @@ def platform_filter(natural_hz: float, damping: float, rate_hz: float) -> tuple[
     return np.array([0.0, b1, b2]), np.array([1.0, a1, a2])
 
 
+def _first_order(dt: float, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    c = math.exp(-dt / tau)
+    return np.array([0.0, 1.0 - c]), np.array([1.0, -c])
+
+
 def scale_reading(load: LoadTrace, params: TwinParams, at_s: np.ndarray) -> np.ndarray:
-    """The noise-free readings of the twin's scale (as `SimScale` makes them) at times `at_s`, untared."""
-    spec = params.rig_config(noise=False).scale
-    b, a = platform_filter(spec.natural_hz, spec.damping, spec.rate_hz)
-    x, _ = lfilter(b, a, load.load_g, zi=lfilter_zi(b, a) * float(load.load_g[0]))
-    x = x * (1.0 + spec.nonlinearity * x / spec.full_scale_g)
-    return np.interp(at_s - params.scale_delay_s, load.t_s, x)
+    """The noise-free readings of the twin's scale at host times `at_s`, untared.
+
+    `SimScale`'s chain on the tapped load: platform, the low-pass stages, the span, the mean over
+    the converter's update periods, the nonlinearity, then the link's mean delay (its wire time,
+    half the adapter's latency timer and of a USB frame, the fixed delay). The stages are
+    discretized one by one rather than as one system: the difference is a fraction of a substep.
+    """
+    spec = params.scale_spec(noise=False)
+    dt = float(load.t_s[1] - load.t_s[0])
+    x0 = float(load.load_g[0])
+    b, a = platform_filter(spec.natural_hz, spec.damping, 1.0 / dt)
+    x, _ = lfilter(b, a, load.load_g, zi=lfilter_zi(b, a) * x0)
+    for tau in spec.filter_tau_s:
+        b, a = _first_order(dt, tau)
+        x, _ = lfilter(b, a, x, zi=lfilter_zi(b, a) * x0)
+    x = x * spec.gain
+    link = spec.link
+    delay = link.fixed_s + link.wire_s + 0.5 * (link.latency_timer_s + link.usb_frame_s)
+    if spec.rate_hz * dt < 1.0 - 1e-9:  # a converter: each output is the mean over its last updates
+        window = spec.average_updates / spec.rate_hz
+        area = np.concatenate(([0.0], np.cumsum(x) * dt))
+        t_area = np.concatenate(([load.t_s[0] - dt], load.t_s))
+        t = at_s - delay
+        lo = np.maximum(t - window, t_area[0])
+        x_at = (np.interp(t, t_area, area) - np.interp(lo, t_area, area)) / np.maximum(t - lo, dt)
+    else:
+        x_at = np.interp(at_s - delay, load.t_s, x)
+    return x_at * (1.0 + spec.nonlinearity * x_at / spec.full_scale_g)
 
 
 @dataclass(frozen=True)

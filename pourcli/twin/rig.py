@@ -7,38 +7,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from pourcli.rig.base import RigReading
 from pourcli.rig.sim.rig import SimRig
 from pourcli.task import PourTask
 from pourcli.twin.params import TwinParams
-
-
-class ReadingDelay:
-    """Delays a 1 kHz sample stream by whole samples and keeps `rate_hz` of them per second.
-
-    A sample at time t carries the reading of t - delay; the first reading fills the delay line
-    (the platform was at rest before the rig was built).
-    """
-
-    def __init__(self, delay_s: float, rate_hz: float, substep_s: float) -> None:
-        self._n = max(0, int(round(delay_s / substep_s)))
-        self._rate_hz = rate_hz
-        self._line: np.ndarray | None = None
-        self._last_slot = -1
-
-    def take(self, t: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if len(g) == 0:
-            return t, g
-        if self._line is None:
-            self._line = np.full(self._n, g[0])
-        stream = np.concatenate((self._line, g))
-        delayed, self._line = stream[: len(g)], stream[len(g):]
-        slots = np.floor(t * self._rate_hz + 1e-6).astype(np.int64)
-        keep = np.empty(len(slots), dtype=bool)
-        keep[0] = slots[0] > self._last_slot
-        keep[1:] = slots[1:] > slots[:-1]
-        self._last_slot = int(slots[-1])
-        return t[keep], delayed[keep]
 
 
 class TwinRig(SimRig):
@@ -68,12 +39,6 @@ class TwinRig(SimRig):
                          config=params.rig_config())
         self.twin = twin
         self.params = params
-        self._delay = ReadingDelay(params.scale_delay_s, params.scale_rate_hz, self.config.substep_s)
-
-    def read(self) -> RigReading:
-        reading = super().read()
-        t, g = self._delay.take(reading.weight_t_s, reading.weight_g)
-        return replace(reading, weight_t_s=t, weight_g=g)
 
 
 def sim_rig(
@@ -82,11 +47,12 @@ def sim_rig(
     seed: int,
     realtime: bool = False,
     calibration: Callable[[np.ndarray], np.ndarray] | None = None,
+    scale: str | None = None,
     twin: str | None = None,
 ) -> SimRig:
-    """The simulated rig: the default one, or the rig of the twin named `twin` (from the workspace)."""
+    """The simulated rig with the scale class `scale`, or the rig of the twin named `twin` (its own scale)."""
     if twin is None:
-        return SimRig(task, seed=seed, realtime=realtime, calibration=calibration)
+        return SimRig(task, seed=seed, realtime=realtime, calibration=calibration, scale=scale)
     from pourcli.twin import store
 
     t = store.load(twin)

@@ -22,7 +22,7 @@ from emulators.dynamixel import DynamixelEmulator
 from pourcli.containers import Container, Material
 from pourcli.rig.sim.film import LipFilm
 from pourcli.rig.sim.liquid import LiquidPool
-from pourcli.rig.sim.scale import ScaleSpec, SimScale
+from pourcli.rig.sim.scale import LinkSpec, ScaleSpec, SimScale
 from pourcli.rig.sim.stream import G_M_S2, Stream
 
 SUBSTEP_S = 0.001
@@ -36,9 +36,17 @@ class RealRig:
     surface_tension_N_m: float = 0.12  # capillary length 3.5 mm for water
     drop_mm: float = 200.0
     motor_lag_s: float = 0.08
-    scale: ScaleSpec = field(default_factory=lambda: ScaleSpec(natural_hz=4.0, damping=0.8, nonlinearity=0.0,
-                                                               noise_g=0.05, resolution_g=0.01))
+    # A balance: a slow platform and filter, then a pure delay; the serial link is the emulator's own.
+    scale: ScaleSpec = field(default_factory=lambda: ScaleSpec(
+        name="real", natural_hz=4.0, damping=0.8, filter_tau_s=(0.05,), nonlinearity=0.0, noise_g=0.05,
+        resolution_g=0.01, link=LinkSpec(usb_frame_s=0.0)))
     scale_delay_s: float = 0.15
+
+    @property
+    def scale_lag_s(self) -> float:
+        """The balance's lag as a whole: the pure delay, the low-pass and the platform's group delay."""
+        s = self.scale
+        return self.scale_delay_s + sum(s.filter_tau_s) + 2.0 * s.damping / (2.0 * math.pi * s.natural_hz)
 
 
 class RigWorld:
@@ -93,7 +101,7 @@ class RigWorld:
                 loads[k] = self.cup_g + self.received_g + momentum / (G_M_S2 * SUBSTEP_S)
             if n:
                 self._times += (self._t + SUBSTEP_S * np.arange(1, n + 1)).tolist()
-                self._readings += self._scale.sample(loads).tolist()
+                self._readings += self._scale.sample(loads, math.inf)[1].tolist()
                 self._t += n * SUBSTEP_S
                 self._theta = theta_now
                 if len(self._times) > 5000:  # keep the last seconds
