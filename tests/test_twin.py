@@ -114,6 +114,8 @@ def test_run_on_a_twin_says_so_in_the_trial(pour_cli):
     assert code == 2 and "no twin 'nope'" in err
     code, _, err = pour_cli("run", "--target", "60", "--twin", "slow-balance", "--rig", "hardware")
     assert code == 2 and "--twin needs the simulated rig" in err
+    code, _, err = pour_cli("run", "--target", "60", "--twin", "slow-balance", "--scale", "load-cell")
+    assert code == 2 and "brings its own scale" in err
 
 
 def test_practice_and_synthetic_demos_on_a_twin(pour_cli):

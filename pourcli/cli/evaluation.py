@@ -64,7 +64,7 @@ def eval_cmd(
         PourJob(target=1.0, policy=p) for p in _split(policy)
     ]
     policies = [build_policy(job) for job in (specs or [_default_spec()])]
-    base_job = PourJob(target=1.0, loop=LoopConfig(guard=guard), scale=scale_class, twin=check_twin(twin))
+    base_job = PourJob(target=1.0, loop=LoopConfig(guard=guard), scale=scale_class, twin=check_twin(twin, scale=scale))
     folder = sessions.resolve_session(session or evaluate.eval_session_name(), create=True)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     with Progress(*columns, console=stderr, transient=True) as progress:

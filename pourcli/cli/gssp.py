@@ -78,7 +78,7 @@ def practice_cmd(
     reqs = gssp.parse_amounts(amounts, c, m) if amounts else gssp.practice_amounts(c, m, n, seed)
     model_id = model or _default_model()
     policy = registry.load_model(model_id).policy()
-    twin = check_twin(twin)
+    twin = check_twin(twin, scale=scale)
     folder = sessions.resolve_session(session or _stamp("practice"), create=True)
     if _watching(json, no_tui):
         from pourcli.tui import run_with_dashboard
@@ -231,7 +231,7 @@ def gssp_cmd(
             n=n if n is not None else gssp.DEFAULT_N.get(mode, 10), threshold=threshold,
             max_iterations=max_iterations, epochs=epochs, eval_pours=eval_pours, eval_seed=eval_seed,
             seed=seed, with_demos=demos, guard=not no_guard, scale=resolve_scale_class("sim", scale),
-            twin=check_twin(twin),
+            twin=check_twin(twin, scale=scale),
         ).check()
         folder = sessions.resolve_session(session or _stamp("gssp"), create=True)
         state = gssp.start(config, folder)

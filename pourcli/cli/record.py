@@ -151,7 +151,7 @@ def record(
         raise BadInput("--yes does not apply to the keyboard demonstrator: it reads the pour's keys from a terminal")
     if twin is not None and demonstrator != "synthetic":
         raise BadInput("--twin applies to the synthetic demonstrator only (the others pour on their own rig)")
-    twin = check_twin(twin)
+    twin = check_twin(twin, scale=scale)
     lib = load_library()
     mat = lib.material(material)
     count = n if n is not None else (284 if demonstrator == "synthetic" else 10)

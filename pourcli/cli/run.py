@@ -75,7 +75,7 @@ def run(
         config=config,
         realtime=realtime or watching,
         scale=scale_class,
-        twin=check_twin(twin, rig),
+        twin=check_twin(twin, rig, scale),
         loop=_loop_config(rig, config, guard=not no_guard, timeout_s=timeout),
     )
     if watching and not no_tui:

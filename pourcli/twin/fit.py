@@ -1,8 +1,9 @@
 """Identify a twin's parameters from recorded pours (scipy.optimize), and judge it on held-out pours.
 
 Three steps, each on what determines it best:
-1. The scale's rate and noise straight from the data: the median sample interval, and the spread
-   of the readings while nothing moves (the tare window).
+1. The scale's class, rate and noise straight from the data: the class the trials name (or their
+   wire protocol implies, or the nearest by rate), the readings per second, and the spread of the
+   readings while nothing moves (the tare window).
 2. The motor's lag from the commands: a simulated motor driven by the recorded `omega_cmd` must
    reproduce the recorded encoder angle (a bounded scalar minimization).
 3. The lip, the capillary hold-back and the drop height (which need a physics run through the
@@ -20,7 +21,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.optimize import minimize, minimize_scalar
+from scipy.optimize import OptimizeResult, minimize, minimize_scalar
 
 from pourcli.containers import Container, Material
 from pourcli.errors import BadInput
@@ -222,9 +223,9 @@ def fit(
         base = replace(base, motor_lag_s=lag[0])
 
     physics, scale = _Box(PHYSICS_BOUNDS), _Box(SCALE_BOUNDS)
-    state = {"evaluations": 0, "best": math.inf, "scale": scale.unit(base), "inner_ok": True}
+    state = {"evaluations": 0, "best": math.inf, "scale": scale.unit(base)}
 
-    def inner(p: TwinParams) -> tuple[float, TwinParams]:
+    def inner(p: TwinParams) -> tuple[float, TwinParams, OptimizeResult]:
         loads = [replay_load(r, p) for r in train]
         res = minimize(
             lambda u: _objective(train, loads, scale.params(p, u)),
@@ -238,7 +239,7 @@ def fit(
         value, fitted, res = inner(physics.params(base, u))
         state["evaluations"] += 1
         if value < state["best"]:
-            state.update(best=value, scale=res.x, params=fitted, inner_ok=bool(res.success))
+            state.update(best=value, scale=res.x, params=fitted)  # the next inner fit starts from here
         report(FitProgress("lip, capillary, drop, scale", state["evaluations"], state["best"]))
         return value
 
