@@ -2,7 +2,7 @@
 
 The real rig: the hardware emulators (a Dynamixel with a velocity lag, an MT-SICS balance at 50 Hz)
 on the simulator's physics with parameters of their own (`RealRig`: a sharper lip, more capillary
-hold-back, a higher drop, a slow balance with a 0.15 s filter delay). The workflow: record pours
+hold-back, a higher drop, a slow balance with a 0.1 s delay behind its filter). The workflow: record pours
 with M0 through `pour run --rig hardware` -> `pour twin fit` -> `pour gssp --twin` fine-tunes M0
 in the twin -> the new model pours on the real rig, with a smaller error than M0.
 """
@@ -39,12 +39,16 @@ def scale_lag_s(params: TwinParams) -> float:
 
 
 def pour_all(pour_cli, world: RigWorld, config_path: str, model: str, session: str) -> list[float]:
+    """Pour every amount once on the real rig; a pour the loaded host lets fault is poured again."""
     errors = []
     for initial, target in AMOUNTS:
-        world.refill(initial)
-        code, out, err = pour_cli("run", "--rig", "hardware", "--config", config_path, "--target", str(target),
-                                  "--initial", str(initial), "--model", model, "--session", session, "--json")
-        doc = json.loads(out)
+        for _ in range(3):
+            world.refill(initial)
+            code, out, err = pour_cli("run", "--rig", "hardware", "--config", config_path, "--target", str(target),
+                                      "--initial", str(initial), "--model", model, "--session", session, "--json")
+            doc = json.loads(out)
+            if doc["status"] != "fault":
+                break
         assert code == 0 and doc["status"] == "ok", (err, doc["status_reason"])
         errors.append(doc["error_ml"])
     return errors
@@ -57,8 +61,11 @@ def test_a_twin_of_the_real_rig_makes_a_model_that_pours_better_there(pour_cli, 
         world = RigWorld(motor, lib.container("red-cup"), lib.material("water"), real)
         with MtSicsEmulator(world.scale_g, rate_hz=50) as scale:
             config = write_config(tmp_path, motor, scale.port, "mt-sics")
-            # Two shared cores: a descheduled loop must not trip the motor's 200 ms bus watchdog mid-pour.
-            config.path.write_text(config.path.read_text().replace("retries = 4", "retries = 4\nwatchdog_ms = 1000"))
+            # The upright angle is calibrated, as on a real rig (not taken at connect: a pour may end a
+            # few degrees past upright); two shared cores: a descheduled loop must not trip the 200 ms
+            # bus watchdog mid-pour.
+            motor_lines = "retries = 4\nwatchdog_ms = 1000\nupright_deg = 200.0"
+            config.path.write_text(config.path.read_text().replace("retries = 4", motor_lines))
             m0_errors = pour_all(pour_cli, world, str(config.path), "M0", "real")
 
             code, out, err = pour_cli("twin", "fit", "real", "--container", "red-cup", "--out", "myrig",

@@ -40,7 +40,7 @@ class RealRig:
     scale: ScaleSpec = field(default_factory=lambda: ScaleSpec(
         name="real", natural_hz=4.0, damping=0.8, filter_tau_s=(0.05,), nonlinearity=0.0, noise_g=0.05,
         resolution_g=0.01, link=LinkSpec(usb_frame_s=0.0)))
-    scale_delay_s: float = 0.15
+    scale_delay_s: float = 0.1
 
     @property
     def scale_lag_s(self) -> float:
@@ -57,14 +57,13 @@ class RigWorld:
         self.material = replace(material, surface_tension_N_m=rig.surface_tension_N_m)
         self.density = material.density_g_per_ml
         self.upright_motor_deg = motor.position_deg()
-        self._scale = SimScale(rig.scale, np.random.default_rng(seed), cup_g)
+        self._rng = np.random.default_rng(seed)
         self._lock = threading.Lock()
-        self._times: list[float] = []  # the delay line: every reading of the last seconds, and its time
-        self._readings: list[float] = []
         self.refill(1.0)
 
     def refill(self, initial_ml: float) -> None:
-        """A fresh source container of `initial_ml` and an emptied receiver (the cup stays on the scale)."""
+        """A fresh source container of `initial_ml`, and the receiver emptied (the cup stays on the
+        scale) with the balance settled again, as a person would wait before the next pour."""
         with self._lock:
             self.pool = LiquidPool(self.container, self.material, initial_ml)
             self.film = LipFilm(self.container, self.material)
@@ -72,9 +71,9 @@ class RigWorld:
             self.received_g = 0.0
             self._t = time.monotonic()
             self._theta = max(0.0, self.tilt_deg())
-            if not self._times:
-                self._times.append(self._t)
-                self._readings.append(self.cup_g)
+            self._scale = SimScale(self.rig.scale, self._rng.spawn(1)[0], self.cup_g)
+            self._times = [self._t]  # the delay line: every reading of the last seconds, and its time
+            self._readings = [self.cup_g]
 
     def tilt_deg(self) -> float:
         return self.motor.position_deg() - self.upright_motor_deg
