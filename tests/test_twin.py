@@ -64,6 +64,8 @@ def test_the_fit_s_scale_model_is_the_simulated_scale(scale_class):
     # the model takes the link's mean wait and the mean over an update period: on the 67 g/s ramp
     # the adapter's latency timer and the output grid are worth up to +-15 ms
     assert np.max(np.abs(got - expected)) < 1.0
+    # before the trace began the platform stood at rest: a reading from then is the first one
+    assert scale_reading(LoadTrace(t, load), params, np.array([-0.5]))[0] == pytest.approx(expected[0], abs=1e-3)
 
 
 def test_fit_recovers_a_rig_and_predicts_held_out_pours(pour_cli, workspace):

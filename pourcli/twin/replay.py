@@ -170,11 +170,16 @@ def scale_reading(load: LoadTrace, params: TwinParams, at_s: np.ndarray) -> np.n
     delay = link.fixed_s + link.wire_s + 0.5 * (link.latency_timer_s + link.usb_frame_s)
     if spec.rate_hz * dt < 1.0 - 1e-9:  # a converter: each output is the mean over its last updates
         window = spec.average_updates / spec.rate_hz
+        # Before the trace the platform stood at rest under the first load: x0 per substep back to t0.
+        t0 = float(load.t_s[0]) - dt
         area = np.concatenate(([0.0], np.cumsum(x) * dt))
-        t_area = np.concatenate(([load.t_s[0] - dt], load.t_s))
+        t_area = np.concatenate(([t0], load.t_s))
         t = at_s - delay
-        lo = np.maximum(t - window, t_area[0])
-        x_at = (np.interp(t, t_area, area) - np.interp(lo, t_area, area)) / np.maximum(t - lo, dt)
+
+        def integral(u: np.ndarray) -> np.ndarray:
+            return np.interp(u, t_area, area) + np.minimum(u - t0, 0.0) * x[0]
+
+        x_at = (integral(t) - integral(t - window)) / window
     else:
         x_at = np.interp(at_s - delay, load.t_s, x)
     return x_at * (1.0 + spec.nonlinearity * x_at / spec.full_scale_g)
