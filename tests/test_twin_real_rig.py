@@ -73,6 +73,8 @@ def test_a_twin_of_the_real_rig_makes_a_model_that_pours_better_there(pour_cli, 
             assert code == 0, err
             twin = json.loads(out)
             fitted = twin["params"]
+            print(f"\nM0 on the real rig: errors {m0_errors} mL, mu_e {np.mean(np.abs(m0_errors)):.2f} mL")
+            print(f"twin: {json.dumps(fitted)}\nheld out: {json.dumps(twin['report']['held_out'])}")
             truth = {"lip_cd": real.lip_cd, "capillary_mm": world.material.capillary_length_mm,
                      "motor_lag_s": real.motor_lag_s}
             for name, tol in TOLERANCE.items():
@@ -91,8 +93,6 @@ def test_a_twin_of_the_real_rig_makes_a_model_that_pours_better_there(pour_cli, 
 
             tuned_errors = pour_all(pour_cli, world, str(config.path), new_model, "real-after")
     mu_m0, mu_tuned = np.mean(np.abs(m0_errors)), np.mean(np.abs(tuned_errors))
-    print(f"\nM0 on the real rig: errors {m0_errors} mL, mu_e {mu_m0:.2f} mL")
-    print(f"{new_model} (GSSP in twin myrig): errors {tuned_errors} mL, mu_e {mu_tuned:.2f} mL")
-    print(f"twin: {json.dumps(fitted)}\nheld out: {json.dumps(twin['report']['held_out_summary'])}")
+    print(f"{new_model} (GSSP in twin myrig): errors {tuned_errors} mL, mu_e {mu_tuned:.2f} mL (M0 {mu_m0:.2f} mL)")
     assert mu_tuned < mu_m0
     assert mu_tuned <= 5.0
