@@ -1,9 +1,9 @@
 """The HDF5 trial store: one file per trial, written atomically, in `sessions/<name>/`.
 
-Layout (`pourcli.trial/1`, see DESIGN.md): root attributes describe the trial, float64
-datasets hold the 60 Hz ticks and the raw scale stream. A simulated trial also holds the truth:
-what the receiving container really got, per tick (dataset `true_poured_g`) and at the end
-(attribute `true_poured_g`). A hardware rig has no truth apart from its scale: its trials write
+Layout (`pourcli.trial/1`, see ARCHITECTURE.md "The trial file"): root attributes describe the
+trial, float64 datasets hold the 60 Hz ticks and the raw scale stream. A simulated trial also holds
+the truth: what the receiving container really got, per tick (dataset `true_poured_g`) and at the
+end (attribute `true_poured_g`). A hardware rig has no truth apart from its scale: its trials write
 the attribute as NaN and no dataset, and trials written before the truth existed read the same
 way. A trial is written to a hidden
 temporary file, flushed, closed and then linked to its final name, so a crash never leaves a
@@ -12,22 +12,39 @@ damaged trial and a finished trial is never overwritten.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
 from dataclasses import dataclass, field, fields
 from datetime import UTC, datetime
+from enum import StrEnum
 from pathlib import Path
-
-import h5py
-import numpy as np
+from typing import TYPE_CHECKING
 
 from pourcli import workspace
 from pourcli.errors import BadInput
 
+if TYPE_CHECKING:
+    import numpy as np
+
+# h5py and numpy are imported where trial data is read or written: a listing served from the
+# session index (`session_index`) needs neither.
+
 SCHEMA = "pourcli.trial/1"
 KINDS = ("demo", "practice", "eval", "calibration")
-STATUSES = ("ok", "aborted", "fault")
+
+
+class Status(StrEnum):
+    """How a pour ended (the trial's `status` attribute)."""
+
+    OK = "ok"
+    ABORTED = "aborted"  # the operator (Ctrl-C, SIGTERM, abort) or the pour's timeout stopped it
+    FAULT = "fault"  # a device or the policy failed
+
+
+STATUSES = tuple(s.value for s in Status)
+TIMEOUT_PREFIX = "timeout"  # an aborted trial's status_reason starts with this when the pour ran out of time
 TICK_DATASETS = (
     "t_s",
     "angle_deg",
@@ -38,8 +55,7 @@ TICK_DATASETS = (
 )
 RAW_DATASETS = ("weight_raw_g", "weight_raw_t_s")
 TRUTH_DATASET = "true_poured_g"  # per tick, relative to the start; the field `true_poured_tick_g`
-OPTIONAL_ATTRS = {"true_poured_g": math.nan}  # absent from older trials: read as these defaults
-_TRIAL_NAME = re.compile(r"^(\d{4})-([a-z]+)\.h5$")
+_TRIAL_NAME = re.compile(r"^(\d{4,})-([a-z]+)\.h5$")  # 0001 ... 9999, 10000, ...
 
 
 class TrialError(BadInput):
@@ -63,7 +79,7 @@ class Trial:
     seed: int
     started_at: str
     duration_s: float
-    status: str
+    status: Status
     status_reason: str
     t_s: np.ndarray
     angle_deg: np.ndarray
@@ -76,18 +92,98 @@ class Trial:
     # The truth (simulated rig only; NaN / empty on hardware and in older trials): the mass that
     # really landed in the receiver, at the end of the trial and at every tick, relative to the start.
     true_poured_g: float = math.nan
-    true_poured_tick_g: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    # Further root attributes (guard used, loop timing, ...): str, float, int or bool.
+    true_poured_tick_g: np.ndarray = field(default_factory=lambda: _no_ticks())
+    # What the pour loop records about itself (root attributes too; a trial made elsewhere has the defaults).
+    pour_ticks: int | None = None  # ticks of the pour phase (None: not recorded, every tick counts)
+    tare_g: float = math.nan
+    settled: bool = True  # the scale settled after the pour
+    guard: bool = False  # the overshoot guard was on
+    guard_tripped_s: float = math.nan
+    stall_guard: bool = False
+    stall_tripped_s: float = math.nan
+    tick_late_p99_ms: float = math.nan
+    tick_late_max_ms: float = math.nan
+    # Further root attributes (a demo's demonstrator and plan, ...): str, float, int or bool.
     extra: dict = field(default_factory=dict)
     path: Path | None = None
+    timed_out: bool = False  # aborted by the pour's own timeout (kept in the file as the status_reason)
 
     @property
     def n_ticks(self) -> int:
         return len(self.t_s)
 
+    @property
+    def final_weight_g(self) -> float:
+        """The last filtered weight the policy saw (NaN without ticks)."""
+        return float(self.weight_g[-1]) if len(self.weight_g) else math.nan
 
-_NOT_ATTRS = (*TICK_DATASETS, *RAW_DATASETS, "true_poured_tick_g", "extra", "path")
-_ATTRS = [f.name for f in fields(Trial) if f.name not in _NOT_ATTRS and f.name not in OPTIONAL_ATTRS]
+    @property
+    def pour_tick_count(self) -> int:
+        """The ticks of the pour phase (all of them when the loop did not record it)."""
+        return self.n_ticks if self.pour_ticks is None else min(int(self.pour_ticks), self.n_ticks)
+
+    def loop_attributes(self) -> dict:
+        """The pour loop's attributes as stored (those not recorded left out), then the further ones."""
+        recorded = {name: getattr(self, name) for name in LOOP_ATTRS if getattr(self, name) is not None}
+        return recorded | self.extra
+
+    @property
+    def interrupted(self) -> bool:
+        """The operator ended the pour (Ctrl-C, SIGTERM, abort), not its own timeout."""
+        return self.status == Status.ABORTED and not self.timed_out
+
+
+@dataclass(frozen=True)
+class TrialSummary:
+    """A trial's root attributes and a few figures of its data: what listings show, without the arrays."""
+
+    kind: str
+    rig: str
+    container: str
+    H_mm: float
+    D_mm: float
+    material: str
+    density_g_per_ml: float
+    initial_g: float
+    target_g: float
+    poured_g: float
+    policy: str
+    model: str
+    seed: int
+    started_at: str
+    duration_s: float
+    status: str
+    status_reason: str
+    n_ticks: int
+    final_weight_g: float
+    max_angle_deg: float  # NaN without ticks
+    raw_samples: int
+    true_poured_g: float = math.nan
+    settled: bool = True
+    extra: dict = field(default_factory=dict)
+    path: Path | None = None
+
+
+@dataclass(frozen=True)
+class UnreadableTrial:
+    """A file named like a trial that cannot be read as one, and why."""
+
+    path: Path
+    reason: str
+
+
+LOOP_ATTRS = ("pour_ticks", "tare_g", "settled", "guard", "guard_tripped_s", "stall_guard", "stall_tripped_s",
+              "tick_late_p99_ms", "tick_late_max_ms")  # the typed attributes the pour loop records
+_NOT_ATTRS = (*TICK_DATASETS, *RAW_DATASETS, "true_poured_tick_g", "extra", "path", "timed_out")
+_ATTRS = [f.name for f in fields(Trial) if f.name not in _NOT_ATTRS]
+_REQUIRED = [f.name for f in fields(Trial) if f.name in _ATTRS and f.default is dataclasses.MISSING]
+_SUMMARY_ATTRS = [f.name for f in fields(TrialSummary) if f.name in _ATTRS]  # the rest go to its `extra`
+
+
+def _no_ticks() -> np.ndarray:
+    import numpy as np
+
+    return np.zeros(0)
 
 
 def now_iso() -> str:
@@ -124,8 +220,19 @@ def list_sessions() -> list[Path]:
 
 
 def list_trials(session: Path) -> list[Path]:
-    """Finished trial files of a session, in order (temporary files are ignored)."""
-    return sorted(p for p in session.iterdir() if _TRIAL_NAME.match(p.name))
+    """Finished trial files of a session, in trial-number order (temporary files are ignored)."""
+    return sorted((p for p in session.iterdir() if _TRIAL_NAME.match(p.name)), key=trial_sort_key)
+
+
+def is_trial_name(name: str) -> bool:
+    return _TRIAL_NAME.match(name) is not None
+
+
+def trial_sort_key(path: Path | str) -> tuple[int, str]:
+    """9999 before 10000."""
+    name = path if isinstance(path, str) else path.name
+    m = _TRIAL_NAME.match(name)
+    return (int(m[1]), name) if m else (-1, name)
 
 
 def write_trial(session: Path, trial: Trial) -> Path:
@@ -134,13 +241,18 @@ def write_trial(session: Path, trial: Trial) -> Path:
         raise TrialError(f"unknown trial kind {trial.kind!r}")
     if trial.status not in STATUSES:
         raise TrialError(f"unknown trial status {trial.status!r}")
+    import h5py
+    import numpy as np
+
     session.mkdir(parents=True, exist_ok=True)
     tmp = session / f".tmp-{os.getpid()}-{id(trial)}.h5"
     try:
         with h5py.File(tmp, "w") as f:
             f.attrs["schema"] = SCHEMA
-            for name in (*_ATTRS, *OPTIONAL_ATTRS):
-                f.attrs[name] = getattr(trial, name)
+            for name in _ATTRS:
+                value = getattr(trial, name)
+                if value is not None:
+                    f.attrs[name] = str(value) if isinstance(value, StrEnum) else value
             for name, value in trial.extra.items():
                 f.attrs[name] = value
             for name in (*TICK_DATASETS, *RAW_DATASETS):
@@ -167,6 +279,9 @@ def write_trial(session: Path, trial: Trial) -> Path:
 
 
 def read_trial(path: str | Path) -> Trial:
+    import h5py
+    import numpy as np
+
     path = Path(path)
     try:
         with h5py.File(path, "r") as f:
@@ -180,17 +295,52 @@ def read_trial(path: str | Path) -> Trial:
         raise
     except (OSError, KeyError) as e:
         raise TrialError(f"{path}: unreadable trial ({e})") from None
-    try:
-        core = {name: attrs.pop(name) for name in _ATTRS}
-    except KeyError as e:
-        raise TrialError(f"{path}: missing attribute {e}") from None
-    core.update({name: attrs.pop(name, default) for name, default in OPTIONAL_ATTRS.items()})
+    missing = [name for name in _REQUIRED if name not in attrs]
+    if missing:
+        raise TrialError(f"{path}: missing attribute {missing[0]!r}")
+    core = {name: attrs.pop(name) for name in _ATTRS if name in attrs}
     attrs.pop("schema")
-    return Trial(**core, **data, extra=attrs, path=path)
+    if core["status"] not in STATUSES:
+        raise TrialError(f"{path}: unknown trial status {core['status']!r}")
+    core["status"] = Status(core["status"])
+    timed_out = core["status"] == Status.ABORTED and core["status_reason"].startswith(TIMEOUT_PREFIX)
+    return Trial(**core, **data, extra=attrs, path=path, timed_out=timed_out)
+
+
+def read_trial_summary(path: str | Path) -> TrialSummary:
+    """The summary of one trial file: root attributes, tick count, last weight, largest angle."""
+    import h5py
+    import numpy as np
+
+    path = Path(path)
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("schema") != SCHEMA:
+                raise TrialError(f"{path}: not a pourcli trial (schema {f.attrs.get('schema')!r})")
+            attrs = {k: _plain(v) for k, v in f.attrs.items()}
+            shapes = {name: f[name].shape for name in (*TICK_DATASETS, *RAW_DATASETS)}
+            n_ticks = shapes["t_s"][0] if shapes["t_s"] else 0
+            final = float(f["weight_g"][-1]) if n_ticks and shapes["weight_g"][0] else math.nan
+            angle = np.asarray(f["angle_deg"][()], dtype=np.float64) if n_ticks else np.empty(0)
+            raw = shapes["weight_raw_g"][0] if shapes["weight_raw_g"] else 0
+    except TrialError:
+        raise
+    except (OSError, KeyError, ValueError, IndexError) as e:
+        raise TrialError(f"{path}: unreadable trial ({e})") from None
+    missing = [name for name in _REQUIRED if name not in attrs]
+    if missing:
+        raise TrialError(f"{path}: missing attribute {missing[0]!r}")
+    core = {name: attrs.pop(name) for name in _SUMMARY_ATTRS if name in attrs}
+    attrs.pop("schema")
+    max_angle = float(angle.max()) if len(angle) else math.nan
+    return TrialSummary(**core, n_ticks=int(n_ticks), final_weight_g=final, max_angle_deg=max_angle,
+                        raw_samples=int(raw), extra=attrs, path=path)
 
 
 def _plain(value: object) -> object:
     """h5py attribute values as plain Python (numpy scalars and bytes unwrapped)."""
+    import numpy as np
+
     if isinstance(value, bytes):
         return value.decode()
     if isinstance(value, np.generic):
@@ -203,15 +353,40 @@ def session_trials(session: Path, kind: str | None = None) -> list[Trial]:
     return [t for t in trials if kind is None or t.kind == kind]
 
 
+def readable_trials(session: Path, kind: str | None = None) -> tuple[list[Trial], list[UnreadableTrial]]:
+    """The session's trials (of `kind`), and the files among them that cannot be read, with why."""
+    trials, unreadable = [], []
+    for path in list_trials(session):
+        try:
+            trial = read_trial(path)
+        except TrialError as e:
+            unreadable.append(UnreadableTrial(path, str(e)))
+            continue
+        if kind is None or trial.kind == kind:
+            trials.append(trial)
+    return trials, unreadable
 
-def export_session(session: Path, out: Path) -> int:
-    """Copy every finished trial of `session` into one HDF5 file (a group per trial). Returns the count.
 
-    Each group keeps the trial's attributes and datasets unchanged; the root says where it came from.
+
+def export_session(session: Path, out: Path) -> tuple[int, list[UnreadableTrial]]:
+    """Copy every readable trial of `session` into one HDF5 file (a group per trial).
+
+    Returns the count and the files left out as unreadable. Each group keeps the trial's
+    attributes and datasets unchanged; the root says where it came from.
     """
-    trials = list_trials(session) if session.is_dir() else []
+    import h5py
+
+    paths = list_trials(session) if session.is_dir() else []
+    unreadable, trials = [], []
+    for path in paths:
+        try:
+            read_trial(path)  # validates before copying
+            trials.append(path)
+        except TrialError as e:
+            unreadable.append(UnreadableTrial(path, str(e)))
     if not trials:
-        raise TrialError(f"session {session} has no trials to export")
+        why = f" ({len(unreadable)} unreadable: {unreadable[0].reason})" if unreadable else ""
+        raise TrialError(f"session {session} has no trials to export{why}")
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     try:
         with h5py.File(tmp, "w") as dst:
@@ -219,7 +394,6 @@ def export_session(session: Path, out: Path) -> int:
             dst.attrs["session"] = session.name
             dst.attrs["exported_at"] = now_iso()
             for path in trials:
-                read_trial(path)  # validates before copying
                 with h5py.File(path, "r") as src:
                     group = dst.create_group(path.stem)
                     for key, value in src.attrs.items():
@@ -229,4 +403,4 @@ def export_session(session: Path, out: Path) -> int:
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
-    return len(trials)
+    return len(trials), unreadable

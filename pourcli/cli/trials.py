@@ -1,22 +1,31 @@
-"""`pour sessions` and `pour show`: what has been recorded."""
+"""`pour sessions` and `pour show`: what has been recorded.
+
+Both read trial summaries through the session index (`session_index`), so they open no HDF5
+file for trials listed before, and a file that cannot be read is listed as unreadable.
+"""
 
 from __future__ import annotations
 
 import math
+import sys
+from collections.abc import Iterator
+from json import dumps
+from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.table import Table
+from rich.markup import escape
 
 from pourcli import sessions
 from pourcli.cli.output import print_json, stdout
-from pourcli.record import session_summary, trial_flags
-from pourcli.sessions import Trial
+from pourcli.session_index import session_listing, trial_summary
+from pourcli.sessions import TrialError, TrialSummary, UnreadableTrial
+from pourcli.trial_quality import SessionSummary, trial_flags
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON document.")]
 
 
-def _trial_row(t: Trial) -> dict:
+def _trial_row(t: TrialSummary) -> dict:
     return {
         "trial": str(t.path),
         "kind": t.kind,
@@ -30,42 +39,102 @@ def _trial_row(t: Trial) -> dict:
         "duration_s": round(t.duration_s, 3),
         "status": t.status,
         "status_reason": t.status_reason,
-        "settled": bool(t.extra.get("settled", True)),
+        "settled": t.settled,
         "flags": trial_flags(t),
     }
 
 
 def sessions_cmd(json: JsonOpt = False) -> None:
     """List sessions and their trials."""
-    docs = []
-    for folder in sessions.list_sessions():
-        trials = [sessions.read_trial(p) for p in sessions.list_trials(folder)]
-        docs.append({"session": folder.name, "path": str(folder)} | session_summary(trials)
-                    | {"trials": [_trial_row(t) for t in trials]})
+    folders = sessions.list_sessions()
     if json:
-        print_json(docs)
+        _print_sessions_json(folders)
         return
-    if not docs:
+    if not folders:
         stdout.print("no sessions yet: `pour run --target 150` writes the first one")
         return
-    for doc in docs:
-        table = Table("trial", "kind", "container", "material", "policy", "target (g)", "poured (g)", "status",
-                      title=f"{doc['session']} ({doc['n_trials']} trials)")
-        for r in doc["trials"]:
-            table.add_row(r["trial"].rsplit("/", 1)[-1], r["kind"], r["container"], r["material"],
-                          r["model"] or r["policy"], _fmt(r["target_g"]), _fmt(r["poured_g"]), r["status"])
-        stdout.print(table)
-        if doc["n_demos"]:
-            stdout.print(f"  {doc['n_demos']} demos · containers {', '.join(doc['containers'])} · initial "
-                         f"{_span(doc['initial_g'])} g · poured {_span(doc['poured_g'])} g · "
-                         f"durations {_span(doc['duration_s'])} s")
-        if doc["n_flagged"]:
-            stdout.print(f"  {doc['n_flagged']} trial(s) flagged: see `pour show TRIAL`", style="yellow")
+    for folder in folders:
+        _print_session(folder)
+
+
+def _listing(folder: Path) -> Iterator[TrialSummary | UnreadableTrial]:
+    """The session's listing; a folder that cannot be read lists as one unreadable entry."""
+    try:
+        yield from session_listing(folder)
+    except TrialError as e:
+        yield UnreadableTrial(folder, str(e))
+
+
+def _unreadable_row(u: UnreadableTrial) -> dict:
+    return {"trial": str(u.path), "error": u.reason}
+
+
+def _print_sessions_json(folders: list[Path]) -> None:
+    """One JSON document, written as the trials are read: one line per trial, memory flat in their number."""
+    out = sys.stdout
+    out.write("[")
+    for k, folder in enumerate(folders):
+        out.write(("," if k else "") + "\n  {" + f'"session": {_dumps(folder.name)}, "path": {_dumps(str(folder))},')
+        summary, unreadable, first = SessionSummary(), [], True
+        out.write('\n   "trials": [')
+        for t in _listing(folder):
+            if isinstance(t, UnreadableTrial):
+                unreadable.append(_unreadable_row(t))
+                continue
+            summary.add(t)
+            out.write(("," if not first else "") + "\n    " + _dumps(_trial_row(t)))
+            first = False
+        out.write("],\n   " + f'"unreadable": {_dumps(unreadable)}, "n_unreadable": {len(unreadable)}')
+        for key, value in summary.as_dict().items():
+            out.write(f", {_dumps(key)}: {_dumps(value)}")
+        out.write("}")
+    out.write("\n]\n" if folders else "]\n")
+    out.flush()
+
+
+def _dumps(value: object) -> str:
+    return dumps(value, allow_nan=False, default=str)
+
+
+# Column widths that fit the shipped ids; a longer value shifts its line rather than being cut.
+_COLUMNS = (("trial", 13), ("kind", 8), ("container", 13), ("material", 9), ("policy", 11),
+            ("target (g)", 10), ("poured (g)", 10), ("status", 6))
+_NUMERIC = (5, 6)
+
+
+def _print_session(folder: Path) -> None:
+    """A session as aligned plain columns, line by line (a rich table costs ~2 ms a row)."""
+    def line(cells: tuple[str, ...]) -> str:
+        return "  ".join(c.rjust(w) if k in _NUMERIC else c.ljust(w)
+                         for k, (c, (_, w)) in enumerate(zip(cells, _COLUMNS, strict=True))).rstrip()
+
+    stdout.print(f"[bold]{escape(folder.name)}[/]")
+    stdout.print(line(tuple(name for name, _ in _COLUMNS)), style="bold", markup=False, highlight=False, soft_wrap=True)
+    summary, unreadable = SessionSummary(), []
+    for t in _listing(folder):
+        if isinstance(t, UnreadableTrial):
+            unreadable.append(t)
+            continue
+        summary.add(t)
+        r = _trial_row(t)
+        sys.stdout.write(line((t.path.name, r["kind"], r["container"], r["material"], r["model"] or r["policy"],
+                               _fmt(r["target_g"]), _fmt(r["poured_g"]), r["status"])) + "\n")
+    sys.stdout.flush()
+    doc = summary.as_dict()
+    stdout.print(f"  {doc['n_trials']} trials" + (f", {len(unreadable)} unreadable" if unreadable else ""))
+    if doc["n_demos"]:
+        stdout.print(f"  {doc['n_demos']} demos · containers {', '.join(doc['containers'])} · initial "
+                     f"{_span(doc['initial_g'])} g · poured {_span(doc['poured_g'])} g · "
+                     f"durations {_span(doc['duration_s'])} s")
+    if doc["n_flagged"]:
+        stdout.print(f"  {doc['n_flagged']} trial(s) flagged: see `pour show TRIAL`", style="yellow")
+    for u in unreadable:
+        stdout.print(f"  unreadable: {escape(u.reason)}", style="red", soft_wrap=True)
 
 
 def show(trial: Annotated[str, typer.Argument(help="Path of a trial file.")], json: JsonOpt = False) -> None:
     """Print a trial's summary."""
-    t = sessions.read_trial(trial)
+    t = trial_summary(Path(trial))
     row = _trial_row(t) | {
         "rig": t.rig,
         "H_mm": t.H_mm,
@@ -74,9 +143,10 @@ def show(trial: Annotated[str, typer.Argument(help="Path of a trial file.")], js
         "seed": t.seed,
         "started_at": t.started_at,
         "n_ticks": t.n_ticks,
-        "max_angle_deg": round(float(t.angle_deg.max()), 2) if t.n_ticks else None,
-        "raw_samples": len(t.weight_raw_g),
-        "extra": {k: _finite_or_none(v) for k, v in t.extra.items()},
+        "max_angle_deg": round(t.max_angle_deg, 2) if t.n_ticks else None,
+        "raw_samples": t.raw_samples,
+        "true_poured_g": _finite_or_none(t.true_poured_g),
+        "extra": {k: _finite_or_none(v) for k, v in ({"settled": t.settled} | t.extra).items()},
     }
     if json:
         print_json(row)

@@ -10,9 +10,7 @@ import typer
 from rich.status import Status
 from rich.table import Table
 
-from pourcli import sessions
 from pourcli.cli.output import print_json, stderr, stdout
-from pourcli.containers import load_library
 from pourcli.errors import BadInput
 
 app = typer.Typer(no_args_is_help=True, help="Digital twins: the simulated rig fitted to your own rig's pours.")
@@ -36,8 +34,10 @@ def check_twin(name: str | None, rig: str = "sim", scale: str | None = None) -> 
     return store.load(name).name
 
 
-def _trials(session_names: list[str], container: str) -> list[tuple[str, sessions.Trial]]:
-    """The pours of the sessions (demos, runs, practices that ended ok), named session/file."""
+def _trials(session_names: list[str], container: str) -> list:
+    """The pours of the sessions (demos, runs, practices that ended ok) as (session/file, Trial)."""
+    from pourcli import sessions
+
     out = []
     for name in session_names:
         folder = sessions.resolve_session(name)
@@ -64,6 +64,8 @@ def fit_cmd(
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
     """Fit the simulated rig to pours recorded on a real rig; writes twins/<name>/ with the fit report."""
+    from pourcli import sessions
+    from pourcli.containers import load_library
     from pourcli.twin import fit, report, store
 
     store.check_new_name(out)

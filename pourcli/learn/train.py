@@ -11,10 +11,11 @@ import copy
 import hashlib
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from pourcli import sessions
@@ -73,7 +74,7 @@ def fit(
     norm: Normalization,
     config: TrainConfig,
     *,
-    init_state: dict[str, torch.Tensor] | None = None,
+    init_state: Mapping[str, torch.Tensor | np.ndarray] | None = None,
     on_epoch: Callable[[EpochReport], None] | None = None,
 ) -> FitResult:
     """Full-batch Adam on the padded, masked training set; keeps the model with the lowest validation loss."""
@@ -83,7 +84,7 @@ def fit(
         torch.manual_seed(config.seed)
         net = PouringNet(config.hidden_size, config.dropout)
         if init_state is not None:
-            net.load_state_dict(init_state)
+            net.load_state_dict({k: torch.as_tensor(v) for k, v in init_state.items()})
         train_batch, val_batch = pad(train_seqs, norm), pad(val_seqs, norm)
         opt = torch.optim.Adam(net.parameters(), lr=config.lr)
         best = (math.inf, 0, math.nan)  # (val loss, epoch, train loss)
@@ -225,14 +226,26 @@ def train_model(
     config: TrainConfig = TrainConfig(),
     parent_id: str | None = None,
     on_epoch: Callable[[EpochReport], None] | None = None,
+    strict: bool = False,
 ) -> Trained:
-    """Train on the sessions' trials of the given kinds; from scratch, or from `parent_id`'s weights."""
-    trials = [t for p in session_paths for t in sessions.session_trials(p) if t.kind in kinds]
+    """Train on the sessions' trials of the given kinds; from scratch, or from `parent_id`'s weights.
+
+    A trial file that cannot be read is skipped (and named in `Trained.skipped`), or with `strict`
+    refused before anything is trained.
+    """
+    trials, unreadable = [], []
+    for p in session_paths:
+        readable, bad = sessions.readable_trials(p)
+        trials += [t for t in readable if t.kind in kinds]
+        unreadable += bad
+    if strict and unreadable:
+        raise TrialError(f"{unreadable[0].reason} (--strict: {len(unreadable)} unreadable trial file(s))")
     if not trials:
         names = ", ".join(str(p) for p in session_paths)
         raise TrialError(f"no {'/'.join(kinds)} trials in {names}")
     parent = load_model(parent_id) if parent_id else None
-    return _train_and_save(trials, model_id=model_id, config=config, parent=parent, on_epoch=on_epoch)
+    trained = _train_and_save(trials, model_id=model_id, config=config, parent=parent, on_epoch=on_epoch)
+    return replace(trained, skipped=[f"{u.path.name}: unreadable ({u.reason})" for u in unreadable] + trained.skipped)
 
 
 def fine_tune(

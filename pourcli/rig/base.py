@@ -9,20 +9,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Protocol, Self, runtime_checkable
 
 import numpy as np
 
-
-class RigFault(RuntimeError):
-    """A device failed during operation (port gone, no reply, motor hardware error).
-
-    `hint` tells the operator what to check.
-    """
-
-    def __init__(self, message: str, hint: str = "") -> None:
-        super().__init__(message)
-        self.hint = hint
+from pourcli.errors import RigFault  # noqa: F401  (defined with the other errors the CLI maps)
 
 
 @dataclass(frozen=True)
@@ -120,6 +111,23 @@ class PacedClock:
 
     def lateness(self, t_s: float) -> float:
         return self._behind
+
+
+class Device:
+    """`with device:` connects it and closes it on every way out (the rigs and their devices)."""
+
+    def connect(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 @runtime_checkable

@@ -92,7 +92,7 @@ def recording_of(trial: Trial, name: str, container: Container, material: Materi
     if material.is_granular:
         raise TwinError(f"{name}: twins are fitted on liquids only ({material.id} is granular)")
     t, g = np.asarray(trial.weight_raw_t_s, float), np.asarray(trial.weight_raw_g, float)
-    tare = trial.extra.get("tare_g", math.nan)
+    tare = trial.tare_g
     usable = (
         len(t) >= MIN_RAW_SAMPLES and len(t) == len(g) and np.all(np.isfinite(t)) and np.all(np.isfinite(g))
         and np.all(np.diff(t) >= 0) and (t < 0).any() and trial.n_ticks > 1 and math.isfinite(tare)

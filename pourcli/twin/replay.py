@@ -70,6 +70,9 @@ class _ImposedAngle:
     def command(self, omega_deg_s: float) -> None:
         self.command_deg_s = omega_deg_s
 
+    def pending_s(self) -> None:
+        return None  # no command is ever on the way: the trajectory is the recorded one
+
     def step(self, dt: float) -> None:
         self._t += dt
         angle = float(np.interp(self._t, self._t_s, self._angle))

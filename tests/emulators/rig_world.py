@@ -89,12 +89,14 @@ class RigWorld:
             theta_now = max(0.0, self.tilt_deg())
             n = int((now - self._t) / SUBSTEP_S)
             loads = np.empty(n)
+            theta = self._theta
             for k in range(n):
-                theta = self._theta + (theta_now - self._theta) * (k + 1) / n
+                theta0, theta = theta, self._theta + (theta_now - self._theta) * (k + 1) / n
                 t = self._t + (k + 1) * SUBSTEP_S
-                out_g = self.film.step(self.pool.step(theta, SUBSTEP_S) * self.density, self.pool.wetted_width_mm,
-                                       SUBSTEP_S)
-                self.stream.release(t, out_g, self.pool.jet_m_s * max(0.0, -math.cos(math.radians(theta))))
+                out_g = self.film.step(self.pool.step(theta0, theta, SUBSTEP_S) * self.density,
+                                       self.pool.wetted_width_mm, SUBSTEP_S)
+                self.stream.release(t, out_g, self.pool.jet_m_s * max(0.0, -math.cos(math.radians(theta))),
+                                    SUBSTEP_S)
                 landed, momentum = self.stream.land(t)
                 self.received_g += landed
                 loads[k] = self.cup_g + self.received_g + momentum / (G_M_S2 * SUBSTEP_S)

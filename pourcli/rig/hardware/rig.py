@@ -7,15 +7,14 @@ import math
 
 import numpy as np
 
-from pourcli.rig.base import RigFault, RigReading, WallClock
+from pourcli.rate import TICK_HZ
+from pourcli.rig.base import Device, RigFault, RigReading, WallClock
 from pourcli.rig.config import RigConfig
 from pourcli.rig.hardware.motor import DynamixelMotor, MotorInfo
 from pourcli.rig.hardware.scale import SerialScale
 
-TICK_HZ = 60.0
 
-
-class HardwareRig:
+class HardwareRig(Device):
     """Angle 0 = upright (the config's `upright_deg`, else the angle at connect), positive toward pouring."""
 
     kind = "hardware"
@@ -88,13 +87,6 @@ class HardwareRig:
             self.motor.close()
         finally:
             self.scale.close()
-
-    def __enter__(self) -> HardwareRig:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def _require_connected(self) -> None:
         if not self._connected:
