@@ -13,7 +13,16 @@ from rich.table import Table
 from pourcli.cli.output import print_json, stderr, stdout
 from pourcli.errors import BadInput
 
-app = typer.Typer(no_args_is_help=True, help="Digital twins: the simulated rig fitted to your own rig's pours.")
+app = typer.Typer(no_args_is_help=True)
+
+
+@app.callback()
+def twin() -> None:
+    """Digital twins: the simulated rig fitted to your own rig's pours.
+
+    A twin comes from `pour twin fit`; `--twin NAME` on run, eval, practice, gssp and synthetic
+    record pours on it.
+    """
 
 
 def register(root: typer.Typer) -> None:
@@ -151,6 +160,8 @@ _LABELS = {
     "capillary_mm": ("capillary hold-back", "mm", 2),
     "drop_mm": ("drop height", "mm", 0),
     "motor_lag_s": ("motor lag", "s", 3),
+    "surface_frequency_factor": ("surface mode frequency (x formula)", "", 2),
+    "surface_damping_factor": ("surface mode damping (x formula)", "", 2),
     "scale_natural_hz": ("scale natural frequency", "Hz", 2),
     "scale_damping": ("scale damping", "", 2),
     "scale_filter_tau_s": ("scale low-pass (each stage)", "s", 3),

@@ -6,10 +6,11 @@ Three steps, each on what determines it best:
    readings while nothing moves (the tare window).
 2. The motor's lag from the commands: a simulated motor driven by the recorded `omega_cmd` must
    reproduce the recorded encoder angle (a bounded scalar minimization).
-3. The lip, the capillary hold-back and the drop height (which need a physics run through the
-   recorded angles) in an outer Nelder-Mead, and for each of its points the scale's dynamics, delay
-   and nonlinearity (which only re-filter the tapped load) in an inner one. The objective, per
-   trial, is the mean squared weight-trace error plus the squared final-amount error.
+3. The lip, the capillary hold-back, the drop height and the sloshing surface's frequency and
+   damping (which need a physics run through the recorded angles) in an outer Nelder-Mead, and for
+   each of its points the scale's platform, low-pass, delay and nonlinearity (which only re-filter
+   the tapped load) in an inner one. The objective, per trial, is the mean squared weight-trace
+   error plus the squared final-amount error.
 Some trials are held out of the fit; for them the report compares the default simulator and the
 twin side by side.
 """
@@ -36,7 +37,13 @@ MIN_RAW_SAMPLES = 20
 MIN_POURED_G = 2.0  # a trial that poured less shows nothing of the flow
 HELD_OUT_EVERY = 3  # every third trial (at least one) is held out
 # Search box of each fitted parameter (lower, upper).
-PHYSICS_BOUNDS = {"lip_cd": (0.3, 1.0), "capillary_mm": (0.5, 6.0), "drop_mm": (20.0, 400.0)}
+PHYSICS_BOUNDS = {
+    "lip_cd": (0.3, 1.0),
+    "capillary_mm": (0.5, 6.0),
+    "drop_mm": (20.0, 400.0),
+    "surface_frequency_factor": (0.5, 2.0),
+    "surface_damping_factor": (0.2, 5.0),
+}
 SCALE_BOUNDS = {
     "scale_natural_hz": (0.5, 40.0),
     "scale_damping": (0.1, 2.0),
@@ -240,7 +247,7 @@ def fit(
         state["evaluations"] += 1
         if value < state["best"]:
             state.update(best=value, scale=res.x, params=fitted)  # the next inner fit starts from here
-        report(FitProgress("lip, capillary, drop, scale", state["evaluations"], state["best"]))
+        report(FitProgress("lip, capillary, drop, surface, scale", state["evaluations"], state["best"]))
         return value
 
     u0 = physics.unit(base)

@@ -3,7 +3,8 @@
 Each field replaces one default of the simulator: the container's lip discharge coefficient
 (`Container.lip_cd`), the liquid's capillary hold-back (the capillary length, set through the
 material's surface tension), the drop height (the stream's fall time), the motor's velocity lag
-(`MotorSpec.lag_s`), and the scale: a class of `SCALE_CLASSES` whose platform dynamics, low-pass
+(`MotorSpec.lag_s`), the sloshing surface's frequency and damping (`SimRigConfig.surface_factors`),
+and the scale: a class of `SCALE_CLASSES` whose platform dynamics, low-pass
 time constant (each stage of its cascade), extra delay (`LinkSpec.fixed_s`), output rate,
 nonlinearity and noise are the twin's (`ScaleSpec`).
 """
@@ -26,6 +27,8 @@ class TwinParams:
     capillary_mm: float  # head the liquid holds above the lip before it spills
     drop_mm: float  # lip to receiver: the stream's fall time sqrt(2 dz / g)
     motor_lag_s: float  # first-order lag of the motor's velocity behind the command
+    surface_frequency_factor: float  # the sloshing surface's mode frequency, x the formula's
+    surface_damping_factor: float  # and its damping ratio
     scale_class: str  # the class of scale it is (`SCALE_CLASSES`): its cascade, averaging, link
     scale_natural_hz: float  # platform: second-order response
     scale_damping: float
@@ -45,6 +48,8 @@ class TwinParams:
             capillary_mm=material.capillary_length_mm,
             drop_mm=config.drop_mm,
             motor_lag_s=config.motor.lag_s,
+            surface_frequency_factor=config.surface_factors[0],
+            surface_damping_factor=config.surface_factors[1],
             scale_class=scale_class,
             scale_natural_hz=spec.natural_hz,
             scale_damping=spec.damping,
@@ -96,6 +101,7 @@ class TwinParams:
             base,
             drop_mm=self.drop_mm,
             motor=replace(base.motor, lag_s=self.motor_lag_s),
+            surface_factors=(self.surface_frequency_factor, self.surface_damping_factor),
             scale=self.scale_spec(noise=noise),
             tare_range_g=(tare_g, tare_g) if tare_g is not None else base.tare_range_g,
         )

@@ -63,7 +63,9 @@ def neck_length_mm(container: Container) -> float:
 class LiquidPool:
     """The liquid in the source container; `step` integrates one step and returns the outflow."""
 
-    def __init__(self, container: Container, material: Material, volume_ml: float, *, slosh: bool = True) -> None:
+    def __init__(self, container: Container, material: Material, volume_ml: float, *, slosh: bool = True,
+                 surface_factors: tuple[float, float] = (1.0, 1.0)) -> None:
+        """`surface_factors`: (frequency, damping) factors of the sloshing mode (`SurfaceMode`)."""
         self.tables = tilt_tables(container)
         self.volume_ml = volume_ml
         self._cd = container.lip_cd
@@ -71,7 +73,7 @@ class LiquidPool:
         self._rho_g = 1000.0 * material.density_g_per_ml * G_M_S2  # Pa per m of head
         self._capillary_mm = material.capillary_length_mm
         self._bottle = container.is_bottle
-        self.surface = SurfaceMode(container, material, volume_ml) if slosh else None
+        self.surface = SurfaceMode(container, material, volume_ml, 0.0, *surface_factors) if slosh else None
         neck_m = 2.0 * container.lip_radius_mm / 1000.0
         self._bubble_ml = math.pi / 6.0 * neck_m**3 * 1e6
         self._bubble_rate_ml_s = math.pi / 4.0 * neck_m**2 * TAYLOR_BUBBLE_FROUDE * math.sqrt(G_M_S2 * neck_m) * 1e6

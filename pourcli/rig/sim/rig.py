@@ -46,6 +46,7 @@ class SimRigConfig:
     substep_s: float = 0.001  # raw scale sample period: the load is handed to the scale at this rate
     fluid_step_s: float = 1.0 / 240.0  # physics step (four per 60 Hz tick)
     surface_dynamics: bool = True  # False: the liquid surface re-levels instantly (quasi-static)
+    surface_factors: tuple[float, float] = (1.0, 1.0)  # slosh mode frequency and damping x these (a twin's)
     drop_mm: float = 110.0  # lip to receiver: ~0.15 s of fall
     tare_range_g: tuple[float, float] = (150.0, 250.0)  # the empty receiving container, drawn per seed
     motor: MotorSpec = field(default_factory=MotorSpec)
@@ -108,7 +109,8 @@ class SimRig:
         self._density = material.density_g_per_ml
         self._source: LiquidPool | GrainPile = (
             GrainPile(container, material, volume_ml) if material.is_granular
-            else LiquidPool(container, material, volume_ml, slosh=self.config.surface_dynamics)
+            else LiquidPool(container, material, volume_ml, slosh=self.config.surface_dynamics,
+                            surface_factors=self.config.surface_factors)
         )
         self._film = None if material.is_granular else LipFilm(container, material)
         self._stream = Stream(self.config.drop_mm)

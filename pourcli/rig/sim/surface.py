@@ -72,7 +72,10 @@ def _transition(omega: float, zeta: float, dt: float) -> tuple[float, float, flo
 class SurfaceMode:
     """The surface tilt theta_s (degrees, container frame) of the liquid in one container."""
 
-    def __init__(self, container: Container, material: Material, volume_ml: float, theta_deg: float = 0.0) -> None:
+    def __init__(self, container: Container, material: Material, volume_ml: float, theta_deg: float = 0.0,
+                 frequency_factor: float = 1.0, damping_factor: float = 1.0) -> None:
+        """`frequency_factor`, `damping_factor` scale w1 and zeta from the formulas (a twin fits them)."""
+        self._frequency_factor, self._damping_factor = frequency_factor, damping_factor
         z = np.linspace(0.0, container.H_mm, 301)
         r = container.radius_at(z)
         area = math.pi * r**2
@@ -96,8 +99,8 @@ class SurfaceMode:
         self._volume_ml = volume_ml
         depth = float(np.interp(volume_ml, self._cum_ml, self._z))
         radius = float(np.interp(depth, self._z, self._r))
-        self.omega = mode_omega(radius, max(depth, 1.0))
-        self.zeta = damping_ratio(self._nu, self.omega, radius)
+        self.omega = mode_omega(radius, max(depth, 1.0)) * self._frequency_factor
+        self.zeta = damping_ratio(self._nu, self.omega, radius) * self._damping_factor
         self._dt = -1.0  # the transition matrix is stale
 
     def step(self, theta0_deg: float, theta1_deg: float, dt: float, pouring: bool = False) -> float:
