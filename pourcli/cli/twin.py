@@ -68,7 +68,7 @@ def fit_cmd(
     container: Annotated[str, typer.Option(help="The source container the pours were made with.")],
     out: Annotated[str, typer.Option(help="Name of the new twin (twins/<name>/).")],
     material: Annotated[str | None, typer.Option(help="The liquid [default: the trials' own].")] = None,
-    max_evaluations: Annotated[int, typer.Option(min=4, help="Budget of physics runs of the fit.")] = 200,
+    max_evaluations: Annotated[int, typer.Option(min=4, help="Budget of physics runs of the fit.")] = 400,
     plot: Annotated[Path | None, typer.Option(help="Also write the held-out traces to this PNG.")] = None,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:

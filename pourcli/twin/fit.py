@@ -213,7 +213,7 @@ def fit(
     container: Container,
     material: Material,
     *,
-    max_evaluations: int = 200,
+    max_evaluations: int = 400,
     on_progress: Callable[[FitProgress], None] | None = None,
 ) -> FitResult:
     """Fit a twin to `trials` ((name, trial) pairs). Raises TwinError for bad input or no convergence."""
@@ -252,7 +252,7 @@ def fit(
 
     u0 = physics.unit(base)
     res = minimize(outer, u0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * len(physics.names),
-                   options={"initial_simplex": physics.simplex(u0, 0.15), "xatol": 2e-3, "fatol": 1e-3,
+                   options={"initial_simplex": physics.simplex(u0, 0.15), "xatol": 5e-3, "fatol": 1e-3,
                             "maxfev": max_evaluations})
     fitted: TwinParams = state.get("params", base)
     if not res.success or not math.isfinite(state["best"]):
