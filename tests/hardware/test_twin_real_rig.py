@@ -26,8 +26,10 @@ pytestmark = pytest.mark.slow
 # (initial, target) mL: ten pours of M0 on the real rig, and the same ten of the twin-tuned model.
 AMOUNTS = [(400, 60), (350, 150), (300, 100), (400, 180), (380, 80), (320, 120), (400, 140), (360, 70),
            (300, 160), (340, 110)]
-# How closely the twin must recover the real rig (those the recorded pours determine).
-TOLERANCE = {"lip_cd": 0.05, "capillary_mm": 0.6, "motor_lag_s": 0.03}
+# How closely the twin must recover the real rig: the parameters these pours determine one by one.
+# The capillary hold-back, the drop height and the sloshing surface's factors trade off against each
+# other on ten pours of one kind (M0's), so they are checked together, by the held-out predictions.
+TOLERANCE = {"lip_cd": 0.05, "motor_lag_s": 0.03}
 
 
 def scale_lag_s(params: TwinParams) -> float:
@@ -75,8 +77,7 @@ def test_a_twin_of_the_real_rig_makes_a_model_that_pours_better_there(pour_cli, 
             fitted = twin["params"]
             print(f"\nM0 on the real rig: errors {m0_errors} mL, mu_e {np.mean(np.abs(m0_errors)):.2f} mL")
             print(f"twin: {json.dumps(fitted)}\nheld out: {json.dumps(twin['report']['held_out'])}")
-            truth = {"lip_cd": real.lip_cd, "capillary_mm": world.material.capillary_length_mm,
-                     "motor_lag_s": real.motor_lag_s}
+            truth = {"lip_cd": real.lip_cd, "motor_lag_s": real.motor_lag_s}
             for name, tol in TOLERANCE.items():
                 assert fitted[name] == pytest.approx(truth[name], abs=tol), (name, fitted)
             assert scale_lag_s(TwinParams.from_json(fitted)) == pytest.approx(real.scale_lag_s, abs=0.04)
