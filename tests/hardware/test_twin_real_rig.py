@@ -75,25 +75,27 @@ def test_a_twin_of_the_real_rig_makes_a_model_that_pours_better_there(pour_cli, 
             assert code == 0, err
             twin = json.loads(out)
             fitted = twin["params"]
-            print(f"\nM0 on the real rig: errors {m0_errors} mL, mu_e {np.mean(np.abs(m0_errors)):.2f} mL")
-            print(f"twin: {json.dumps(fitted)}\nheld out: {json.dumps(twin['report']['held_out'])}")
+            # Said at the end, and with any failure (printing now would land in the next command's stdout).
+            notes = [f"M0 on the real rig: errors {m0_errors} mL, mu_e {np.mean(np.abs(m0_errors)):.2f} mL",
+                     f"twin: {json.dumps(fitted)}", f"held out: {json.dumps(twin['report']['held_out'])}"]
             truth = {"lip_cd": real.lip_cd, "motor_lag_s": real.motor_lag_s}
             for name, tol in TOLERANCE.items():
-                assert fitted[name] == pytest.approx(truth[name], abs=tol), (name, fitted)
-            assert scale_lag_s(TwinParams.from_json(fitted)) == pytest.approx(real.scale_lag_s, abs=0.04)
+                assert fitted[name] == pytest.approx(truth[name], abs=tol), notes
+            assert scale_lag_s(TwinParams.from_json(fitted)) == pytest.approx(real.scale_lag_s, abs=0.04), notes
             assert fitted["scale_rate_hz"] == pytest.approx(50.0, rel=0.1)
             summary = twin["report"]["held_out_summary"]
-            assert summary["twin"]["max_abs_final_error_ml"] <= 3.0, twin["report"]["held_out"]
+            assert summary["twin"]["max_abs_final_error_ml"] <= 3.0, notes
             assert summary["twin"]["trace_rms_g"] < summary["default"]["trace_rms_g"]
             assert (tmp_path / "fit.png").stat().st_size > 0
 
             code, out, err = pour_cli("gssp", "--mode", "batch", "--container", "red-cup", "--model", "M0",
                                       "--twin", "myrig", "--eval-pours", "0", "--session", "tuning", "--json")
-            assert code == 0, err
+            assert code == 0, (err, notes)
             new_model = json.loads(out)["new_model"]
 
             tuned_errors = pour_all(pour_cli, world, str(config.path), new_model, "real-after")
     mu_m0, mu_tuned = np.mean(np.abs(m0_errors)), np.mean(np.abs(tuned_errors))
-    print(f"{new_model} (GSSP in twin myrig): errors {tuned_errors} mL, mu_e {mu_tuned:.2f} mL (M0 {mu_m0:.2f} mL)")
-    assert mu_tuned < mu_m0
-    assert mu_tuned <= 5.0
+    notes.append(f"{new_model} (GSSP in twin myrig): errors {tuned_errors} mL, mu_e {mu_tuned:.2f} mL")
+    print("\n" + "\n".join(notes))
+    assert mu_tuned < mu_m0, notes
+    assert mu_tuned <= 5.0, notes
