@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pourcli import interrupts
 from pourcli.policy.base import Observation, Policy
 from pourcli.rate import TICK_HZ
 from pourcli.rig.base import KnowsTruth, Rig, RigFault
@@ -48,7 +49,14 @@ class LoopConfig:
     settle_window_s: float = 0.5
     settle_tolerance_g: float = 0.5  # peak-to-peak of the tick values over the window
     settle_timeout_s: float = 15.0
-    overrun_s: float = 0.1  # a tick later than this is a fault on a real-time clock
+    # A host stall leaves the motor at its last velocity (and the bus watchdog stops it if the host
+    # goes silent), so one late tick is counted, not a fault: the pour faults on what is unsafe, an
+    # angle that may have drifted past `max_drift_deg` (|omega| x lateness) or `max_overruns` late
+    # ticks in a row.
+    overrun_s: float = 0.1  # a tick later than this is late, on a real-time clock
+    max_drift_deg: float = 3.0
+    max_overruns: int = 3
+    scale_silent_s: float = 1.0  # no scale sample for this long is a fault (a rig's driver may say so sooner)
     # Overshoot guard: once the target is passed, a policy that still tilts forward is overruled
     # and the container brought back; a policy already turning back (omega <= 0) is left alone.
     guard: bool = True
@@ -72,6 +80,10 @@ class TickRecord:
 
 class PourInterrupted(Exception):
     """Ctrl-C, SIGTERM or an abort request during a pour."""
+
+
+class PolicyFault(Exception):
+    """The policy asked for something that cannot be sent (NaN or infinite velocity)."""
 
 
 @dataclass
@@ -116,6 +128,11 @@ class _Loop:
         self.guard_tripped_at = math.nan
         self.stall_tripped_at = math.nan
         self.pour_ticks = 0
+        self.omega_sent = 0.0  # the last velocity command: what the motor keeps doing during a stall
+        self.late_ticks = 0
+        self.late_in_a_row = 0
+        self.max_drift_deg = 0.0  # the largest |omega| x lateness of a late tick
+        self.last_sample_at = 0.0  # rig-clock time of the last tick with a scale sample
 
     # -- one tick -----------------------------------------------------------------------
     def _tick(self, phase: str, choose: Callable[[float, float], tuple[float, float]]) -> None:
@@ -131,24 +148,51 @@ class _Loop:
         # What the receiver really holds at the same instant (NaN where only the scale knows).
         true_g = self.truth.truth().received_g - self.truth0_g if self.truth is not None else math.nan
         self._keep_raw(reading.weight_t_s, reading.weight_g)
+        if phase == "pour":  # returning upright needs no scale: a silent one must not stop the return
+            self._check_scale(len(reading.weight_g), scheduled)
         self.tick_g = tick_mean(reading.weight_g, self.tick_g + self.tare_g) - self.tare_g
         weight = self.filter.update(self.tick_g)
         self.angle = reading.angle_deg
         omega_model, omega_cmd = choose(self.angle, weight)
+        if phase == "pour" and not math.isfinite(omega_model):
+            raise PolicyFault(f"the policy returned {omega_model} at tick {self.i}")
         omega_cmd = self._limit(omega_cmd)
         self.rig.command_velocity(omega_cmd)
+        drifted = abs(self.omega_sent) * uncontrolled
+        self.omega_sent = omega_cmd
         if uncontrolled > self.cfg.overrun_s:
-            # Re-anchor the schedule so that the recovery ticks are on time again, then stop
-            # the pour: it cannot be controlled in time.
-            self.slip += uncontrolled
-            raise RigFault(f"control loop overrun: tick {self.i} started {uncontrolled * 1000:.0f} ms late",
-                           hint="close other programs, or check the rig connection latency")
+            self._late(uncontrolled, drifted)
+        else:
+            self.late_in_a_row = 0
         rec = TickRecord(self.i, scheduled - self.t0, phase, self.angle, self.tick_g, weight,
                          omega_model, omega_cmd, lateness)
         if self.truth is not None:
             self.log.true_poured_g.append(true_g)
         self._keep_tick(rec)
         self.i += 1
+
+    def _check_scale(self, n_samples: int, now: float) -> None:
+        """A scale that stopped sending would leave the loop pouring blind: fault after `scale_silent_s`."""
+        if n_samples:
+            self.last_sample_at = now
+        elif now - self.last_sample_at > self.cfg.scale_silent_s:
+            raise RigFault(f"the scale sent nothing for {now - self.last_sample_at:.1f} s",
+                           hint="check the scale cable, its power and its output mode")
+
+    def _late(self, late_s: float, drifted_deg: float) -> None:
+        """A tick that started `late_s` late, after the motor ran on for `drifted_deg`: count it, or fault."""
+        self.slip += late_s  # re-anchor the schedule so that the next ticks are on time again
+        self.late_ticks += 1
+        self.late_in_a_row += 1
+        self.max_drift_deg = max(self.max_drift_deg, drifted_deg)
+        hint = "close other programs, or check the rig connection latency"
+        if drifted_deg > self.cfg.max_drift_deg:
+            raise RigFault(f"control loop overrun: tick {self.i} started {late_s * 1000:.0f} ms late and the "
+                           f"angle may have drifted {drifted_deg:.1f} deg (limit {self.cfg.max_drift_deg:g})",
+                           hint=hint)
+        if self.late_in_a_row >= self.cfg.max_overruns:
+            raise RigFault(f"control loop overrun: {self.late_in_a_row} ticks in a row started over "
+                           f"{self.cfg.overrun_s * 1000:.0f} ms late", hint=hint)
 
     def _limit(self, omega: float) -> float:
         if not math.isfinite(omega):
@@ -184,6 +228,7 @@ class _Loop:
         clock.sleep_until(start + self.cfg.tare_s)
         reading = self.rig.read()
         self.t0 = clock.now()
+        self.last_sample_at = self.t0
         self._keep_raw(reading.weight_t_s, reading.weight_g)
         if self.truth is not None:
             self.truth0_g = self.truth.truth().received_g
@@ -273,6 +318,7 @@ def _sigterm_interrupts() -> Iterator[None]:
         return
 
     def handler(signum: int, frame: object) -> None:
+        interrupts.note("SIGTERM")  # the command ends with SIGTERM's exit code once the trial is written
         raise PourInterrupted("terminated (SIGTERM)")
 
     previous = os_signal.signal(os_signal.SIGTERM, handler)
@@ -316,6 +362,9 @@ def pour(
         except RigFault as e:
             status, reason, timed_out = Status.FAULT, f"{e}" + (f" — {e.hint}" if e.hint else ""), False
             _recover(loop, cfg)
+        except PolicyFault as e:
+            status, reason = "fault", str(e)
+            _recover(loop, cfg)
         except Exception as e:  # a policy or driver bug must still leave the container upright
             status, reason, timed_out = Status.FAULT, f"{type(e).__name__}: {e}", False
             _recover(loop, cfg)
@@ -328,7 +377,8 @@ def _recover(loop: _Loop, cfg: LoopConfig) -> None:
     """After an abort or fault: bring the container upright if the rig still answers.
 
     A second Ctrl-C during recovery is ignored until the container is upright: stopping
-    halfway would leave it tilted and pouring.
+    halfway would leave it tilted and pouring. A fault during the return is tried again: a
+    sensor that failed (the scale) reports once, and the motor may still answer.
     """
     if not loop.pour_ticks:
         loop.pour_ticks = loop.i
@@ -337,10 +387,8 @@ def _recover(loop: _Loop, cfg: LoopConfig) -> None:
         try:
             loop.return_upright()
             return
-        except KeyboardInterrupt:
-            continue
-        except Exception:
-            return  # the rig is gone: closing it (torque off) is all that is left
+        except (KeyboardInterrupt, Exception):
+            continue  # after three failed tries the rig is gone: closing it (torque off) is all that is left
 
 
 def _safe_stop(rig: Rig) -> None:
@@ -409,6 +457,8 @@ def _trial(
         timed_out=timed_out,
         extra={
             "scale": getattr(rig, "scale_class", ""),  # sim: the scale class; hardware: its wire protocol
+            "late_ticks": loop.late_ticks,  # ticks later than the overrun bound that did not fault the pour
+            "late_max_drift_deg": round(loop.max_drift_deg, 3),
             "twin": getattr(rig, "twin", ""),  # the twin the simulated rig behaved as ("" for none)
         },
     )

@@ -29,8 +29,9 @@ from pourcli.record.hardware import HardwareDemonstrator
 from pourcli.record.loop import DemoResult, RecordReport
 from pourcli.record.loop import record as record_demos
 from pourcli.record.plans import DemoPlan, instructions, plan_demos
-from pourcli.rig.config import load_rig_config, resolve_scale_class
+from pourcli.rig.config import check_config_writable, load_rig_config, resolve_scale_class
 from pourcli.rig.factory import RIG_KINDS, calibration_scale
+from pourcli.workflow import check_seed
 
 DEMONSTRATORS = ("synthetic", "keyboard", "hardware")
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON document with the result.")]
@@ -151,6 +152,7 @@ def record(
     """Record human demonstrations (kind=demo trials) for training."""
     if demonstrator not in DEMONSTRATORS:
         raise BadInput(f"--demonstrator must be one of {', '.join(DEMONSTRATORS)}, got {demonstrator!r}")
+    check_seed(seed)
     scale_class = resolve_scale_class("hardware" if demonstrator == "hardware" else "sim", scale, config)
     if twin is not None and demonstrator != "synthetic":
         raise BadInput("--twin applies to the synthetic demonstrator only (the others pour on their own rig)")
@@ -226,8 +228,9 @@ def _record_interactive(plans, folder, unit: str, density: float, config: str | 
 def _hardware_demonstrator(config: str | None) -> HardwareDemonstrator:
     """Checks the configuration before any demo: a scale and an angle source are needed."""
     rig_config = load_rig_config(config)
-    rig_config.require_scale()
-    rig_config.resolved_angle_source()
+    scale = rig_config.require_scale()
+    angle = rig_config.resolved_angle_source()
+    rig_config.check_ports_exist({"scale": scale.port, "angle source": angle.port})
     return HardwareDemonstrator(rig_config)
 
 
@@ -298,6 +301,8 @@ def calibrate(
     """
     if rig not in RIG_KINDS:
         raise BadInput(f"--rig must be {' or '.join(RIG_KINDS)}, got {rig!r}")
+    if model not in cal.MODELS:
+        raise BadInput(f"--model must be one of {', '.join(cal.MODELS)}, got {model!r}")
     if not mass and drift is None:
         raise BadInput("give at least one known mass (--mass GRAMS, repeatable), or --drift SECONDS")
     if not (math.isfinite(tolerance) and tolerance > 0 and math.isfinite(settle_timeout) and settle_timeout > 0):
@@ -310,6 +315,8 @@ def calibrate(
             raise BadInput(f"--drift-mass must be a positive number of grams, got {drift_mass:g}")
     scale_class = resolve_scale_class(rig, scale, config)
     rig_config = load_rig_config(config)
+    if store and masses:
+        check_config_writable(config)  # before anything is measured: the fit must have somewhere to go
     current = rig_config.calibration_for(rig)
     rule = cal.SettleRule(tolerance_g=tolerance, timeout_s=settle_timeout)
     doc: dict = {"rig": rig, "scale": scale_class if rig == "sim" else rig_config.require_scale().protocol}

@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 from bisect import bisect_left
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, cached_property
 
 import numpy as np
 
@@ -114,12 +114,15 @@ class TiltTables:
         if k > HEAD_POINTS - 1:
             k = HEAD_POINTS - 1
         u = x - k
-        out = []
-        for table in (self.g_inertial, self.g_viscous, self.width):
-            r0, r1 = table[i], table[i + 1]
-            a = r0[k] + u * (r0[k + 1] - r0[k])
-            out.append(a + f * (r1[k] + u * (r1[k + 1] - r1[k]) - a))
-        return out[0], out[1], out[2]
+        r0, r1 = self.g_inertial[i], self.g_inertial[i + 1]
+        a = r0[k] + u * (r0[k + 1] - r0[k])
+        g_in = a + f * (r1[k] + u * (r1[k + 1] - r1[k]) - a)
+        r0, r1 = self.g_viscous[i], self.g_viscous[i + 1]
+        a = r0[k] + u * (r0[k + 1] - r0[k])
+        g_visc = a + f * (r1[k] + u * (r1[k + 1] - r1[k]) - a)
+        r0, r1 = self.width[i], self.width[i + 1]
+        a = r0[k] + u * (r0[k + 1] - r0[k])
+        return g_in, g_visc, a + f * (r1[k] + u * (r1[k + 1] - r1[k]) - a)
 
     def lip_integrals_at(self, i: int, f: float, h_mm: float) -> tuple[float, float]:
         """(G_in, G_visc) at row (i, f) and head h."""
@@ -152,6 +155,11 @@ class TiltTables:
         i, f = self._row(theta_deg)
         return (1.0 - f) * self._head_in_row(i, excess_ml) + f * self._head_in_row(i + 1, excess_ml)
 
+    @cached_property
+    def _head_grid(self) -> list[float]:
+        """h_k, the heads of the table's columns."""
+        return [self.h_max * (k / HEAD_POINTS) ** 2 for k in range(HEAD_POINTS + 1)]
+
     def _head_in_row(self, i: int, excess_ml: float) -> float:
         row = self.excess[i]
         k = bisect_left(row, excess_ml)
@@ -160,8 +168,7 @@ class TiltTables:
         if k == 0:
             return 0.0
         e0, e1 = row[k - 1], row[k]
-        h0 = self.h_max * ((k - 1) / HEAD_POINTS) ** 2
-        h1 = self.h_max * (k / HEAD_POINTS) ** 2
+        h0, h1 = self._head_grid[k - 1], self._head_grid[k]
         return h0 + (h1 - h0) * (excess_ml - e0) / (e1 - e0) if e1 > e0 else h0
 
     def _bilinear(self, table: list[list[float]], theta_deg: float, h_mm: float) -> float:

@@ -86,10 +86,9 @@ class SurfaceMode:
         self.theta_s = theta_deg
         self.rate_deg_s = 0.0
         self._volume_ml = -1.0
-        self._dt = -1.0
         self.omega = self.zeta = 0.0
-        self._m = (1.0, 0.0, 0.0, 1.0)
-        self._m_pouring = (1.0, 0.0, 0.0, 1.0)
+        # Transition matrices by step size (the rig takes two sizes): (at rest, pouring)
+        self._matrices: dict[float, tuple[tuple[float, ...], tuple[float, ...]]] = {}  # steppers by step size
         self.set_volume(volume_ml)
 
     def set_volume(self, volume_ml: float) -> None:
@@ -101,21 +100,23 @@ class SurfaceMode:
         radius = float(np.interp(depth, self._z, self._r))
         self.omega = mode_omega(radius, max(depth, 1.0)) * self._frequency_factor
         self.zeta = damping_ratio(self._nu, self.omega, radius) * self._damping_factor
-        self._dt = -1.0  # the transition matrix is stale
+        self._matrices.clear()  # stale
+
+    def _stepper(self, zeta: float, dt: float) -> tuple[float, float, float, float, float]:
+        """exp(A dt) and the steady lag per unit tilt rate, 2 zeta / w1, at damping `zeta`."""
+        return (*_transition(self.omega, zeta, dt), 2.0 * zeta / self.omega)
 
     def step(self, theta0_deg: float, theta1_deg: float, dt: float, pouring: bool = False) -> float:
         """Advance over a step in which the tilt moves linearly from theta0 to theta1; return theta_s.
 
         `pouring`: liquid is leaving over the lip, which adds `ZETA_POURING` to the damping.
         """
-        if dt != self._dt:
-            self._m = _transition(self.omega, self.zeta, dt)
-            self._m_pouring = _transition(self.omega, self.zeta + ZETA_POURING, dt)
-            self._dt = dt
-        m00, m01, m10, m11 = self._m_pouring if pouring else self._m
-        zeta = self.zeta + ZETA_POURING if pouring else self.zeta
+        matrices = self._matrices.get(dt)
+        if matrices is None:
+            matrices = self._matrices[dt] = (self._stepper(self.zeta, dt), self._stepper(self.zeta + ZETA_POURING, dt))
+        m00, m01, m10, m11, lag = matrices[pouring]
         w = (theta1_deg - theta0_deg) / dt
-        offset = 2.0 * zeta * w / self.omega  # the steady lag behind a tilt moving at w
+        offset = lag * w  # the steady lag behind a tilt moving at w
         u = self.theta_s - theta0_deg + offset
         ud = self.rate_deg_s - w
         u, ud = m00 * u + m01 * ud, m10 * u + m11 * ud
