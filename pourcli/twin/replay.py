@@ -70,13 +70,11 @@ class _ImposedAngle:
     def command(self, omega_deg_s: float) -> None:
         self.command_deg_s = omega_deg_s
 
-    def pending_s(self) -> None:
-        return None  # no command is ever on the way: the trajectory is the recorded one
-
-    def step(self, dt: float) -> None:
-        self._t += dt
+    def advance(self, dt: float, n: int = 1) -> None:
+        """`n` steps of `dt` (the rig's motor interface): the angle is where the recording had it."""
+        self._t += n * dt
         angle = float(np.interp(self._t, self._t_s, self._angle))
-        self.velocity_deg_s = (angle - self.true_angle_deg) / dt
+        self.velocity_deg_s = (angle - self.true_angle_deg) / (n * dt)
         self.true_angle_deg = angle
 
     @property
