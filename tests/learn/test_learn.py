@@ -15,7 +15,15 @@ from pourcli.learn import card as card_mod
 from pourcli.learn.dataset import fit_normalization, pad, split, static_ranges, trial_sequence, unusable_reason
 from pourcli.learn.peephole import PouringNet
 from pourcli.learn.registry import DEFAULT_MODEL_ID, ModelError, list_models, load_model, save_model
-from pourcli.learn.train import TrainConfig, fine_tune, train_model
+from pourcli.learn.train import (
+    FINE_TUNE_LR,
+    FINE_TUNE_PATIENCE,
+    SCRATCH_LR,
+    TrainConfig,
+    fine_tune,
+    fit,
+    train_model,
+)
 
 
 def pour_trial(rng: np.random.Generator, *, H: float = 120.0, D: float = 80.0, kind: str = "demo") -> sessions.Trial:
@@ -98,6 +106,22 @@ def test_split_is_the_papers_and_seeded() -> None:
         split(1, 0)
 
 
+def test_validation_in_the_training_pass_is_that_of_the_kept_weights() -> None:
+    rng = np.random.default_rng(2)
+    seqs = [trial_sequence(pour_trial(rng)) for _ in range(6)]
+    norm = fit_normalization(seqs)
+    reports = []
+    result = fit(seqs[:4], seqs[4:], norm, TrainConfig(epochs=8, lr=2e-2), on_epoch=reports.append)
+    assert [r.epoch for r in reports] == list(range(1, 9)) and result.epochs_run == 8
+    net = PouringNet().eval()
+    net.load_state_dict(result.state_dict)
+    with torch.no_grad():
+        alone = float(pad(seqs[4:], norm).loss(net(pad(seqs[4:], norm).x)))
+    assert alone == pytest.approx(result.best_val_loss, rel=1e-5)
+    assert result.best_val_loss == min(r.val_loss for r in reports) < reports[0].val_loss
+    assert reports[result.best_epoch - 1].val_loss == result.best_val_loss
+
+
 def test_padding_and_the_per_trial_loss() -> None:
     rng = np.random.default_rng(1)
     seqs = [trial_sequence(pour_trial(rng)) for _ in range(3)]
@@ -110,6 +134,12 @@ def test_padding_and_the_per_trial_loss() -> None:
     want = np.mean([np.mean(((s.y - norm.y_mean) / norm.y_std) ** 2) for s in seqs])
     assert float(batch.loss(y_hat)) == pytest.approx(want)
     assert static_ranges(seqs)["f_2pour_g"][0] == min(s.x[0, 3] for s in seqs)
+    # longest first, so the network can skip the padding; the loss is the same either way
+    assert list(batch.lengths) == sorted(map(len, seqs), reverse=True) and len(set(batch.lengths)) > 1
+    assert batch.weights[batch.lengths[-1] :, -1].abs().sum() == 0
+    net = PouringNet().double().eval()
+    with torch.no_grad():
+        assert float(batch.loss(net(batch.x, batch.lengths))) == pytest.approx(float(batch.loss(net(batch.x))))
 
 
 def test_train_write_load_and_fine_tune(home: Path) -> None:
@@ -145,6 +175,11 @@ def test_train_write_load_and_fine_tune(home: Path) -> None:
     assert [e.id for e in list_models()] == ["T1", "T2"]
     with pytest.raises(ModelError, match="already exists"):
         save_model(tuned.card, load_model("T2").state_dict)
+    # a fine-tune's own defaults: the larger step, and it stops once the validation loss stalls
+    assert tuned.card.metrics["lr"] == FINE_TUNE_LR and tuned.card.metrics["patience"] == FINE_TUNE_PATIENCE
+    assert card.metrics["lr"] == SCRATCH_LR and card.metrics["patience"] == 0
+    stalled = fine_tune("T1", practice, model_id="T3", config=TrainConfig(epochs=400, patience=3))
+    assert stalled.card.epochs_run == stalled.card.best_epoch + 3 < 400
 
 
 def test_a_card_that_does_not_match_its_weights_is_a_clear_error(home: Path) -> None:

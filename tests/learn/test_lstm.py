@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from pourcli.containers import Container, Material
-from pourcli.learn.peephole import PeepholeLSTMFunction, PouringNet
+from pourcli.learn.peephole import PeepholeLSTMFunction, PouringNet, runs_of
 from pourcli.policy.base import Observation
 from pourcli.policy.lstm import FEATURES, LSTMPolicy, Normalization, PeepholeWeights
 from pourcli.task import PourTask
@@ -81,6 +81,57 @@ def test_gradcheck_float64() -> None:
         for s in ((4 * n, inputs), (4 * n, n), (4 * n,), (n,), (n,), (n,))
     ]
     assert torch.autograd.gradcheck(PeepholeLSTMFunction.apply, (x, *params))
+
+
+def test_gradcheck_float64_skipping_ended_sequences() -> None:
+    torch.manual_seed(1)
+    steps, batch, inputs, n = 7, 4, 6, 4
+    x = torch.randn(steps, batch, inputs, dtype=torch.float64, requires_grad=True)
+    params = [
+        torch.randn(*s, dtype=torch.float64, requires_grad=True)
+        for s in ((4 * n, inputs), (4 * n, n), (4 * n,), (n,), (n,), (n,))
+    ]
+    for runs in (((0, 3, 4), (3, 5, 3), (5, 7, 1)), ((0, 2, 4), (2, 6, 2)), runs_of([3, 7, 2, 1], steps, keep=1.0)):
+        assert torch.autograd.gradcheck(lambda *a, runs=runs: PeepholeLSTMFunction.apply(*a, runs), (x, *params))
+
+
+def test_runs_cover_every_valid_step_and_shrink_in_steps() -> None:
+    assert runs_of([7, 5, 3, 1], 7, keep=1.0) == ((0, 1, 4), (1, 3, 3), (3, 5, 2), (5, 7, 1))
+    assert runs_of([7, 5, 3, 1], 7, keep=0.5) == ((0, 3, 4), (3, 5, 2), (5, 7, 1))
+    assert runs_of([3, 7, 2, 1], 7, keep=1.0) == ((0, 1, 4), (1, 2, 3), (2, 7, 2))  # unsorted: up to the last running
+    assert runs_of([4, 2], 9) == ((0, 2, 2), (2, 4, 1)) and runs_of([0, 0], 5) == ()
+    lengths = np.random.default_rng(0).integers(1, 500, 200)
+    lengths[::-1].sort()
+    runs = runs_of(lengths.tolist(), 500)
+    assert len(runs) < 40 and runs[0][0] == 0 and runs[-1][1] == lengths[0]
+    assert all(a[1] == b[0] and a[2] > b[2] for a, b in zip(runs, runs[1:], strict=False))
+    for start, _, width in runs:
+        assert np.all(lengths[width:] <= start)  # every column still going is inside its run
+    work = sum((stop - start) * width for start, stop, width in runs)
+    assert lengths.sum() <= work < 1.2 * lengths.sum()
+
+
+def test_skipping_the_padding_changes_neither_the_valid_outputs_nor_the_masked_gradient() -> None:
+    net = _net(4).double()
+    lengths = [40, 33, 20, 20, 5]
+    x = torch.randn(40, 5, 6, dtype=torch.float64)
+    valid = torch.arange(40)[:, None] < torch.tensor(lengths)[None]
+    weights = torch.rand(40, 5, dtype=torch.float64) * valid
+    outs, grads = [], []
+    for given in (None, lengths):
+        net.zero_grad()
+        y = net(x, given)
+        (weights * (y - 0.3) ** 2).sum().backward()
+        outs.append(y.detach())
+        grads.append({k: p.grad.clone() for k, p in net.named_parameters()})
+    torch.testing.assert_close(outs[1][valid], outs[0][valid], rtol=0, atol=1e-12)
+    computed = torch.zeros(40, 5, dtype=torch.bool)
+    for start, stop, width in runs_of(lengths, 40):
+        computed[start:stop, :width] = True
+    assert torch.all(computed[valid]) and not torch.all(computed)
+    assert torch.all(outs[1][~computed] == net.head.bias.detach())  # h = 0 where no run went
+    for k in grads[0]:
+        torch.testing.assert_close(grads[1][k], grads[0][k], rtol=1e-10, atol=1e-12)
 
 
 def _autograd_reference(x: torch.Tensor, cell: torch.nn.Module) -> torch.Tensor:
