@@ -494,5 +494,6 @@ def _trial(
             "scale": getattr(rig, "scale_class", ""),  # sim: the scale class; hardware: its wire protocol
             "late_ticks": loop.late_ticks,  # ticks later than the overrun bound that did not fault the pour
             "late_max_drift_deg": round(loop.max_drift_deg, 3),
+            "twin": getattr(rig, "twin", ""),  # the twin the simulated rig behaved as ("" for none)
         },
     )

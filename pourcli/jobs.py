@@ -118,6 +118,7 @@ class PracticeJob:
     guard: bool = True
     realtime: bool = True
     scale: str | None = None
+    twin: str | None = None
 
 
 def practice_job(job: PracticeJob, *, on_tick: Callable[[LiveRecord], None],
@@ -133,7 +134,7 @@ def practice_job(job: PracticeJob, *, on_tick: Callable[[LiveRecord], None],
     try:
         return practice(policy, container, material, job.amounts, session=Path(job.session), seed=job.seed,
                         guard=job.guard, on_pour=lambda r: listener.pour_done(r, 0, 0), watch=listener.watch,
-                        realtime=job.realtime, scale=job.scale)
+                        realtime=job.realtime, scale=job.scale, twin=job.twin)
     except PourStopped as e:
         return Stopped(str(e), tuple(listener.finished))
 

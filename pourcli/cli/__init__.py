@@ -61,6 +61,7 @@ COMMANDS = {
     "export": LazyCommand(
         "export", "Write every trial of SESSION into OUT (one group per trial, the trial schema unchanged)."
     ),
+    "twin": LazyCommand("twin", "Digital twins: the simulated rig fitted to your own rig's pours."),
     "ports": LazyCommand(
         "hardware", "List serial ports with their USB descriptions (and the FTDI latency timer where there is one)."
     ),

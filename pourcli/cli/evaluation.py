@@ -13,6 +13,7 @@ from rich.table import Table
 from pourcli import evaluate, sessions
 from pourcli.cli.options import ScaleOpt
 from pourcli.cli.output import print_json, stderr, stdout
+from pourcli.cli.twin import check_twin
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig
 from pourcli.errors import Interrupted
@@ -62,6 +63,7 @@ def eval_cmd(
         help="Measure with the overshoot guard on; off by default, the paper's protocol (the policy alone).",
     )] = False,
     scale: ScaleOpt = None,
+    twin: Annotated[str | None, typer.Option(help="Pour on this twin's simulated rig (`pour twin list`).")] = None,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
     """Pour N times per container/material with random amounts and report mu_e, sigma_e, duration.
@@ -95,9 +97,9 @@ def eval_cmd(
             finished[0] = done
 
         try:
-            rows = evaluate.evaluate(cases, policies, rig=RigSettings(scale=scale_class),
-                                     loop=LoopConfig(guard=guard), pours=pours, seed=seed, session=folder,
-                                     on_pour=on_pour)
+            rig = RigSettings(scale=scale_class, twin=check_twin(twin, scale=scale))
+            rows = evaluate.evaluate(cases, policies, rig=rig, loop=LoopConfig(guard=guard), pours=pours, seed=seed,
+                                     session=folder, on_pour=on_pour)
         except (PourStopped, KeyboardInterrupt):  # the stopped pour ended upright and its trial is written
             total = len(cases) * len(policies) * pours
             raise Interrupted(f"stopped after {finished[0]} of {total} pours; their trials are in {folder}",
@@ -107,6 +109,7 @@ def eval_cmd(
     if json:
         scored = "truth" if any(r.scored_against == "truth" for r in rows) else "scale"
         print_json({"session": folder.name, "seed": seed, "pours": pours, "guard": guard, "scale": scale_class,
+                    "twin": twin or "",
                     "scored_against": scored, "plot": str(plot) if plot else None,
                     "results": [r.to_json() for r in rows]})
         return

@@ -16,6 +16,7 @@ from rich.tree import Tree
 from pourcli import sessions
 from pourcli.cli.options import ScaleOpt
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
+from pourcli.cli.twin import check_twin
 from pourcli.containers import load_library
 from pourcli.errors import Interrupted
 from pourcli.gssp import algorithm as gssp
@@ -85,6 +86,7 @@ def practice_cmd(
     plan: PlanOpt = DEFAULT_PLAN,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
     scale: ScaleOpt = None,
+    twin: Annotated[str | None, typer.Option(help="Pour on this twin's simulated rig (`pour twin list`).")] = None,
     no_tui: NoTuiOpt = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
@@ -93,6 +95,7 @@ def practice_cmd(
     from pourcli.rig.config import resolve_scale_class
 
     scale_class = resolve_scale_class("sim", scale)
+    twin = check_twin(twin, scale=scale)
 
     check_seed(seed)
     lib = load_library()
@@ -113,7 +116,7 @@ def practice_cmd(
 
         job = PracticeJob(model_id, c.id, m.id, reqs if isinstance(reqs, int) else tuple(reqs), str(folder), seed,
                           guard=not no_guard,
-                          scale=scale_class)
+                          scale=scale_class, twin=twin)
         outcome = run_with_dashboard(job, practice_job)
         done = outcome.done if isinstance(outcome, Stopped) else outcome
         for k, r in enumerate(done):
@@ -123,12 +126,12 @@ def practice_cmd(
         records = outcome
     else:
         records = _practice_with_progress(policy, c, m, reqs, folder, seed, guard=not no_guard, scale=scale_class,
-                                          quiet=json)
+                                          quiet=json, twin=twin)
     stats = error_stats(records).to_json(m.unit)
     if json:
         print_json({"session": folder.name, "model": model_id, "container": c.id, "material": m.id,
                     "unit": m.unit, "seed": seed, "plan": "given" if amounts else plan, "guard": not no_guard,
-                    "scale": scale_class, **stats, **hang_counts(records),
+                    "scale": scale_class, "twin": twin or "", **stats, **hang_counts(records),
                     "practices": [result_json(r) for r in records]})
         return
     stdout.print(f"mean error {_fmt(stats['mu_e'], m.unit)} (sd {_fmt(stats['sigma_e'], m.unit)}) over "
@@ -136,7 +139,7 @@ def practice_cmd(
 
 
 def _practice_with_progress(policy, c, m, reqs, folder: Path, seed: int, *, guard: bool, scale: str | None,
-                            quiet: bool) -> list[PourResult]:
+                            quiet: bool, twin: str | None) -> list[PourResult]:
     """Practice with a progress bar and one line per practice on stderr."""
     with _pour_progress() as progress:
         task = progress.add_task(f"practising {c.id} · {m.id}", total=reqs if isinstance(reqs, int) else len(reqs))
@@ -149,7 +152,8 @@ def _practice_with_progress(policy, c, m, reqs, folder: Path, seed: int, *, guar
             done.append(r)
 
         try:
-            return practice(policy, c, m, reqs, session=folder, seed=seed, guard=guard, scale=scale, on_pour=on_pour)
+            return practice(policy, c, m, reqs, session=folder, seed=seed, guard=guard, scale=scale, on_pour=on_pour,
+                            twin=twin)
         except (PourStopped, KeyboardInterrupt) as e:
             raise _practice_stopped(str(e) or "interrupted", folder, done, m.unit) from None
 
@@ -249,6 +253,7 @@ def gssp_cmd(
     eval_guard: Annotated[bool, typer.Option(
         "--eval-guard", help="Evaluate with the overshoot guard on (off by default, as `pour eval`).")] = False,
     scale: ScaleOpt = None,
+    twin: Annotated[str | None, typer.Option(help="Practise and evaluate on this twin's simulated rig.")] = None,
     no_tui: NoTuiOpt = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
@@ -256,8 +261,8 @@ def gssp_cmd(
     from pourcli.rig.config import resolve_scale_class
 
     if resume is not None:
-        if scale is not None:
-            raise GsspError("--scale cannot change a run being resumed: it keeps the scale it started with")
+        if scale is not None or twin is not None:
+            raise GsspError("--scale and --twin cannot change a run being resumed: it keeps the rig it started with")
         folder = sessions.resolve_session(resume)
         state = gssp.resume(folder)
     else:
@@ -273,7 +278,7 @@ def gssp_cmd(
             n=n if n is not None else DEFAULT_N.get(mode, 10), threshold=threshold,
             max_iterations=max_iterations, epochs=epochs, eval_pours=eval_pours, eval_seed=eval_seed,
             seed=seed, with_demos=demos, guard=not no_guard, scale=resolve_scale_class("sim", scale), plan=plan,
-            rehearse=rehearse, eval_guard=eval_guard,
+            rehearse=rehearse, eval_guard=eval_guard, twin=check_twin(twin, scale=scale),
         ).check()
         registry.find_model(config.base_model)  # an unknown model fails before a session is made
         folder = sessions.resolve_session(session or _stamp("gssp"), create=True)
@@ -281,7 +286,8 @@ def gssp_cmd(
     _say_calibration_note(state.config.scale)
     if not json:
         c = state.config
-        stderr.print(f"GSSP ({c.mode}) of {c.base_model} on {c.container} · {c.material}; session {folder}")
+        on = f" on twin {c.twin}" if c.twin else ""
+        stderr.print(f"GSSP ({c.mode}) of {c.base_model} on {c.container} · {c.material}{on}; session {folder}")
     if _watching(json, no_tui):
         from pourcli.tui import run_with_dashboard
 

@@ -17,6 +17,7 @@ from pourcli import calibration as cal
 from pourcli import sessions
 from pourcli.cli.options import ScaleOpt
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
+from pourcli.cli.twin import check_twin
 from pourcli.containers import load_library
 from pourcli.control import TickRecord
 from pourcli.errors import BadInput
@@ -145,6 +146,7 @@ def record(
                    ] = False,
     no_tui: Annotated[bool, typer.Option("--no-tui", help="Keyboard: no dashboard, a one-line display.")] = False,
     scale: ScaleOpt = None,
+    twin: Annotated[str | None, typer.Option(help="Synthetic: demonstrate on this twin's simulated rig.")] = None,
     json: JsonOpt = False,
 ) -> None:
     """Record human demonstrations (kind=demo trials) for training."""
@@ -152,6 +154,9 @@ def record(
         raise BadInput(f"--demonstrator must be one of {', '.join(DEMONSTRATORS)}, got {demonstrator!r}")
     check_seed(seed)
     scale_class = resolve_scale_class("hardware" if demonstrator == "hardware" else "sim", scale, config)
+    if twin is not None and demonstrator != "synthetic":
+        raise BadInput("--twin applies to the synthetic demonstrator only (the others pour on their own rig)")
+    twin = check_twin(twin, scale=scale)
     if yes and demonstrator == "keyboard":
         raise BadInput("--yes does not apply to the keyboard demonstrator: it reads the pour's keys from a terminal")
     lib = load_library()
@@ -173,7 +178,7 @@ def record(
     if demonstrator == "keyboard" and is_interactive() and not json and not no_tui:
         doc = _record_with_dashboard(plans, folder, config, scale_class)
     elif demonstrator == "synthetic":
-        doc = _record_synthetic(plans, folder, seed, mat.unit, config, scale_class).as_dict()
+        doc = _record_synthetic(plans, folder, seed, mat.unit, config, scale_class, twin).as_dict()
     elif yes:
         doc = record_demos(plans, hardware, folder, operator=AnnouncingOperator(len(plans), mat.unit)).as_dict()
     else:
@@ -195,8 +200,10 @@ def _record_with_dashboard(plans, folder, config: str | None, scale: str | None)
     return run_with_dashboard(job, keyboard_record_job, dashboard=RecordDashboard, keys=True)
 
 
-def _record_synthetic(plans, folder, seed: int, unit: str, config: str | None, scale: str | None) -> RecordReport:
-    demonstrator = SyntheticDemonstrator(seed=seed, calibration=cal.load_calibration("sim", config, scale), scale=scale)
+def _record_synthetic(plans, folder, seed: int, unit: str, config: str | None, scale: str | None,
+                      twin: str | None) -> RecordReport:
+    calibration = None if twin else cal.load_calibration("sim", config, scale)  # a twin reads calibrated grams
+    demonstrator = SyntheticDemonstrator(seed=seed, calibration=calibration, scale=scale, twin=twin)
     columns = (TextColumn("demos"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
                TextColumn("{task.fields[info]}"))
     with Progress(*columns, console=stderr, transient=False, disable=not stderr.is_terminal) as progress:

@@ -11,6 +11,7 @@ from rich.text import Text
 
 from pourcli.cli.options import ScaleOpt
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
+from pourcli.cli.twin import check_twin
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig, TickRecord
 from pourcli.rig.factory import RigSettings
@@ -51,6 +52,7 @@ def run(
     config: Annotated[str | None, typer.Option(help="Rig configuration file [default: per-user rig.toml].")] = None,
     realtime: Annotated[bool, typer.Option("--realtime", help="Pace the simulated rig in real time.")] = False,
     scale: ScaleOpt = None,
+    twin: Annotated[str | None, typer.Option(help="Pour on this twin's simulated rig (`pour twin list`).")] = None,
     timeout: Annotated[float, typer.Option(min=1.0, help="Bring the container back after this many seconds.")] = 30.0,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
     no_tui: Annotated[bool, typer.Option("--no-tui", help="No dashboard: a one-line progress display.")] = False,
@@ -67,7 +69,8 @@ def run(
         model=model,
         session=session,
         seed=seed,
-        rig=RigSettings(rig, config, realtime=realtime or watching, scale=scale_class),
+        rig=RigSettings(rig, config, realtime=realtime or watching, scale=scale_class,
+                        twin=check_twin(twin, rig, scale)),
         loop=_loop_config(rig, config, guard=not no_guard, timeout_s=timeout),
     )
     if watching and not no_tui:

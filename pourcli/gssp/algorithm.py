@@ -151,8 +151,8 @@ def _evaluate(
         listen.pour_done(record, len(ev.pours), len(amounts))
 
     pour_amounts(policy, container, material, amounts[done:], seeds[done:], session=session, kind="eval",
-                 rig=replace(listen.rig, scale=cfg.scale), loop=LoopConfig(guard=cfg.guard), on_pour=keep,
-                 watch=listen.watch)
+                 rig=replace(listen.rig, scale=cfg.scale, twin=cfg.twin), loop=LoopConfig(guard=cfg.eval_guard),
+                 on_pour=keep, watch=listen.watch)
 
 
 def _practice(
@@ -181,8 +181,8 @@ def _practice(
                 it.requirements.append(_next_active(state, it, container, material, cfg))
                 save(None)
             pour_amounts(policy, container, material, [it.requirements[k]], [practice_seed(cfg.seed, it.index, k)],
-                         session=session, kind="practice", rig=listen.rig, loop=LoopConfig(guard=cfg.guard),
-                         on_pour=keep, watch=listen.watch)
+                         session=session, kind="practice", rig=replace(listen.rig, scale=cfg.scale, twin=cfg.twin),
+                         loop=LoopConfig(guard=cfg.guard), on_pour=keep, watch=listen.watch)
     if it.mean_error is None:
         it.mean_error = error_stats(it.pours).mu_e
         save(None)
@@ -247,6 +247,7 @@ def _fine_tune(
         "plan": cfg.plan,
         "practice_mean_error": it.mean_error,
         "unit": unit,
+        "twin": cfg.twin or "",  # the twin's rig the practices were poured on ("" for the default simulator)
     }
     trained = fine_tune(it.model, trials, model_id=it.fine_tuned, config=TrainConfig(epochs=cfg.epochs, seed=cfg.seed),
                         on_epoch=on_epoch, gssp=provenance)

@@ -49,13 +49,14 @@ def practice(
     watch: Watch | None = None,
     realtime: bool = False,
     scale: str | None = None,
+    twin: str | None = None,
 ) -> list[PourResult]:
     """`pour practice`: pour each requirement once as a practice (rig seeds fixed by `seed`).
 
     `amounts` as a number n: n requirements of the active plan, each chosen from the practices
     before it (`pourcli.practice_plan`). `scale`: the simulated scale's class (None: the rig
-    configuration's)."""
-    rig, loop = RigSettings(realtime=realtime, scale=scale), LoopConfig(guard=guard)
+    configuration's); `twin`: pour on that twin's rig."""
+    rig, loop = RigSettings(realtime=realtime, scale=scale, twin=twin), LoopConfig(guard=guard)
     if not isinstance(amounts, int):
         seeds = [practice_seed(seed, 0, k) for k in range(len(amounts))]
         return pour_amounts(policy, container, material, amounts, seeds, session=session, kind="practice", rig=rig,

@@ -76,6 +76,7 @@ class GsspConfig:
     rehearse: bool = False  # mix the base model's demos into each fine-tune (`pourcli.learn.rehearsal`)
     eval_guard: bool = False  # the overshoot guard on the before/after evaluations (off, as `pour eval`)
     scale: str | None = None  # the simulated scale's class, fixed when the run starts (None: the default)
+    twin: str | None = None  # practise and evaluate on this twin's rig (`pour twin fit`), fixed when the run starts
 
     def check(self) -> GsspConfig:
         if self.mode not in MODES:

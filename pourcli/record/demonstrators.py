@@ -38,6 +38,7 @@ class SyntheticDemonstrator:
     seed: int = 0
     calibration: Calibration = None
     scale: str | None = None  # the simulated scale's class (None: the default)
+    twin: str | None = None  # demonstrate on this twin's rig (its own scale)
     name: str = "synthetic"
     loop: LoopConfig = field(default_factory=lambda: LoopConfig(guard=False))
 
@@ -48,9 +49,10 @@ class SyntheticDemonstrator:
         return SyntheticHuman(self.people[plan.person % len(self.people)], plan.seed)
 
     def rig(self, plan: DemoPlan, task: PourTask) -> Rig:
-        from pourcli.rig.sim import SimRig
+        from pourcli.twin.rig import sim_rig
 
-        return SimRig(task, seed=plan.seed, realtime=False, calibration=self.calibration, scale=self.scale)
+        return sim_rig(task, seed=plan.seed, realtime=False, calibration=self.calibration, scale=self.scale,
+                       twin=self.twin)
 
 
 @dataclass

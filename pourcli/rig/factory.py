@@ -25,10 +25,13 @@ class RigSettings:
     config: str | None = None  # rig configuration file (default: $POUR_RIG_CONFIG or the per-user file)
     realtime: bool = False  # pace the simulated rig in real time (a watched pour)
     scale: str | None = None  # the simulated scale's class; None = [sim] scale of the rig configuration
+    twin: str | None = None  # the simulated rig behaves as this twin (`pour twin fit`), its own scale included
 
     def check(self) -> RigSettings:
         if self.kind not in RIG_KINDS:
             raise BadInput(f"unknown rig {self.kind!r} (known: {', '.join(RIG_KINDS)})")
+        if self.twin is not None and self.kind != "sim":
+            raise BadInput("--twin needs the simulated rig (--rig sim)")
         return self
 
 
@@ -50,11 +53,13 @@ def calibration_note(settings: RigSettings) -> str:
 def _sim_rig(settings: RigSettings, task: PourTask, seed: int) -> Rig:
     from pourcli.calibration import load_calibration
     from pourcli.rig.config import resolve_scale_class
-    from pourcli.rig.sim import SimRig
+    from pourcli.twin.rig import sim_rig
 
     scale = resolve_scale_class("sim", settings.scale, settings.config)
-    return SimRig(task, seed=seed, realtime=settings.realtime,
-                  calibration=load_calibration("sim", settings.config, scale), scale=scale)
+    if settings.twin is not None:  # the twin's scale reads like the real rig's, calibration applied already
+        return sim_rig(task, seed=seed, realtime=settings.realtime, twin=settings.twin)
+    return sim_rig(task, seed=seed, realtime=settings.realtime,
+                   calibration=load_calibration("sim", settings.config, scale), scale=scale)
 
 
 def _hardware_rig(settings: RigSettings, task: PourTask, seed: int) -> Rig:

@@ -56,6 +56,8 @@ def test_batch_fine_tunes_once_and_compares_on_the_same_amounts(base: str) -> No
         assert ev["n_timed_out"] == sum(p.timed_out for p in (before if ev is doc["before"] else after))
     trial = sessions.read_trial(folder / practice_files(folder)[0])
     assert trial.kind == "practice" and trial.model == "M0" and trial.guard is True
+    evals = [t for t in sessions.session_trials(folder) if t.kind == "eval"]
+    assert len(evals) == 4 and not any(t.guard for t in evals)  # evaluated as `pour eval` does: guard off
     json.dumps(doc, allow_nan=False)
 
 

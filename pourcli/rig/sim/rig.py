@@ -53,6 +53,7 @@ class SimRigConfig:
     # fine step. 1: always the fine step.
     merge_steps: int = 4
     surface_dynamics: bool = True  # False: the liquid surface re-levels instantly (quasi-static)
+    surface_factors: tuple[float, float] = (1.0, 1.0)  # slosh mode frequency and damping x these (a twin's)
     drop_mm: float = 110.0  # lip to receiver: ~0.15 s of fall
     tare_range_g: tuple[float, float] = (150.0, 250.0)  # the empty receiving container, drawn per seed
     motor: MotorSpec = field(default_factory=MotorSpec)
@@ -115,7 +116,8 @@ class SimRig:
         self._density = material.density_g_per_ml
         self._source: LiquidPool | GrainPile = (
             GrainPile(container, material, volume_ml) if material.is_granular
-            else LiquidPool(container, material, volume_ml, slosh=self.config.surface_dynamics)
+            else LiquidPool(container, material, volume_ml, slosh=self.config.surface_dynamics,
+                            surface_factors=self.config.surface_factors)
         )
         self._film = None if material.is_granular else LipFilm(container, material)
         self._stream = Stream(self.config.drop_mm)

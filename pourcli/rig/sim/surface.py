@@ -72,7 +72,10 @@ def _transition(omega: float, zeta: float, dt: float) -> tuple[float, float, flo
 class SurfaceMode:
     """The surface tilt theta_s (degrees, container frame) of the liquid in one container."""
 
-    def __init__(self, container: Container, material: Material, volume_ml: float, theta_deg: float = 0.0) -> None:
+    def __init__(self, container: Container, material: Material, volume_ml: float, theta_deg: float = 0.0,
+                 frequency_factor: float = 1.0, damping_factor: float = 1.0) -> None:
+        """`frequency_factor`, `damping_factor` scale w1 and zeta from the formulas (a twin fits them)."""
+        self._frequency_factor, self._damping_factor = frequency_factor, damping_factor
         z = np.linspace(0.0, container.H_mm, 301)
         r = container.radius_at(z)
         area = math.pi * r**2
@@ -95,8 +98,8 @@ class SurfaceMode:
         self._volume_ml = volume_ml
         depth = float(np.interp(volume_ml, self._cum_ml, self._z))
         radius = float(np.interp(depth, self._z, self._r))
-        self.omega = mode_omega(radius, max(depth, 1.0))
-        self.zeta = damping_ratio(self._nu, self.omega, radius)
+        self.omega = mode_omega(radius, max(depth, 1.0)) * self._frequency_factor
+        self.zeta = damping_ratio(self._nu, self.omega, radius) * self._damping_factor
         self._matrices.clear()  # stale
 
     def _stepper(self, zeta: float, dt: float) -> tuple[float, float, float, float, float]:
