@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> None:
             output.print_json({**doc, "status": "interrupted", "signal": interrupts.received(), "exit_code": code,
                                "message": message.removeprefix("pour: ")})
         elif code and message:
-            output.print_json({"error": message.removeprefix("pour: "), "exit_code": code})
+            output.print_json({"error": message.removeprefix("pour: ").removeprefix("error: "), "exit_code": code})
     sys.exit(code)
 
 

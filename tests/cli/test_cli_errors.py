@@ -68,6 +68,7 @@ def test_with_json_every_failure_is_one_json_document(pour_cli, workspace):
         assert got == code, err
         doc = json.loads(out)
         assert doc["exit_code"] == code and doc["error"] and "Traceback" not in err
+        assert not doc["error"].startswith(("pour:", "error:"))  # the message itself, no stderr prefix
 
 
 def test_a_session_naming_a_file_and_pour_home_naming_a_file(pour_cli, workspace, tmp_path, monkeypatch):
