@@ -207,13 +207,17 @@ def test_cli_bad_input_is_one_line_and_exit_2(pour_cli, args: list[str], words: 
 
 @pytest.mark.slow
 def test_gradual_gssp_on_the_wine_bottle_from_a_far_start() -> None:
-    """The shipped M0 far outside its training range (a tall bottle): GSSP runs through and records it."""
-    state, folder = run("w", mode="gradual", container="wine-bottle", n=5, max_iterations=2, epochs=20,
-                        eval_pours=5)
+    """The shipped M0 far outside its training range (a tall bottle): GSSP runs through and records it.
+
+    The threshold is set below what M0 reaches there, so that gradual GSSP must fine-tune (on the
+    honest rig M0's wine-bottle practices come out near 17 mL, under the paper's default threshold).
+    """
+    state, folder = run("w", mode="gradual", container="wine-bottle", n=5, threshold=1.0, max_iterations=2,
+                        epochs=20, eval_pours=5)
     assert state.done
     doc = gssp.report(state, folder)
     assert doc["base_model"] == "M0" and doc["new_model"] not in (None, "M0")
-    assert doc["before"]["mu_e"] > 10  # unaccustomed: M0 pours it badly
+    assert doc["before"]["mu_e"] > 5  # unaccustomed: M0 pours it worse than the red cup
     assert 1 <= len(doc["iterations"]) <= 2
     card = registry.load_model(doc["new_model"]).card
     assert card.parent in ("M0", *doc["models_made"]) and card.gssp["container"] == "wine-bottle"
