@@ -247,10 +247,7 @@ def resolve_session(name_or_path: str | Path, *, create: bool = False) -> Path:
 def ensure_writable(folder: Path) -> None:
     """Create `folder` if needed and prove a file can be written in it; one line if not."""
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / f".probe-{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
+        workspace.prove_writable(folder)
     except OSError as e:
         hint = "" if os.environ.get("POUR_HOME") else " (set POUR_HOME to a writable workspace folder)"
         raise SessionNotWritable(f"cannot write to {folder}: {e.strerror or e}{hint}") from None

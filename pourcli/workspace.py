@@ -30,3 +30,11 @@ def models_dir() -> Path:
 def shipped_models_dir() -> Path:
     """Models shipped inside the package (found from a non-editable install too)."""
     return Path(__file__).parent / "data" / "models"
+
+
+def prove_writable(folder: Path) -> None:
+    """Create `folder` if needed and write and remove a probe file in it; raises OSError if it cannot."""
+    folder.mkdir(parents=True, exist_ok=True)
+    probe = folder / f".probe-{os.getpid()}"
+    probe.write_bytes(b"")
+    probe.unlink()

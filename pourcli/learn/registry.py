@@ -185,10 +185,7 @@ def check_models_writable() -> Path:
     """The workspace's models/ folder, created and proven writable; one line if it is not."""
     root = workspace.models_dir()
     try:
-        root.mkdir(parents=True, exist_ok=True)
-        probe = root / f".probe-{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
+        workspace.prove_writable(root)
     except OSError as e:
         raise ModelError(f"cannot write models to {root}: {e.strerror or e}") from None
     return root
