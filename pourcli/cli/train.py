@@ -22,7 +22,7 @@ def register(app: typer.Typer) -> None:
 
 def train(
     sessions: Annotated[list[str], typer.Argument(help="Sessions to train on, by name or folder path.")],
-    epochs: Annotated[int, typer.Option(min=1, help="Epochs (full passes, Adam, lr 1e-3).")] = 2000,
+    epochs: Annotated[int, typer.Option(min=1, help="Epochs (full passes, Adam, lr 3e-3; a fine-tune 1e-3).")] = 2000,
     out: Annotated[str | None, typer.Option(help="Id of the new model (default: the next free M<k>).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of the train/validation split and the initial weights.")] = 0,
     parent: Annotated[

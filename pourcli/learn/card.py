@@ -125,7 +125,8 @@ def range_warning(card: ModelCard, task: PourTask) -> str | None:
         return None
     c, m = task.container.id, task.material.id
     return (
-        f"{c} is unaccustomed for model {card.id}: {'; '.join(outside)}. Expect a large error; "
+        f"{c} is unaccustomed for model {card.id}: {'; '.join(outside)}. The model holds the "
+        f"container to the edge of those ranges (never the amount to pour): expect a larger error; "
         f"teach it with `pour gssp --container {c} --material {m}`"
     )
 

@@ -55,7 +55,8 @@ class Model:
 
     def policy(self) -> LSTMPolicy:
         """The numpy policy for the pour loop."""
-        return LSTMPolicy(PeepholeWeights.from_state_dict(self.state_dict), self.card.normalization, self.id)
+        return LSTMPolicy(PeepholeWeights.from_state_dict(self.state_dict), self.card.normalization, self.id,
+                          static_ranges=self.card.ranges)
 
 
 def _roots() -> list[tuple[str, Path]]:

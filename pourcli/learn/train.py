@@ -43,7 +43,11 @@ from pourcli.learn.registry import (
 from pourcli.policy.lstm import Normalization
 from pourcli.sessions import Trial, TrialError
 
-SCRATCH_LR = 1e-3
+# From scratch: 3e-3, not the paper's 1e-3. Full-batch Adam takes one step per epoch, and at 1e-3 the
+# validation loss of the 284 demos was still falling at epoch 2000 (best 1988, 0.063); at 3e-3 it
+# levels off (best 1880, 0.053) and the model turns back decisively instead of easing off early and
+# under-pouring (red cup, calibrated scale: 5.13 -> 2.26 mL).
+SCRATCH_LR = 3e-3
 # A fine-tune runs its epochs at the scratch rate, without early stopping: 3e-3 with a patience of 20
 # stopped at epoch 36-40 and kept less of GSSP's gain on the honest rig (batch, 36 practices, eval
 # seeds 0-2: wine 52 % -> 35 % cut, blue 66 % -> 40 %), though it halved the epochs. `--patience`-like

@@ -10,11 +10,20 @@ The equations are the paper's (gate order i, f, g, o; i and f see c(t-1), o sees
 
 x(t) is normalized with the training mean/std before it enters the cell. Dropout only acts in
 training, so inference uses h(t) as it is.
+
+The container's description (f_total, H, kappa) is held to the ranges the model was trained on
+(`static_ranges`, from the card): outside them a tanh network extrapolates without meaning, and
+did so badly. On the wine bottle (H 300 mm against 90-180, up to 890 g against 120-608) a
+lr 3e-3 model never started a pour (14 of 15 timed out) and another over-poured by 105 mL; held
+to the edge of the ranges the same two models poured within 12-16 mL. A container past the
+ranges is thus poured as the nearest one the model knows, which is what GSSP then corrects: a
+fine-tuned model's card merges the practised ranges, so it sees the bottle as it is. The target
+f_2pour is not held: it is the task, not a description of the world.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +35,8 @@ from pourcli.task import PourTask
 FEATURES = ("theta_deg", "f_g", "f_total_g", "f_2pour_g", "H_mm", "kappa_per_mm")
 N_FEATURES = len(FEATURES)
 N_DYNAMIC = 2  # theta and f change every tick; the other four are fixed for a pour
+STATIC_NAMES = FEATURES[N_DYNAMIC:]
+HELD_FEATURES = ("f_total_g", "H_mm", "kappa_per_mm")  # held to the trained ranges (the module doc)
 PARAMETER_NAMES = (
     "cell.weight_ih",
     "cell.weight_hh",
@@ -90,6 +101,16 @@ class PeepholeWeights:
         return cls(*(arr(name) for name in PARAMETER_NAMES))
 
 
+def held_ranges(ranges: Mapping[str, Sequence[float]]) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds of the four static features: the trained range for the held ones."""
+    lo = np.full(len(STATIC_NAMES), -np.inf)
+    hi = np.full(len(STATIC_NAMES), np.inf)
+    for k, name in enumerate(STATIC_NAMES):
+        if name in HELD_FEATURES and name in ranges:
+            lo[k], hi[k] = (float(v) for v in ranges[name])
+    return lo, hi
+
+
 def sigmoid(z: np.ndarray) -> np.ndarray:
     return 0.5 * np.tanh(0.5 * z) + 0.5  # tanh form: no overflow warnings for large |z|
 
@@ -99,7 +120,13 @@ class LSTMPolicy:
 
     name = "lstm"
 
-    def __init__(self, weights: PeepholeWeights, normalization: Normalization, model_id: str) -> None:
+    def __init__(
+        self,
+        weights: PeepholeWeights,
+        normalization: Normalization,
+        model_id: str,
+        static_ranges: Mapping[str, Sequence[float]] | None = None,
+    ) -> None:
         if weights.weight_ih.shape[1] != N_FEATURES or len(normalization.mean) != N_FEATURES:
             raise ValueError(f"the LSTM policy takes {N_FEATURES} features")
         self.model_id = model_id
@@ -114,6 +141,7 @@ class LSTMPolicy:
         self._w_static = weights.weight_ih[:, N_DYNAMIC:]
         self._static_mean = mean[N_DYNAMIC:]
         self._static_std = std[N_DYNAMIC:]
+        self._static_lo, self._static_hi = held_ranges(static_ranges or {})
         self._whh = weights.weight_hh
         self._peep_if = np.concatenate([weights.peep_i, weights.peep_f])
         self._peep_o = weights.peep_o
@@ -128,6 +156,7 @@ class LSTMPolicy:
         static = np.asarray(task.static_features, dtype=np.float64)
         if not np.all(np.isfinite(static)):
             raise ValueError(f"the LSTM policy needs a finite target and container (got {tuple(static)})")
+        static = np.clip(static, self._static_lo, self._static_hi)
         # The four static features do not change during a pour: their projection joins the bias.
         self._bias = self._b_dyn + self._w_static @ ((static - self._static_mean) / self._static_std)
         self._h = np.zeros(self._n)

@@ -211,3 +211,26 @@ def test_policy_rejects_a_nan_target() -> None:
 
 def test_features_order() -> None:
     assert FEATURES == ("theta_deg", "f_g", "f_total_g", "f_2pour_g", "H_mm", "kappa_per_mm")
+
+
+def _run(policy: LSTMPolicy, task: PourTask, steps: int = 30) -> list[float]:
+    policy.reset(task)
+    return [policy.step(Observation(k / 60, 1.5 * k, 2.0 * k)) for k in range(steps)]
+
+
+def test_policy_holds_the_container_to_the_trained_ranges_but_not_the_target() -> None:
+    weights, norm = PeepholeWeights.from_state_dict(_net(5).state_dict()), Normalization((0.0,) * 6, (1.0,) * 6)
+    ranges = {"f_total_g": [100.0, 300.0], "f_2pour_g": [20.0, 200.0], "H_mm": [90.0, 180.0],
+              "kappa_per_mm": [0.02, 0.03]}
+    held, free = LSTMPolicy(weights, norm, "T", static_ranges=ranges), LSTMPolicy(weights, norm, "T")
+    water = _task().material
+    # 400 g in a bottle 300 mm tall and 50 wide: past every held range; the edge is the nearest inside
+    tall = PourTask(Container(id="tall", name="tall", H_mm=300.0, D_mm=50.0, profile_mm=((0.0, 25.0), (300.0, 25.0))),
+                    water, 400.0, 150.0)
+    edge_cup = Container(id="edge", name="edge", H_mm=180.0, D_mm=2 / 0.03, profile_mm=((0.0, 33.3), (180.0, 33.3)))
+    edge = PourTask(edge_cup,
+                    water, 300.0, 150.0)
+    assert _run(held, tall) == pytest.approx(_run(free, edge))  # the tall one poured as the nearest known
+    assert _run(held, tall) != pytest.approx(_run(free, tall))
+    far_target = PourTask(edge.container, edge.material, 300.0, 290.0)  # past the trained 200 g: kept
+    assert _run(held, far_target) == pytest.approx(_run(free, far_target))
