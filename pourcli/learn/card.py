@@ -107,9 +107,11 @@ RANGE_MARGIN = 0.05  # of each range's span: a task this close to the edge still
 def out_of_range(card: ModelCard, task: PourTask) -> list[str]:
     """The static features of `task` outside the ranges `card` was trained on, one phrase each."""
     values = dict(zip(("f_total_g", "f_2pour_g", "H_mm", "kappa_per_mm"), task.static_features, strict=True))
+    # A GSSP model practised this very container: it is taught, though held to its parent's ranges.
+    taught = card.gssp.get("container") == task.container.id
     out = []
     for key, (label, unit) in _RANGE_LABELS.items():
-        if key not in card.ranges or not math.isfinite(values[key]):
+        if key not in card.ranges or not math.isfinite(values[key]) or (taught and key != "f_2pour_g"):
             continue
         lo, hi = card.ranges[key]
         margin = RANGE_MARGIN * (hi - lo)
@@ -125,8 +127,8 @@ def range_warning(card: ModelCard, task: PourTask) -> str | None:
         return None
     c, m = task.container.id, task.material.id
     return (
-        f"{c} is unaccustomed for model {card.id}: {'; '.join(outside)}. The model holds the "
-        f"container to the edge of those ranges (never the amount to pour): expect a larger error; "
+        f"{c} is unaccustomed for model {card.id}: {'; '.join(outside)}. It is poured as if "
+        f"at the edge of those ranges: expect a larger error; "
         f"teach it with `pour gssp --container {c} --material {m}`"
     )
 

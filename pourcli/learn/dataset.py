@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from pourcli.policy.lstm import N_FEATURES, Normalization
+from pourcli.policy.lstm import N_DYNAMIC, N_FEATURES, Normalization, held_ranges
 from pourcli.rate import TICK_HZ
 from pourcli.sessions import Trial, TrialError
 from pourcli.stall import StallDetector
@@ -97,6 +97,14 @@ def _without_stall(trial: Trial, n: int) -> np.ndarray:
         window = round(StallDetector.window_s * TICK_HZ)
         keep[max(1, trip - window): min(trip, n)] = False
     return keep
+
+
+def held(seq: TrialSequence, ranges: dict[str, list[float]]) -> TrialSequence:
+    """The sequence with the container's description held to `ranges`, as the policy holds it."""
+    lo, hi = held_ranges(ranges)
+    x = seq.x.copy()
+    x[:, N_DYNAMIC:] = np.clip(x[:, N_DYNAMIC:], lo, hi)
+    return TrialSequence(x=x, y=seq.y)
 
 
 def fit_normalization(sequences: Sequence[TrialSequence]) -> Normalization:

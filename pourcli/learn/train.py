@@ -25,6 +25,7 @@ from pourcli.learn.dataset import (
     VAL_FRACTION,
     TrialSequence,
     fit_normalization,
+    held,
     pad_together,
     split,
     static_ranges,
@@ -40,7 +41,7 @@ from pourcli.learn.registry import (
     next_model_id,
     save_model,
 )
-from pourcli.policy.lstm import Normalization
+from pourcli.policy.lstm import HELD_FEATURES, Normalization
 from pourcli.sessions import Trial, TrialError
 
 # From scratch: 3e-3, not the paper's 1e-3. Full-batch Adam takes one step per epoch, and at 1e-3 the
@@ -48,12 +49,13 @@ from pourcli.sessions import Trial, TrialError
 # levels off (best 1880, 0.053) and the model turns back decisively instead of easing off early and
 # under-pouring (red cup, calibrated scale: 5.13 -> 2.26 mL).
 SCRATCH_LR = 3e-3
-# A fine-tune runs its epochs at the scratch rate, without early stopping: 3e-3 with a patience of 20
-# stopped at epoch 36-40 and kept less of GSSP's gain on the honest rig (batch, 36 practices, eval
-# seeds 0-2: wine 52 % -> 35 % cut, blue 66 % -> 40 %), though it halved the epochs. `--patience`-like
-# early stopping stays available through `TrainConfig.patience`; bench/bench_gssp.py compares them.
+# A fine-tune runs at 1e-3 and stops once the validation loss has not improved for 30 epochs. 3e-3
+# with a patience of 20 stopped at epoch 36-40 and kept less of GSSP's gain (batch, 36 practices, eval
+# seeds 0-2: wine 52 % -> 35 % cut, blue 66 % -> 40 %). At 1e-3, with the container held as the parent
+# held it, the best epoch of a batch fine-tune came at 109 (wine) and 122 (blue, 54 practices) of 300:
+# training is deterministic, so stopping 30 epochs later keeps the very model 300 epochs would keep.
 FINE_TUNE_LR = 1e-3
-FINE_TUNE_PATIENCE = 0  # never stop early
+FINE_TUNE_PATIENCE = 30
 
 
 class TrainingDiverged(OperationFailed):
@@ -234,8 +236,24 @@ def _unique(trials: Sequence[Trial]) -> list[Trial]:
     return out
 
 
-def _merge_ranges(a: dict[str, list[float]], b: dict[str, list[float]]) -> dict[str, list[float]]:
-    return {k: [min(a[k][0], b[k][0]), max(a[k][1], b[k][1])] if k in a else b[k] for k in b}
+def _fine_tune_ranges(parent: dict[str, list[float]], practised: dict[str, list[float]]) -> dict[str, list[float]]:
+    """The parent's ranges for the container features it holds, the amounts to pour merged.
+
+    A fine-tune learns on what the policy saw when it poured the practices: the container held as
+    the parent held it. Taught the wine bottle as it is instead (H 300 mm against 90-180), the
+    network had to learn a new input from its own extrapolation: batch GSSP kept less of the gain
+    (default rig, eval seed 0: wine 8.55 -> 6.08 mL instead of 5.66, blue bottle with 54 practices
+    18.40 -> 10.12 instead of 8.22) and was still improving at epoch 300 (held: best ~110-120).
+    """
+    out = {}
+    for k, span in practised.items():
+        if k not in parent:
+            out[k] = span
+        elif k in HELD_FEATURES:
+            out[k] = parent[k]
+        else:
+            out[k] = [min(parent[k][0], span[0]), max(parent[k][1], span[1])]
+    return out
 
 
 def _train_and_save(
@@ -251,15 +269,17 @@ def _train_and_save(
     check_models_writable()  # before the epochs: the model must have somewhere to go
     kept, skipped = usable_trials(_unique(trials))
     seqs = [trial_sequence(t) for t in kept]
+    ranges = static_ranges(seqs)
+    if parent is not None:
+        ranges = _fine_tune_ranges(parent.card.ranges, ranges)
+        seqs = [held(s, ranges) for s in seqs]
     train_idx, val_idx = split(len(seqs), config.seed, config.val_fraction)
     train_seqs, val_seqs = [seqs[k] for k in train_idx], [seqs[k] for k in val_idx]
     if parent is None:
-        norm = fit_normalization(train_seqs)
-        init_state, ranges = None, static_ranges(seqs)
+        norm, init_state = fit_normalization(train_seqs), None
     else:  # fine-tuning keeps the parent's input/output scaling, so its weights keep their meaning
         norm, init_state = parent.card.normalization, parent.state_dict
         config = replace(config, hidden_size=parent.card.hidden_size, dropout=parent.card.dropout)
-        ranges = _merge_ranges(parent.card.ranges, static_ranges(seqs))
     config = config.resolved(fine_tune=parent is not None)
     result = fit(train_seqs, val_seqs, norm, config, init_state=init_state, on_epoch=on_epoch)
     card = ModelCard(

@@ -14,7 +14,15 @@ from typer.testing import CliRunner
 from pourcli import sessions
 from pourcli.learn import card as card_mod
 from pourcli.learn.card import ModelCard
-from pourcli.learn.dataset import fit_normalization, pad, split, static_ranges, trial_sequence, unusable_reason
+from pourcli.learn.dataset import (
+    fit_normalization,
+    held,
+    pad,
+    split,
+    static_ranges,
+    trial_sequence,
+    unusable_reason,
+)
 from pourcli.learn.peephole import PouringNet
 from pourcli.learn.registry import DEFAULT_MODEL_ID, ModelError, list_models, load_model, save_model
 from pourcli.learn.rehearsal import demo_files, rehearsal_demos
@@ -92,6 +100,15 @@ def test_sequence_uses_the_outcome_and_only_the_pour_ticks() -> None:
     np.testing.assert_array_equal(seq.x[:, 0], trial.angle_deg[: ticks - 1])
     trial.pour_ticks = None
     assert len(trial_sequence(trial)) == trial.n_ticks - 1  # without the attribute: all ticks
+
+
+def test_a_fine_tune_sequence_holds_the_container_as_the_policy_does() -> None:
+    seq = trial_sequence(pour_trial(np.random.default_rng(4), H=300.0, D=50.0, kind="practice"))
+    ranges = {"f_total_g": [100.0, 200.0], "f_2pour_g": [10.0, 20.0], "H_mm": [90.0, 180.0],
+              "kappa_per_mm": [0.02, 0.03]}
+    x = held(seq, ranges).x
+    np.testing.assert_array_equal(x[:, :2], seq.x[:, :2])  # theta and f as they were
+    np.testing.assert_array_equal(x[:, 2:], np.tile([200.0, seq.x[0, 3], 180.0, 0.03], (len(seq), 1)))
 
 
 def test_a_practice_teaches_the_commands_sent_a_demo_the_motion() -> None:
@@ -222,12 +239,15 @@ def test_train_write_load_and_fine_tune(home: Path) -> None:
     policy = model.policy()
     assert policy.model_id == "T1"
 
-    # fine-tuning on trials from a taller container keeps the normalization and records the parent
+    # fine-tuning on trials from a taller container keeps the normalization and records the parent;
+    # the container stays held to the parent's ranges (as the policy held it), the amounts merge
     rng = np.random.default_rng(9)
     practice = [pour_trial(rng, H=200.0, D=70.0, kind="practice") for _ in range(5)]
     tuned = fine_tune("T1", practice, model_id="T2", config=TrainConfig(epochs=5))
     assert tuned.card.parent == "T1" and tuned.card.normalization == card.normalization
-    assert tuned.card.ranges["H_mm"] == [120.0, 200.0]
+    assert tuned.card.ranges["H_mm"] == [120.0, 120.0]
+    poured = [t.poured_g for t in practice]
+    assert tuned.card.ranges["f_2pour_g"][1] == max(card.ranges["f_2pour_g"][1], *poured)
     assert [e.id for e in list_models()] == ["T1", "T2"]
     with pytest.raises(ModelError, match="already exists"):
         save_model(tuned.card, load_model("T2").state_dict)

@@ -95,6 +95,9 @@ def test_range_warning_names_the_features_outside_and_suggests_gssp() -> None:
     assert "pour gssp --container wine-bottle --material water" in warning
     assert "amount to pour" not in warning
     assert range_warning(ModelCard(id="old", normalization=norm), wine) is None  # a card without ranges
+    taught = ModelCard(id="M1", normalization=norm, ranges=CUP_RANGES, gssp={"container": "wine-bottle"})
+    assert range_warning(taught, wine) is None  # GSSP practised this bottle (held to its parent's ranges)
+    assert range_warning(taught, PourTask(lib.container("blue-bottle"), water, 700.0, 200.0)) is not None
 
 
 def ticks(detector: StallDetector, angles: list[float], weights: list[float]) -> list[bool]:
