@@ -91,7 +91,25 @@ class LazyGroup(TyperGroup):
         name = args[0] if args else None
         if name in COMMANDS and getattr(self.commands.get(name), "callback", None) is None:
             self.commands.update(load_commands(COMMANDS[name].module))
-        return super().resolve_command(ctx, args)
+        name, command, rest = super().resolve_command(ctx, args)
+        if command is not None:
+            _flag_help(command.get_help_option(ctx))  # the one the command's own context will use
+        return name, command, rest
+
+    def get_help_option(self, ctx):
+        return _flag_help(super().get_help_option(ctx))
+
+
+def _flag_help(option: typer.core.TyperOption | None) -> typer.core.TyperOption | None:
+    """Let an absent --help read False rather than None.
+
+    typer coerces every option value that is not already a bool through a pydantic validator,
+    and an absent --help is None: a command whose options are all flags (`pour sessions`,
+    `pour containers`) would import pydantic for it alone, ~0.1 s of a 0.3 s start.
+    """
+    if option is not None and option.default is None:
+        option.default = False
+    return option
 
 
 app = typer.Typer(

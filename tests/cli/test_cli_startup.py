@@ -29,11 +29,11 @@ def test_every_command_module_is_listed() -> None:
         assert registered == {name for name, lazy in cli.COMMANDS.items() if lazy.module == module}
 
 
-def imported_by(args: list[str], workspace: Path) -> list[str]:
+def imported_by(args: list[str], workspace: Path, watched: tuple[str, ...] = HEAVY) -> list[str]:
     code = (
         "import json, sys\nfrom pourcli.cli import main\n"
         f"try:\n    main({args!r})\nexcept SystemExit:\n    pass\n"
-        f"print(json.dumps([m for m in {HEAVY!r} if m in sys.modules]), file=sys.stderr)"
+        f"print(json.dumps([m for m in {watched!r} if m in sys.modules]), file=sys.stderr)"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=workspace)
     return json.loads(proc.stderr.strip().splitlines()[-1])
@@ -42,6 +42,12 @@ def imported_by(args: list[str], workspace: Path) -> list[str]:
 @pytest.mark.parametrize("args", [["--help"], ["containers"], ["materials"], ["sessions"]])
 def test_light_commands_import_no_heavy_module(args: list[str], workspace: Path) -> None:
     assert imported_by(args, workspace) == []
+
+
+@pytest.mark.parametrize("args", [["containers"], ["materials"], ["sessions"], ["sessions", "--json"]])
+def test_commands_of_flags_only_import_no_pydantic(args: list[str], workspace: Path) -> None:
+    """typer validates a non-bool option value through pydantic (~0.1 s to import); an absent --help is one."""
+    assert imported_by(args, workspace, ("pydantic",)) == []
 
 
 def test_listing_and_show_from_the_index_open_no_hdf5(workspace: Path, pour_cli) -> None:
