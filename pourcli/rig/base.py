@@ -16,7 +16,7 @@ import numpy as np
 from pourcli.errors import RigFault  # noqa: F401  (defined with the other errors the CLI maps)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class RigReading:
     """One read of the rig: the current angle and every raw scale sample since the last read."""
 
@@ -25,6 +25,13 @@ class RigReading:
     weight_t_s: np.ndarray  # timestamps of the raw samples (clock seconds), ascending
     weight_g: np.ndarray  # raw scale samples in grams (calibration applied)
     weight_stable: np.ndarray | None = None  # the scale's stability flag per sample; None: it sends none
+
+    def __init__(self, t_s: float, angle_deg: float, weight_t_s: np.ndarray, weight_g: np.ndarray,
+                 weight_stable: np.ndarray | None = None) -> None:
+        # The generated frozen __init__ sets each field through object.__setattr__: a fast simulated
+        # pour reads the rig hundreds of times per pour, so fill the instance's dict at once.
+        self.__dict__.update(t_s=t_s, angle_deg=angle_deg, weight_t_s=weight_t_s, weight_g=weight_g,
+                             weight_stable=weight_stable)
 
 
 class Clock(Protocol):

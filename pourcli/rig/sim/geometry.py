@@ -24,7 +24,7 @@ segment of each slice on the low side of the plane (the cross-section method of 
 Tables are computed once per container geometry on a 1 deg theta grid and a head grid dense near
 zero, kept in memory per Container and on disk (`tablecache`, keyed by the geometry), so a new
 process loads them instead of recomputing. Lookups are plain-float interpolation so that the
-physics loop stays fast in pure Python; `row` + the `*_at` methods share one theta row per step.
+physics loop stays fast in pure Python; `head_for` + the `*_at` methods share one theta row per step.
 """
 
 from __future__ import annotations
@@ -76,19 +76,6 @@ class TiltTables:
             k = HEAD_POINTS - 1
         return k, x - k
 
-    def row(self, theta_deg: float) -> tuple[int, float]:
-        """The theta row and fraction for the `*_at` lookups (one per physics step)."""
-        return self._row(theta_deg)
-
-    def retained_at(self, i: int, f: float) -> float:
-        r = self.retained
-        return r[i] + f * (r[i + 1] - r[i])
-
-    def head_at(self, i: int, f: float, excess_ml: float) -> float:
-        if excess_ml <= 0.0:
-            return 0.0
-        return (1.0 - f) * self._head_in_row(i, excess_ml) + f * self._head_in_row(i + 1, excess_ml)
-
     def mouth_top_at(self, i: int, f: float) -> float:
         m = self.mouth_top
         return m[i] + f * (m[i + 1] - m[i])
@@ -104,7 +91,18 @@ class TiltTables:
         excess = volume_ml - (r[i] + f * (r[i + 1] - r[i]))
         if excess <= 0.0:
             return i, f, 0.0
-        return i, f, (1.0 - f) * self._head_in_row(i, excess) + f * self._head_in_row(i + 1, excess)
+        grid, heads = self._head_grid, []
+        for row in (self.excess[i], self.excess[i + 1]):  # `_head_in_row` of both rows, inlined
+            k = bisect_left(row, excess)
+            if k >= len(row):
+                heads.append(self.h_max)
+            elif k == 0:
+                heads.append(0.0)
+            else:
+                e0, e1 = row[k - 1], row[k]
+                h0 = grid[k - 1]
+                heads.append(h0 + (grid[k] - h0) * (excess - e0) / (e1 - e0) if e1 > e0 else h0)
+        return i, f, (1.0 - f) * heads[0] + f * heads[1]
 
     def lip_flow_at(self, i: int, f: float, h_mm: float) -> tuple[float, float, float]:
         """(G_in, G_visc, wetted width) at row (i, f) and head h, sharing one head interpolation."""

@@ -47,17 +47,22 @@ class SimMotor:
         self._t = 0.0  # time the motor has been stepped to
         self._sent: deque[tuple[float, float]] = deque()  # (takes effect at, command) on the bus
         self._angles: list[tuple[float, float]] = []  # (time, true angle) of the last steps, for the late read
-        self._lag_gain: dict[float, float] = {}  # by step size
+        # The spec's figures as plain attributes: the steps read them several times per tick.
+        self._lag_s, self._accel = spec.lag_s, spec.accel_deg_s2
+        self._min_deg, self._max_deg = spec.min_deg, spec.max_deg
+        self._read_delay_s, self._resolution_deg = spec.read_delay_s, spec.resolution_deg
+        self._max_speed, self._command_delay_s = spec.max_speed_deg_s, spec.command_delay_s
 
     def command(self, omega_deg_s: float) -> None:
         """Send a velocity command: it takes effect `command_delay_s` from now."""
         if not math.isfinite(omega_deg_s):
             raise ValueError(f"velocity command must be finite, got {omega_deg_s}")
-        omega = max(-self.spec.max_speed_deg_s, min(self.spec.max_speed_deg_s, omega_deg_s))
-        if self.spec.command_delay_s <= 0.0:
+        top = self._max_speed
+        omega = -top if omega_deg_s < -top else top if omega_deg_s > top else omega_deg_s
+        if self._command_delay_s <= 0.0:
             self.command_deg_s = omega
         else:
-            self._sent.append((self._t + self.spec.command_delay_s - 1e-9, omega))
+            self._sent.append((self._t + self._command_delay_s - 1e-9, omega))
 
     def advance(self, dt: float, n: int = 1) -> None:
         """`n` steps of `dt`; one in which a command on the bus takes effect is split where it does.
@@ -88,13 +93,12 @@ class SimMotor:
         `_step`'s arithmetic, summed (equal to rounding). Past the acceleration limit, near an end
         stop, or with a late read longer than a step, it steps.
         """
-        spec = self.spec
         c, v, angle = self.command_deg_s, self.velocity_deg_s, self.true_angle_deg
         e = c - v
-        gain = self._gain(dt)
+        gain = 1.0 - math.exp(-dt / self._lag_s)
         reach = m * dt * max(abs(v), abs(c))
-        if (m < 2 or abs(e * gain) > spec.accel_deg_s2 * dt or spec.read_delay_s > dt
-                or angle - reach <= spec.min_deg or angle + reach >= spec.max_deg):
+        if (m < 2 or abs(e * gain) > self._accel * dt or self._read_delay_s > dt
+                or angle - reach <= self._min_deg or angle + reach >= self._max_deg):
             for _ in range(m):
                 self._step(dt)
             return
@@ -107,44 +111,35 @@ class SimMotor:
             self.velocity_deg_s = c - e * rm1 * r
         self._t = t0 + m * dt
         # The late read needs the last two step ends only (read_delay_s <= dt).
-        self._angles.append((t0 + (m - 1) * dt, before))
-        self._angles.append((self._t, self.true_angle_deg))
-
-    def _gain(self, dt: float) -> float:
-        """1 - exp(-dt / lag), by step size: the rig's regular sizes recur."""
-        gain = self._lag_gain.get(dt)
-        if gain is None:
-            if len(self._lag_gain) > 8:  # split steps (a command inside a step) come in any size
-                self._lag_gain.clear()
-            gain = self._lag_gain[dt] = 1.0 - math.exp(-dt / self.spec.lag_s)
-        return gain
+        self._angles += ((t0 + (m - 1) * dt, before), (self._t, self.true_angle_deg))
 
     def step(self, dt: float) -> None:
         self._step(dt)
         self._trim()
 
     def _step(self, dt: float) -> None:
-        spec = self.spec
         t = self._t = self._t + dt
         sent = self._sent
         while sent and sent[0][0] <= t:
             self.command_deg_s = sent.popleft()[1]
         v = self.velocity_deg_s
-        if v != self.command_deg_s:  # (at the commanded speed the lag has nothing to do)
-            want = (self.command_deg_s - v) * self._gain(dt)
-            limit = spec.accel_deg_s2 * dt
+        c = self.command_deg_s
+        if v != c:  # (at the commanded speed the lag has nothing to do)
+            # 1 - exp(-dt / lag) computed each time: cheaper than a cache keyed by the step size
+            want = (c - v) * (1.0 - math.exp(-dt / self._lag_s))
+            limit = self._accel * dt
             v += limit if want > limit else -limit if want < -limit else want
             self.velocity_deg_s = v
         angle = self.true_angle_deg + v * dt
-        if angle <= spec.min_deg or angle >= spec.max_deg:
-            angle = max(spec.min_deg, min(spec.max_deg, angle))
+        if angle <= self._min_deg or angle >= self._max_deg:
+            angle = max(self._min_deg, min(self._max_deg, angle))
             self.velocity_deg_s = 0.0  # against an end stop
         self.true_angle_deg = angle
         self._angles.append((t, angle))
 
     def _trim(self) -> None:
         """Keep the angles of the last `read_delay_s` and one step before, for the late read (any step size)."""
-        angles, late = self._angles, self._t - self.spec.read_delay_s
+        angles, late = self._angles, self._t - self._read_delay_s
         if len(angles) > 2:
             if angles[-2][0] <= late:  # the usual case: the last step spans the late read
                 del angles[:-2]
@@ -159,8 +154,8 @@ class SimMotor:
     @property
     def angle_deg(self) -> float:
         """The encoder reading the host gets: the angle `read_delay_s` ago, rounded to whole counts."""
-        res = self.spec.resolution_deg
-        angles, late = self._angles, self._t - self.spec.read_delay_s
+        res = self._resolution_deg
+        angles, late = self._angles, self._t - self._read_delay_s
         if len(angles) < 2 or angles[0][0] >= late:
             angle = angles[0][1] if angles else self.true_angle_deg
         else:  # between the two oldest kept steps

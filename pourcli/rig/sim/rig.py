@@ -39,6 +39,7 @@ G_M_S2 = 9.81
 # raw sample); the platform's own dynamics then low-pass it.
 SPLASH_FRACTION = 0.5
 SPLASH_BLOCK = 4096
+SAMPLE_AXIS = 65536  # raw sample numbers kept as floats for the interpolation (a minute at 1 kHz; grows)
 MIN_SPLASH_G = 0.01  # below this impact force (a drip) there is no splash
 
 
@@ -137,6 +138,8 @@ class SimRig:
         self._last_load = self._load_g  # the mean load at the last step boundary
         self._last_splash = 0.0  # and the splash amplitude there
         self._steps = 0  # raw samples produced
+        self._per_step = self._dt / self.config.substep_s  # raw samples per fluid step
+        self._axis = np.arange(SAMPLE_AXIS, dtype=float)  # sample numbers, sliced (grown on demand) per advance
         self._pending_load: list[np.ndarray] = []  # the raw samples' loads not yet handed to the scale
         self._connected = False
         self._closed = False
@@ -149,9 +152,11 @@ class SimRig:
         self._connected = True
 
     def read(self) -> RigReading:
-        self._require_connected()
-        self._advance()
+        if not self._connected:
+            raise self._not_connected()
         now = self.clock.now()
+        if int(now / self._dt + 1e-6) > self._fluid_steps:  # (`_advance`'s test, inlined: read once per tick)
+            self._advance()
         # The scale takes the substeps' loads and hands back what reached the host by now, stamped on arrival.
         pending = self._pending_load
         load = pending[0] if len(pending) == 1 else np.concatenate(pending) if pending else np.zeros(0)
@@ -162,8 +167,10 @@ class SimRig:
                           weight_stable=stable)
 
     def command_velocity(self, omega_deg_s: float) -> None:
-        self._require_connected()
-        self._advance()
+        if not self._connected:
+            raise self._not_connected()
+        if int(self.clock.now() / self._dt + 1e-6) > self._fluid_steps:
+            self._advance()
         self._motor.command(float(omega_deg_s))
 
     def stop(self) -> None:
@@ -220,9 +227,9 @@ class SimRig:
 
     # --- physics --------------------------------------------------------------------------------
 
-    def _require_connected(self) -> None:
-        if not self._connected:
-            raise RigFault("the simulated rig is not connected", hint="call connect() or use it in a with block")
+    @staticmethod
+    def _not_connected() -> RigFault:
+        return RigFault("the simulated rig is not connected", hint="call connect() or use it in a with block")
 
     def _advance(self) -> None:
         """Integrate fluid steps up to the clock's present, handing the scale a load per raw sample.
@@ -245,7 +252,8 @@ class SimRig:
         quiet = True  # the load stood still and nothing splashed: every sample is the same load
         source = self._source
         merge = self.config.merge_steps
-        knot_x = [0]  # knots in fluid steps from `first`
+        per_step = self._per_step
+        knots = [first * per_step]  # the knots on the raw samples' axis (sample j at j)
         k = first
         while k < target:
             # Where the source allows, several fluid steps are taken as one (see `merge_steps`).
@@ -274,37 +282,37 @@ class SimRig:
             splash = SPLASH_FRACTION * impact if impact > MIN_SPLASH_G else 0.0
             if quiet and (splash > 0.0 or load != knot_load[-1]):
                 quiet = False
-            knot_x.append(k - first)
+            knots.append(k * per_step)
             knot_load.append(load)
             knot_splash.append(splash)
         self._received_g, self._spilled_g, self._impact_g = received, spilled, impact
         self._last_load, self._last_splash = load, splash
         self._fluid_steps = target
-        self._emit_samples(first, target, knot_x, knot_load, knot_splash, quiet)
+        self._emit_samples(target, knots, knot_load, knot_splash, quiet)
 
-    def _emit_samples(self, first: int, last_step: int, knot_x: list[int], knot_load: list[float],
+    def _emit_samples(self, last_step: int, knots: list[float], knot_load: list[float],
                       knot_splash: list[float], quiet: bool) -> None:
-        """The raw samples inside steps first+1 .. last_step: the knots interpolated, plus the splash.
+        """The raw samples up to the end of step `last_step`: the knots interpolated, plus the splash.
 
         The splash is seeded force noise: one standard normal per sample whose amplitude is not
         zero, so the noise does not depend on how the steps were chunked into calls.
         """
-        sample_dt, dt = self.config.substep_s, self._dt
         n0 = self._steps + 1
-        n1 = int(last_step * dt / sample_dt + 1e-6)
+        n1 = int(last_step * self._dt / self.config.substep_s + 1e-6)
         if n1 < n0:
             return
         self._steps = n1
         if quiet:
             self._pending_load.append(np.full(n1 - n0 + 1, knot_load[-1]))
             return
-        # On the samples' axis (sample j at j), the knots sit at (first + x) dt / sample_dt.
-        per_step = dt / sample_dt
-        samples = np.arange(n0, n1 + 1, dtype=float)
-        knots = [(first + x) * per_step for x in knot_x]
+        if n1 >= len(self._axis):
+            self._axis = np.arange(2 * n1, dtype=float)
+        samples = self._axis[n0:n1 + 1]
         load = np.interp(samples, knots, knot_load)
         if min(knot_splash) > 0.0:  # splashing throughout
-            load += np.interp(samples, knots, knot_splash) * self._splash_normals(n1 - n0 + 1)
+            amplitude = np.interp(samples, knots, knot_splash)
+            amplitude *= self._splash_normals(n1 - n0 + 1)
+            load += amplitude
         elif any(knot_splash):  # the splash starts or ends here: noise only where its amplitude is not zero
             amplitude = np.interp(samples, knots, knot_splash)
             noisy = amplitude > 0.0

@@ -202,11 +202,14 @@ class SimScale:
         self._flags = spec.stability_band_g is not None
         self._k_scale = spec.nonlinearity / spec.full_scale_g
         self._k_res = self._k_scale * spec.resolution_g  # the nonlinearity for values in resolution steps
-        # [state; running sum of the update period (slow classes); inputs] of one block product
+        # [state; running sum of the update period (slow classes); inputs] of one block product; the
+        # per-substep classes' product has a constant 1 between the state and the inputs (`_fast_block`)
         self._state_len = p if self._per_substep else p + 1
-        self._z = np.zeros(self._state_len + _MAX_CHUNK)
+        self._z = np.zeros(self._state_len + 1 + _MAX_CHUNK)
         self._z[0] = load_g  # at rest under the initial load
         self._z[2:p] = load_g
+        if self._per_substep:
+            self._z[p] = 1.0
         self._blocks = _BLOCKS.setdefault((spec, dt_s), {})  # shared by every scale of the class
         self._n_in = 0  # substeps fed so far
         self._n_out = 0  # outputs made so far
@@ -298,6 +301,22 @@ class SimScale:
         self._blocks[key] = m
         return m
 
+    def _fast_block(self, n: int) -> np.ndarray:
+        """`_block(n)` of a per-substep class with the rows of 1 + k y added after the outputs y.
+
+        It takes [state; 1; n inputs]: the product then hands over both factors of the quadratic
+        nonlinearity, y (1 + k y), so the elementwise work after it is four numpy calls, not six.
+        """
+        m, p = self._block(n), self._p
+        y_state, y_in = m[:n, :p], m[:n, p:]
+        ext = np.zeros((2 * n + p, p + 1 + n))
+        ext[:n, :p], ext[:n, p + 1:] = y_state, y_in
+        ext[n:2 * n, :p], ext[n:2 * n, p + 1:] = self._k_res * y_state, self._k_res * y_in
+        ext[n:2 * n, p] = 1.0
+        ext[2 * n:, :p], ext[2 * n:, p + 1:] = m[n:, :p], m[n:, p:]
+        self._blocks[n] = ext  # (keyed by the bare count: `_block`'s keys are tuples)
+        return ext
+
     # -- feeding and reading ------------------------------------------------------------
 
     def sample(self, load_g: Sequence[float] | np.ndarray,
@@ -327,16 +346,13 @@ class SimScale:
             self._extend(_BLOCK)
             i = self._n_out - self._base
         p, z = self._p, self._z
-        z[p:p + n] = load
-        m = self._blocks.get((n, ()))
-        out = np.dot(self._block(n) if m is None else m, z[:p + n])  # outputs already in resolution steps
-        z[:p] = out[n:]
-        y = out[:n]
+        z[p + 1:p + 1 + n] = load
+        m = self._blocks.get(n)
+        out = np.dot(self._fast_block(n) if m is None else m, z[:p + 1 + n])  # in resolution steps
+        z[:p] = out[2 * n:]
         dest = self._values[i:i + n]
-        # y + k y^2 (the quadratic nonlinearity) + drift and noise, rounded to whole resolution steps
-        np.multiply(y, y, out=dest)
-        np.multiply(dest, self._k_res, out=dest)
-        np.add(dest, y, out=dest)
+        # y (1 + k y) (the quadratic nonlinearity) + drift and noise, rounded to whole resolution steps
+        np.multiply(out[:n], out[n:2 * n], out=dest)
         np.add(dest, self._add[i:i + n], out=dest)
         np.rint(dest, out=dest)
         np.multiply(dest, self._resolution, out=dest)
