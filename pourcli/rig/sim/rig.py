@@ -39,6 +39,7 @@ G_M_S2 = 9.81
 # raw sample); the platform's own dynamics then low-pass it.
 SPLASH_FRACTION = 0.5
 SPLASH_BLOCK = 4096
+QUIET_BLOCK = 256  # samples of one standing load, sliced per advance
 SAMPLE_AXIS = 65536  # raw sample numbers kept as floats for the interpolation (a minute at 1 kHz; grows)
 MIN_SPLASH_G = 0.01  # below this impact force (a drip) there is no splash
 
@@ -140,6 +141,7 @@ class SimRig:
         self._steps = 0  # raw samples produced
         self._per_step = self._dt / self.config.substep_s  # raw samples per fluid step
         self._axis = np.arange(SAMPLE_AXIS, dtype=float)  # sample numbers, sliced (grown on demand) per advance
+        self._quiet_load, self._quiet_value = np.zeros(0), math.nan
         self._pending_load: list[np.ndarray] = []  # the raw samples' loads not yet handed to the scale
         self._connected = False
         self._closed = False
@@ -302,8 +304,11 @@ class SimRig:
         if n1 < n0:
             return
         self._steps = n1
-        if quiet:
-            self._pending_load.append(np.full(n1 - n0 + 1, knot_load[-1]))
+        if quiet:  # a view of one filled block while the load stands still (nothing writes into the loads)
+            n, value = n1 - n0 + 1, knot_load[-1]
+            if value != self._quiet_value or n > len(self._quiet_load):
+                self._quiet_load, self._quiet_value = np.full(max(n, QUIET_BLOCK), value), value
+            self._pending_load.append(self._quiet_load[:n])
             return
         if n1 >= len(self._axis):
             self._axis = np.arange(2 * n1, dtype=float)
