@@ -49,13 +49,13 @@ from pourcli.sessions import Trial, TrialError
 # levels off (best 1880, 0.053) and the model turns back decisively instead of easing off early and
 # under-pouring (red cup, calibrated scale: 5.13 -> 2.26 mL).
 SCRATCH_LR = 3e-3
-# A fine-tune runs at 1e-3 and stops once the validation loss has not improved for 30 epochs. 3e-3
-# with a patience of 20 stopped at epoch 36-40 and kept less of GSSP's gain (batch, 36 practices, eval
-# seeds 0-2: wine 52 % -> 35 % cut, blue 66 % -> 40 %). At 1e-3, with the container held as the parent
-# held it, the best epoch of a batch fine-tune came at 109 (wine) and 122 (blue, 54 practices) of 300:
-# training is deterministic, so stopping 30 epochs later keeps the very model 300 epochs would keep.
+# A fine-tune runs its epochs at 1e-3, without early stopping. 3e-3 with a patience of 20 stopped at
+# epoch 36-40 and kept less of GSSP's gain (batch, 36 practices, eval seeds 0-2: wine 52 % -> 35 %
+# cut, blue 66 % -> 40 %); at 1e-3 a patience of 30 stopped the blue bottle's fine-tune (54
+# practices) at epoch 31 with the model of epoch 1: its validation loss first rises, then falls to
+# its best at epoch 122. `TrainConfig.patience` keeps early stopping available.
 FINE_TUNE_LR = 1e-3
-FINE_TUNE_PATIENCE = 30
+FINE_TUNE_PATIENCE = 0  # never stop early
 
 
 class TrainingDiverged(OperationFailed):
