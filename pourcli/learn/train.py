@@ -56,12 +56,6 @@ SCRATCH_LR = 3e-3
 # its best at epoch 122. `TrainConfig.patience` keeps early stopping available.
 FINE_TUNE_LR = 1e-3
 FINE_TUNE_PATIENCE = 0  # never stop early
-# A fine-tune's step grows linearly to its lr over its first 50 epochs. Adam's first steps move every
-# weight by about lr whatever the curvature, which knocked a converged model out of its minimum: on 36
-# rice practices the training loss rose from 0.096 to 0.226 by epoch 80 and the best validation came at
-# epoch 5 (rice 32.5 -> 24.5 g); with the warm-up it fell to 0.07 (rice -> 16.3 g; blue bottle, 54
-# practices, scale-read 7.70 -> 3.82 mL, wine, 36: 3.70 -> 2.52).
-FINE_TUNE_WARMUP = 50
 
 
 class TrainingDiverged(OperationFailed):
@@ -82,15 +76,12 @@ class TrainConfig:
     # Stop once the validation loss has not improved for this many epochs; 0: never.
     # None: the default of training from scratch (never) or of a fine-tune (FINE_TUNE_PATIENCE).
     patience: int | None = None
-    # Epochs over which the step grows linearly to lr; None: 0 from scratch, FINE_TUNE_WARMUP for a fine-tune.
-    warmup: int | None = None
 
     def resolved(self, fine_tune: bool) -> TrainConfig:
         """The config with the defaults of a fine-tune or of training from scratch filled in."""
         lr = self.lr if self.lr is not None else FINE_TUNE_LR if fine_tune else SCRATCH_LR
         patience = self.patience if self.patience is not None else FINE_TUNE_PATIENCE if fine_tune else 0
-        warmup = self.warmup if self.warmup is not None else FINE_TUNE_WARMUP if fine_tune else 0
-        return replace(self, lr=lr, patience=patience, warmup=warmup)
+        return replace(self, lr=lr, patience=patience)
 
 
 @dataclass(frozen=True)
@@ -140,8 +131,6 @@ def fit(
         train_batch, val_batch = pad_together([train_seqs, val_seqs], norm)
         x, lengths = train_batch.x, train_batch.lengths
         opt = torch.optim.Adam(net.parameters(), lr=config.lr)
-        warmup = max(1, config.warmup)
-        schedule = torch.optim.lr_scheduler.LambdaLR(opt, lambda step: min(1.0, (step + 1) / warmup))
         best = (math.inf, 0, math.nan)  # (val loss, epoch, train loss)
         best_state = copy.deepcopy(net.state_dict())
         epoch, interrupted, start = 0, False, time.perf_counter()  # epoch: Adam steps taken
@@ -177,7 +166,6 @@ def fit(
                 loss = train_batch.loss(y_train)
                 loss.backward()
                 opt.step()
-                schedule.step()
                 train_loss = loss.item()
                 epoch += 1
         except KeyboardInterrupt:
@@ -315,7 +303,6 @@ def _train_and_save(
             "train_seconds": round(result.seconds, 2),
             "lr": config.lr,
             "patience": config.patience,
-            "warmup": config.warmup,
         },
         parent=parent.id if parent else None,
         created_at=sessions.now_iso(),

@@ -29,7 +29,6 @@ from pourcli.learn.rehearsal import demo_files, rehearsal_demos
 from pourcli.learn.train import (
     FINE_TUNE_LR,
     FINE_TUNE_PATIENCE,
-    FINE_TUNE_WARMUP,
     SCRATCH_LR,
     TrainConfig,
     fine_tune,
@@ -391,22 +390,3 @@ def test_without_the_demos_there_is_nothing_to_rehearse(tmp_path: Path, monkeypa
     card = card_for(tmp_path)
     (tmp_path / "sessions" / "demos").rename(tmp_path / "moved")
     assert demo_files(card) == [] and rehearsal_demos(card, 3, seed=0) == []
-
-
-@pytest.mark.parametrize("warmup", [1, 50])
-def test_a_fine_tunes_first_step_is_the_warmed_up_fraction_of_the_rate(warmup: int) -> None:
-    """Adam's first step moves each weight by about lr; the warm-up scales that step by 1 / warmup."""
-    rng = np.random.default_rng(2)
-    seqs = [trial_sequence(pour_trial(rng)) for _ in range(4)]
-    norm = fit_normalization(seqs)
-    torch.manual_seed(0)
-    start = {k: v.clone() for k, v in PouringNet().state_dict().items()}
-    result = fit(seqs[:3], seqs[3:], norm, TrainConfig(epochs=1, lr=1e-3, warmup=warmup), init_state=start)
-    step = max(float((result.state_dict[k] - start[k]).abs().max()) for k in start)
-    assert step == pytest.approx(1e-3 / warmup, rel=0.05)
-
-
-def test_fine_tunes_warm_up_and_training_from_scratch_does_not() -> None:
-    assert TrainConfig().resolved(fine_tune=True).warmup == FINE_TUNE_WARMUP == 50
-    assert TrainConfig().resolved(fine_tune=False).warmup == 0
-    assert TrainConfig(warmup=5).resolved(fine_tune=True).warmup == 5
