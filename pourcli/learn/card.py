@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from pourcli.errors import BadInput
-from pourcli.policy.lstm import FEATURES, Normalization
+from pourcli.policy.lstm import FEATURES, HELD_FEATURES, Normalization
 from pourcli.rate import TICK_HZ
 from pourcli.task import PourTask
 
@@ -111,7 +111,7 @@ def out_of_range(card: ModelCard, task: PourTask) -> list[str]:
     taught = card.gssp.get("container") == task.container.id
     out = []
     for key, (label, unit) in _RANGE_LABELS.items():
-        if key not in card.ranges or not math.isfinite(values[key]) or (taught and key != "f_2pour_g"):
+        if key not in card.ranges or not math.isfinite(values[key]) or (taught and key in HELD_FEATURES):
             continue
         lo, hi = card.ranges[key]
         margin = RANGE_MARGIN * (hi - lo)

@@ -17,8 +17,9 @@ did so badly. On the wine bottle (H 300 mm against 90-180, up to 890 g against 1
 lr 3e-3 model never started a pour (14 of 15 timed out) and another over-poured by 105 mL; held
 to the edge of the ranges the same two models poured within 12-16 mL. A container past the
 ranges is thus poured as the nearest one the model knows, which is what GSSP then corrects: a
-fine-tuned model's card merges the practised ranges, so it sees the bottle as it is. The target
-f_2pour is not held: it is the task, not a description of the world.
+fine-tune keeps its parent's ranges and learns on its practices held the same way
+(`learn.train`), a correction of what the parent did. The target f_2pour is not held: it is the
+task, not a description of the world.
 """
 
 from __future__ import annotations

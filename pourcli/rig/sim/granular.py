@@ -104,9 +104,8 @@ class GrainPile:
         else:
             theta_e = max(theta_deg - self._repose_dynamic, 0.0)
         i, f, head = tables.head_for(theta_e, self.volume_ml)
-        r = tables.retained
-        excess = self.volume_ml - (r[i] + f * (r[i + 1] - r[i]))  # as `head_for` takes it
         self.head_mm = head
+        excess = self.volume_ml - tables.retained_ml(theta_e)
         over = head - self._annulus_mm
         if phase == STUCK and over > (STOP_GRAINS + 1.0) * self._grain_mm and dtheta >= 0.0:
             phase = RUNOFF  # grains above the lip have no wall to hold them (unless being tilted back)
