@@ -110,7 +110,7 @@ def practice_cmd(
     model_id = model or _default_model()
     policy = registry.load_model(model_id).policy()  # a missing model fails before the session is made
     folder = sessions.resolve_session(session or _stamp("practice"), create=True)
-    _say_calibration_note(scale_class)
+    _say_calibration_note(scale_class, twin)
     if _watching(json, no_tui):
         from pourcli.tui import run_with_dashboard
 
@@ -283,7 +283,7 @@ def gssp_cmd(
         registry.find_model(config.base_model)  # an unknown model fails before a session is made
         folder = sessions.resolve_session(session or _stamp("gssp"), create=True)
         state = gssp.start(config, folder)
-    _say_calibration_note(state.config.scale)
+    _say_calibration_note(state.config.scale, state.config.twin or None)
     if not json:
         c = state.config
         on = f" on twin {c.twin}" if c.twin else ""
@@ -424,9 +424,10 @@ def _ranges_text(r: dict) -> str:
             f"pour {span('f_2pour_g', '.0f')} g")
 
 
-def _say_calibration_note(scale_class: str | None) -> None:
-    """Once per command: the stored scale calibration is not for this scale class (it reads raw)."""
-    from pourcli.rig.factory import RigSettings, calibration_note
+def _say_calibration_note(scale_class: str | None, twin: str | None) -> None:
+    """Once per command: the scale reads raw (no calibration, or one fitted on another scale class)."""
+    from pourcli.rig.factory import RigSettings, calibration_note, uncalibrated_note
 
-    if note := calibration_note(RigSettings(scale=scale_class)):
+    settings = RigSettings(scale=scale_class, twin=twin)
+    if note := calibration_note(settings) or uncalibrated_note(settings):
         stderr.print(note)

@@ -150,6 +150,14 @@ class RigConfig:
         return (f"note: the stored scale calibration was fitted on the {cal.scale_class} scale class, so the "
                 f"{wanted} scale reads uncalibrated (`pour calibrate --scale {wanted}` fits it)")
 
+    def uncalibrated_note(self, rig_kind: str, scale_class: str | None = None) -> str:
+        """What learning from this scale means when no calibration is stored for it ("" when one is)."""
+        cal = self.calibration.get(rig_kind)
+        if rig_kind != "sim" or (cal is not None and cal.scale_class == (scale_class or self.sim.scale)):
+            return ""
+        return ("note: the scale is not calibrated, so practices are scored by its raw reading and a fine-tune "
+                "learns that reading's error as the truth (`pour calibrate` first fits it)")
+
     def require_motor(self) -> MotorConfig:
         if self.motor is None:
             raise RigConfigError(f"no [motor] section in {self._where()}")

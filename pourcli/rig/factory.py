@@ -50,6 +50,15 @@ def calibration_note(settings: RigSettings) -> str:
     return load_rig_config(settings.config).calibration_note("sim", settings.scale)
 
 
+def uncalibrated_note(settings: RigSettings) -> str:
+    """For the commands that learn from the rig's own pours: its simulated scale has no stored calibration."""
+    if settings.check().kind != "sim" or settings.twin is not None:  # a twin's scale reads calibrated
+        return ""
+    from pourcli.rig.config import load_rig_config
+
+    return load_rig_config(settings.config).uncalibrated_note("sim", settings.scale)
+
+
 def _sim_rig(settings: RigSettings, task: PourTask, seed: int) -> Rig:
     from pourcli.calibration import load_calibration
     from pourcli.rig.config import resolve_scale_class

@@ -16,7 +16,7 @@ import pytest
 from pourcli import calibration as cal
 from pourcli.containers import load_library
 from pourcli.rig.config import RigConfigError, ScaleCalibration, load_rig_config, save_calibration
-from pourcli.rig.factory import RigSettings, calibration_note, make_rig
+from pourcli.rig.factory import RigSettings, calibration_note, make_rig, uncalibrated_note
 from pourcli.rig.sim import SimRig
 from pourcli.rig.sim.scale import DEFAULT_SCALE_CLASS
 from pourcli.task import PourTask
@@ -56,6 +56,17 @@ def test_the_class_is_stored_with_the_fit_and_picks_where_it_applies(tmp_path):
     assert calibration_note(RigSettings(config=str(path), scale="load-cell")) == ""
     assert "lab-balance" in calibration_note(RigSettings(config=str(path), scale="lab-balance"))
     assert calibration_note(RigSettings("hardware", str(path))) == ""
+
+
+def test_learning_from_a_scale_without_its_calibration_is_flagged(tmp_path):
+    """Practice and GSSP say when the practices' outcomes are the raw reading of an uncalibrated scale."""
+    path = tmp_path / "rig.toml"
+    path.write_text("")
+    assert "not calibrated" in uncalibrated_note(RigSettings(config=str(path)))  # nothing stored
+    save_calibration("sim", ScaleCalibration(FIT, scale_class=DEFAULT_SCALE_CLASS), path)
+    assert uncalibrated_note(RigSettings(config=str(path))) == ""
+    assert "not calibrated" in uncalibrated_note(RigSettings(config=str(path), scale="load-cell"))
+    assert uncalibrated_note(RigSettings("hardware", str(path))) == ""
 
 
 @pytest.mark.parametrize(("text", "words"), [
