@@ -22,6 +22,7 @@ from typer.core import TyperCommand, TyperGroup
 
 from pourcli import interrupts
 from pourcli.cli import output
+from pourcli.cli.values import check_plain_values
 from pourcli.errors import BadInput, Interrupted, JobFailed, OperationFailed, RigFault
 
 
@@ -75,7 +76,10 @@ def load_commands(module: str) -> dict[str, typer.core.TyperCommand]:
     """The click commands that `pourcli.cli.<module>` registers, by name."""
     sub = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
     importlib.import_module(f"pourcli.cli.{module}").register(sub)
-    return dict(typer.main.get_group(sub).commands)
+    commands = dict(typer.main.get_group(sub).commands)
+    for command in commands.values():
+        check_plain_values(command)  # no pydantic for the plain values (`pourcli.cli.values`)
+    return commands
 
 
 class LazyGroup(TyperGroup):

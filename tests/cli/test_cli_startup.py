@@ -57,11 +57,12 @@ def test_listing_and_show_from_the_index_open_no_hdf5(workspace: Path, pour_cli)
     assert imported_by(["sessions"], workspace) == ["numpy", "h5py"]  # the first listing reads the new trial
     assert imported_by(["sessions", "--json"], workspace) == []
     assert imported_by(["show", trial], workspace) == []
+    assert imported_by(["show", trial], workspace, ("pydantic",)) == []  # a str argument: `pourcli.cli.values`
 
 
-def test_a_pour_imports_no_torch_and_no_scipy(workspace: Path) -> None:
-    imported = imported_by(["run", "--target", "100", "--json", "--seed", "1"], workspace)
-    assert "torch" not in imported and "scipy" not in imported
+def test_a_pour_imports_no_torch_scipy_or_pydantic(workspace: Path) -> None:
+    imported = imported_by(["run", "--target", "100", "--json", "--seed", "1"], workspace, (*HEAVY, "pydantic"))
+    assert "torch" not in imported and "scipy" not in imported and "pydantic" not in imported
 
 
 def test_a_mistyped_command_is_a_usage_error(pour_cli) -> None:
