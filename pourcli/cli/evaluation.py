@@ -11,9 +11,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from pourcli import evaluate, sessions
-from pourcli.cli.options import ScaleOpt
+from pourcli.cli.options import ScaleOpt, check_twin
 from pourcli.cli.output import print_json, stderr, stdout
-from pourcli.cli.twin import check_twin
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig
 from pourcli.errors import Interrupted

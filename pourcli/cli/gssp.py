@@ -14,9 +14,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.tree import Tree
 
 from pourcli import sessions
-from pourcli.cli.options import ScaleOpt
+from pourcli.cli.options import ScaleOpt, check_twin
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
-from pourcli.cli.twin import check_twin
 from pourcli.containers import load_library
 from pourcli.errors import Interrupted
 from pourcli.gssp import algorithm as gssp

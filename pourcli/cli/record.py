@@ -15,9 +15,8 @@ from rich.text import Text
 
 from pourcli import calibration as cal
 from pourcli import sessions
-from pourcli.cli.options import ScaleOpt
+from pourcli.cli.options import ScaleOpt, check_twin
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
-from pourcli.cli.twin import check_twin
 from pourcli.containers import load_library
 from pourcli.control import TickRecord
 from pourcli.errors import BadInput

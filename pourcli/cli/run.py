@@ -9,9 +9,8 @@ import typer
 from rich.live import Live
 from rich.text import Text
 
-from pourcli.cli.options import ScaleOpt
+from pourcli.cli.options import ScaleOpt, check_twin
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
-from pourcli.cli.twin import check_twin
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig, TickRecord
 from pourcli.rig.factory import RigSettings

@@ -1,4 +1,4 @@
-"""`pour twin fit|list|show`: a digital twin of the user's own rig, and the `--twin` check of other commands."""
+"""`pour twin fit|list|show`: a digital twin of the user's own rig (`--twin` elsewhere: `options.check_twin`)."""
 
 from __future__ import annotations
 
@@ -27,20 +27,6 @@ def twin() -> None:
 
 def register(root: typer.Typer) -> None:
     root.add_typer(app, name="twin")
-
-
-def check_twin(name: str | None, rig: str = "sim", scale: str | None = None) -> str | None:
-    """`--twin NAME` of a pouring command: the twin must exist, the rig be the simulated one, and no
-    `--scale` be given (a twin brings its own scale)."""
-    if name is None:
-        return None
-    if rig != "sim":
-        raise BadInput("--twin needs the simulated rig (--rig sim)")
-    if scale is not None:
-        raise BadInput("--scale does not apply with --twin: the twin brings its own scale")
-    from pourcli.twin import store
-
-    return store.load(name).name
 
 
 def _trials(session_names: list[str], container: str) -> list:
