@@ -2,9 +2,18 @@
 
 Times `pour --help`, `pour containers`, `pour sessions` and `pour show TRIAL` on a small workspace
 and one `pour run --target 150 --json` on the simulated rig, with wall time and peak RSS, against
-two baselines measured in the same run: `python -c pass` and `python -c "import numpy"`. Also says
-whether a pour imported torch or scipy. Run: .venv/bin/python bench/bench_startup.py [--repeat 3]
-(the commands run in a temporary workspace: set PYTHONPATH to measure a checkout other than the installed one).
+baselines measured in the same run: `python -c pass`, `python -c "import numpy"`, and the imports
+no command can do without: typer and rich (every command), plus numpy and h5py (a pour writes an
+HDF5 trial). Also says whether a pour imported torch, scipy or pydantic.
+
+The rows are measured round-robin (one of each per round), so that a change in the machine's load
+spreads over all of them. Bytecode is cached (in the temporary folder) and every command runs once
+before it is timed, as an installed `pour` runs: without a cache (PYTHONDONTWRITEBYTECODE) every
+start compiles pourcli's sources again.
+
+Run: .venv/bin/python bench/bench_startup.py [--repeat 5] [--against DIR]. The commands run in a
+temporary workspace, so PYTHONPATH picks the checkout measured; `--against DIR` measures the
+checkout in DIR in the same rounds (e.g. the main branch before a change) and prints the ratio.
 """
 
 from __future__ import annotations
@@ -20,6 +29,7 @@ import time
 from pathlib import Path
 
 POUR = [sys.executable, "-m", "pourcli"]
+PY = sys.executable
 
 
 def timed(argv: list[str], env: dict[str, str]) -> tuple[float, float, str]:
@@ -36,40 +46,79 @@ def timed(argv: list[str], env: dict[str, str]) -> tuple[float, float, str]:
     return wall, usage.ru_maxrss / 1024, out
 
 
-def median_of(argv: list[str], env: dict[str, str], repeat: int) -> tuple[float, float]:
-    runs = [timed(argv, env)[:2] for _ in range(repeat)]
-    return statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs)
+def heavy_imports(env: dict[str, str]) -> str:
+    """The heavy modules one `pour run --json` imports."""
+    probe = ("import sys, runpy; sys.argv = ['pour', 'run', '--target', '150', '--json', '--seed', '3']\n"
+             "try:\n    runpy.run_module('pourcli', run_name='__main__')\nexcept SystemExit:\n    pass\n"
+             "print(sorted(m for m in ('torch', 'scipy', 'h5py', 'textual', 'matplotlib', 'pydantic')"
+             " if m in sys.modules), file=sys.stderr)")
+    err = subprocess.run([PY, "-c", probe], env=env, cwd=env["POUR_HOME"], capture_output=True, text=True).stderr
+    return err.strip().splitlines()[-1] if err.strip() else "?"
+
+
+def checkout_env(home: Path, checkout: str | None) -> dict[str, str]:
+    """The environment of the commands: the workspace `home`, the checkout on PYTHONPATH, a bytecode cache."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    if checkout is not None:
+        env["PYTHONPATH"] = checkout
+    tag = "against" if checkout is not None else "measured"
+    return {**env, "POUR_HOME": str(home), "POUR_RIG_CONFIG": str(home / "rig.toml"),
+            "PYTHONPYCACHEPREFIX": str(home / f".pycache-{tag}")}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--against", metavar="DIR", help="a second checkout, measured in the same rounds")
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as home:
-        env = {**os.environ, "POUR_HOME": home, "POUR_RIG_CONFIG": str(Path(home) / "rig.toml")}
-        first = json.loads(timed([*POUR, "run", "--target", "150", "--json", "--seed", "1"], env)[2])
-        timed([*POUR, "sessions"], env)  # builds the session index once, as any first listing does
+    with tempfile.TemporaryDirectory() as tmp:
+        home = Path(tmp)
+        envs = {"": checkout_env(home, None)}
+        if args.against:
+            envs["against"] = checkout_env(home, str(Path(args.against).resolve()))
+        load_before = os.getloadavg()[0]
+        first = json.loads(timed([*POUR, "run", "--target", "150", "--json", "--seed", "1"], envs[""])[2])
+        timed([*POUR, "sessions"], envs[""])  # builds the session index once, as any first listing does
+        pours = home / "pours"  # the timed pours write here, so that the listing stays as small as it was
+        pours.mkdir()
+        # (label, argv, a command of the checkout: measured in each checkout, the workspace it runs in)
         rows = [
-            ("python -c pass", [sys.executable, "-c", "pass"]),
-            ("python -c 'import numpy'", [sys.executable, "-c", "import numpy"]),
-            ("pour --help", [*POUR, "--help"]),
-            ("pour containers", [*POUR, "containers"]),
-            ("pour sessions", [*POUR, "sessions"]),
-            ("pour show TRIAL", [*POUR, "show", first["trial"]]),
-            ("pour run --target 150 --json", [*POUR, "run", "--target", "150", "--json", "--seed", "2"]),
+            ("python -c pass", [PY, "-c", "pass"], False, home),
+            ("python -c 'import numpy'", [PY, "-c", "import numpy"], False, home),
+            ("floor: typer, rich", [PY, "-c", "import typer, rich.console"], False, home),
+            ("floor: + numpy, h5py", [PY, "-c", "import typer, rich.console, numpy, h5py"], False, home),
+            ("pour --help", [*POUR, "--help"], True, home),
+            ("pour containers", [*POUR, "containers"], True, home),
+            ("pour sessions", [*POUR, "sessions"], True, home),
+            ("pour show TRIAL", [*POUR, "show", first["trial"]], True, home),
+            ("pour run --target 150 --json", [*POUR, "run", "--target", "150", "--json", "--seed", "2"], True, pours),
         ]
-        results = {label: median_of(argv, env, args.repeat) for label, argv in rows}
-        probe = ("import sys, runpy; sys.argv = ['pour', 'run', '--target', '150', '--json', '--seed', '3']\n"
-                 "try:\n    runpy.run_module('pourcli', run_name='__main__')\nexcept SystemExit:\n    pass\n"
-                 "print(sorted(m for m in ('torch', 'scipy', 'h5py', 'textual', 'matplotlib') if m in sys.modules),"
-                 " file=sys.stderr)")
-        heavy = subprocess.run([sys.executable, "-c", probe], env=env, cwd=home, capture_output=True, text=True).stderr
-    base_pass, base_numpy = results["python -c pass"][0], results["python -c 'import numpy'"][0]
-    print(f"start-up, median of {args.repeat} fresh processes (wall s, peak RSS MB, ratio to the baselines)")
-    for label, (wall, rss) in results.items():
-        print(f"  {label:<30} {wall:6.3f} s  {rss:6.1f} MB   x{wall / base_pass:5.1f} pass   "
-              f"x{wall / base_numpy:4.2f} numpy")
-    print(f"  heavy modules a pour imports: {heavy.strip().splitlines()[-1] if heavy.strip() else '?'}")
+        runs = [(label, name, argv, {**env, "POUR_HOME": str(workspace)})
+                for label, argv, pour, workspace in rows for name, env in envs.items() if pour or not name]
+        for _, _, argv, env in runs:  # warm the bytecode cache
+            timed(argv, env)
+        samples: dict[tuple[str, str], list[tuple[float, float]]] = {(label, name): [] for label, name, _, _ in runs}
+        for _ in range(args.repeat):
+            for label, name, argv, env in runs:
+                samples[label, name].append(timed(argv, env)[:2])
+        heavy = {name: heavy_imports(env) for name, env in envs.items()}
+        load = (load_before, os.getloadavg()[0])
+    med = {key: (statistics.median(w for w, _ in s), statistics.median(r for _, r in s)) for key, s in samples.items()}
+    base_pass, base_numpy = med["python -c pass", ""][0], med["python -c 'import numpy'", ""][0]
+    print(f"start-up, median of {args.repeat} fresh processes (wall s, peak RSS MB, ratio to the baselines); "
+          f"load average {load[0]:.2f} before, {load[1]:.2f} after")
+    for label, name, _, _ in runs:
+        if name:
+            continue
+        wall, rss = med[label, name]
+        line = (f"  {label:<30} {wall:6.3f} s  {rss:6.1f} MB   x{wall / base_pass:5.1f} pass   "
+                f"x{wall / base_numpy:4.2f} numpy")
+        if (label, "against") in med:
+            before, before_rss = med[label, "against"]
+            line += f"   against: {before:6.3f} s  {before_rss:6.1f} MB  (x{wall / before:4.2f})"
+        print(line)
+    for name, modules in heavy.items():
+        print(f"  heavy modules a pour imports{' (against)' if name else ''}: {modules}")
 
 
 if __name__ == "__main__":
