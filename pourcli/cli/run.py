@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import time
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.live import Live
 from rich.text import Text
 
 from pourcli.cli.options import ScaleOpt, check_twin
@@ -15,6 +14,9 @@ from pourcli.containers import load_library
 from pourcli.control import LoopConfig, TickRecord
 from pourcli.rig.factory import RigSettings
 from pourcli.workflow import PourJob, PourRequest, run_job
+
+if TYPE_CHECKING:
+    from rich.live import Live
 
 
 class TickLine:
@@ -76,11 +78,15 @@ def run(
         from pourcli.tui import run_with_dashboard
 
         outcome = run_with_dashboard(job)
-    else:
+    elif stderr.is_terminal:  # the one-line display; in a file or a pipe it would show nothing (it is transient)
+        from rich.live import Live
+
         mat = load_library().material(material)
         density = 1.0 if mat.is_granular else mat.density_g_per_ml
         with Live(Text("preparing the pour..."), console=stderr, transient=True, refresh_per_second=10) as live:
             outcome = run_job(job, on_tick=TickLine(live, target, mat.unit, density))
+    else:
+        outcome = run_job(job)
     summary = outcome.summary
     for note in outcome.notes:
         stderr.print(note)

@@ -30,14 +30,18 @@ SIGNALS = [(signal.SIGINT, 130, "Ctrl-C"), (signal.SIGTERM, 143, "SIGTERM")]
 def signal_at_tick(monkeypatch):
     """`pour run` in this process gets `sig` at its 180th tick (mid-pour), as from a terminal or a supervisor."""
     def arm(sig: int) -> None:
-        real = run_cli.TickLine.__call__
+        real = run_cli.run_job
 
-        def tick(self, rec):
-            if rec.i == 180 and rec.phase == "pour":
-                os.kill(os.getpid(), sig)
-            real(self, rec)
+        def run_job(job, *, on_tick=None, **kwargs):
+            def tick(rec):
+                if rec.i == 180 and rec.phase == "pour":
+                    os.kill(os.getpid(), sig)
+                if on_tick is not None:
+                    on_tick(rec)
 
-        monkeypatch.setattr(run_cli.TickLine, "__call__", tick)
+            return real(job, on_tick=tick, **kwargs)
+
+        monkeypatch.setattr(run_cli, "run_job", run_job)
 
     return arm
 
