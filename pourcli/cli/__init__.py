@@ -1,11 +1,12 @@
 """The `pour` command: a thin Typer app over the core workflows.
 
-Each module registers one group of commands, and is imported only when one of its commands
-runs (or shows its own help): `pour --help` and the listings start without numpy, scipy,
-h5py or torch. `main` turns every expected error into one line on stderr: exit code 2 for bad
-input (usage errors included), 1 for a failed operation, 130 for Ctrl-C and 143 for SIGTERM
-(`pourcli.interrupts`). With `--json` a failure also prints one JSON document on stdout,
-`{"error": ..., "exit_code": ...}`, so that a script never parses nothing.
+Each module registers one group of commands, and is imported only when one of its commands runs
+(or shows its own help): `pour --help` and the listings start without numpy, scipy, h5py or
+torch, and plain option values are checked without pydantic (`values`). `main` turns every
+expected error into one line on stderr: exit code 2 for bad input (usage errors included), 1
+for a failed operation, 130 for Ctrl-C and 143 for SIGTERM (`pourcli.interrupts`). With
+`--json` a failure also prints one JSON document on stdout, `{"error": ..., "exit_code": ...}`,
+so that a script never parses nothing.
 """
 
 from __future__ import annotations
