@@ -32,8 +32,8 @@ POUR = [sys.executable, "-m", "pourcli"]
 PY = sys.executable
 
 
-def timed(argv: list[str], env: dict[str, str]) -> tuple[float, float, str]:
-    """(wall seconds, peak RSS in MB, stdout) of one fresh process."""
+def timed(argv: list[str], env: dict[str, str]) -> tuple[float, float, float, str]:
+    """(wall seconds, peak RSS in MB, CPU seconds, stdout) of one fresh process."""
     start = time.perf_counter()
     with tempfile.TemporaryFile("w+") as err:
         proc = subprocess.Popen(argv, env=env, cwd=env["POUR_HOME"], stdout=subprocess.PIPE, stderr=err, text=True)
@@ -43,7 +43,7 @@ def timed(argv: list[str], env: dict[str, str]) -> tuple[float, float, str]:
         if code := os.waitstatus_to_exitcode(status):
             err.seek(0)
             raise SystemExit(f"{' '.join(argv)} exited with {code}: {err.read().strip()[-300:]}")
-    return wall, usage.ru_maxrss / 1024, out
+    return wall, usage.ru_maxrss / 1024, usage.ru_utime + usage.ru_stime, out
 
 
 def heavy_imports(env: dict[str, str]) -> str:
@@ -77,7 +77,7 @@ def main() -> None:
         if args.against:
             envs["against"] = checkout_env(home, str(Path(args.against).resolve()))
         load_before = os.getloadavg()[0]
-        first = json.loads(timed([*POUR, "run", "--target", "150", "--json", "--seed", "1"], envs[""])[2])
+        first = json.loads(timed([*POUR, "run", "--target", "150", "--json", "--seed", "1"], envs[""])[3])
         timed([*POUR, "sessions"], envs[""])  # builds the session index once, as any first listing does
         pours = home / "pours"  # the timed pours write here, so that the listing stays as small as it was
         pours.mkdir()
@@ -97,25 +97,26 @@ def main() -> None:
                 for label, argv, pour, workspace in rows for name, env in envs.items() if pour or not name]
         for _, _, argv, env in runs:  # warm the bytecode cache
             timed(argv, env)
-        samples: dict[tuple[str, str], list[tuple[float, float]]] = {(label, name): [] for label, name, _, _ in runs}
+        samples: dict[tuple[str, str], list[tuple[float, float, float]]] = {(lb, n): [] for lb, n, _, _ in runs}
         for _ in range(args.repeat):
             for label, name, argv, env in runs:
-                samples[label, name].append(timed(argv, env)[:2])
+                samples[label, name].append(timed(argv, env)[:3])
         heavy = {name: heavy_imports(env) for name, env in envs.items()}
         load = (load_before, os.getloadavg()[0])
-    med = {key: (statistics.median(w for w, _ in s), statistics.median(r for _, r in s)) for key, s in samples.items()}
+    med = {key: tuple(statistics.median(column) for column in zip(*s, strict=True)) for key, s in samples.items()}
     base_pass, base_numpy = med["python -c pass", ""][0], med["python -c 'import numpy'", ""][0]
-    print(f"start-up, median of {args.repeat} fresh processes (wall s, peak RSS MB, ratio to the baselines); "
+    print(f"start-up, median of {args.repeat} fresh processes (wall s, peak RSS MB, CPU s, wall to the baselines); "
           f"load average {load[0]:.2f} before, {load[1]:.2f} after")
     for label, name, _, _ in runs:
         if name:
             continue
-        wall, rss = med[label, name]
-        line = (f"  {label:<30} {wall:6.3f} s  {rss:6.1f} MB   x{wall / base_pass:5.1f} pass   "
+        wall, rss, cpu = med[label, name]
+        line = (f"  {label:<30} {wall:6.3f} s  {rss:6.1f} MB  {cpu:6.3f} s cpu   x{wall / base_pass:5.1f} pass   "
                 f"x{wall / base_numpy:4.2f} numpy")
         if (label, "against") in med:
-            before, before_rss = med[label, "against"]
-            line += f"   against: {before:6.3f} s  {before_rss:6.1f} MB  (x{wall / before:4.2f})"
+            before, before_rss, before_cpu = med[label, "against"]
+            line += (f"   against: {before:6.3f} s  {before_rss:6.1f} MB  {before_cpu:6.3f} s cpu  "
+                     f"(wall x{wall / before:4.2f}, cpu x{cpu / before_cpu:4.2f})")
         print(line)
     for name, modules in heavy.items():
         print(f"  heavy modules a pour imports{' (against)' if name else ''}: {modules}")
