@@ -5,12 +5,16 @@ An epoch is forward, masked per-trial MSE, backward and an Adam step on one padd
 The baseline, nn.LSTM (no peepholes, oneDNN kernel), runs on the same batch in the same run.
 The peephole net runs twice: on the whole padded batch, and told the lengths (the batch sorted
 longest first, as `dataset.pad` makes it), so it skips the padding as training does.
-Also times the numpy policy's per-tick inference. Run: .venv/bin/python bench/bench_lstm.py
+Then one GSSP fine-tune epoch (`learn.train.fit`'s loop) on a batch shaped like batch GSSP's wine
+practices, phase by phase, and the per-epoch copy of the best weights as it was (deepcopy) and is
+(clone), in the same run. Also times the numpy policy's per-tick inference.
+Run: .venv/bin/python bench/bench_lstm.py
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import statistics
 import time
 from collections.abc import Callable
@@ -55,11 +59,23 @@ def make_net(cell: str, dropout: str) -> PouringNet:
     return net
 
 
-def padded_batch(steps: int, batch: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, list[int]]:
-    """x, y, loss weights and lengths, the columns sorted longest first."""
+# Ticks of the 36 practices of `pour gssp --mode batch --container wine-bottle --seed 0` (28 train, 8 validate).
+WINE_PRACTICE_TICKS = (
+    1412, 1361, 1345, 1340, 1331, 1331, 1315, 1308, 1222, 1214, 1201, 1109, 1108, 948, 928, 925, 922, 896,
+    842, 777, 774, 773, 741, 734, 732, 720, 717, 710, 704, 702, 691, 690, 657, 643, 427, 425,
+)
+
+
+def padded_batch(
+    steps: int, batch: int, seed: int = 0, lengths: tuple[int, ...] | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, list[int]]:
+    """x, y, loss weights and lengths (random, or the given ones), the columns sorted longest first."""
     g = torch.Generator().manual_seed(seed)
-    lengths = torch.randint(steps // 3, steps + 1, (batch,), generator=g)
-    lengths[0] = steps
+    if lengths is None:
+        lengths = torch.randint(steps // 3, steps + 1, (batch,), generator=g)
+        lengths[0] = steps
+    else:
+        lengths = torch.tensor(lengths)
     lengths = lengths.sort(descending=True).values
     x = torch.randn(steps, batch, 6, generator=g)
     y = torch.randn(steps, batch, generator=g)
@@ -95,6 +111,35 @@ def interleaved_median_ms(a: Callable[[], None], b: Callable[[], None], repeats:
             fn()
             times.append(time.perf_counter() - t0)
     return 1000 * statistics.median(times_a), 1000 * statistics.median(times_b)
+
+
+def fine_tune_phases_ms(repeats: int) -> dict[str, float]:
+    """Median ms of each phase of one fine-tune epoch as `fit` runs it, on a wine-practice-shaped batch."""
+    steps = WINE_PRACTICE_TICKS[0]
+    x, y, w, lengths = padded_batch(steps, len(WINE_PRACTICE_TICKS), lengths=WINE_PRACTICE_TICKS)
+    net = PouringNet().train()
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    live = net.state_dict()
+    phases: dict[str, list[float]] = {k: [] for k in (
+        "forward (training + validation pass)", "loss + backward", "Adam step", "best weights: deepcopy (before)",
+        "best weights: clone (now)")}
+    for k in range(repeats + 2):
+        t = [time.perf_counter()]
+        y_train, _ = net.forward_pair(x, lengths)
+        t.append(time.perf_counter())
+        opt.zero_grad(set_to_none=True)
+        (w * (y_train - y) ** 2).sum().backward()
+        t.append(time.perf_counter())
+        opt.step()
+        t.append(time.perf_counter())
+        copy.deepcopy(net.state_dict())
+        t.append(time.perf_counter())
+        {name: v.clone() for name, v in live.items()}
+        t.append(time.perf_counter())
+        if k >= 2:  # warm-up
+            for times, a, b in zip(phases.values(), t, t[1:], strict=False):
+                times.append(1000 * (b - a))
+    return {k: statistics.median(v) for k, v in phases.items()}
 
 
 def inference_latency_us(n_ticks: int) -> tuple[float, float]:
@@ -139,6 +184,17 @@ def main() -> None:
                 f"nn.LSTM {ms_base:6.1f}   ratio {ms_ours / ms_base:4.2f}x (goal <= 1.0x)   "
                 f"2000 epochs: {2000 * ms_ours / 60000:.1f} min"
             )
+    phases = fine_tune_phases_ms(max(5, args.repeats // 3))
+    steps = WINE_PRACTICE_TICKS[0]
+    print(f"fine-tune epoch, {len(WINE_PRACTICE_TICKS)} wine practices x up to {steps} steps (skip padding), "
+          f"median ms per phase:")
+    for name, ms in phases.items():
+        print(f"  {name:38s} {ms:7.2f}")
+    names = list(phases)
+    cell_ms = phases[names[0]] + phases[names[1]]
+    before, now = cell_ms + phases[names[2]] + phases[names[3]], cell_ms + phases[names[2]] + phases[names[4]]
+    print(f"  epoch with a better validation loss: {before:.1f} ms before, {now:.1f} ms now "
+          f"(ratio {now / before:.3f}x); 300 epochs: {0.3 * now:.1f} s; the cell: {1000 * cell_ms / steps:.0f} us/step")
     med, p99 = inference_latency_us(20000)
     print(f"numpy policy step: median {med:.1f} us, p99 {p99:.1f} us (goal p99 < 100 us)")
 

@@ -7,7 +7,6 @@ Ctrl-C during the epochs stops training and keeps the best model so far.
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import math
 import time
@@ -136,7 +135,10 @@ def fit(
         x, lengths = train_batch.x, train_batch.lengths
         opt = torch.optim.Adam(net.parameters(), lr=config.lr)
         best = (math.inf, 0, math.nan)  # (val loss, epoch, train loss)
-        best_state = copy.deepcopy(net.state_dict())
+        # The live tensors (Adam steps them in place), cloned at each better epoch: 0.06 ms against 1.3 ms
+        # for a deepcopy of the state dict, as much as the Adam step itself.
+        live = net.state_dict()
+        best_state = {k: v.clone() for k, v in live.items()}
         epoch, interrupted, start = 0, False, time.perf_counter()  # epoch: Adam steps taken
         train_loss = math.nan  # of the epoch whose validation comes next
         done = 0  # the last epoch validated
@@ -149,8 +151,7 @@ def fit(
                     f"training diverged at epoch {epoch} (train loss {train_loss:g}, validation loss "
                     f"{val_loss:g}): no model saved; try a lower learning rate or check the training data")
             if val_loss < best[0]:
-                best = (val_loss, epoch, train_loss)
-                best_state = copy.deepcopy(net.state_dict())
+                best, best_state = (val_loss, epoch, train_loss), {k: v.clone() for k, v in live.items()}
             if on_epoch is not None:
                 on_epoch(EpochReport(epoch, config.epochs, train_loss, val_loss, best[0], best[1]))
             done = epoch  # once reported (an interrupt in the report leaves it unfinished)
