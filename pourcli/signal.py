@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
@@ -38,7 +39,8 @@ def _folded_weights() -> np.ndarray:
     return folded
 
 
-_FOLDED = _folded_weights()
+# As Python floats: the per-tick sum is scalar arithmetic, which numpy scalars slow down ~5x.
+_FOLDED = tuple(_folded_weights().tolist())
 # Below this many ticks the start of the series is inside the filters' reach: use scipy itself.
 _WARMUP = 2 * RADIUS + MEDIAN_SIZE
 
@@ -86,16 +88,16 @@ class CausalWeightFilter:
         x = self._ticks
         if self._n >= MEDIAN_SIZE:
             # m[t-2] is final once x[t] is known: median of x[t-4..t].
-            self._medians.append(float(np.median([x[-5], x[-4], x[-3], x[-2], x[-1]])))
+            self._medians.append(_nan_median5(x[-5], x[-4], x[-3], x[-2], x[-1]))
         if self._n < _WARMUP:
             return _short_filter(np.array(x))
         # The two edge medians see the end reflected: x[t+1] = x[t], x[t+2] = x[t-1].
         m_t = _median5(x[-3], x[-2], x[-1], x[-1], x[-2])
         m_t1 = _median5(x[-4], x[-3], x[-2], x[-1], x[-1])
-        m = self._medians
-        acc = _FOLDED[0] * m_t + _FOLDED[1] * m_t1
-        for k in range(2, RADIUS + 1):
-            acc += _FOLDED[k] * m[-(k - 1)]
+        w = _FOLDED
+        acc = w[0] * m_t + w[1] * m_t1
+        for k, m in enumerate(reversed(self._medians), start=2):  # m[t-k+1], k = 2..RADIUS
+            acc += w[k] * m
         return acc
 
 
@@ -103,6 +105,15 @@ def _median5(a: float, b: float, c: float, d: float, e: float) -> float:
     return sorted((a, b, c, d, e))[2]
 
 
+def _nan_median5(a: float, b: float, c: float, d: float, e: float) -> float:
+    """np.median of five values (NaN if one is NaN), ~30x faster than np.median on so few."""
+    if math.isnan(a) or math.isnan(b) or math.isnan(c) or math.isnan(d) or math.isnan(e):
+        return math.nan
+    return sorted((a, b, c, d, e))[2]
+
+
 def tick_mean(samples: np.ndarray, hold: float) -> float:
     """One tick's value from the raw samples that arrived during it (see module docstring)."""
-    return float(samples.mean()) if len(samples) else hold
+    n = len(samples)
+    # samples.mean()'s value (the same pairwise sum over the same count) without its ~5 us of overhead
+    return float(np.add.reduce(samples)) / n if n else hold

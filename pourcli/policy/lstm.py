@@ -38,6 +38,7 @@ N_FEATURES = len(FEATURES)
 N_DYNAMIC = 2  # theta and f change every tick; the other four are fixed for a pour
 STATIC_NAMES = FEATURES[N_DYNAMIC:]
 HELD_FEATURES = ("f_total_g", "H_mm", "kappa_per_mm")  # held to the trained ranges (the module doc)
+_TANH_ARG_SCALE = (0.5, 0.5, 1.0, 0.5)  # per gate, order i, f, g, o (see `LSTMPolicy.__init__`)
 PARAMETER_NAMES = (
     "cell.weight_ih",
     "cell.weight_hh",
@@ -112,10 +113,6 @@ def held_ranges(ranges: Mapping[str, Sequence[float]]) -> tuple[np.ndarray, np.n
     return lo, hi
 
 
-def sigmoid(z: np.ndarray) -> np.ndarray:
-    return 0.5 * np.tanh(0.5 * z) + 0.5  # tanh form: no overflow warnings for large |z|
-
-
 class LSTMPolicy:
     """The learned pouring skill as a `Policy`: x(t) from the observation and the task, omega(t) out."""
 
@@ -136,19 +133,23 @@ class LSTMPolicy:
         n = weights.hidden_size
         mean = np.asarray(normalization.mean, dtype=np.float64)
         std = np.asarray(normalization.std, dtype=np.float64)
+        # The i, f, o rows (and peepholes) are halved here: sigmoid(z) = (1 + tanh(z / 2)) / 2, so one
+        # tanh call covers i, f and g. Halving is exact in floating point, so omega is unchanged.
+        rows = np.repeat(_TANH_ARG_SCALE, n)
         # Normalizing theta and f folds into their weight columns: W (x - m) / s = (W / s) x - W m / s.
-        self._w_dyn = weights.weight_ih[:, :N_DYNAMIC] / std[:N_DYNAMIC]
-        self._b_dyn = weights.bias - self._w_dyn @ mean[:N_DYNAMIC]
-        self._w_static = weights.weight_ih[:, N_DYNAMIC:]
+        self._w_dyn = weights.weight_ih[:, :N_DYNAMIC] / std[:N_DYNAMIC] * rows[:, None]
+        self._b_dyn = weights.bias * rows - self._w_dyn @ mean[:N_DYNAMIC]
+        self._w_static = weights.weight_ih[:, N_DYNAMIC:] * rows[:, None]
         self._static_mean = mean[N_DYNAMIC:]
         self._static_std = std[N_DYNAMIC:]
         self._static_lo, self._static_hi = held_ranges(static_ranges or {})
-        self._whh = weights.weight_hh
-        self._peep_if = np.concatenate([weights.peep_i, weights.peep_f])
-        self._peep_o = weights.peep_o
+        self._whh = weights.weight_hh * rows[:, None]
+        self._peep_if = 0.5 * np.stack([weights.peep_i, weights.peep_f])  # (2, H): on c(t-1)
+        self._peep_o = 0.5 * weights.peep_o
         self._head_w = weights.head_weight[0] * normalization.y_std
         self._head_b = float(weights.head_bias[0]) * normalization.y_std + normalization.y_mean
         self._n = n
+        self._x = np.zeros(N_DYNAMIC)  # theta and f of the tick
         self._bias = self._b_dyn.copy()
         self._h = np.zeros(n)
         self._c = np.zeros(n)
@@ -164,13 +165,26 @@ class LSTMPolicy:
         self._c = np.zeros(self._n)
 
     def step(self, obs: Observation) -> float:
-        n = self._n
-        c = self._c
-        a = self._w_dyn @ (obs.angle_deg, obs.weight_g) + self._whh @ self._h + self._bias
-        a[: 2 * n] += self._peep_if * np.concatenate((c, c))
-        gates_if = sigmoid(a[: 2 * n])
-        c = gates_if[n:] * c + gates_if[:n] * np.tanh(a[2 * n : 3 * n])
-        o = sigmoid(a[3 * n :] + self._peep_o * c)
-        self._h = o * np.tanh(c)
-        self._c = c
-        return float(self._head_w @ self._h) + self._head_b
+        # A few numpy calls on 16-64 values, in place where it saves a copy: the call overhead is the cost.
+        n, c, x = self._n, self._c, self._x
+        x[0], x[1] = obs.angle_deg, obs.weight_g
+        a = self._w_dyn @ x  # the pre-activations, the i, f, o rows halved
+        a += self._whh @ self._h
+        a += self._bias
+        gates = a.reshape(4, n)  # a view: rows i, f, g, o
+        gates[:2] += self._peep_if * c
+        np.tanh(a[: 3 * n], out=a[: 3 * n])
+        i_f = gates[:2]
+        i_f *= 0.5
+        i_f += 0.5  # sigmoid of i and f
+        i, f, g, o = gates
+        c = f * c
+        c += i * g
+        o += self._peep_o * c
+        np.tanh(o, out=o)
+        o *= 0.5
+        o += 0.5
+        h = np.tanh(c)
+        h *= o
+        self._h, self._c = h, c
+        return float(self._head_w @ h) + self._head_b
