@@ -152,7 +152,7 @@ class _Loop:
         uncontrolled = clock.now() - scheduled  # how long the rig ran on past its tick
         reading = self.rig.read()
         # What the receiver really holds at the same instant (NaN where only the scale knows).
-        true_g = self.truth.truth().received_g - self.truth0_g if self.truth is not None else math.nan
+        true_g = self.truth.received_g() - self.truth0_g if self.truth is not None else math.nan
         self._keep_raw(reading.weight_t_s, reading.weight_g)
         if phase == "pour":  # returning upright needs no scale: a silent one must not stop the return
             self._check_scale(len(reading.weight_g), scheduled)
@@ -241,7 +241,7 @@ class _Loop:
         self.last_sample_at = self.t0
         self._keep_raw(reading.weight_t_s, reading.weight_g)
         if self.truth is not None:
-            self.truth0_g = self.truth.truth().received_g
+            self.truth0_g = self.truth.received_g()
         if len(reading.weight_g) == 0:
             raise RigFault("the scale sent no reading", hint="check the scale cable, port and baud rate")
         window = reading.weight_t_s >= reading.weight_t_s[-1] - self.cfg.tare_s

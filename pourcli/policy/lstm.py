@@ -149,10 +149,18 @@ class LSTMPolicy:
         self._head_w = weights.head_weight[0] * normalization.y_std
         self._head_b = float(weights.head_bias[0]) * normalization.y_std + normalization.y_mean
         self._n = n
-        self._x = np.zeros(N_DYNAMIC)  # theta and f of the tick
         self._bias = self._b_dyn.copy()
+        # Buffers the step works in, and views of them made once: on arrays of 16-64 values the
+        # numpy calls' overhead is the cost, so the step makes no array it can write into one of these.
+        self._x = np.zeros(N_DYNAMIC)  # theta and f of the tick
+        self._a = np.zeros(4 * n)  # the pre-activations, then the gates
+        self._ifg = self._a[: 3 * n]
+        self._if = self._a[: 2 * n].reshape(2, n)
+        self._i, self._f, self._g, self._o = self._a.reshape(4, n)
         self._h = np.zeros(n)
         self._c = np.zeros(n)
+        self._tmp = np.zeros(n)
+        self._tmp_if = np.zeros((2, n))
 
     def reset(self, task: PourTask) -> None:
         static = np.asarray(task.static_features, dtype=np.float64)
@@ -161,30 +169,29 @@ class LSTMPolicy:
         static = np.clip(static, self._static_lo, self._static_hi)
         # The four static features do not change during a pour: their projection joins the bias.
         self._bias = self._b_dyn + self._w_static @ ((static - self._static_mean) / self._static_std)
-        self._h = np.zeros(self._n)
-        self._c = np.zeros(self._n)
+        self._h[:] = 0.0
+        self._c[:] = 0.0
 
     def step(self, obs: Observation) -> float:
-        # A few numpy calls on 16-64 values, in place where it saves a copy: the call overhead is the cost.
-        n, c, x = self._n, self._c, self._x
+        x, a, h, c, tmp = self._x, self._a, self._h, self._c, self._tmp
         x[0], x[1] = obs.angle_deg, obs.weight_g
-        a = self._w_dyn @ x  # the pre-activations, the i, f, o rows halved
-        a += self._whh @ self._h
+        np.matmul(self._w_dyn, x, out=a)  # the pre-activations, the i, f, o rows halved
+        a += self._whh @ h
         a += self._bias
-        gates = a.reshape(4, n)  # a view: rows i, f, g, o
-        gates[:2] += self._peep_if * c
-        np.tanh(a[: 3 * n], out=a[: 3 * n])
-        i_f = gates[:2]
-        i_f *= 0.5
-        i_f += 0.5  # sigmoid of i and f
-        i, f, g, o = gates
-        c = f * c
-        c += i * g
-        o += self._peep_o * c
+        np.multiply(self._peep_if, c, out=self._tmp_if)
+        self._if += self._tmp_if
+        np.tanh(self._ifg, out=self._ifg)
+        self._if *= 0.5
+        self._if += 0.5  # sigmoid of i and f
+        c *= self._f  # c(t) = f c(t-1) + i g
+        np.multiply(self._i, self._g, out=tmp)
+        c += tmp
+        o = self._o
+        np.multiply(self._peep_o, c, out=tmp)
+        o += tmp
         np.tanh(o, out=o)
         o *= 0.5
         o += 0.5
-        h = np.tanh(c)
+        np.tanh(c, out=h)
         h *= o
-        self._h, self._c = h, c
         return float(self._head_w @ h) + self._head_b

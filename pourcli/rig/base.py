@@ -165,16 +165,15 @@ class Rig(Protocol):
     def __exit__(self, *exc: object) -> None: ...
 
 
-class ReceivedMass(Protocol):
-    received_g: float  # mass landed in the receiving container so far
-
-
 @runtime_checkable
 class KnowsTruth(Protocol):
     """A rig that knows what the receiving container really holds, apart from its scale.
 
-    The simulated rig does (`SimRig.truth()`); a hardware rig does not: there the scale is the
-    only measurement of the poured mass. The pour loop records the truth when the rig has it.
+    The simulated rig does (`SimRig.truth()` has the whole state); a hardware rig does not: there
+    the scale is the only measurement of the poured mass. The pour loop records the truth when the
+    rig has it.
     """
 
-    def truth(self) -> ReceivedMass: ...
+    def received_g(self) -> float:
+        """The mass landed in the receiving container so far (the pour loop asks at every tick)."""
+        ...

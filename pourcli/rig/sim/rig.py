@@ -222,6 +222,11 @@ class SimRig:
             surface_slope_deg=getattr(source, "slope_deg", 0.0),
         )
 
+    def received_g(self) -> float:
+        """`truth().received_g` alone, without building the whole truth (the pour loop's, every tick)."""
+        self._advance()
+        return self._received_g
+
     @property
     def fall_time_s(self) -> float:
         """Fall time of a stream leaving the lip with no downward speed."""
