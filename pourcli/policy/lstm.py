@@ -39,6 +39,7 @@ N_DYNAMIC = 2  # theta and f change every tick; the other four are fixed for a p
 STATIC_NAMES = FEATURES[N_DYNAMIC:]
 HELD_FEATURES = ("f_total_g", "H_mm", "kappa_per_mm")  # held to the trained ranges (the module doc)
 _TANH_ARG_SCALE = (0.5, 0.5, 1.0, 0.5)  # per gate, order i, f, g, o (see `LSTMPolicy.__init__`)
+_GATE_VIEWS = ("_ifg", "_if", "_i", "_f", "_g", "_o")  # views of `LSTMPolicy._a`
 PARAMETER_NAMES = (
     "cell.weight_ih",
     "cell.weight_hh",
@@ -154,13 +155,27 @@ class LSTMPolicy:
         # numpy calls' overhead is the cost, so the step makes no array it can write into one of these.
         self._x = np.zeros(N_DYNAMIC)  # theta and f of the tick
         self._a = np.zeros(4 * n)  # the pre-activations, then the gates
-        self._ifg = self._a[: 3 * n]
-        self._if = self._a[: 2 * n].reshape(2, n)
-        self._i, self._f, self._g, self._o = self._a.reshape(4, n)
         self._h = np.zeros(n)
         self._c = np.zeros(n)
         self._tmp = np.zeros(n)
         self._tmp_if = np.zeros((2, n))
+        self._view_gates()
+
+    def _view_gates(self) -> None:
+        n, a = self._n, self._a
+        self._ifg = a[: 3 * n]
+        self._if = a[: 2 * n].reshape(2, n)
+        self._i, self._f, self._g, self._o = a.reshape(4, n)
+
+    # A copy or a pickle would turn the gate views into arrays of their own, apart from `_a`, and
+    # would share the buffers the step writes into: it gets its own buffers and views instead.
+    def __getstate__(self) -> dict:
+        return {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in self.__dict__.items()
+                if k not in _GATE_VIEWS}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._view_gates()
 
     def reset(self, task: PourTask) -> None:
         static = np.asarray(task.static_features, dtype=np.float64)

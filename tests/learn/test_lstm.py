@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import copy
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -199,6 +201,21 @@ def test_numpy_policy_matches_the_torch_network_open_loop() -> None:
     assert policy.name == "lstm" and policy.model_id == "T"
     policy.reset(task)  # reset clears the recurrent state
     assert policy.step(Observation(0.0, theta[0], f[0])) == pytest.approx(got[0])
+
+
+def test_a_copied_or_pickled_policy_steps_on_alike_and_apart() -> None:
+    """The step works in buffers and views of them: a copy must carry the state, not share the buffers."""
+    policy = LSTMPolicy(PeepholeWeights.from_state_dict(_net(2).state_dict()), Normalization((0.0,) * 6, (1.0,) * 6),
+                        "T")
+    task = _task()
+    obs = [Observation(k / 60, 1.5 * k, 2.0 * k) for k in range(40)]
+    policy.reset(task)
+    for o in obs[:20]:
+        policy.step(o)
+    copies = [copy.copy(policy), copy.deepcopy(policy), pickle.loads(pickle.dumps(policy))]
+    want = [policy.step(o) for o in obs[20:]]
+    for other in copies:  # the original stepped on meanwhile: a shared buffer would show here
+        assert [other.step(o) for o in obs[20:]] == want
 
 
 def test_policy_rejects_a_nan_target() -> None:
