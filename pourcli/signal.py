@@ -96,7 +96,7 @@ class CausalWeightFilter:
         m_t1 = _median5(x[-4], x[-3], x[-2], x[-1], x[-1])
         w = _FOLDED
         acc = w[0] * m_t + w[1] * m_t1
-        for k, m in enumerate(reversed(self._medians), start=2):  # m[t-k+1], k = 2..RADIUS
+        for k, m in enumerate(reversed(self._medians), start=2):  # m[t-k], k = 2..RADIUS
             acc += w[k] * m
         return acc
 
@@ -115,5 +115,5 @@ def _nan_median5(a: float, b: float, c: float, d: float, e: float) -> float:
 def tick_mean(samples: np.ndarray, hold: float) -> float:
     """One tick's value from the raw samples that arrived during it (see module docstring)."""
     n = len(samples)
-    # samples.mean()'s value (the same pairwise sum over the same count) without its ~5 us of overhead
+    # samples.mean()'s value for float64 samples (the same pairwise sum, the same count), ~4x faster
     return float(np.add.reduce(samples)) / n if n else hold
