@@ -29,3 +29,13 @@ def test_filter_uses_only_the_past():
 def test_tick_mean_averages_and_holds():
     assert tick_mean(np.array([1.0, 2.0, 3.0]), hold=9.0) == 2.0
     assert tick_mean(np.array([]), hold=9.0) == 9.0
+
+
+def test_a_nan_tick_is_not_hidden_by_the_median():
+    """A NaN sample shows in the filtered weight for as long as it is within the filters' reach
+    (the policy then faults), rather than being sorted out of a median as if it were a number."""
+    ticks = np.linspace(0.0, 50.0, 80)
+    ticks[40] = np.nan
+    f = CausalWeightFilter()
+    out = np.array([f.update(x) for x in ticks])
+    assert np.flatnonzero(np.isnan(out)).tolist() == list(range(40, 51))
