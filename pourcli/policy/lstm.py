@@ -38,6 +38,8 @@ N_FEATURES = len(FEATURES)
 N_DYNAMIC = 2  # theta and f change every tick; the other four are fixed for a pour
 STATIC_NAMES = FEATURES[N_DYNAMIC:]
 HELD_FEATURES = ("f_total_g", "H_mm", "kappa_per_mm")  # held to the trained ranges (the module doc)
+_TANH_ARG_SCALE = (0.5, 0.5, 1.0, 0.5)  # per gate, order i, f, g, o (see `LSTMPolicy.__init__`)
+_GATE_VIEWS = ("_ifg", "_if", "_i", "_f", "_g", "_o")  # views of `LSTMPolicy._a`
 PARAMETER_NAMES = (
     "cell.weight_ih",
     "cell.weight_hh",
@@ -112,10 +114,6 @@ def held_ranges(ranges: Mapping[str, Sequence[float]]) -> tuple[np.ndarray, np.n
     return lo, hi
 
 
-def sigmoid(z: np.ndarray) -> np.ndarray:
-    return 0.5 * np.tanh(0.5 * z) + 0.5  # tanh form: no overflow warnings for large |z|
-
-
 class LSTMPolicy:
     """The learned pouring skill as a `Policy`: x(t) from the observation and the task, omega(t) out."""
 
@@ -136,22 +134,48 @@ class LSTMPolicy:
         n = weights.hidden_size
         mean = np.asarray(normalization.mean, dtype=np.float64)
         std = np.asarray(normalization.std, dtype=np.float64)
+        # The i, f, o rows (and peepholes) are halved here: sigmoid(z) = (1 + tanh(z / 2)) / 2, so one
+        # tanh call covers i, f and g. Halving is exact in floating point, so omega is unchanged.
+        rows = np.repeat(_TANH_ARG_SCALE, n)
         # Normalizing theta and f folds into their weight columns: W (x - m) / s = (W / s) x - W m / s.
-        self._w_dyn = weights.weight_ih[:, :N_DYNAMIC] / std[:N_DYNAMIC]
-        self._b_dyn = weights.bias - self._w_dyn @ mean[:N_DYNAMIC]
-        self._w_static = weights.weight_ih[:, N_DYNAMIC:]
+        self._w_dyn = weights.weight_ih[:, :N_DYNAMIC] / std[:N_DYNAMIC] * rows[:, None]
+        self._b_dyn = weights.bias * rows - self._w_dyn @ mean[:N_DYNAMIC]
+        self._w_static = weights.weight_ih[:, N_DYNAMIC:] * rows[:, None]
         self._static_mean = mean[N_DYNAMIC:]
         self._static_std = std[N_DYNAMIC:]
         self._static_lo, self._static_hi = held_ranges(static_ranges or {})
-        self._whh = weights.weight_hh
-        self._peep_if = np.concatenate([weights.peep_i, weights.peep_f])
-        self._peep_o = weights.peep_o
+        self._whh = weights.weight_hh * rows[:, None]
+        self._peep_if = 0.5 * np.stack([weights.peep_i, weights.peep_f])  # (2, H): on c(t-1)
+        self._peep_o = 0.5 * weights.peep_o
         self._head_w = weights.head_weight[0] * normalization.y_std
         self._head_b = float(weights.head_bias[0]) * normalization.y_std + normalization.y_mean
         self._n = n
         self._bias = self._b_dyn.copy()
+        # Buffers the step works in, and views of them made once: on arrays of 16-64 values the
+        # numpy calls' overhead is the cost, so the step makes no array it can write into one of these.
+        self._x = np.zeros(N_DYNAMIC)  # theta and f of the tick
+        self._a = np.zeros(4 * n)  # the pre-activations, then the gates
         self._h = np.zeros(n)
         self._c = np.zeros(n)
+        self._tmp = np.zeros(n)
+        self._tmp_if = np.zeros((2, n))
+        self._view_gates()
+
+    def _view_gates(self) -> None:
+        n, a = self._n, self._a
+        self._ifg = a[: 3 * n]
+        self._if = a[: 2 * n].reshape(2, n)
+        self._i, self._f, self._g, self._o = a.reshape(4, n)
+
+    # A copy or a pickle would turn the gate views into arrays of their own, apart from `_a`, and
+    # would share the buffers the step writes into: it gets its own buffers and views instead.
+    def __getstate__(self) -> dict:
+        return {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in self.__dict__.items()
+                if k not in _GATE_VIEWS}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._view_gates()
 
     def reset(self, task: PourTask) -> None:
         static = np.asarray(task.static_features, dtype=np.float64)
@@ -160,17 +184,29 @@ class LSTMPolicy:
         static = np.clip(static, self._static_lo, self._static_hi)
         # The four static features do not change during a pour: their projection joins the bias.
         self._bias = self._b_dyn + self._w_static @ ((static - self._static_mean) / self._static_std)
-        self._h = np.zeros(self._n)
-        self._c = np.zeros(self._n)
+        self._h[:] = 0.0
+        self._c[:] = 0.0
 
     def step(self, obs: Observation) -> float:
-        n = self._n
-        c = self._c
-        a = self._w_dyn @ (obs.angle_deg, obs.weight_g) + self._whh @ self._h + self._bias
-        a[: 2 * n] += self._peep_if * np.concatenate((c, c))
-        gates_if = sigmoid(a[: 2 * n])
-        c = gates_if[n:] * c + gates_if[:n] * np.tanh(a[2 * n : 3 * n])
-        o = sigmoid(a[3 * n :] + self._peep_o * c)
-        self._h = o * np.tanh(c)
-        self._c = c
-        return float(self._head_w @ self._h) + self._head_b
+        x, a, h, c, tmp = self._x, self._a, self._h, self._c, self._tmp
+        x[0], x[1] = obs.angle_deg, obs.weight_g
+        np.matmul(self._w_dyn, x, out=a)  # the pre-activations, the i, f, o rows halved
+        a += self._whh @ h
+        a += self._bias
+        np.multiply(self._peep_if, c, out=self._tmp_if)
+        self._if += self._tmp_if
+        np.tanh(self._ifg, out=self._ifg)
+        self._if *= 0.5
+        self._if += 0.5  # sigmoid of i and f
+        c *= self._f  # c(t) = f c(t-1) + i g
+        np.multiply(self._i, self._g, out=tmp)
+        c += tmp
+        o = self._o
+        np.multiply(self._peep_o, c, out=tmp)
+        o += tmp
+        np.tanh(o, out=o)
+        o *= 0.5
+        o += 0.5
+        np.tanh(c, out=h)
+        h *= o
+        return float(self._head_w @ h) + self._head_b
