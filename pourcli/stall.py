@@ -6,6 +6,11 @@ back: the pour would only end at the loop's timeout, as an aborted trial that pr
 from. `StallDetector` sees the tilted container, the poured weight already close to the target, no
 progress over a window and the angle neither going on nor coming back: then the loop returns the
 container upright and the pour ends normally, its outcome measured like any other.
+
+"Close to the target" is half of it, or any amount once the flow has clearly started
+(`started_g`): a model that pours grains as if they were water eases off early, the grains stop at
+once, and it waits for an after-flow that never comes, whatever the target. Before the flow starts
+(a slow start, the container still coming up to the lip) nothing trips.
 """
 
 from __future__ import annotations
@@ -24,7 +29,8 @@ class StallDetector:
     target_g: float
     rate_hz: float = TICK_HZ
     window_s: float = 1.5  # no progress for this long = hovering
-    near_fraction: float = 0.5  # only once this fraction of the target is in (not a slow start)
+    near_fraction: float = 0.5  # once this fraction of the target is in,
+    started_g: float = 5.0  # or this much: the flow has started (before it, a slow start)
     min_gain_g: float = 1.0  # poured less than this over the window = no progress
     hover_deg: float = 3.0  # the angle moved less than this over the window, either way
     tilted_deg: float = 3.0  # the container is tilted (pouring) above this angle
@@ -46,7 +52,7 @@ class StallDetector:
             return False
         self.tripped = (
             angle_deg > self.tilted_deg
-            and weight_g >= self.near_fraction * self.target_g
+            and weight_g >= min(self.near_fraction * self.target_g, self.started_g)
             and self._weights[-1] - self._weights[0] < self.min_gain_g
             and max(self._angles) - min(self._angles) < self.hover_deg
         )

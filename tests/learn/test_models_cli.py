@@ -115,13 +115,19 @@ def test_hovering_near_the_target_trips_and_stays_tripped() -> None:
 @pytest.mark.parametrize(
     ("angles", "weights"),
     [([60.0] * 200, [float(k) for k in range(200)]),  # still pouring (1 g per tick)
-     ([60.0] * 200, [20.0] * 200),  # stalled far from the target: a slow start, not a hover
+     ([60.0] * 200, [2.0] * 200),  # nothing much poured yet: a slow start, not a hover
      ([60.0 - 0.2 * k for k in range(200)], [95.0] * 200),  # on its way back
      ([40.0 + 0.1 * k for k in range(200)], [95.0] * 200),  # still tilting on
      ([1.0] * 200, [95.0] * 200)],  # upright
 )
 def test_progress_a_slow_start_returning_or_tilting_on_is_not_hovering(angles, weights) -> None:
     assert not any(ticks(StallDetector(target_g=100.0), angles, weights))
+
+
+def test_hovering_far_short_of_the_target_once_the_flow_started_trips() -> None:
+    """Grains poured as water: the model eases off early, the grains stop, and it waits for nothing."""
+    out = ticks(StallDetector(target_g=100.0), [76.0] * 120, [18.0] * 120)
+    assert not any(out[:89]) and all(out[90:])
 
 
 def test_the_loop_brings_a_hovering_policy_back() -> None:
