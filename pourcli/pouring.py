@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -171,17 +171,38 @@ def pour_amounts(
     A pour stopped by the operator (Ctrl-C, SIGTERM, abort) raises PourStopped: its trial is on
     disk (status aborted) but is not part of the result, so a resumed run pours it again.
     """
-    from pourcli.stream import context_for
+    from pourcli import pour_pool
 
     rig, loop = rig or RigSettings(), loop or LoopConfig()
+    tasks = [PourTask(container, material, material.to_grams(a.initial), material.to_grams(a.target))
+             for a in amounts]
+    pooled = (pour_pool.pooled_pours(policy, tasks, seeds, rig=rig, loop=loop, kind=kind)
+              if pour_pool.can_pool(policy, rig, len(tasks), watched=watch is not None) else None)
+    try:
+        return _pour_each(policy, material, amounts, tasks, seeds, session=session, kind=kind, rig=rig, loop=loop,
+                          on_pour=on_pour, watch=watch, pooled=pooled)
+    finally:
+        if pooled is not None:
+            pooled.close()  # nothing more is started in the workers
+
+
+def _pour_each(policy: Policy, material: Material, amounts: Sequence[Amounts], tasks: Sequence[PourTask],
+               seeds: Sequence[int], *, session: Path, kind: str, rig: RigSettings, loop: LoopConfig,
+               on_pour: Callable[[PourResult], None] | None, watch: Watch | None,
+               pooled: Iterator[Trial] | None) -> list[PourResult]:
+    from pourcli.stream import context_for
+
     out = []
-    for a, seed in zip(amounts, seeds, strict=True):
-        task = PourTask(container, material, material.to_grams(a.initial), material.to_grams(a.target))
-        if watch is not None:
-            watch.send(context_for(task, policy.model_id or policy.name, rig=rig.kind, label=watch.label()))
-        trial = pour_and_write(make_rig(rig, task, seed), policy, task, session, loop=loop, kind=kind, seed=seed,
-                               on_tick=None if watch is None else watch.send,
-                               abort=None if watch is None else watch.abort)
+    for a, task, seed in zip(amounts, tasks, seeds, strict=True):
+        if pooled is not None:
+            trial = next(pooled)
+            sessions.write_trial(session, trial)
+        else:
+            if watch is not None:
+                watch.send(context_for(task, policy.model_id or policy.name, rig=rig.kind, label=watch.label()))
+            trial = pour_and_write(make_rig(rig, task, seed), policy, task, session, loop=loop, kind=kind,
+                                   seed=seed, on_tick=None if watch is None else watch.send,
+                                   abort=None if watch is None else watch.abort)
         result = result_of(trial, material.unit, a)
         if watch is not None:
             watch.send(result)

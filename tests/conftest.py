@@ -30,6 +30,24 @@ def workspace(tmp_path, monkeypatch, table_cache_dir):
     return home
 
 
+@pytest.fixture(autouse=True)
+def pours_one_by_one(monkeypatch):
+    """Pours in order in this process, so a test's monkeypatches reach them; `pours_side_by_side` opts out."""
+    from pourcli import pour_pool
+
+    monkeypatch.setattr(pour_pool, "cores", lambda: 1)
+
+
+@pytest.fixture
+def pours_side_by_side(monkeypatch):
+    """Pours of a list in worker processes, forked for this test alone (none outlives it with its patches)."""
+    from pourcli import pour_pool
+
+    monkeypatch.setattr(pour_pool, "cores", lambda: 2)
+    yield
+    pour_pool.stop_workers()
+
+
 @pytest.fixture
 def home(workspace: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """The workspace with no shipped models: only the models a test saves are found."""

@@ -176,13 +176,17 @@ def _practice(
             save(record)
             listen.pour_done(record, len(it.pours), total)
 
-        for k in range(done, total):
+        rig, loop = replace(listen.rig, scale=cfg.scale, twin=cfg.twin), LoopConfig(guard=cfg.guard)
+        if len(it.requirements) >= total:  # all chosen already (random plan): one list, side by side on the sim
+            pour_amounts(policy, container, material, it.requirements[done:total],
+                         [practice_seed(cfg.seed, it.index, k) for k in range(done, total)], session=session,
+                         kind="practice", rig=rig, loop=loop, on_pour=keep, watch=listen.watch)
+        for k in range(len(it.pours), total):
             if k == len(it.requirements):  # active plan: choose it now, from every practice so far
                 it.requirements.append(_next_active(state, it, container, material, cfg))
                 save(None)
             pour_amounts(policy, container, material, [it.requirements[k]], [practice_seed(cfg.seed, it.index, k)],
-                         session=session, kind="practice", rig=replace(listen.rig, scale=cfg.scale, twin=cfg.twin),
-                         loop=LoopConfig(guard=cfg.guard), on_pour=keep, watch=listen.watch)
+                         session=session, kind="practice", rig=rig, loop=loop, on_pour=keep, watch=listen.watch)
     if it.mean_error is None:
         it.mean_error = error_stats(it.pours).mu_e
         save(None)

@@ -18,6 +18,9 @@ class Observation:
 
 
 class Policy(Protocol):
+    """A policy may also say `independent_pours = True`: `reset` clears all its state, so the pours of
+    a list may run side by side on the simulated rig (`pourcli.pour_pool`); without it they run in order."""
+
     name: str  # e.g. "switch-fast", "lstm"
     model_id: str  # the model it runs, "" for a baseline
 

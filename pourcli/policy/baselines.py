@@ -18,6 +18,10 @@ from pourcli.task import PourTask
 
 @dataclass
 class SwitchPolicy:
+    """The paper's switch controller: a constant forward speed until the target, then a constant backward one."""
+
+    independent_pours = True  # reset clears all its state: pours may run side by side (pour_pool)
+
     name: str
     forward_deg_s: float
     backward_deg_s: float
@@ -39,6 +43,8 @@ class PidPolicy:
     The forward speed is clipped so the container tilts toward the flow and then hovers
     where the flow matches the shrinking error; once the target is reached it turns back.
     """
+
+    independent_pours = True  # reset clears all its state: pours may run side by side (pour_pool)
 
     name: str = "pid"
     kp: float = 0.4  # deg/s per g

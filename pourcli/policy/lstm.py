@@ -117,6 +117,8 @@ def held_ranges(ranges: Mapping[str, Sequence[float]]) -> tuple[np.ndarray, np.n
 class LSTMPolicy:
     """The learned pouring skill as a `Policy`: x(t) from the observation and the task, omega(t) out."""
 
+    independent_pours = True  # reset clears all its state: pours may run side by side (pour_pool)
+
     name = "lstm"
 
     def __init__(
