@@ -25,7 +25,7 @@ from pourcli import sessions
 from pourcli.containers import Container, Material, capacity_in_unit
 from pourcli.control import LoopConfig
 from pourcli.policy.base import Policy
-from pourcli.pouring import Amounts, PourResult, pour_amounts
+from pourcli.pouring import Amounts, PourResult, hang_counts, pour_amounts
 from pourcli.rig.factory import RigSettings
 
 FILL_RANGE = (0.45, 0.9)  # initial amount, fraction of the container's capacity
@@ -90,10 +90,12 @@ class EvalRow:
             "sigma_e_scale": _r(self.sigma_e_scale),
             "mean_duration_s": _r(self.mean_duration_s),
             "n_not_ok": sum(p.status != "ok" for p in self.pours),
+            **hang_counts(self.pours),
             "pours": [
                 {"initial": p.initial, "target": p.target, "poured": _r(p.poured), "error": _r(p.error),
                  "true_poured": _r(p.true_poured), "true_error": _r(p.true_error),
-                 "duration_s": _r(p.duration_s), "status": p.status, "trial": p.trial}
+                 "duration_s": _r(p.duration_s), "status": p.status, "timed_out": p.timed_out,
+                 "guard_tripped": p.guard_tripped, "stall_tripped": p.stall_tripped, "trial": p.trial}
                 for p in self.pours
             ],
         }

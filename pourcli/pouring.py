@@ -110,6 +110,12 @@ def error_stats(results: Sequence[PourResult], *, truth: bool = False) -> ErrorS
                       len(results), sum(r.status != Status.OK for r in results))
 
 
+def hang_counts(pours: Sequence[PourResult]) -> dict:
+    """How many pours ran into the timeout, or were ended by the overshoot or the stall guard."""
+    return {"n_timed_out": sum(p.timed_out for p in pours), "n_guard_tripped": sum(p.guard_tripped for p in pours),
+            "n_stall_tripped": sum(p.stall_tripped for p in pours)}
+
+
 def pour_and_write(
     rig: Rig,
     policy: Policy,

@@ -16,7 +16,7 @@ from pourcli.cli.output import print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig
 from pourcli.errors import Interrupted
-from pourcli.pouring import PourStopped
+from pourcli.pouring import PourStopped, hang_counts
 from pourcli.rig.factory import RigSettings, calibration_note
 from pourcli.workflow import DEFAULT_BASELINE, JobError, check_seed, named_policy
 
@@ -127,12 +127,15 @@ def _table(rows: list[evaluate.EvalRow], *, guard: bool, seed: int, scale: str) 
         table.add_column("μe (scale)")
         table.add_column("σe (scale)")
     table.add_column("mean duration (s)")
+    table.add_column("guard · stall · timeout")  # the pours a guard ended, or that never finished
     for r in rows:
         cells = [r.container, r.material, r.label, str(len(r.pours)), f"{r.mu_e:.2f} {r.unit}",
                  f"{r.sigma_e:.2f} {r.unit}"]
         if truth:
             cells += [f"{r.mu_e_scale:.2f} {r.unit}", f"{r.sigma_e_scale:.2f} {r.unit}"]
-        table.add_row(*cells, f"{r.mean_duration_s:.2f}")
+        hangs = hang_counts(r.pours)
+        table.add_row(*cells, f"{r.mean_duration_s:.2f}",
+                      f"{hangs['n_guard_tripped']} · {hangs['n_stall_tripped']} · {hangs['n_timed_out']}")
     return table
 
 

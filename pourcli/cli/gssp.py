@@ -19,7 +19,6 @@ from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.errors import Interrupted
 from pourcli.gssp import algorithm as gssp
-from pourcli.gssp.algorithm import hang_counts
 from pourcli.gssp.practice import GsspError, parse_amounts, practice, practice_amounts
 from pourcli.gssp.state import (
     DEFAULT_EPOCHS,
@@ -31,7 +30,7 @@ from pourcli.gssp.state import (
     result_json,
 )
 from pourcli.jobs import GsspJob, PracticeJob, Stopped, gssp_job, practice_job
-from pourcli.pouring import Amounts, PourResult, PourStopped, error_stats
+from pourcli.pouring import Amounts, PourResult, PourStopped, error_stats, hang_counts
 from pourcli.practice_plan import DEFAULT_PLAN, PLANS
 from pourcli.workflow import check_seed
 

@@ -24,7 +24,7 @@ from pourcli.evaluate import draw_amounts, eval_seeds
 from pourcli.gssp.practice import GsspError, practice_amounts, practice_seed
 from pourcli.gssp.state import STATE_FILE, Evaluation, GsspConfig, Iteration, RunState, finite_json
 from pourcli.policy.base import Policy
-from pourcli.pouring import Amounts, PourResult, PourStopped, Watch, error_stats, pour_amounts
+from pourcli.pouring import Amounts, PourResult, PourStopped, Watch, error_stats, hang_counts, pour_amounts
 from pourcli.practice_plan import next_active, practised, requirement_range
 from pourcli.rig.factory import RigSettings
 
@@ -287,12 +287,6 @@ def _eval_json(ev: Evaluation | None, unit: str) -> dict | None:
     return {"model": ev.model, **error_stats(ev.pours, truth=True).to_json(unit),
             "scored_against": "truth" if any(math.isfinite(p.true_poured) for p in ev.pours) else "scale",
             "mu_e_scale": scale.mu_e, "sigma_e_scale": scale.sigma_e, **hang_counts(ev.pours)}
-
-
-def hang_counts(pours: Sequence[PourResult]) -> dict:
-    """How many pours ran into the timeout, or were ended by the overshoot or the stall guard."""
-    return {"n_timed_out": sum(p.timed_out for p in pours), "n_guard_tripped": sum(p.guard_tripped for p in pours),
-            "n_stall_tripped": sum(p.stall_tripped for p in pours)}
 
 
 def _policy(model_id: str) -> Policy:

@@ -32,6 +32,19 @@ def test_a_row_is_scored_against_the_truth_with_the_scale_beside_it() -> None:
     assert doc["pours"][0]["true_error"] == 1 and doc["pours"][0]["error"] == 3
 
 
+def test_a_row_counts_the_pours_a_guard_ended_or_that_timed_out() -> None:
+    """Issue 14: the stall guard is a safety net, and its trips are counted in every report."""
+    from dataclasses import replace
+
+    plain = result(100, 101, 100)
+    row = EvalRow("red-cup", "rice", "M0", "g", [plain, replace(plain, stall_tripped=True),
+                                                 replace(plain, stall_tripped=True), replace(plain, timed_out=True),
+                                                 replace(plain, guard_tripped=True)])
+    doc = row.to_json()
+    assert (doc["n_stall_tripped"], doc["n_timed_out"], doc["n_guard_tripped"]) == (2, 1, 1)
+    assert [p["stall_tripped"] for p in doc["pours"]] == [False, True, True, False, False]
+
+
 def test_without_truth_the_scale_is_the_score() -> None:
     row = EvalRow("red-cup", "water", "pid", "mL", [result(100, 103), result(150, 146)])
     assert row.scored_against == "scale"
@@ -73,3 +86,4 @@ def test_eval_table_says_how_it_measured(pour_cli, monkeypatch) -> None:
     assert code == 0, err
     assert "guard off" in out and "against the truth" in out
     assert "μe (scale)" in out and "σe (scale)" in out
+    assert "guard · stall · timeout" in out
