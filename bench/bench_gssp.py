@@ -8,8 +8,11 @@ fine-tune differs:
   300 epochs of `gssp.DEFAULT_EPOCHS`),
 - early stop: lr 3e-3, stopping after 20 epochs without a better validation loss (faster; it kept
   less of GSSP's gain on the bottles, hence not the default).
-The two alternate per seed (A/B), and each run prints its wall time, epochs and the evaluation's
-mu_e before and after. Run: .venv/bin/python bench/bench_gssp.py [--seeds 0 1]
+With `--against DIR` (another checkout, e.g. `git archive main | tar -x -C DIR`) the comparison is
+of the code instead: this checkout's fixed fine-tune against DIR's, e.g. a faster cell that must
+keep the accuracy. The two alternate per seed (A/B), and each run prints its wall time, the
+fine-tune's seconds, epochs and best epoch, and the evaluation's mu_e before and after.
+Run: .venv/bin/python bench/bench_gssp.py [--seeds 0 1] [--container blue-bottle] [--against DIR]
 """
 
 from __future__ import annotations
@@ -34,16 +37,19 @@ import sys
 from pourcli.cli import main
 from pourcli.learn import train
 {policy}
-main(["gssp", "--mode", "batch", "--container", "wine-bottle", "--material", "water", "--eval-pours", "10",
+main(["gssp", "--mode", "batch", "--container", "{container}", "--material", "water", "--eval-pours", "10",
       "--seed", "{seed}", "--session", "bench", "--json"])
 """
+THIS = Path(__file__).resolve().parents[1]  # the checkout this bench belongs to
 
 
-def one_run(policy: str, seed: int) -> dict:
-    """Wall time, epochs run and mu_e before/after of one batch GSSP in a fresh process and workspace."""
+def one_run(policy: str, seed: int, container: str, checkout: Path = THIS) -> dict:
+    """Wall time, epochs run and mu_e before/after of one batch GSSP in a fresh process and workspace,
+    with the code of `checkout`."""
     with tempfile.TemporaryDirectory() as home:
-        env = {**os.environ, "POUR_HOME": home, "POUR_RIG_CONFIG": str(Path(home) / "rig.toml")}
-        code = RUN.format(policy=POLICIES[policy], seed=seed)
+        env = {**os.environ, "POUR_HOME": home, "POUR_RIG_CONFIG": str(Path(home) / "rig.toml"),
+               "PYTHONPATH": str(checkout)}
+        code = RUN.format(policy=POLICIES[policy], seed=seed, container=container)
         start = time.perf_counter()
         proc = subprocess.run([sys.executable, "-c", code], env=env, cwd=home, capture_output=True, text=True)
         wall = time.perf_counter() - start
@@ -54,7 +60,8 @@ def one_run(policy: str, seed: int) -> dict:
         state = json.loads((Path(home) / "sessions" / "bench" / "gssp-state.json").read_text())
     after = state["after"]["pours"]
     ok = [abs(p["error"]) for p in after if p["status"] == "ok"]
-    return {"wall": wall, "epochs": card["epochs_run"], "train_s": card["metrics"]["train_seconds"],
+    return {"wall": wall, "epochs": card["epochs_run"], "best_epoch": card["best_epoch"],
+            "train_s": card["metrics"]["train_seconds"],
             "before": doc["before"], "after": doc["after"], "mu_e_ok": statistics.mean(ok) if ok else math.nan,
             "not_ok": [f"{p['target']:g} of {p['initial']:g}: {p['status']} ({p['status_reason']})"
                        for p in after if p["status"] != "ok"]}
@@ -63,26 +70,32 @@ def one_run(policy: str, seed: int) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--container", default="wine-bottle")
+    parser.add_argument("--against", type=Path, help="another checkout: compare its fixed fine-tune with this one's")
     args = parser.parse_args()
-    runs: dict[str, list[dict]] = {p: [] for p in POLICIES}
-    print("batch GSSP, wine bottle · water, 36 practices + 2 x 10 evaluation pours + fine-tune (M0 -> M1)")
+    # (label, policy, checkout) of each arm
+    arms = ([("against", "fixed", args.against), ("this", "fixed", THIS)] if args.against
+            else [(p, p, THIS) for p in POLICIES])
+    runs: dict[str, list[dict]] = {label: [] for label, _, _ in arms}
+    print(f"batch GSSP, {args.container} · water, 36 practices + 2 x 10 evaluation pours + fine-tune (M0 -> M1)"
+          + (f"; this checkout against {args.against}" if args.against else ""))
     for seed in args.seeds:
-        for policy in POLICIES:
-            r = one_run(policy, seed)
-            runs[policy].append(r)
+        for label, policy, checkout in arms:
+            r = one_run(policy, seed, args.container, checkout)
+            runs[label].append(r)
             b, a = r["before"], r["after"]
-            print(f"  seed {seed}  {policy:<10}  {r['wall']:6.1f} s (fine-tune {r['train_s']:5.1f} s, "
-                  f"{r['epochs']:3d} epochs)   mu_e before {b['mu_e']:6.2f} mL -> after {a['mu_e']:6.2f} mL "
-                  f"(sigma_e {a['sigma_e']:.2f}; {r['mu_e_ok']:.2f} mL over the ok pours; not ok: "
+            print(f"  seed {seed}  {label:<10}  {r['wall']:6.1f} s (fine-tune {r['train_s']:5.1f} s, "
+                  f"{r['epochs']:3d} epochs, best {r['best_epoch']:3d})   mu_e before {b['mu_e']:6.2f} mL -> after "
+                  f"{a['mu_e']:6.2f} mL (sigma_e {a['sigma_e']:.2f}; {r['mu_e_ok']:.2f} mL over the ok pours; not ok: "
                   f"{'; '.join(r['not_ok']) or 'none'})", flush=True)
-    fixed, early = runs["fixed"], runs["early stop"]
-    wall_f, wall_e = (statistics.median(r["wall"] for r in rs) for rs in (fixed, early))
-    mu_f, mu_e = (statistics.mean(r["after"]["mu_e"] for r in rs) for rs in (fixed, early))
-    ok_f, ok_e = (statistics.mean(r["mu_e_ok"] for r in rs) for rs in (fixed, early))
-    train_f, train_e = (statistics.median(r["train_s"] for r in rs) for rs in (fixed, early))
-    print(f"median wall: fixed {wall_f:.1f} s, early stop {wall_e:.1f} s (ratio {wall_e / wall_f:.2f}x); fine-tune "
-          f"{train_f:.1f} s -> {train_e:.1f} s; mean mu_e after: fixed {mu_f:.2f} mL, early stop {mu_e:.2f} mL "
-          f"(ok pours: {ok_f:.2f} / {ok_e:.2f} mL)")
+    (name_a, rs_a), (name_b, rs_b) = runs.items()
+    wall_a, wall_b = (statistics.median(r["wall"] for r in rs) for rs in (rs_a, rs_b))
+    mu_a, mu_b = (statistics.mean(r["after"]["mu_e"] for r in rs) for rs in (rs_a, rs_b))
+    ok_a, ok_b = (statistics.mean(r["mu_e_ok"] for r in rs) for rs in (rs_a, rs_b))
+    train_a, train_b = (statistics.median(r["train_s"] for r in rs) for rs in (rs_a, rs_b))
+    print(f"median wall: {name_a} {wall_a:.1f} s, {name_b} {wall_b:.1f} s (ratio {wall_b / wall_a:.2f}x); "
+          f"fine-tune {train_a:.1f} s -> {train_b:.1f} s (ratio {train_b / train_a:.2f}x); mean mu_e after: "
+          f"{name_a} {mu_a:.2f} mL, {name_b} {mu_b:.2f} mL (ok pours: {ok_a:.2f} / {ok_b:.2f} mL)")
 
 
 if __name__ == "__main__":

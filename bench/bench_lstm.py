@@ -7,17 +7,21 @@ The peephole net runs twice: on the whole padded batch, and told the lengths (th
 longest first, as `dataset.pad` makes it), so it skips the padding as training does.
 Then one GSSP fine-tune epoch (`learn.train.fit`'s loop) on a batch shaped like batch GSSP's wine
 practices, phase by phase, and the per-epoch copy of the best weights as it was (deepcopy) and is
-(clone), in the same run. Also times the numpy policy's per-tick inference.
-Run: .venv/bin/python bench/bench_lstm.py
+(clone), in the same run; with `--against DIR` (another checkout, e.g. `git worktree add /tmp/before
+main`) also its `learn/peephole.py` on the same batch, the epochs of the two alternating, and the
+ratio. Also times the numpy policy's per-tick inference.
+Run: .venv/bin/python bench/bench_lstm.py [--against DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import importlib.util
 import statistics
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -113,17 +117,20 @@ def interleaved_median_ms(a: Callable[[], None], b: Callable[[], None], repeats:
     return 1000 * statistics.median(times_a), 1000 * statistics.median(times_b)
 
 
-def fine_tune_phases_ms(repeats: int) -> dict[str, float]:
-    """Median ms of each phase of one fine-tune epoch as `fit` runs it, on a wine-practice-shaped batch."""
+PHASES = ("forward (training + validation pass)", "loss + backward", "Adam step", "best weights: deepcopy (before)",
+          "best weights: clone (now)")
+
+
+def fine_tune_epoch(net_class: type[PouringNet]) -> Callable[[], list[float]]:
+    """One fine-tune epoch as `fit` runs it, on a wine-practice-shaped batch: ms of each of PHASES."""
     steps = WINE_PRACTICE_TICKS[0]
     x, y, w, lengths = padded_batch(steps, len(WINE_PRACTICE_TICKS), lengths=WINE_PRACTICE_TICKS)
-    net = PouringNet().train()
+    torch.manual_seed(0)
+    net = net_class().train()
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     live = net.state_dict()
-    phases: dict[str, list[float]] = {k: [] for k in (
-        "forward (training + validation pass)", "loss + backward", "Adam step", "best weights: deepcopy (before)",
-        "best weights: clone (now)")}
-    for k in range(repeats + 2):
+
+    def epoch() -> list[float]:
         t = [time.perf_counter()]
         y_train, _ = net.forward_pair(x, lengths)
         t.append(time.perf_counter())
@@ -136,10 +143,30 @@ def fine_tune_phases_ms(repeats: int) -> dict[str, float]:
         t.append(time.perf_counter())
         {name: v.clone() for name, v in live.items()}
         t.append(time.perf_counter())
-        if k >= 2:  # warm-up
-            for times, a, b in zip(phases.values(), t, t[1:], strict=False):
-                times.append(1000 * (b - a))
-    return {k: statistics.median(v) for k, v in phases.items()}
+        return [1000 * (b - a) for a, b in zip(t, t[1:], strict=False)]
+
+    return epoch
+
+
+def fine_tune_phases_ms(net_classes: dict[str, type[PouringNet]], repeats: int) -> dict[str, dict[str, float]]:
+    """Median ms per phase of a fine-tune epoch for each network, their epochs alternating."""
+    epochs = {name: fine_tune_epoch(cls) for name, cls in net_classes.items()}
+    times: dict[str, list[list[float]]] = {name: [] for name in epochs}
+    for k in range(repeats + 2):
+        for name, epoch in epochs.items():
+            phases = epoch()
+            if k >= 2:  # warm-up (and the kernels' compile, if not cached)
+                times[name].append(phases)
+    return {name: {phase: statistics.median(r[i] for r in rs) for i, phase in enumerate(PHASES)}
+            for name, rs in times.items()}
+
+
+def load_net_class(checkout: Path) -> type[PouringNet]:
+    """`PouringNet` of another checkout's learn/peephole.py (the rest of pourcli is this one's)."""
+    spec = importlib.util.spec_from_file_location("peephole_against", checkout / "pourcli" / "learn" / "peephole.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.PouringNet
 
 
 def inference_latency_us(n_ticks: int) -> tuple[float, float]:
@@ -166,6 +193,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)  # as training (TrainConfig.threads)
     parser.add_argument("--steps", type=int, default=520)
     parser.add_argument("--batch", type=int, default=221)
+    parser.add_argument("--against", type=Path, help="another checkout whose learn/peephole.py to time alongside")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -184,17 +212,26 @@ def main() -> None:
                 f"nn.LSTM {ms_base:6.1f}   ratio {ms_ours / ms_base:4.2f}x (goal <= 1.0x)   "
                 f"2000 epochs: {2000 * ms_ours / 60000:.1f} min"
             )
-    phases = fine_tune_phases_ms(max(5, args.repeats // 3))
+    nets = {"this": PouringNet}
+    if args.against is not None:
+        nets["against"] = load_net_class(args.against)
+    timed = fine_tune_phases_ms(nets, max(5, args.repeats // 3))
     steps = WINE_PRACTICE_TICKS[0]
-    print(f"fine-tune epoch, {len(WINE_PRACTICE_TICKS)} wine practices x up to {steps} steps (skip padding), "
-          f"median ms per phase:")
-    for name, ms in phases.items():
-        print(f"  {name:38s} {ms:7.2f}")
-    names = list(phases)
-    cell_ms = phases[names[0]] + phases[names[1]]
-    before, now = cell_ms + phases[names[2]] + phases[names[3]], cell_ms + phases[names[2]] + phases[names[4]]
-    print(f"  epoch with a better validation loss: {before:.1f} ms before, {now:.1f} ms now "
-          f"(ratio {now / before:.3f}x); 300 epochs: {0.3 * now:.1f} s; the cell: {1000 * cell_ms / steps:.0f} us/step")
+    epoch_ms = {}
+    for name, phases in timed.items():
+        print(f"fine-tune epoch ({name}{'' if name == 'this' else ': ' + str(args.against)}), "
+              f"{len(WINE_PRACTICE_TICKS)} wine practices x up to {steps} steps (skip padding), median ms per phase:")
+        for phase, ms in phases.items():
+            print(f"  {phase:38s} {ms:7.2f}")
+        cell_ms = phases[PHASES[0]] + phases[PHASES[1]]
+        before = cell_ms + phases[PHASES[2]] + phases[PHASES[3]]
+        epoch_ms[name] = now = cell_ms + phases[PHASES[2]] + phases[PHASES[4]]
+        print(f"  epoch with a better validation loss: {before:.1f} ms before, {now:.1f} ms now "
+              f"(ratio {now / before:.3f}x); 300 epochs: {0.3 * now:.1f} s; "
+              f"the cell: {1000 * cell_ms / steps:.0f} us/step")
+    if "against" in epoch_ms:
+        print(f"fine-tune epoch: this {epoch_ms['this']:.1f} ms, against {epoch_ms['against']:.1f} ms "
+              f"(ratio {epoch_ms['this'] / epoch_ms['against']:.2f}x)")
     med, p99 = inference_latency_us(20000)
     print(f"numpy policy step: median {med:.1f} us, p99 {p99:.1f} us (goal p99 < 100 us)")
 

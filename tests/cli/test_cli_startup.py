@@ -11,7 +11,7 @@ import pytest
 
 from pourcli import cli
 
-HEAVY = ("numpy", "h5py", "scipy", "torch", "textual", "matplotlib")
+HEAVY = ("numpy", "h5py", "scipy", "torch", "numba", "textual", "matplotlib")
 
 
 def test_the_listed_help_is_each_commands_own() -> None:
@@ -60,9 +60,9 @@ def test_listing_and_show_from_the_index_open_no_hdf5(workspace: Path, pour_cli)
     assert imported_by(["show", trial], workspace, ("pydantic",)) == []  # a str argument: `pourcli.cli.values`
 
 
-def test_a_pour_imports_no_torch_scipy_or_pydantic(workspace: Path) -> None:
+def test_a_pour_imports_no_torch_scipy_numba_or_pydantic(workspace: Path) -> None:
     imported = imported_by(["run", "--target", "100", "--json", "--seed", "1"], workspace, (*HEAVY, "pydantic"))
-    assert "torch" not in imported and "scipy" not in imported and "pydantic" not in imported
+    assert not {"torch", "scipy", "numba", "pydantic"} & set(imported)
 
 
 def test_a_mistyped_command_is_a_usage_error(pour_cli) -> None:

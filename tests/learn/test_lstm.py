@@ -1,4 +1,4 @@
-"""The peephole LSTM: the equations, the hand-written BPTT, and the numpy policy."""
+"""The peephole LSTM: the equations, the hand-written BPTT (compiled kernels), and the numpy policy."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ import pytest
 import torch
 
 from pourcli.containers import Container, Material
-from pourcli.learn.peephole import PeepholeLSTMFunction, PouringNet, runs_of
+from pourcli.learn import cell_kernels
+from pourcli.learn.peephole import PeepholeLSTMFunction, PouringNet, active_columns
 from pourcli.policy.base import Observation
 from pourcli.policy.lstm import FEATURES, LSTMPolicy, Normalization, PeepholeWeights
 from pourcli.task import PourTask
@@ -93,24 +94,16 @@ def test_gradcheck_float64_skipping_ended_sequences() -> None:
         torch.randn(*s, dtype=torch.float64, requires_grad=True)
         for s in ((4 * n, inputs), (4 * n, n), (4 * n,), (n,), (n,), (n,))
     ]
-    for runs in (((0, 3, 4), (3, 5, 3), (5, 7, 1)), ((0, 2, 4), (2, 6, 2)), runs_of([3, 7, 2, 1], steps, keep=1.0)):
-        assert torch.autograd.gradcheck(lambda *a, runs=runs: PeepholeLSTMFunction.apply(*a, runs), (x, *params))
+    for need in ([4, 4, 4, 3, 3, 1, 1], [4, 4, 2, 2, 2, 2, 0], active_columns([3, 7, 2, 1], steps)):
+        need = np.asarray(need, dtype=np.int64)
+        assert torch.autograd.gradcheck(lambda *a, need=need: PeepholeLSTMFunction.apply(*a, need), (x, *params))
 
 
-def test_runs_cover_every_valid_step_and_shrink_in_steps() -> None:
-    assert runs_of([7, 5, 3, 1], 7, keep=1.0) == ((0, 1, 4), (1, 3, 3), (3, 5, 2), (5, 7, 1))
-    assert runs_of([7, 5, 3, 1], 7, keep=0.5) == ((0, 3, 4), (3, 5, 2), (5, 7, 1))
-    assert runs_of([3, 7, 2, 1], 7, keep=1.0) == ((0, 1, 4), (1, 2, 3), (2, 7, 2))  # unsorted: up to the last running
-    assert runs_of([4, 2], 9) == ((0, 2, 2), (2, 4, 1)) and runs_of([0, 0], 5) == ()
-    lengths = np.random.default_rng(0).integers(1, 500, 200)
-    lengths[::-1].sort()
-    runs = runs_of(lengths.tolist(), 500)
-    assert len(runs) < 40 and runs[0][0] == 0 and runs[-1][1] == lengths[0]
-    assert all(a[1] == b[0] and a[2] > b[2] for a, b in zip(runs, runs[1:], strict=False))
-    for start, _, width in runs:
-        assert np.all(lengths[width:] <= start)  # every column still going is inside its run
-    work = sum((stop - start) * width for start, stop, width in runs)
-    assert lengths.sum() <= work < 1.2 * lengths.sum()
+def test_active_columns_are_those_still_going() -> None:
+    assert active_columns([7, 5, 3, 1], 7).tolist() == [4, 3, 3, 2, 2, 1, 1]
+    assert active_columns([3, 7, 2, 1], 7).tolist() == [4, 3, 2, 2, 2, 2, 2]  # unsorted: up to the last running
+    assert active_columns([4, 2], 6).tolist() == [2, 2, 1, 1, 0, 0] and active_columns([0, 0], 3).tolist() == [0] * 3
+    assert active_columns([9], 5).tolist() == [1] * 5  # a length past the batch's steps
 
 
 def test_skipping_the_padding_changes_neither_the_valid_outputs_nor_the_masked_gradient() -> None:
@@ -127,11 +120,7 @@ def test_skipping_the_padding_changes_neither_the_valid_outputs_nor_the_masked_g
         outs.append(y.detach())
         grads.append({k: p.grad.clone() for k, p in net.named_parameters()})
     torch.testing.assert_close(outs[1][valid], outs[0][valid], rtol=0, atol=1e-12)
-    computed = torch.zeros(40, 5, dtype=torch.bool)
-    for start, stop, width in runs_of(lengths, 40):
-        computed[start:stop, :width] = True
-    assert torch.all(computed[valid]) and not torch.all(computed)
-    assert torch.all(outs[1][~computed] == net.head.bias.detach())  # h = 0 where no run went
+    assert torch.all(outs[1][~valid] == net.head.bias.detach())  # h = 0 where no step ran (a sorted batch)
     for k in grads[0]:
         torch.testing.assert_close(grads[1][k], grads[0][k], rtol=1e-10, atol=1e-12)
 
@@ -167,6 +156,55 @@ def test_bptt_matches_autograd_on_a_padded_batch_loss() -> None:
         grads.append({k: p.grad.clone() for k, p in net.named_parameters()})
     for k in grads[0]:
         torch.testing.assert_close(grads[0][k], grads[1][k], rtol=1e-9, atol=1e-12)
+
+
+def test_kernels_match_autograd_to_1e_10_on_a_random_padded_batch() -> None:
+    """Forward and every gradient of the compiled cell against the plain autograd loop, float64,
+    a batch sorted longest first with most sequences ending early (the kernels skip their padding)."""
+    net = _net(6).double()
+    gen = torch.Generator().manual_seed(7)
+    lengths = sorted(torch.randint(20, 121, (9,), generator=gen).tolist(), reverse=True)
+    lengths[0] = 120
+    valid = torch.arange(120)[:, None] < torch.tensor(lengths)[None]
+    x = torch.randn(120, 9, 6, dtype=torch.float64, generator=gen) * valid[..., None]
+    x.requires_grad_(True)
+    weights = torch.rand(120, 9, dtype=torch.float64, generator=gen) * valid
+    results = []
+    for forward in (lambda x: net.cell(x, lengths), lambda x: _autograd_reference(x, net.cell)):
+        net.zero_grad()
+        x.grad = None
+        h = forward(x)
+        (weights * (net.head(h).squeeze(-1) - 0.3) ** 2).sum().backward()
+        results.append((h.detach()[valid], x.grad.clone(), {k: p.grad.clone() for k, p in net.named_parameters()}))
+    (h, gx, grads), (h_ref, gx_ref, grads_ref) = results
+    assert h.abs().max() > 0.1 and all(g.abs().max() > 1e-4 for g in grads.values())  # real signals
+    torch.testing.assert_close(h, h_ref, rtol=0, atol=1e-10)
+    torch.testing.assert_close(gx[valid], gx_ref[valid], rtol=1e-10, atol=1e-12)
+    for k in grads:
+        torch.testing.assert_close(grads[k], grads_ref[k], rtol=1e-10, atol=1e-12)
+
+
+def test_a_float32_batch_is_computed_in_float64_and_returned_in_float32() -> None:
+    net = _net(8)
+    x = torch.randn(300, 3, 6)
+    y32 = net.cell(x, [300, 200, 50])
+    y64 = net.double().cell(x.double(), [300, 200, 50])
+    assert y32.dtype == torch.float32
+    # only the float32 rounding of inputs, weights and outputs: no float32 drift over 300 steps
+    torch.testing.assert_close(y32.double(), y64, rtol=0, atol=2e-7)
+
+
+def test_the_kernels_sigmoid_and_tanh_are_within_a_few_ulp() -> None:
+    z = np.concatenate((np.linspace(-40, 40, 4001), np.geomspace(1e-300, 1e-3, 300), -np.geomspace(1e-300, 1e-3, 300),
+                        [0.0, -0.0, 700.0, -700.0, 1e4, -1e4]))
+    sig = np.array([cell_kernels._sigmoid(v) for v in z])
+    tanh = np.array([cell_kernels._tanh(v) for v in z])
+    with np.errstate(over="ignore"):
+        want_sig = 1.0 / (1.0 + np.exp(-z))
+    ulp = np.finfo(np.float64).eps
+    assert np.all(np.abs(sig - want_sig) <= 4 * ulp * want_sig + 1e-300)  # the argument is clamped to +-700
+    assert np.all(np.abs(tanh - np.tanh(z)) <= 4 * ulp * np.abs(np.tanh(z)))  # relative, also near 0
+    assert np.array_equal(np.sign(tanh), np.sign(z))
 
 
 def test_dropout_only_in_training() -> None:

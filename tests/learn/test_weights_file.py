@@ -63,7 +63,7 @@ def test_a_saved_model_loads_without_torch_identically(tmp_path: Path) -> None:
     code = (
         "import sys; from pourcli.learn import registry\n"
         "registry.load_model('W1').policy()\n"
-        "print(json.dumps(sorted(m for m in ('torch', 'scipy') if m in sys.modules)))"
+        "print(json.dumps(sorted(m for m in ('torch', 'scipy', 'numba') if m in sys.modules)))"
     )
     out = subprocess.run([sys.executable, "-c", "import json\n" + code], capture_output=True, text=True, check=True)
     assert json.loads(out.stdout) == []
