@@ -31,9 +31,10 @@ class PeepholeLSTMFunction(torch.autograd.Function):
     `need` (T,) int64, non-increasing: step t computes the leading need[t] columns only, and h is 0
     for the columns (and steps) left out. None: every step on all B columns.
 
-    The kernels work in float64 whatever the dtype of x and the weights (float32 round-off grows
-    over ~1400 steps); outputs and gradients come back in that dtype. h is returned as a transposed
-    view of a (T, H, B) tensor, the layout `PouringNet`'s head and dropout mask work in.
+    The kernels work in float64 whatever the dtype of x and the weights (the state is carried over
+    up to ~1400 steps, and the cell's round-off stays far below the float32 inputs'); outputs and
+    gradients come back in that dtype. h is returned as a transposed view of a (T, H, B) tensor, the
+    layout `PouringNet`'s head and dropout mask work in (so the dropout draws are those of before).
     """
 
     @staticmethod
@@ -131,7 +132,7 @@ class PouringNet(nn.Module):
         self.head = nn.Linear(hidden_size, 1)
 
     def forward(self, x: torch.Tensor, lengths: Sequence[int] | None = None) -> torch.Tensor:
-        """x (T, B, I) -> y (T, B); with `lengths`, most of the padding is skipped (y = bias there)."""
+        """x (T, B, I) -> y (T, B); with `lengths`, the padding is skipped (y = bias there)."""
         h = self.cell(x, lengths).transpose(1, 2)  # (T, H, B): the cell's own memory layout, no copy either way
         return self._head(self._dropout(h) if self.training else h)
 

@@ -73,7 +73,7 @@ class TrainConfig:
     hidden_size: int = 16
     dropout: float = 0.5
     val_fraction: float = VAL_FRACTION
-    # One thread: the per-step ops run on one anyway, and on a busy 2-core machine a second thread
+    # One thread: the compiled step loops run on one anyway, and on a busy 2-core machine a second thread
     # made the whole-sequence ops several times slower (bench/bench_lstm.py --threads 2).
     threads: int = 1
     # Stop once the validation loss has not improved for this many epochs; 0: never.

@@ -194,6 +194,15 @@ def test_a_float32_batch_is_computed_in_float64_and_returned_in_float32() -> Non
     torch.testing.assert_close(y32.double(), y64, rtol=0, atol=2e-7)
 
 
+def test_a_nan_propagates_through_the_kernels() -> None:
+    """Training stops on a NaN loss (`TrainingDiverged`): the clamped exp must not swallow one."""
+    net = _net(9).double()
+    x = torch.randn(50, 8, 6, dtype=torch.float64)
+    x[10, 3, 0] = math.nan
+    h = net.cell(x)
+    assert torch.isnan(h[10:, 3]).all() and not torch.isnan(h[:10]).any() and not torch.isnan(h[:, 4]).any()
+
+
 def test_the_kernels_sigmoid_and_tanh_are_within_a_few_ulp() -> None:
     z = np.concatenate((np.linspace(-40, 40, 4001), np.geomspace(1e-300, 1e-3, 300), -np.geomspace(1e-300, 1e-3, 300),
                         [0.0, -0.0, 700.0, -700.0, 1e4, -1e4]))
