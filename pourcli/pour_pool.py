@@ -18,7 +18,6 @@ written: a resumed run pours them again, with the same seeds).
 from __future__ import annotations
 
 import atexit
-import logging
 import multiprocessing
 import os
 import signal
@@ -26,14 +25,13 @@ from collections.abc import Generator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
-from pourcli.control import LoopConfig, pour
+from pourcli.control import LoopConfig
 from pourcli.errors import OperationFailed
 from pourcli.policy.base import Policy
+from pourcli.pouring import pour_on
 from pourcli.rig.factory import RigSettings, make_rig
 from pourcli.sessions import Trial
 from pourcli.task import PourTask
-
-log = logging.getLogger("pourcli")
 
 _pool: ProcessPoolExecutor | None = None
 # Where a pour finds its workspace, rig configuration (the scale's calibration), twins and tilt tables.
@@ -94,14 +92,10 @@ def _ignore_stop_signals() -> None:
 
 def _pour_one(policy: Policy, task: PourTask, seed: int, rig_settings: RigSettings, loop: LoopConfig,
               kind: str, env: dict[str, str | None]) -> Trial:
-    """One pour in a worker, as `pouring.pour_and_write` pours it (the parent writes the trial)."""
+    """One pour in a worker (the parent writes the trial)."""
     for name, value in env.items():  # the parent's as of now, not as of the fork
         if value is None:
             os.environ.pop(name, None)
         else:
             os.environ[name] = value
-    rig = make_rig(rig_settings, task, seed)
-    with rig:
-        for warning in getattr(rig, "warnings", ()):
-            log.warning("%s", warning)
-        return pour(rig, policy, task, config=loop, kind=kind, seed=seed)
+    return pour_on(make_rig(rig_settings, task, seed), policy, task, loop=loop, kind=kind, seed=seed)

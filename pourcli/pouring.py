@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -131,13 +131,28 @@ def pour_and_write(
 ) -> Trial:
     """One pour of `task` on `rig` (connected here, closed on every way out); the trial is written
     whatever the outcome, with `extra` as further attributes. Its `path` says where."""
-    with rig:
-        for warning in getattr(rig, "warnings", ()):
-            log.warning("%s", warning)
-        trial = pour(rig, policy, task, config=loop, on_tick=on_tick, abort=abort, kind=kind, seed=seed)
+    trial = pour_on(rig, policy, task, loop=loop, kind=kind, seed=seed, on_tick=on_tick, abort=abort)
     trial.extra.update(extra or {})
     sessions.write_trial(session, trial)
     return trial
+
+
+def pour_on(
+    rig: Rig,
+    policy: Policy,
+    task: PourTask,
+    *,
+    loop: LoopConfig,
+    kind: str,
+    seed: int,
+    on_tick: Callable[[TickRecord], None] | None = None,
+    abort: threading.Event | None = None,
+) -> Trial:
+    """One pour of `task` on `rig`, connected here and closed on every way out; the trial, not written."""
+    with rig:
+        for warning in getattr(rig, "warnings", ()):
+            log.warning("%s", warning)
+        return pour(rig, policy, task, config=loop, on_tick=on_tick, abort=abort, kind=kind, seed=seed)
 
 
 class PourStopped(Exception):
@@ -178,43 +193,34 @@ def pour_amounts(
     disk (status aborted) but is not part of the result, so a resumed run pours it again.
     """
     from pourcli import pour_pool
+    from pourcli.stream import context_for
 
     rig, loop = rig or RigSettings(), loop or LoopConfig()
     tasks = [PourTask(container, material, material.to_grams(a.initial), material.to_grams(a.target))
              for a in amounts]
     pooled = (pour_pool.pooled_pours(policy, tasks, seeds, rig=rig, loop=loop, kind=kind)
               if pour_pool.can_pool(policy, rig, len(tasks), watched=watch is not None) else None)
+    out = []
     try:
-        return _pour_each(policy, material, amounts, tasks, seeds, session=session, kind=kind, rig=rig, loop=loop,
-                          on_pour=on_pour, watch=watch, pooled=pooled)
+        for a, task, seed in zip(amounts, tasks, seeds, strict=True):
+            if pooled is not None:
+                trial = next(pooled)
+                sessions.write_trial(session, trial)
+            else:
+                if watch is not None:
+                    watch.send(context_for(task, policy.model_id or policy.name, rig=rig.kind, label=watch.label()))
+                trial = pour_and_write(make_rig(rig, task, seed), policy, task, session, loop=loop, kind=kind,
+                                       seed=seed, on_tick=None if watch is None else watch.send,
+                                       abort=None if watch is None else watch.abort)
+            result = result_of(trial, material.unit, a)
+            if watch is not None:
+                watch.send(result)
+            if result.interrupted:
+                raise PourStopped(trial.status_reason)
+            out.append(result)
+            if on_pour is not None:
+                on_pour(result)
     finally:
         if pooled is not None:
             pooled.close()  # nothing more is started in the workers
-
-
-def _pour_each(policy: Policy, material: Material, amounts: Sequence[Amounts], tasks: Sequence[PourTask],
-               seeds: Sequence[int], *, session: Path, kind: str, rig: RigSettings, loop: LoopConfig,
-               on_pour: Callable[[PourResult], None] | None, watch: Watch | None,
-               pooled: Iterator[Trial] | None) -> list[PourResult]:
-    from pourcli.stream import context_for
-
-    out = []
-    for a, task, seed in zip(amounts, tasks, seeds, strict=True):
-        if pooled is not None:
-            trial = next(pooled)
-            sessions.write_trial(session, trial)
-        else:
-            if watch is not None:
-                watch.send(context_for(task, policy.model_id or policy.name, rig=rig.kind, label=watch.label()))
-            trial = pour_and_write(make_rig(rig, task, seed), policy, task, session, loop=loop, kind=kind,
-                                   seed=seed, on_tick=None if watch is None else watch.send,
-                                   abort=None if watch is None else watch.abort)
-        result = result_of(trial, material.unit, a)
-        if watch is not None:
-            watch.send(result)
-        if result.interrupted:
-            raise PourStopped(trial.status_reason)
-        out.append(result)
-        if on_pour is not None:
-            on_pour(result)
     return out
