@@ -9,8 +9,9 @@ dashboard) and a policy with memory across pours (the synthetic people) pour one
 
 The workers are forked (where the platform can), once per process at its first list, and kept for
 its later ones. Forked, not spawned: a spawned worker imports the parent's main module again, which
-runs `python -m pourcli` a second time and breaks a user's script without a main guard. The first
-list comes before any training, so no torch threads are forked. The workers ignore Ctrl-C and
+runs `python -m pourcli` a second time and breaks a user's script without a main guard. A GSSP run
+forks them at its first list, usually before any training; a resumed one may fork after a
+fine-tune, which runs torch on one thread, and a worker never calls torch. The workers ignore Ctrl-C and
 SIGTERM: the parent stops, cancels the pours not started and drops those in flight (none is
 written: a resumed run pours them again, with the same seeds).
 """
