@@ -136,24 +136,28 @@ class RigConfig:
         A simulated scale's fit belongs to the scale class it was made on: for another class
         (`scale_class`; None = `[sim] scale`) it is identity too, see `calibration_note`.
         """
+        cal = self._applying(rig_kind, scale_class)
+        return ScaleCalibration() if cal is None else cal
+
+    def _applying(self, rig_kind: str, scale_class: str | None) -> ScaleCalibration | None:
+        """The stored calibration that applies to this scale, or None (none stored, or another class's)."""
         cal = self.calibration.get(rig_kind)
         if cal is None or (rig_kind == "sim" and cal.scale_class != (scale_class or self.sim.scale)):
-            return ScaleCalibration()
+            return None
         return cal
 
     def calibration_note(self, rig_kind: str, scale_class: str | None = None) -> str:
         """Why the stored calibration is not applied to this scale class ("" when it is, or none is stored)."""
         cal = self.calibration.get(rig_kind)
-        wanted = scale_class or self.sim.scale
-        if rig_kind != "sim" or cal is None or cal.scale_class == wanted:
+        if rig_kind != "sim" or cal is None or self._applying(rig_kind, scale_class) is not None:
             return ""
+        wanted = scale_class or self.sim.scale
         return (f"note: the stored scale calibration was fitted on the {cal.scale_class} scale class, so the "
                 f"{wanted} scale reads uncalibrated (`pour calibrate --scale {wanted}` fits it)")
 
     def uncalibrated_note(self, rig_kind: str, scale_class: str | None = None) -> str:
         """What learning from this scale means when no calibration is stored for it ("" when one is)."""
-        cal = self.calibration.get(rig_kind)
-        if rig_kind != "sim" or (cal is not None and cal.scale_class == (scale_class or self.sim.scale)):
+        if rig_kind != "sim" or self._applying(rig_kind, scale_class) is not None:
             return ""
         return ("note: the scale is not calibrated, so practices are scored by its raw reading and a fine-tune "
                 "learns that reading's error as the truth (`pour calibrate` first fits it)")
