@@ -109,7 +109,7 @@ def _nan_median5(a: float, b: float, c: float, d: float, e: float) -> float:
     """np.median of five values (NaN if one is NaN), ~30x faster than np.median on so few."""
     if math.isnan(a) or math.isnan(b) or math.isnan(c) or math.isnan(d) or math.isnan(e):
         return math.nan
-    return sorted((a, b, c, d, e))[2]
+    return _median5(a, b, c, d, e)
 
 
 def tick_mean(samples: np.ndarray, hold: float) -> float:
