@@ -1,10 +1,11 @@
 """One way to pour: a task on a rig with a policy, written as a trial; and a list of amounts poured so.
 
-`pour_on` is the single way a task is poured on a rig, and `pour_and_write` the single path from
-a task to a trial file (`pour run`, eval, practice, GSSP and recording all go through it);
+`pour_on` is the single way a task is poured on a rig (`pour run`, eval, practice, GSSP and
+recording all go through it), `pour_and_write` pours one and writes its trial file;
 `pour_amounts` pours a list of requirements with one policy (eval, practice and GSSP), side by
-side in `pour_pool`'s workers (each pours with `pour_on`) where it may, and writes them in order. Every pour ends as a `PourResult`, the one result type: in
-the material's unit, shown by the CLI, streamed to the dashboard and kept in the GSSP run state.
+side in `pour_pool`'s workers (each pours with `pour_on`) where it may, and writes them in
+order. Every pour ends as a `PourResult`, the one result type: in the material's unit, shown by
+the CLI, streamed to the dashboard and kept in the GSSP run state.
 See ARCHITECTURE.md "One pour, from --target to the trial file".
 """
 
