@@ -19,6 +19,7 @@ import torch
 
 from pourcli import sessions
 from pourcli.errors import OperationFailed
+from pourcli.learn.adam import Adam
 from pourcli.learn.card import ModelCard
 from pourcli.learn.dataset import (
     VAL_FRACTION,
@@ -133,7 +134,7 @@ def fit(
         # output (with dropout) and epoch k's validation output (without), for little more than one.
         train_batch, val_batch = pad_together([train_seqs, val_seqs], norm)
         x, lengths = train_batch.x, train_batch.lengths
-        opt = torch.optim.Adam(net.parameters(), lr=config.lr)
+        opt = Adam(net.parameters(), lr=config.lr)
         best = (math.inf, 0, math.nan)  # (val loss, epoch, train loss)
         # The live tensors (Adam steps them in place), cloned at each better epoch: 0.06 ms against 1.3 ms
         # for a deepcopy of the state dict, as much as the Adam step itself.
@@ -167,7 +168,7 @@ def fit(
                 y_train, y_val = net.forward_pair(x, lengths)
                 if epoch > 0 and validated(float(val_batch.loss(y_val.detach()))):
                     break  # the validation loss stopped improving
-                opt.zero_grad(set_to_none=True)
+                opt.zero_grad()
                 loss = train_batch.loss(y_train)
                 loss.backward()
                 opt.step()
