@@ -8,9 +8,13 @@ damaged or stale index therefore costs time, never a trial: every file the scan 
 listed, and a file that cannot be read is listed as unreadable with the reason.
 
 The index is one line per trial, `<file name>\\t<JSON>`, in trial-number order, after a header
-line. A listing walks it alongside the sorted folder scan and writes the new index as it goes,
-so its memory does not grow with the number of trials (beyond the file names); `pour show`
-finds its line without parsing the others.
+line that names the summary's fields. The JSON is `[file state, [field values in that order]]`
+(or `[file state, "why it is unreadable"]`): a list without the field names decodes in half the
+time of an object, which is most of what listing 10,000 trials costs. An index written for other
+fields (an older pourcli) does not match the header and is rebuilt. A listing walks the index
+alongside the sorted folder scan and writes the new index as it goes, so its memory does not grow
+with the number of trials (beyond the file names); `pour show` finds its line without parsing the
+others.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Iterator
-from dataclasses import asdict, fields
+from dataclasses import fields
 from pathlib import Path
 from typing import IO
 
@@ -32,8 +36,8 @@ from pourcli.sessions import (
 )
 
 INDEX_NAME = ".index.jsonl"
-INDEX_HEADER = "pourcli.session-index/1"
 _FIELDS = [f.name for f in fields(TrialSummary) if f.name != "path"]
+INDEX_HEADER = "pourcli.session-index/2\t" + ",".join(_FIELDS)
 
 Entry = TrialSummary | UnreadableTrial
 
@@ -61,28 +65,27 @@ def _index_lines(session: Path) -> Iterator[tuple[str, str]]:
 def _decode(text: str, state: list[int], path: Path) -> Entry | None:
     """The cached entry when it is for the file as it is now (and well formed), else None."""
     try:
-        cached = json.loads(text)
-    except ValueError:
+        cached_state, cached = json.loads(text)
+    except (ValueError, TypeError):
         return None
-    if not isinstance(cached, dict) or cached.get("state") != state:
+    if cached_state != state:
         return None
-    if isinstance(cached.get("unreadable"), str):
-        return UnreadableTrial(path, cached["unreadable"])
-    summary = cached.get("summary")
-    if not isinstance(summary, dict):
+    if isinstance(cached, str):
+        return UnreadableTrial(path, cached)
+    if not isinstance(cached, list) or len(cached) != len(_FIELDS):
         return None
     try:
-        return TrialSummary(**{name: summary[name] for name in _FIELDS}, path=path)
-    except (KeyError, TypeError):
+        return TrialSummary(*cached, path=path)
+    except TypeError:
         return None
 
 
 def _encode(entry: Entry, state: list[int]) -> str | None:
     """The index line of an entry; None when an attribute is not JSON (that file is then read each time)."""
     if isinstance(entry, UnreadableTrial):
-        return json.dumps({"state": state, "unreadable": entry.reason})
+        return json.dumps([state, entry.reason])
     try:
-        return json.dumps({"state": state, "summary": {k: v for k, v in asdict(entry).items() if k != "path"}})
+        return json.dumps([state, [getattr(entry, name) for name in _FIELDS]])
     except (TypeError, ValueError):
         return None
 
@@ -145,7 +148,7 @@ def session_listing(session: Path) -> Iterator[Entry]:
             text = pending[1] if pending is not None and pending[0] == entry.name else None
             if text is not None:
                 pending = next(cached, None)
-            path = Path(session, entry.name)
+            path = session / entry.name  # (a child of a Path: half the parsing of Path(session, name))
             try:
                 state = _file_state(entry)
             except OSError as e:  # vanished since the scan, or not stat-able

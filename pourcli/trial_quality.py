@@ -45,10 +45,11 @@ class SessionSummary:
         self.materials: set[str] = set()
         self.ranges: dict[str, list[float]] = {}
 
-    def add(self, t: Trial | TrialSummary) -> None:
+    def add(self, t: Trial | TrialSummary, flags: list[str] | None = None) -> None:
+        """Count `t`; `flags`: its `trial_flags` when the caller has them already."""
         self.n_trials += 1
         self.kinds[t.kind] = self.kinds.get(t.kind, 0) + 1
-        self.n_flagged += bool(trial_flags(t))
+        self.n_flagged += bool(trial_flags(t) if flags is None else flags)
         if t.kind != "demo":
             return
         self.n_demos += 1

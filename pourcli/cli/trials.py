@@ -82,8 +82,9 @@ def _print_sessions_json(folders: list[Path]) -> None:
             if isinstance(t, UnreadableTrial):
                 unreadable.append(_unreadable_row(t))
                 continue
-            summary.add(t)
-            out.write(("," if not first else "") + "\n    " + _dumps(_trial_row(t)))
+            row = _trial_row(t)
+            summary.add(t, row["flags"])
+            out.write(("," if not first else "") + "\n    " + _dumps(row))
             first = False
         out.write("],\n   " + f'"unreadable": {_dumps(unreadable)}, "n_unreadable": {len(unreadable)}')
         for key, value in summary.as_dict().items():
@@ -117,8 +118,8 @@ def _print_session(folder: Path) -> None:
         if isinstance(t, UnreadableTrial):
             unreadable.append(t)
             continue
-        summary.add(t)
         r = _trial_row(t)
+        summary.add(t, r["flags"])
         sys.stdout.write(line((t.path.name, r["kind"], r["container"], r["material"], r["model"] or r["policy"],
                                _fmt(r["target_g"]), _fmt(r["poured_g"]), r["status"])) + "\n")
     sys.stdout.flush()

@@ -43,13 +43,28 @@ def session_listing(session: Path) -> list:
 
 
 def read_index(session: Path) -> dict[str, dict]:
+    """The index as {file name: {"state": ..., "summary": {field: value}}} (or "unreadable": reason)."""
     lines = (session / INDEX_NAME).read_text().splitlines()
     assert lines[0] == INDEX_HEADER
-    return {name: json.loads(text) for name, text in (line.split("\t", 1) for line in lines[1:])}
+    fields = INDEX_HEADER.split("\t")[1].split(",")
+    out = {}
+    for name, text in (line.split("\t", 1) for line in lines[1:]):
+        state, entry = json.loads(text)
+        out[name] = ({"state": state, "unreadable": entry} if isinstance(entry, str)
+                     else {"state": state, "summary": dict(zip(fields, entry, strict=True))})
+    return out
 
 
 def write_index(session: Path, entries: dict[str, dict]) -> None:
-    body = "".join(f"{name}\t{json.dumps(entry)}\n" for name, entry in entries.items())
+    """`read_index`'s form back to lines; a field left out of a summary leaves its list short."""
+    fields = INDEX_HEADER.split("\t")[1].split(",")
+
+    def line(entry: dict) -> str:
+        if "unreadable" in entry:
+            return json.dumps([entry["state"], entry["unreadable"]])
+        return json.dumps([entry["state"], [entry["summary"][f] for f in fields if f in entry["summary"]]])
+
+    body = "".join(f"{name}\t{line(entry)}\n" for name, entry in entries.items())
     (session / INDEX_NAME).write_text(INDEX_HEADER + "\n" + body)
 
 
@@ -84,6 +99,19 @@ def test_listing_writes_an_index_and_serves_from_it(session: Path) -> None:
     write_index(session, raw)
     assert session_listing(session)[1].container == "from-the-index"
     assert trial_summary(session / "0002-eval.h5").container == "from-the-index"
+
+
+def test_an_index_for_other_fields_is_rebuilt(session: Path) -> None:
+    """An index an older pourcli wrote (another header: other fields, or their values by name) is not trusted."""
+    session_listing(session)
+    raw = read_index(session)
+    raw["0002-eval.h5"]["summary"]["container"] = "from-an-old-index"
+    write_index(session, raw)
+    text = (session / INDEX_NAME).read_text()
+    (session / INDEX_NAME).write_text(text.replace(INDEX_HEADER, "pourcli.session-index/1", 1))
+    listing = session_listing(session)
+    assert [t.container for t in listing] == ["red-cup"] * 3
+    assert read_index(session)["0002-eval.h5"]["summary"]["container"] == "red-cup"  # rewritten, current header
 
 
 def test_a_changed_file_is_read_again(session: Path) -> None:
