@@ -2,7 +2,9 @@
 
 Each module registers one group of commands, and is imported only when one of its commands runs
 (or shows its own help): `pour --help` and the listings start without numpy, scipy, h5py or
-torch, and plain option values are checked without pydantic (`values`). `main` turns every
+torch, and plain option values are checked without pydantic (`values`). Help is click's plain
+layout (`rich_markup_mode=None`): typer's rich help imports markdown, syntax highlighting and
+tracebacks (~110 modules, a third of `pour --help`'s CPU time) for panels. `main` turns every
 expected error into one line on stderr: exit code 2 for bad input (usage errors included), 1
 for a failed operation, 130 for Ctrl-C and 143 for SIGTERM (`pourcli.interrupts`). With
 `--json` a failure also prints one JSON document on stdout, `{"error": ..., "exit_code": ...}`,
@@ -75,7 +77,7 @@ COMMANDS = {
 
 def load_commands(module: str) -> dict[str, typer.core.TyperCommand]:
     """The click commands that `pourcli.cli.<module>` registers, by name."""
-    sub = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+    sub = typer.Typer(add_completion=False, pretty_exceptions_enable=False, rich_markup_mode=None)
     importlib.import_module(f"pourcli.cli.{module}").register(sub)
     commands = dict(typer.main.get_group(sub).commands)
     for command in commands.values():
@@ -122,6 +124,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,
     help="Teach a robot to pour accurately: record, train, run, practice (GSSP), evaluate.",
 )
 

@@ -10,8 +10,10 @@ from rich.console import Console
 
 from pourcli import interrupts
 
-stderr = Console(stderr=True, highlight=False, soft_wrap=True)
-stdout = Console(highlight=False)
+# No emoji codes: a ":name:" in a trial or session name is printed as it is, and the emoji table
+# (~20-60 ms to import) is never loaded.
+stderr = Console(stderr=True, highlight=False, soft_wrap=True, emoji=False)
+stdout = Console(highlight=False, emoji=False)
 
 
 _printed: list[bool] = []
