@@ -136,18 +136,23 @@ def session_listing(session: Path) -> Iterator[Entry]:
     """
     entries = _trial_entries(session)
     cached = _index_lines(session)
-    pending = next(cached, None)
     writer = _IndexWriter(session)
     changed = False
+
+    def next_line() -> tuple[tuple[int, str], str] | None:
+        """The index's next (sort key, JSON text), or None at its end."""
+        line = next(cached, None)
+        return None if line is None else (trial_sort_key(line[0]), line[1])
+
+    pending = next_line()
     try:
-        for entry in entries:
-            key = trial_sort_key(entry.name)
-            while pending is not None and trial_sort_key(pending[0]) < key:
+        for key, entry in entries:
+            while pending is not None and pending[0] < key:
                 changed = True  # an indexed file that is gone
-                pending = next(cached, None)
-            text = pending[1] if pending is not None and pending[0] == entry.name else None
+                pending = next_line()
+            text = pending[1] if pending is not None and pending[0] == key else None
             if text is not None:
-                pending = next(cached, None)
+                pending = next_line()
             path = session / entry.name  # (a child of a Path: half the parsing of Path(session, name))
             try:
                 state = _file_state(entry)
@@ -190,10 +195,12 @@ def trial_summary(path: Path) -> TrialSummary:
     return known if known is not None else read_trial_summary(path)
 
 
-def _trial_entries(session: Path) -> list[os.DirEntry]:
+def _trial_entries(session: Path) -> list[tuple[tuple[int, str], os.DirEntry]]:
+    """(sort key, entry) of the session's trial files, in trial-number order."""
     try:
         with os.scandir(session) as it:
-            entries = [e for e in it if is_trial_name(e.name)]
+            entries = [(trial_sort_key(e.name), e) for e in it if is_trial_name(e.name)]
     except OSError as e:
         raise TrialError(f"{session}: unreadable session folder ({e.strerror or e})") from None
-    return sorted(entries, key=lambda e: trial_sort_key(e.name))
+    entries.sort(key=lambda pair: pair[0])
+    return entries

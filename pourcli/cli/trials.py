@@ -102,13 +102,13 @@ def _dumps(value: object) -> str:
 _COLUMNS = (("trial", 13), ("kind", 8), ("container", 13), ("material", 9), ("policy", 11),
             ("target (g)", 10), ("poured (g)", 10), ("status", 6))
 _NUMERIC = (5, 6)
+_LINE = "  ".join(f"{{:{'>' if k in _NUMERIC else '<'}{w}}}" for k, (_, w) in enumerate(_COLUMNS))  # "{:<13}  ..."
 
 
 def _print_session(folder: Path) -> None:
     """A session as aligned plain columns, line by line (a rich table costs ~2 ms a row)."""
     def line(cells: tuple[str, ...]) -> str:
-        return "  ".join(c.rjust(w) if k in _NUMERIC else c.ljust(w)
-                         for k, (c, (_, w)) in enumerate(zip(cells, _COLUMNS, strict=True))).rstrip()
+        return _LINE.format(*cells).rstrip()
 
     outside = f"  (outside the workspace: {escape(str(folder))})" if sessions.is_outside(folder) else ""
     stdout.print(f"[bold]{escape(folder.name)}[/]{outside}")
