@@ -1,17 +1,15 @@
-"""Benchmark: batch GSSP on the wine bottle, the fine-tune's old fixed epochs against its early stop.
+"""Benchmark: batch GSSP on the wine bottle, the fine-tune's defaults against the schedule before them.
 
 One run is `pour gssp --mode batch --container wine-bottle --eval-pours 10 --json`: 36 practices
 with M0, 10 evaluation pours before and 10 after, and one fine-tune, in a fresh process and
 workspace. The practices and evaluation pours are the same in both (fixed seeds), so only the
 fine-tune differs:
-- fixed: the fine-tune's defaults (`learn.train.FINE_TUNE_LR`, `FINE_TUNE_PATIENCE`: lr 1e-3, all
-  300 epochs of `gssp.DEFAULT_EPOCHS`),
-- early stop: lr 3e-3, stopping after 20 epochs without a better validation loss (faster; it kept
-  less of GSSP's gain on the bottles, hence not the default).
+- 300 at 1e-3: the schedule before (`learn.train.FINE_TUNE_LR` 1e-3, `--epochs 300`),
+- defaults: `FINE_TUNE_LR` (3e-3) for `gssp.DEFAULT_EPOCHS` (60) epochs.
 With `--against DIR` (another checkout, e.g. `git archive main | tar -x -C DIR`) the comparison is
-of the code instead: this checkout's fixed fine-tune against DIR's, e.g. a faster cell that must
-keep the accuracy. The two alternate per seed (A/B), and each run prints its wall time, the
-fine-tune's seconds, epochs and best epoch, and the evaluation's mu_e before and after.
+of the code instead: this checkout's defaults against DIR's, e.g. a faster cell that must keep the
+accuracy. The two alternate per seed (A/B), and each run prints its wall time, the fine-tune's
+seconds, epochs and best epoch, and the evaluation's mu_e before and after.
 Run: .venv/bin/python bench/bench_gssp.py [--seeds 0 1] [--container blue-bottle] [--against DIR]
 """
 
@@ -28,9 +26,9 @@ import tempfile
 import time
 from pathlib import Path
 
-POLICIES = {
-    "fixed": "",
-    "early stop": "train.FINE_TUNE_LR, train.FINE_TUNE_PATIENCE = 3e-3, 20\n",
+POLICIES = {  # (code run before `pour gssp`, extra arguments)
+    "300 at 1e-3": ("train.FINE_TUNE_LR = 1e-3\n", ["--epochs", "300"]),
+    "defaults": ("", []),
 }
 RUN = """\
 import sys
@@ -38,7 +36,7 @@ from pourcli.cli import main
 from pourcli.learn import train
 {policy}
 main(["gssp", "--mode", "batch", "--container", "{container}", "--material", "water", "--eval-pours", "10",
-      "--seed", "{seed}", "--session", "bench", "--json"])
+      "--seed", "{seed}", "--session", "bench", "--json", *{extra!r}])
 """
 THIS = Path(__file__).resolve().parents[1]  # the checkout this bench belongs to
 
@@ -49,7 +47,7 @@ def one_run(policy: str, seed: int, container: str, checkout: Path = THIS) -> di
     with tempfile.TemporaryDirectory() as home:
         env = {**os.environ, "POUR_HOME": home, "POUR_RIG_CONFIG": str(Path(home) / "rig.toml"),
                "PYTHONPATH": str(checkout)}
-        code = RUN.format(policy=POLICIES[policy], seed=seed, container=container)
+        code = RUN.format(policy=POLICIES[policy][0], extra=POLICIES[policy][1], seed=seed, container=container)
         start = time.perf_counter()
         proc = subprocess.run([sys.executable, "-c", code], env=env, cwd=home, capture_output=True, text=True)
         wall = time.perf_counter() - start
@@ -71,10 +69,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--container", default="wine-bottle")
-    parser.add_argument("--against", type=Path, help="another checkout: compare its fixed fine-tune with this one's")
+    parser.add_argument("--against", type=Path, help="another checkout: compare its default fine-tune with this one's")
     args = parser.parse_args()
     # (label, policy, checkout) of each arm
-    arms = ([("against", "fixed", args.against), ("this", "fixed", THIS)] if args.against
+    arms = ([("against", "defaults", args.against), ("this", "defaults", THIS)] if args.against
             else [(p, p, THIS) for p in POLICIES])
     runs: dict[str, list[dict]] = {label: [] for label, _, _ in arms}
     print(f"batch GSSP, {args.container} · water, 36 practices + 2 x 10 evaluation pours + fine-tune (M0 -> M1)"

@@ -12,7 +12,7 @@ from pourcli.cli.output import print_json
 from pourcli.cli.progress import epoch_progress
 from pourcli.errors import BadInput, Interrupted
 from pourcli.learn.registry import update_card
-from pourcli.learn.train import TrainConfig, train_model
+from pourcli.learn.train import FINE_TUNE_EPOCHS, TrainConfig, train_model
 from pourcli.sessions import KINDS, resolve_session
 
 
@@ -22,7 +22,8 @@ def register(app: typer.Typer) -> None:
 
 def train(
     sessions: Annotated[list[str], typer.Argument(help="Sessions to train on, by name or folder path.")],
-    epochs: Annotated[int, typer.Option(min=1, help="Epochs (full passes, Adam, lr 3e-3; a fine-tune 1e-3).")] = 2000,
+    epochs: Annotated[int | None, typer.Option(
+        min=1, help="Epochs (full passes, Adam at lr 3e-3) [default: 2000; a fine-tune (--from): 60].")] = None,
     out: Annotated[str | None, typer.Option(help="Id of the new model (default: the next free M<k>).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of the train/validation split and the initial weights.")] = 0,
     parent: Annotated[
@@ -38,6 +39,8 @@ def train(
     kinds = tuple(kind or ("demo",))
     if bad := [k for k in kinds if k not in KINDS]:
         raise BadInput(f"unknown trial kind {bad[0]!r} (known: {', '.join(KINDS)})")
+    if epochs is None:
+        epochs = FINE_TUNE_EPOCHS if parent else TrainConfig.epochs
     config = TrainConfig(epochs=epochs, seed=seed)
     paths = [resolve_session(s) for s in sessions]
     try:

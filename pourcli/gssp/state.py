@@ -25,7 +25,7 @@ HUMAN_ERROR_ML = 12.37  # the paper's average human pouring error
 DEFAULT_THRESHOLD = 2 * HUMAN_ERROR_ML  # Algorithm 1: twice the average human error
 DEFAULT_N = {"batch": 36, "gradual": 10}
 DEFAULT_MAX_ITERATIONS = 6
-DEFAULT_EPOCHS = 300  # a batch fine-tune's best epoch came at 109 (wine) and 122 (blue bottle) of 300
+DEFAULT_EPOCHS = 60  # learn.train.FINE_TUNE_EPOCHS (not imported here: that module imports torch)
 MODES = ("batch", "gradual")
 
 

@@ -49,12 +49,17 @@ from pourcli.sessions import Trial, TrialError
 # levels off (best 1880, 0.053) and the model turns back decisively instead of easing off early and
 # under-pouring (red cup, calibrated scale: 5.13 -> 2.26 mL).
 SCRATCH_LR = 3e-3
-# A fine-tune runs its epochs at 1e-3, without early stopping. 3e-3 with a patience of 20 stopped at
-# epoch 36-40 and kept less of GSSP's gain (batch, 36 practices, eval seeds 0-2: wine 52 % -> 35 %
-# cut, blue 66 % -> 40 %); at 1e-3 a patience of 30 stopped the blue bottle's fine-tune (54
-# practices) at epoch 31 with the model of epoch 1: its validation loss first rises, then falls to
-# its best at epoch 122. `TrainConfig.patience` keeps early stopping available.
-FINE_TUNE_LR = 1e-3
+# A fine-tune runs 60 epochs at 3e-3, without early stopping. Against the
+# earlier 300 at 1e-3 (best epochs 130-293: still improving), on the same 36 batch practices of 3
+# seeds, each model poured on 4 sets of 10 evaluation amounts (eval seeds 0-3), truth-scored: wine
+# 6.52 -> 6.03 mL, blue bottle 6.79 -> 6.44 mL (M0: 7.50, 15.62), in a fifth of the epochs. 40
+# epochs at 3e-3 were unreliable (one wine model 14.0 mL, its best validation at epoch 28); so was a
+# patience of 20 at 3e-3 on an earlier rig (stopped at 36-40, less of the gain); at 1e-3 a patience
+# of 30 stopped the blue bottle's fine-tune at epoch 31 with the model of epoch 1. The validation
+# loss of a few practices says little about how a model pours, hence a fixed count.
+# `TrainConfig.patience` keeps early stopping available.
+FINE_TUNE_LR = 3e-3
+FINE_TUNE_EPOCHS = 60  # GSSP's and `pour train --from`'s default
 FINE_TUNE_PATIENCE = 0  # never stop early
 # Warming the step up over the first 50 epochs (Adam's first steps move every weight by ~lr) was
 # measured and left out: it helped on rice (36 practices: 32.5 -> 16.3 g instead of 24.5) but the

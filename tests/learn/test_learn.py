@@ -12,6 +12,7 @@ import torch
 from typer.testing import CliRunner
 
 from pourcli import sessions
+from pourcli.gssp.state import DEFAULT_EPOCHS
 from pourcli.learn import card as card_mod
 from pourcli.learn.card import ModelCard
 from pourcli.learn.dataset import (
@@ -27,6 +28,7 @@ from pourcli.learn.peephole import PouringNet
 from pourcli.learn.registry import DEFAULT_MODEL_ID, ModelError, list_models, load_model, save_model
 from pourcli.learn.rehearsal import demo_files, rehearsal_demos
 from pourcli.learn.train import (
+    FINE_TUNE_EPOCHS,
     FINE_TUNE_LR,
     FINE_TUNE_PATIENCE,
     SCRATCH_LR,
@@ -306,6 +308,10 @@ def test_pour_train_cli(home: Path) -> None:
     tuned = runner.invoke(_app(), ["train", "demos", "--from", "C1", "--epochs", "2", "--json"])
     assert tuned.exit_code == 0, tuned.output
     assert json.loads(tuned.stdout)["parent"] == "C1" and json.loads(tuned.stdout)["model"] == "M1"
+    # without --epochs a fine-tune runs GSSP's count of epochs, not the 2000 of training from scratch
+    default = runner.invoke(_app(), ["train", "demos", "--from", "C1", "--json"])
+    assert default.exit_code == 0, default.output
+    assert json.loads(default.stdout)["epochs"] == FINE_TUNE_EPOCHS == DEFAULT_EPOCHS
 
 
 @pytest.mark.parametrize(

@@ -15,7 +15,7 @@ from pourcli.control import LoopConfig
 from pourcli.evaluate import draw_amounts
 from pourcli.gssp import algorithm as gssp
 from pourcli.gssp.practice import GsspError, practice_amounts
-from pourcli.gssp.state import STATE_FILE, GsspConfig, Iteration, RunState
+from pourcli.gssp.state import DEFAULT_EPOCHS, STATE_FILE, GsspConfig, Iteration, RunState
 from pourcli.learn import registry
 from pourcli.learn.dataset import unusable_reason
 from pourcli.policy.baselines import make_baseline
@@ -269,7 +269,7 @@ def test_pour_practice_with_the_active_plan(base: str, pour_cli) -> None:
 def test_batch_gssp_on_the_wine_bottle_leaves_no_pour_hanging() -> None:
     """The shipped M0 and the model batch GSSP makes from it start and finish every evaluation pour,
     guard off, on two sets of amounts; the practices too."""
-    state, folder = run("w", mode="batch", container="wine-bottle", n=36, epochs=300, eval_pours=10)
+    state, folder = run("w", mode="batch", container="wine-bottle", n=36, epochs=DEFAULT_EPOCHS, eval_pours=10)
     doc = gssp.report(state, folder)
     assert doc["new_model"] != "M0" and doc["after"]["scored_against"] == "truth"
     assert doc["before"]["n_timed_out"] == doc["after"]["n_timed_out"] == 0
