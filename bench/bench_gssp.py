@@ -4,8 +4,8 @@ One run is `pour gssp --mode batch --container wine-bottle --eval-pours 10 --jso
 with M0, 10 evaluation pours before and 10 after, and one fine-tune, in a fresh process and
 workspace. The practices and evaluation pours are the same in both (fixed seeds), so only the
 fine-tune differs:
-- 300 at 1e-3: the schedule before (`learn.train.FINE_TUNE_LR` 1e-3, `--epochs 300`),
-- defaults: `FINE_TUNE_LR` (3e-3) for `gssp.DEFAULT_EPOCHS` (60) epochs.
+- 300 at 1e-3: the schedule before (gradual GSSP's still),
+- defaults: batch GSSP's `gssp.state.DEFAULT_LR` (3e-3) for its `DEFAULT_EPOCHS` (60).
 With `--against DIR` (another checkout, e.g. `git archive main | tar -x -C DIR`) the comparison is
 of the code instead: this checkout's defaults against DIR's, e.g. a faster cell that must keep the
 accuracy. The two alternate per seed (A/B), and each run prints its wall time, the fine-tune's
@@ -27,13 +27,13 @@ import time
 from pathlib import Path
 
 POLICIES = {  # (code run before `pour gssp`, extra arguments)
-    "300 at 1e-3": ("train.FINE_TUNE_LR = 1e-3\n", ["--epochs", "300"]),
+    "300 at 1e-3": ("state.DEFAULT_LR['batch'] = 1e-3\n", ["--epochs", "300"]),
     "defaults": ("", []),
 }
 RUN = """\
 import sys
 from pourcli.cli import main
-from pourcli.learn import train
+from pourcli.gssp import state
 {policy}
 main(["gssp", "--mode", "batch", "--container", "{container}", "--material", "water", "--eval-pours", "10",
       "--seed", "{seed}", "--session", "bench", "--json", *{extra!r}])

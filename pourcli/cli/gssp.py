@@ -21,7 +21,6 @@ from pourcli.errors import Interrupted
 from pourcli.gssp import algorithm as gssp
 from pourcli.gssp.practice import GsspError, parse_amounts, practice, practice_amounts
 from pourcli.gssp.state import (
-    DEFAULT_EPOCHS,
     DEFAULT_MAX_ITERATIONS,
     DEFAULT_N,
     DEFAULT_THRESHOLD,
@@ -232,7 +231,8 @@ def gssp_cmd(
     max_iterations: Annotated[int, typer.Option(help="Gradual: at most this many iterations.")] = (
         DEFAULT_MAX_ITERATIONS
     ),
-    epochs: Annotated[int, typer.Option(help="Fine-tuning epochs per model.")] = DEFAULT_EPOCHS,
+    epochs: Annotated[int | None, typer.Option(
+        help="Fine-tuning epochs per model [default: batch 60 at lr 3e-3, gradual 300 at 1e-3].")] = None,
     with_demos: Annotated[
         list[str] | None, typer.Option(help="Also fine-tune on this session's demonstrations (repeatable).")
     ] = None,

@@ -54,7 +54,7 @@ def start(config: GsspConfig, session: Path) -> RunState:
 
     A session holding a different run is an error: resume it with `--resume`, or use another.
     """
-    config.check()
+    config = config.check()
     stored = RunState.load(session)
     if stored is None:
         state = RunState(config)
@@ -253,8 +253,8 @@ def _fine_tune(
         "unit": unit,
         "twin": cfg.twin or "",  # the twin's rig the practices were poured on ("" for the default simulator)
     }
-    trained = fine_tune(it.model, trials, model_id=it.fine_tuned, config=TrainConfig(epochs=cfg.epochs, seed=cfg.seed),
-                        on_epoch=on_epoch, gssp=provenance)
+    config = TrainConfig(epochs=cfg.epochs, lr=cfg.lr, seed=cfg.seed)
+    trained = fine_tune(it.model, trials, model_id=it.fine_tuned, config=config, on_epoch=on_epoch, gssp=provenance)
     it.fine_tune_done = True
     save(None)
     if trained.card.metrics.get("interrupted"):
@@ -310,6 +310,7 @@ def report(state: RunState, session: Path) -> dict:
         "models_made": state.models_made,
         "n": cfg.n,
         "epochs": cfg.epochs,
+        "lr": cfg.lr,
         "guard": cfg.guard,
         "eval_guard": cfg.eval_guard,
         "plan": cfg.plan,

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,14 @@ HUMAN_ERROR_ML = 12.37  # the paper's average human pouring error
 DEFAULT_THRESHOLD = 2 * HUMAN_ERROR_ML  # Algorithm 1: twice the average human error
 DEFAULT_N = {"batch": 36, "gradual": 10}
 DEFAULT_MAX_ITERATIONS = 6
-DEFAULT_EPOCHS = 60  # learn.train.FINE_TUNE_EPOCHS (not imported here: that module imports torch)
+# The fine-tune's epochs and learning rate per mode. Batch fine-tunes the base model once on its
+# 36-54 practices: 60 epochs at 3e-3 (learn.train.FINE_TUNE_EPOCHS and FINE_TUNE_LR, not imported
+# here: that module imports torch) poured as well as 300 at 1e-3 in a fifth of the time. Gradual
+# fine-tunes the current model every round on 10, 20, ... practices, and there 60 at 3e-3 ended
+# worse on the blue bottle (threshold 6 mL, seeds 0-2: final mu_e 4.21 -> 8.12 mL), so it keeps
+# 300 at 1e-3.
+DEFAULT_EPOCHS = {"batch": 60, "gradual": 300}
+DEFAULT_LR = {"batch": 3e-3, "gradual": 1e-3}
 MODES = ("batch", "gradual")
 
 
@@ -66,7 +73,8 @@ class GsspConfig:
     n: int
     threshold: float = DEFAULT_THRESHOLD  # mL for liquids, g for grains (gradual only)
     max_iterations: int = DEFAULT_MAX_ITERATIONS  # gradual only
-    epochs: int = DEFAULT_EPOCHS
+    epochs: int | None = None  # fine-tuning epochs per model; None: DEFAULT_EPOCHS of the mode
+    lr: float | None = None  # the fine-tune's learning rate; None: DEFAULT_LR of the mode
     eval_pours: int = 15
     eval_seed: int = 0
     seed: int = 0
@@ -79,8 +87,12 @@ class GsspConfig:
     twin: str | None = None  # practise and evaluate on this twin's rig (`pour twin fit`), fixed when the run starts
 
     def check(self) -> GsspConfig:
+        """The config with its mode's defaults filled in; GsspError when a setting is out of range."""
         if self.mode not in MODES:
             raise GsspError(f"unknown --mode {self.mode!r} (known: {', '.join(MODES)})")
+        if self.epochs is None or self.lr is None:
+            return replace(self, epochs=DEFAULT_EPOCHS[self.mode] if self.epochs is None else self.epochs,
+                           lr=DEFAULT_LR[self.mode] if self.lr is None else self.lr).check()
         if self.plan not in PLANS:
             raise GsspError(f"unknown --plan {self.plan!r} (known: {', '.join(PLANS)})")
         for name, value, low in (("n", self.n, 2), ("max-iterations", self.max_iterations, 1),
@@ -178,6 +190,7 @@ class RunState:
             # a run stored before these settings existed goes on as it began
             cfg.setdefault("rehearse", False)
             cfg.setdefault("eval_guard", cfg.get("guard", True))
+            cfg.setdefault("lr", 1e-3)  # every fine-tune's before the rate was stored
             return cls(
                 config=GsspConfig(**cfg),
                 iterations=[

@@ -308,10 +308,10 @@ def test_pour_train_cli(home: Path) -> None:
     tuned = runner.invoke(_app(), ["train", "demos", "--from", "C1", "--epochs", "2", "--json"])
     assert tuned.exit_code == 0, tuned.output
     assert json.loads(tuned.stdout)["parent"] == "C1" and json.loads(tuned.stdout)["model"] == "M1"
-    # without --epochs a fine-tune runs GSSP's count of epochs, not the 2000 of training from scratch
+    # without --epochs a fine-tune runs batch GSSP's count of epochs, not the 2000 of training from scratch
     default = runner.invoke(_app(), ["train", "demos", "--from", "C1", "--json"])
     assert default.exit_code == 0, default.output
-    assert json.loads(default.stdout)["epochs"] == FINE_TUNE_EPOCHS == DEFAULT_EPOCHS
+    assert json.loads(default.stdout)["epochs"] == FINE_TUNE_EPOCHS == DEFAULT_EPOCHS["batch"]
 
 
 @pytest.mark.parametrize(

@@ -15,7 +15,7 @@ from pourcli.control import LoopConfig
 from pourcli.evaluate import draw_amounts
 from pourcli.gssp import algorithm as gssp
 from pourcli.gssp.practice import GsspError, practice_amounts
-from pourcli.gssp.state import DEFAULT_EPOCHS, STATE_FILE, GsspConfig, Iteration, RunState
+from pourcli.gssp.state import DEFAULT_EPOCHS, DEFAULT_LR, STATE_FILE, GsspConfig, Iteration, RunState
 from pourcli.learn import registry
 from pourcli.learn.dataset import unusable_reason
 from pourcli.policy.baselines import make_baseline
@@ -118,6 +118,25 @@ def test_a_model_trained_before_the_state_said_so_is_not_trained_again(base: str
     (folder / STATE_FILE).write_text(json.dumps(raw))
     again = gssp.run(gssp.resume(folder), folder)
     assert again.new_model == "M1" and not registry.model_exists("M2")
+
+
+def test_each_mode_fine_tunes_on_its_own_schedule(base: str) -> None:
+    """Batch 60 epochs at 3e-3, gradual 300 at 1e-3, unless asked; the run state keeps what was used,
+    and a state stored before the rate was recorded goes on at the 1e-3 every fine-tune used then."""
+    plain = {k: v for k, v in SMALL.items() if k != "epochs"}
+    for mode in ("batch", "gradual"):
+        config = GsspConfig(**plain, mode=mode, n=4).check()
+        assert (config.epochs, config.lr) == (DEFAULT_EPOCHS[mode], DEFAULT_LR[mode])
+    assert DEFAULT_EPOCHS["batch"] < DEFAULT_EPOCHS["gradual"] and DEFAULT_LR["batch"] > DEFAULT_LR["gradual"]
+    asked = GsspConfig(**plain, mode="batch", n=4, epochs=7, lr=5e-4).check()
+    assert (asked.epochs, asked.lr) == (7, 5e-4)
+    folder = sessions.resolve_session("sched", create=True)
+    gssp.start(GsspConfig(**SMALL, mode="batch", n=4), folder)
+    raw = json.loads((folder / STATE_FILE).read_text())
+    assert (raw["config"]["epochs"], raw["config"]["lr"]) == (SMALL["epochs"], DEFAULT_LR["batch"])
+    del raw["config"]["lr"]
+    (folder / STATE_FILE).write_text(json.dumps(raw))
+    assert gssp.resume(folder).config.lr == 1e-3
 
 
 def test_a_session_with_another_run_is_refused(base: str) -> None:
@@ -269,7 +288,7 @@ def test_pour_practice_with_the_active_plan(base: str, pour_cli) -> None:
 def test_batch_gssp_on_the_wine_bottle_leaves_no_pour_hanging() -> None:
     """The shipped M0 and the model batch GSSP makes from it start and finish every evaluation pour,
     guard off, on two sets of amounts; the practices too."""
-    state, folder = run("w", mode="batch", container="wine-bottle", n=36, epochs=DEFAULT_EPOCHS, eval_pours=10)
+    state, folder = run("w", mode="batch", container="wine-bottle", n=36, eval_pours=10)
     doc = gssp.report(state, folder)
     assert doc["new_model"] != "M0" and doc["after"]["scored_against"] == "truth"
     assert doc["before"]["n_timed_out"] == doc["after"]["n_timed_out"] == 0
