@@ -173,7 +173,6 @@ def inference_latency_us(n_ticks: int) -> tuple[float, float]:
     net = PouringNet()
     weights = PeepholeWeights.from_state_dict(net.state_dict())
     policy = LSTMPolicy(weights, Normalization(mean=(0.0,) * 6, std=(1.0,) * 6), "bench")
-    policy._bias = policy._b_dyn  # as after reset(), without building a PourTask
     rng = np.random.default_rng(0)
     obs = [
         Observation(t_s=k / 60, angle_deg=float(a), weight_g=float(f))

@@ -172,11 +172,20 @@ class _Loop:
         else:
             self.late_in_a_row = 0
         self.answered_at = clock.now()
-        rec = TickRecord(self.i, scheduled - self.t0, phase, self.angle, self.tick_g, weight,
-                         omega_model, omega_cmd, lateness)
+        t_s = scheduled - self.t0
+        log = self.log
+        log.t_s.append(t_s)
+        log.angle_deg.append(self.angle)
+        log.weight_tick_g.append(self.tick_g)
+        log.weight_g.append(weight)
+        log.omega_model_deg_s.append(omega_model)
+        log.omega_cmd_deg_s.append(omega_cmd)
+        log.lateness_s.append(lateness)
         if self.truth is not None:
-            self.log.true_poured_g.append(true_g)
-        self._keep_tick(rec)
+            log.true_poured_g.append(true_g)
+        if self.on_tick is not None:
+            self.on_tick(TickRecord(self.i, t_s, phase, self.angle, self.tick_g, weight, omega_model, omega_cmd,
+                                    lateness))
         self.i += 1
 
     def _check_scale(self, n_samples: int, now: float) -> None:
@@ -213,21 +222,16 @@ class _Loop:
         return omega
 
     def _keep_raw(self, t: np.ndarray, g: np.ndarray) -> None:
-        if len(t):
-            self.log.raw_t.append(np.asarray(t, dtype=float) - self.t0)
-            self.log.raw_g.append(np.asarray(g, dtype=float))
+        if len(t):  # (the rig hands over arrays of their own; `raw` makes them relative to t0 once)
+            self.log.raw_t.append(t)
+            self.log.raw_g.append(g)
 
-    def _keep_tick(self, rec: TickRecord) -> None:
+    def raw(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every raw sample kept: times since t0 (the tare window at negative times) and grams."""
         log = self.log
-        log.t_s.append(rec.t_s)
-        log.angle_deg.append(rec.angle_deg)
-        log.weight_tick_g.append(rec.weight_tick_g)
-        log.weight_g.append(rec.weight_g)
-        log.omega_model_deg_s.append(rec.omega_model_deg_s)
-        log.omega_cmd_deg_s.append(rec.omega_cmd_deg_s)
-        log.lateness_s.append(rec.lateness_s)
-        if self.on_tick is not None:
-            self.on_tick(rec)
+        if not log.raw_t:
+            return np.zeros(0), np.zeros(0)
+        return np.concatenate(log.raw_t).astype(float) - self.t0, np.concatenate(log.raw_g).astype(float)
 
     # -- phases -------------------------------------------------------------------------
     def tare(self) -> None:
@@ -334,10 +338,8 @@ class _Loop:
             if n >= max_ticks:
                 return False
 
-    def final_weight(self) -> float:
-        """Mean raw reading over the settle window, minus the tare: the poured mass."""
-        t = np.concatenate(self.log.raw_t)
-        g = np.concatenate(self.log.raw_g)
+    def final_weight(self, t: np.ndarray, g: np.ndarray) -> float:
+        """Mean raw reading (`raw`) over the settle window, minus the tare: the poured mass."""
         end = t[-1]
         return float(np.mean(g[t >= end - self.cfg.settle_window_s])) - self.tare_g
 
@@ -445,9 +447,8 @@ def _trial(
     timed_out: bool,
 ) -> Trial:
     log = loop.log
-    raw_t = np.concatenate(log.raw_t) if log.raw_t else np.zeros(0)
-    raw_g = np.concatenate(log.raw_g) if log.raw_g else np.zeros(0)
-    poured = loop.final_weight() if (log.t_s and not math.isnan(loop.tare_g)) else math.nan
+    raw_t, raw_g = loop.raw()
+    poured = loop.final_weight(raw_t, raw_g) if (log.t_s and not math.isnan(loop.tare_g)) else math.nan
     # The truth at the last tick, which is the end of the settle window on a finished pour.
     true_poured = log.true_poured_g[-1] if log.true_poured_g else math.nan
     lateness = np.asarray(log.lateness_s) if log.lateness_s else np.zeros(1)

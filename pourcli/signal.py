@@ -78,38 +78,41 @@ class CausalWeightFilter:
     """Median-5 then Gaussian(sigma=2) over the history up to now, O(1) per tick."""
 
     def __init__(self) -> None:
-        self._ticks: deque[float] = deque(maxlen=_WARMUP)
+        self._ticks: deque[float] = deque(maxlen=_WARMUP)  # the whole short history, while warming up
+        self._last: deque[float] = deque(maxlen=MEDIAN_SIZE)  # x[t-4..t]
         self._medians: deque[float] = deque(maxlen=RADIUS - 1)  # final medians m[t-8..t-2]
         self._n = 0
 
     def update(self, tick: float) -> float:
-        self._ticks.append(float(tick))
+        tick = float(tick)
         self._n += 1
-        x = self._ticks
-        if self._n >= MEDIAN_SIZE:
-            # m[t-2] is final once x[t] is known: median of x[t-4..t].
-            self._medians.append(_nan_median5(x[-5], x[-4], x[-3], x[-2], x[-1]))
+        last = self._last
+        last.append(tick)
         if self._n < _WARMUP:
-            return _short_filter(np.array(x))
-        # The two edge medians see the end reflected: x[t+1] = x[t], x[t+2] = x[t-1].
-        m_t = _median5(x[-3], x[-2], x[-1], x[-1], x[-2])
-        m_t1 = _median5(x[-4], x[-3], x[-2], x[-1], x[-1])
-        w = _FOLDED
-        acc = w[0] * m_t + w[1] * m_t1
-        for k, m in enumerate(reversed(self._medians), start=2):  # m[t-k], k = 2..RADIUS
-            acc += w[k] * m
-        return acc
-
-
-def _median5(a: float, b: float, c: float, d: float, e: float) -> float:
-    return sorted((a, b, c, d, e))[2]
+            self._ticks.append(tick)
+            if self._n >= MEDIAN_SIZE:
+                self._medians.append(_nan_median5(*last))
+            return _short_filter(np.array(self._ticks))
+        # m[t-2] is final once x[t] is known: median of x[t-4..t].
+        x4, x3, x2, x1, x0 = last
+        self._medians.append(_nan_median5(x4, x3, x2, x1, x0))
+        m8, m7, m6, m5, m4, m3, m2 = self._medians
+        # The two edge medians see the end reflected, x[t+1] = x[t], x[t+2] = x[t-1]: a value taken
+        # twice makes the median of five a clamp. (A NaN among them is also in m[t-2]: the sum is NaN.)
+        lo, hi = (x1, x0) if x1 <= x0 else (x0, x1)
+        m_t = lo if x2 < lo else hi if x2 > hi else x2  # median of x[t-2], x[t-1], x[t], x[t], x[t-1]
+        lo, hi = min(x3, x2, x1), max(x3, x2, x1)
+        m_t1 = lo if x0 < lo else hi if x0 > hi else x0  # median of x[t-3], x[t-2], x[t-1], x[t], x[t]
+        w0, w1, w2, w3, w4, w5, w6, w7, w8 = _FOLDED
+        return w0 * m_t + w1 * m_t1 + w2 * m2 + w3 * m3 + w4 * m4 + w5 * m5 + w6 * m6 + w7 * m7 + w8 * m8
 
 
 def _nan_median5(a: float, b: float, c: float, d: float, e: float) -> float:
     """np.median of five values (NaN if one is NaN), ~30x faster than np.median on so few."""
-    if math.isnan(a) or math.isnan(b) or math.isnan(c) or math.isnan(d) or math.isnan(e):
-        return math.nan
-    return _median5(a, b, c, d, e)
+    total = a + b + c + d + e
+    if total != total and (math.isnan(a) or math.isnan(b) or math.isnan(c) or math.isnan(d) or math.isnan(e)):
+        return math.nan  # (a sum of infinities of both signs is NaN too, without a NaN among them)
+    return sorted((a, b, c, d, e))[2]
 
 
 def tick_mean(samples: np.ndarray, hold: float) -> float:

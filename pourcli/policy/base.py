@@ -8,13 +8,17 @@ from typing import Protocol
 from pourcli.task import PourTask
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class Observation:
     """What a policy sees at tick t (the features of x(t) that change over time)."""
 
     t_s: float  # time since the pour started
     angle_deg: float  # theta(t)
     weight_g: float  # f(t): filtered poured weight, the scale reading minus its pre-pour value
+
+    def __init__(self, t_s: float, angle_deg: float, weight_g: float) -> None:
+        # One per tick: fill the dict at once rather than through the frozen __init__'s object.__setattr__.
+        self.__dict__.update(t_s=t_s, angle_deg=angle_deg, weight_g=weight_g)
 
 
 class Policy(Protocol):

@@ -39,7 +39,8 @@ N_DYNAMIC = 2  # theta and f change every tick; the other four are fixed for a p
 STATIC_NAMES = FEATURES[N_DYNAMIC:]
 HELD_FEATURES = ("f_total_g", "H_mm", "kappa_per_mm")  # held to the trained ranges (the module doc)
 _TANH_ARG_SCALE = (0.5, 0.5, 1.0, 0.5)  # per gate, order i, f, g, o (see `LSTMPolicy.__init__`)
-_GATE_VIEWS = ("_ifg", "_if", "_i", "_f", "_g", "_o")  # views of `LSTMPolicy._a`
+_VIEWS = ("_ifg", "_if", "_i", "_f", "_g", "_o", "_h", "_c")  # views of `LSTMPolicy._a` and `_v`
+_V_BIAS, _V_CELL = 2, 3  # in the step's input v = [theta, f, 1, h'(t-1), c(t-1)]
 PARAMETER_NAMES = (
     "cell.weight_ih",
     "cell.weight_hh",
@@ -137,43 +138,48 @@ class LSTMPolicy:
         mean = np.asarray(normalization.mean, dtype=np.float64)
         std = np.asarray(normalization.std, dtype=np.float64)
         # The i, f, o rows (and peepholes) are halved here: sigmoid(z) = (1 + tanh(z / 2)) / 2, so one
-        # tanh call covers i, f and g. Halving is exact in floating point, so omega is unchanged.
+        # tanh call covers i, f and g. Halving is exact in floating point.
         rows = np.repeat(_TANH_ARG_SCALE, n)
         # Normalizing theta and f folds into their weight columns: W (x - m) / s = (W / s) x - W m / s.
-        self._w_dyn = weights.weight_ih[:, :N_DYNAMIC] / std[:N_DYNAMIC] * rows[:, None]
-        self._b_dyn = weights.bias * rows - self._w_dyn @ mean[:N_DYNAMIC]
+        w_dyn = weights.weight_ih[:, :N_DYNAMIC] / std[:N_DYNAMIC] * rows[:, None]
+        self._b_dyn = weights.bias * rows - w_dyn @ mean[:N_DYNAMIC]
         self._w_static = weights.weight_ih[:, N_DYNAMIC:] * rows[:, None]
         self._static_mean = mean[N_DYNAMIC:]
         self._static_std = std[N_DYNAMIC:]
         self._static_lo, self._static_hi = held_ranges(static_ranges or {})
-        self._whh = weights.weight_hh * rows[:, None]
-        self._peep_if = 0.5 * np.stack([weights.peep_i, weights.peep_f])  # (2, H): on c(t-1)
-        self._peep_o = 0.5 * weights.peep_o
-        self._head_w = weights.head_weight[0] * normalization.y_std
+        # One matrix product gives every pre-activation: W @ v with v = [theta, f, 1, h'(t-1), c(t-1)] and
+        # W = [W_dyn | bias | W_hh / 2 | peepholes of i and f]. On arrays of 16-64 values the numpy calls'
+        # overhead is the cost, so the step makes as few calls as it can and no array it can write into
+        # a buffer. h' = 2 h: o' = 1 + tanh(z / 2) = 2 o spares the step a halving, and W_hh and the head
+        # take h' at half weight (exact).
+        self._w = np.zeros((4 * n, _V_CELL + 2 * n))
+        self._w[:, :N_DYNAMIC] = w_dyn
+        self._w[:, _V_BIAS] = self._b_dyn
+        self._w[:, _V_CELL:_V_CELL + n] = 0.5 * weights.weight_hh * rows[:, None]
+        self._w[:n, _V_CELL + n:] = np.diag(0.5 * weights.peep_i)  # i and f see c(t-1)
+        self._w[n:2 * n, _V_CELL + n:] = np.diag(0.5 * weights.peep_f)
+        self._peep_o = 0.5 * weights.peep_o  # o sees c(t)
+        self._head_w = 0.5 * weights.head_weight[0] * normalization.y_std
         self._head_b = float(weights.head_bias[0]) * normalization.y_std + normalization.y_mean
         self._n = n
-        self._bias = self._b_dyn.copy()
-        # Buffers the step works in, and views of them made once: on arrays of 16-64 values the
-        # numpy calls' overhead is the cost, so the step makes no array it can write into one of these.
-        self._x = np.zeros(N_DYNAMIC)  # theta and f of the tick
+        self._v = np.zeros(_V_CELL + 2 * n)
+        self._v[_V_BIAS] = 1.0
         self._a = np.zeros(4 * n)  # the pre-activations, then the gates
-        self._h = np.zeros(n)
-        self._c = np.zeros(n)
         self._tmp = np.zeros(n)
-        self._tmp_if = np.zeros((2, n))
         self._view_gates()
 
     def _view_gates(self) -> None:
-        n, a = self._n, self._a
+        n, a, v = self._n, self._a, self._v
         self._ifg = a[: 3 * n]
-        self._if = a[: 2 * n].reshape(2, n)
+        self._if = a[: 2 * n]
         self._i, self._f, self._g, self._o = a.reshape(4, n)
+        self._h, self._c = v[_V_CELL:_V_CELL + n], v[_V_CELL + n:]
 
-    # A copy or a pickle would turn the gate views into arrays of their own, apart from `_a`, and
+    # A copy or a pickle would turn the views into arrays of their own, apart from `_a` and `_v`, and
     # would share the buffers the step writes into: it gets its own buffers and views instead.
     def __getstate__(self) -> dict:
         return {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in self.__dict__.items()
-                if k not in _GATE_VIEWS}
+                if k not in _VIEWS}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
@@ -185,18 +191,13 @@ class LSTMPolicy:
             raise ValueError(f"the LSTM policy needs a finite target and container (got {tuple(static)})")
         static = np.clip(static, self._static_lo, self._static_hi)
         # The four static features do not change during a pour: their projection joins the bias.
-        self._bias = self._b_dyn + self._w_static @ ((static - self._static_mean) / self._static_std)
-        self._h[:] = 0.0
-        self._c[:] = 0.0
+        self._w[:, _V_BIAS] = self._b_dyn + self._w_static @ ((static - self._static_mean) / self._static_std)
+        self._v[_V_CELL:] = 0.0  # h(0) = c(0) = 0
 
     def step(self, obs: Observation) -> float:
-        x, a, h, c, tmp = self._x, self._a, self._h, self._c, self._tmp
-        x[0], x[1] = obs.angle_deg, obs.weight_g
-        np.matmul(self._w_dyn, x, out=a)  # the pre-activations, the i, f, o rows halved
-        a += self._whh @ h
-        a += self._bias
-        np.multiply(self._peep_if, c, out=self._tmp_if)
-        self._if += self._tmp_if
+        v, a, c, tmp = self._v, self._a, self._c, self._tmp
+        v[0], v[1] = obs.angle_deg, obs.weight_g
+        np.dot(self._w, v, out=a)  # the pre-activations, the i, f, o rows halved
         np.tanh(self._ifg, out=self._ifg)
         self._if *= 0.5
         self._if += 0.5  # sigmoid of i and f
@@ -207,8 +208,8 @@ class LSTMPolicy:
         np.multiply(self._peep_o, c, out=tmp)
         o += tmp
         np.tanh(o, out=o)
-        o *= 0.5
-        o += 0.5
+        o += 1.0  # o' = 2 o
+        h = self._h
         np.tanh(c, out=h)
-        h *= o
-        return float(self._head_w @ h) + self._head_b
+        h *= o  # h' = 2 h
+        return float(np.dot(self._head_w, h)) + self._head_b

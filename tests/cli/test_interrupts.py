@@ -174,14 +174,14 @@ def test_eval_interrupted_stops_after_the_pour_and_keeps_its_trials(pour_cli, wo
     """Ctrl-C in `pour eval` used to abort one pour and go on with the next ones."""
     from pourcli import control
 
-    real = control._Loop._keep_tick
+    real = control._Loop._tick
 
-    def keep_tick(self, rec):
-        if rec.i == 120 and rec.phase == "pour":
+    def tick(self, phase, choose):
+        if self.i == 120 and phase == "pour":
             os.kill(os.getpid(), signal.SIGINT)
-        real(self, rec)
+        real(self, phase, choose)
 
-    monkeypatch.setattr(control._Loop, "_keep_tick", keep_tick)
+    monkeypatch.setattr(control._Loop, "_tick", tick)
     got, out, err = pour_cli("eval", "--pours", "4", "--policy", "switch-slow", "--session", "e1", "--json")
     assert got == 130, err
     doc = json.loads(out)
@@ -194,17 +194,17 @@ def test_record_interrupted_keeps_the_demos_and_exits_with_the_signals_code(pour
     """`pour record` used to end with exit code 1 on Ctrl-C."""
     from pourcli import control
 
-    real = control._Loop._keep_tick
+    real = control._Loop._tick
     pours = []
 
-    def keep_tick(self, rec):
-        if rec.i == 0:
+    def tick(self, phase, choose):
+        if self.i == 0:
             pours.append(self)
-        if len(pours) == 2 and rec.i == 90 and rec.phase == "pour":
+        if len(pours) == 2 and self.i == 90 and phase == "pour":
             os.kill(os.getpid(), signal.SIGTERM)
-        real(self, rec)
+        real(self, phase, choose)
 
-    monkeypatch.setattr(control._Loop, "_keep_tick", keep_tick)
+    monkeypatch.setattr(control._Loop, "_tick", tick)
     got, out, err = pour_cli("record", "--n", "4", "--seed", "1", "--session", "d1", "--json")
     assert got == 143, err
     doc = json.loads(out)
