@@ -351,13 +351,14 @@ def _write_into(session: Path, trial: Trial) -> Path:
     tmp = session / f".tmp-{os.getpid()}-{id(trial)}.h5"
     try:
         with h5py.File(tmp, "w") as f:
-            f.attrs["schema"] = SCHEMA
+            attrs = f.attrs  # (each `f.attrs` opens the root group anew: ~0.1 ms of ~30 attributes)
+            attrs["schema"] = SCHEMA
             for name in _ATTRS:
                 value = getattr(trial, name)
                 if value is not None:
-                    f.attrs[name] = str(value) if isinstance(value, StrEnum) else value
+                    attrs[name] = str(value) if isinstance(value, StrEnum) else value
             for name, value in trial.extra.items():
-                f.attrs[name] = value
+                attrs[name] = value
             for name in (*TICK_DATASETS, *RAW_DATASETS):
                 data = np.asarray(getattr(trial, name), dtype=np.float64)
                 f.create_dataset(name, data=data, compression="gzip", compression_opts=4)

@@ -15,8 +15,10 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -41,10 +43,11 @@ def _folded_weights() -> np.ndarray:
 
 # As Python floats: the per-tick sum is scalar arithmetic, which numpy scalars slow down ~5x.
 _FOLDED = tuple(_folded_weights().tolist())
-# Below this many ticks the start of the series is inside the filters' reach: use scipy itself.
+# Below this many ticks the start of the series is inside the filters' reach: `_short_filter` filters it whole.
 _WARMUP = 2 * RADIUS + MEDIAN_SIZE
 
 
+@functools.cache
 def _reflected(n: int, reach: int) -> np.ndarray:
     """Indices of x[-reach .. n-1+reach] under scipy's "reflect" extension (d c b a | a b c d | d c b a),
     repeated for a series shorter than the reach."""
@@ -55,12 +58,12 @@ def _reflected(n: int, reach: int) -> np.ndarray:
 _GAUSSIAN = _gaussian_weights()
 
 
-def _short_filter(ticks: np.ndarray) -> float:
+def _short_filter(ticks: Sequence[float]) -> float:
     """gaussian_filter1d(median_filter(ticks, size=5), sigma=2)[-1], as scipy.ndimage computes it."""
     n = len(ticks)
-    half = MEDIAN_SIZE // 2
-    windows = ticks[_reflected(n, half)][np.arange(n)[:, None] + np.arange(MEDIAN_SIZE)]
-    medians = np.median(windows, axis=1)
+    padded = [ticks[j] for j in _reflected(n, MEDIAN_SIZE // 2).tolist()]
+    # Medians of five as the per-tick filter takes them (np.median's values), cheaper than np.median on so few.
+    medians = np.array([_nan_median5(*padded[j:j + MEDIAN_SIZE]) for j in range(n)])
     return float(_GAUSSIAN @ medians[_reflected(n, RADIUS)[n - 1 : n + 2 * RADIUS]])
 
 
@@ -92,7 +95,7 @@ class CausalWeightFilter:
             self._ticks.append(tick)
             if self._n >= MEDIAN_SIZE:
                 self._medians.append(_nan_median5(*last))
-            return _short_filter(np.array(self._ticks))
+            return _short_filter(self._ticks)
         # m[t-2] is final once x[t] is known: median of x[t-4..t].
         x4, x3, x2, x1, x0 = last
         self._medians.append(_nan_median5(x4, x3, x2, x1, x0))

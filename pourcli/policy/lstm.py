@@ -40,6 +40,8 @@ STATIC_NAMES = FEATURES[N_DYNAMIC:]
 HELD_FEATURES = ("f_total_g", "H_mm", "kappa_per_mm")  # held to the trained ranges (the module doc)
 _TANH_ARG_SCALE = (0.5, 0.5, 1.0, 0.5)  # per gate, order i, f, g, o (see `LSTMPolicy.__init__`)
 _VIEWS = ("_ifg", "_if", "_i", "_f", "_g", "_o", "_h", "_c")  # views of `LSTMPolicy._a` and `_v`
+# Constants of the step as 0-d arrays: a Python float costs a ufunc call ~1 us more to convert.
+_HALF, _ONE = np.array(0.5), np.array(1.0)
 _V_BIAS, _V_CELL = 2, 3  # in the step's input v = [theta, f, 1, h'(t-1), c(t-1)]
 PARAMETER_NAMES = (
     "cell.weight_ih",
@@ -199,8 +201,8 @@ class LSTMPolicy:
         v[0], v[1] = obs.angle_deg, obs.weight_g
         np.dot(self._w, v, out=a)  # the pre-activations, the i, f, o rows halved
         np.tanh(self._ifg, out=self._ifg)
-        self._if *= 0.5
-        self._if += 0.5  # sigmoid of i and f
+        self._if *= _HALF
+        self._if += _HALF  # sigmoid of i and f
         c *= self._f  # c(t) = f c(t-1) + i g
         np.multiply(self._i, self._g, out=tmp)
         c += tmp
@@ -208,7 +210,7 @@ class LSTMPolicy:
         np.multiply(self._peep_o, c, out=tmp)
         o += tmp
         np.tanh(o, out=o)
-        o += 1.0  # o' = 2 o
+        o += _ONE  # o' = 2 o
         h = self._h
         np.tanh(c, out=h)
         h *= o  # h' = 2 h

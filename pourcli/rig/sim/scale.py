@@ -198,7 +198,7 @@ class SimScale:
         self._per_substep = spec.rate_hz * dt_s >= 1.0 - 1e-9
         self.period_s = dt_s if self._per_substep else 1.0 / spec.rate_hz
         self._inv_res = 1.0 / spec.resolution_g
-        self._resolution = spec.resolution_g
+        self._resolution = np.array(spec.resolution_g)  # 0-d: a Python float costs the ufunc ~1 us to convert
         self._flags = spec.stability_band_g is not None
         self._k_scale = spec.nonlinearity / spec.full_scale_g
         self._k_res = self._k_scale * spec.resolution_g  # the nonlinearity for values in resolution steps
