@@ -199,7 +199,7 @@ class LSTMPolicy:
     def step(self, obs: Observation) -> float:
         v, a, c, tmp = self._v, self._a, self._c, self._tmp
         v[0], v[1] = obs.angle_deg, obs.weight_g
-        np.dot(self._w, v, out=a)  # the pre-activations, the i, f, o rows halved
+        self._w.dot(v, out=a)  # the pre-activations, the i, f, o rows halved (the method: np.dot dispatches slower)
         np.tanh(self._ifg, out=self._ifg)
         self._if *= _HALF
         self._if += _HALF  # sigmoid of i and f
@@ -214,4 +214,4 @@ class LSTMPolicy:
         h = self._h
         np.tanh(c, out=h)
         h *= o  # h' = 2 h
-        return float(np.dot(self._head_w, h)) + self._head_b
+        return float(self._head_w.dot(h)) + self._head_b

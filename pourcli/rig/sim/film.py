@@ -29,6 +29,7 @@ class LipFilm:
         self._density_g_mm3 = material.density_g_per_ml / 1000.0
         self.width_mm = 0.0
         self.volume_mm3 = 0.0
+        self._k = 0.0  # the drain's k at the wetted width: dV/dt = -k V^3
 
     @property
     def mass_g(self) -> float:
@@ -36,16 +37,18 @@ class LipFilm:
 
     def step(self, inflow_g: float, wetted_width_mm: float, dt: float) -> float:
         """Take `inflow_g` from the lip for `dt` seconds; return the mass (g) that drained into the stream."""
-        self.width_mm = max(self.width_mm, wetted_width_mm, MIN_WIDTH_MM if inflow_g > 0.0 else 0.0)
-        if self.width_mm == 0.0:
+        width = max(self.width_mm, wetted_width_mm, MIN_WIDTH_MM if inflow_g > 0.0 else 0.0)
+        if width != self.width_mm:  # (it only grows: the drain constant below changes with it)
+            self.width_mm = width
+            self._k = G_MM_S2 / (3.0 * self._nu * width**2 * self._length_mm**3)
+        if width == 0.0:
             return inflow_g
         v0 = self.volume_mm3 + inflow_g / self._density_g_mm3
         if v0 <= EMPTY_MM3:
             self.volume_mm3 = 0.0
             return v0 * self._density_g_mm3
         # Implicit Euler: v = v0 - dt k v^3, solved by Newton from v0 (monotone, converges from above).
-        k = G_MM_S2 / (3.0 * self._nu * self.width_mm**2 * self._length_mm**3)
-        c = dt * k
+        c = dt * self._k
         x = c * v0 * v0
         if x < 0.01:  # a thin film: the series of the root, v0 (1 - x + 3 x^2 - 12 x^3), to < 1e-6
             v = v0 * (1.0 - x * (1.0 - x * (3.0 - 12.0 * x)))

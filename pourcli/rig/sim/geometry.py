@@ -124,7 +124,12 @@ class TiltTables:
 
     def lip_integrals_at(self, i: int, f: float, h_mm: float) -> tuple[float, float]:
         """(G_in, G_visc) at row (i, f) and head h."""
-        k, u = self._k(h_mm)
+        h_max = self.h_max  # (`_k`, inlined: a glugging bottle asks twice per step)
+        x = math.sqrt((h_mm if h_mm < h_max else h_max) / h_max) * HEAD_POINTS if h_mm > 0.0 else 0.0
+        k = int(x)
+        if k > HEAD_POINTS - 1:
+            k = HEAD_POINTS - 1
+        u = x - k
         a0, a1 = self.g_inertial[i], self.g_inertial[i + 1]
         b0, b1 = self.g_viscous[i], self.g_viscous[i + 1]
         a = a0[k] + u * (a0[k + 1] - a0[k])
@@ -133,7 +138,12 @@ class TiltTables:
         return g_in, b + f * (b1[k] + u * (b1[k + 1] - b1[k]) - b)
 
     def width_at(self, i: int, f: float, h_mm: float) -> float:
-        k, u = self._k(h_mm)
+        h_max = self.h_max  # (`_k`, inlined)
+        x = math.sqrt((h_mm if h_mm < h_max else h_max) / h_max) * HEAD_POINTS if h_mm > 0.0 else 0.0
+        k = int(x)
+        if k > HEAD_POINTS - 1:
+            k = HEAD_POINTS - 1
+        u = x - k
         r0, r1 = self.width[i], self.width[i + 1]
         a = r0[k] + u * (r0[k + 1] - r0[k])
         return a + f * (r1[k] + u * (r1[k + 1] - r1[k]) - a)

@@ -150,7 +150,8 @@ class LiquidPool:
         self.gauge_pa = 0.0
 
     def _lip_flow(self, i: int, f: float, h: float) -> float:
-        return self._blend(*self.tables.lip_integrals_at(i, f, h))
+        g_in, g_visc = self.tables.lip_integrals_at(i, f, h)
+        return self._blend(g_in, g_visc)
 
     def _blend(self, g_in: float, g_visc: float) -> float:
         """The lip flow (mL/s) from its integrals: inertial and viscous limits blended, 1/q = 1/q_in + 1/q_v."""

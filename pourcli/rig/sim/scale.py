@@ -348,7 +348,7 @@ class SimScale:
         p, z = self._p, self._z
         z[p + 1:p + 1 + n] = load
         m = self._blocks.get(n)
-        out = np.dot(self._fast_block(n) if m is None else m, z[:p + 1 + n])  # in resolution steps
+        out = (self._fast_block(n) if m is None else m).dot(z[:p + 1 + n])  # in resolution steps
         z[:p] = out[2 * n:]
         dest = self._values[i:i + n]
         # y (1 + k y) (the quadratic nonlinearity) + drift and noise, rounded to whole resolution steps
