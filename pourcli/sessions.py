@@ -27,6 +27,7 @@ from pourcli import workspace
 from pourcli.errors import BadInput, OperationFailed
 
 if TYPE_CHECKING:
+    import h5py
     import numpy as np
 
 # h5py and numpy are imported where trial data is read or written: a listing served from the
@@ -345,7 +346,6 @@ def rescue_dir() -> Path:
 
 def _write_into(session: Path, trial: Trial) -> Path:
     import h5py
-    import numpy as np
 
     session.mkdir(parents=True, exist_ok=True)
     tmp = session / f".tmp-{os.getpid()}-{id(trial)}.h5"
@@ -360,11 +360,9 @@ def _write_into(session: Path, trial: Trial) -> Path:
             for name, value in trial.extra.items():
                 attrs[name] = value
             for name in (*TICK_DATASETS, *RAW_DATASETS):
-                data = np.asarray(getattr(trial, name), dtype=np.float64)
-                f.create_dataset(name, data=data, compression="gzip", compression_opts=4)
+                _write_dataset(f, name, getattr(trial, name))
             if len(trial.true_poured_tick_g):
-                data = np.asarray(trial.true_poured_tick_g, dtype=np.float64)
-                f.create_dataset(TRUTH_DATASET, data=data, compression="gzip", compression_opts=4)
+                _write_dataset(f, TRUTH_DATASET, trial.true_poured_tick_g)
             f.flush()
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
@@ -379,6 +377,16 @@ def _write_into(session: Path, trial: Trial) -> Path:
     finally:
         tmp.unlink(missing_ok=True)
     return final
+
+
+def _write_dataset(f: h5py.File, name: str, values: np.ndarray) -> None:
+    """A float64 dataset, gzip level 4, in one chunk: h5py's own guess cuts a pour's raw stream into
+    ~16 chunks, each deflated with a zlib set up anew (a quarter of the write's CPU time)."""
+    import numpy as np
+
+    data = np.asarray(values, dtype=np.float64)
+    chunks = (len(data),) if len(data) else True  # (an empty dataset cannot have a chunk of its length)
+    f.create_dataset(name, data=data, compression="gzip", compression_opts=4, chunks=chunks)
 
 
 def read_trial(path: str | Path) -> Trial:
