@@ -151,7 +151,9 @@ class LiquidPool:
 
     def _lip_flow(self, i: int, f: float, h: float) -> float:
         g_in, g_visc = self.tables.lip_integrals_at(i, f, h)
-        return self._blend(g_in, g_visc)
+        q_in = self._cd * g_in  # (`_blend`, inlined: the glug asks once per step)
+        q_v = g_visc / self._nu
+        return q_in * q_v / (q_in + q_v) if q_in > 0.0 and q_v > 0.0 else 0.0
 
     def _blend(self, g_in: float, g_visc: float) -> float:
         """The lip flow (mL/s) from its integrals: inertial and viscous limits blended, 1/q = 1/q_in + 1/q_v."""

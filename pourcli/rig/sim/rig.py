@@ -42,6 +42,7 @@ SPLASH_BLOCK = 4096
 QUIET_BLOCK = 256  # samples of one standing load, sliced per advance
 SAMPLE_AXIS = 65536  # raw sample numbers kept as floats for the interpolation (a minute at 1 kHz; grows)
 MIN_SPLASH_G = 0.01  # below this impact force (a drip) there is no splash
+RADIANS = math.pi / 180.0  # math.radians' factor, without its call
 
 
 @dataclass(frozen=True)
@@ -278,7 +279,7 @@ class SimRig:
             if film is not None:
                 out_g = film.step(out_g, source.wetted_width_mm, step)
             if out_g > 0.0:
-                stream.release(t, out_g, source.jet_m_s * max(0.0, -math.cos(math.radians(theta))), step)
+                stream.release(t, out_g, source.jet_m_s * max(0.0, -math.cos(theta * RADIANS)), step)
             if stream.in_flight_g > 0.0:
                 landed_g, momentum = stream.land(t)
                 received += landed_g
