@@ -5,9 +5,8 @@ from __future__ import annotations
 from typing import Annotated
 
 import typer
-from rich.table import Table
 
-from pourcli.cli.output import print_json, stdout
+from pourcli.cli.output import print_columns, print_json
 from pourcli.containers import load_library
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON document.")]
@@ -34,12 +33,13 @@ def containers(json: JsonOpt = False) -> None:
     if json:
         print_json(rows)
         return
-    table = Table("id", "H (mm)", "D (mm)", "capacity (mL)", "shape", "set", title="Source containers")
+    lines = []
     for r in rows:
         sets = "/".join(s for s, on in (("training", r["training"]), ("evaluation", r["evaluation"])) if on) or "user"
         shape = "bottle" if r["bottle"] else "cup"
-        table.add_row(r["id"], f"{r['H_mm']:.0f}", f"{r['D_mm']:.0f}", f"{r['capacity_ml']:.0f}", shape, sets)
-    stdout.print(table)
+        lines.append((r["id"], f"{r['H_mm']:.0f}", f"{r['D_mm']:.0f}", f"{r['capacity_ml']:.0f}", shape, sets))
+    print_columns("Source containers", ("id", "H (mm)", "D (mm)", "capacity (mL)", "shape", "set"), lines,
+                  right=frozenset({1, 2, 3}))
 
 
 def materials(json: JsonOpt = False) -> None:
@@ -60,12 +60,13 @@ def materials(json: JsonOpt = False) -> None:
     if json:
         print_json(rows)
         return
-    table = Table("id", "kind", "density (g/mL)", "viscosity (cP)", "repose (deg)", "unit", title="Materials")
+    lines = []
     for r in rows:
         visc = "" if r["viscosity_cP"] is None else f"{r['viscosity_cP']:g}"
         repose = "" if r["repose_deg"] is None else f"{r['repose_deg']:g}"
-        table.add_row(r["id"], r["kind"], f"{r['density_g_per_ml']:g}", visc, repose, r["unit"])
-    stdout.print(table)
+        lines.append((r["id"], r["kind"], f"{r['density_g_per_ml']:g}", visc, repose, r["unit"]))
+    print_columns("Materials", ("id", "kind", "density (g/mL)", "viscosity (cP)", "repose (deg)", "unit"), lines,
+                  right=frozenset({2, 3, 4}))
 
 
 def register(app: typer.Typer) -> None:

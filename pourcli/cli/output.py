@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+from collections.abc import Sequence
 
 from rich.console import Console
 
@@ -46,6 +47,18 @@ def printed_json() -> bool:
 
 def reset() -> None:
     _printed.clear()
+
+
+def print_columns(title: str, header: Sequence[str], rows: Sequence[Sequence[str]],
+                  right: frozenset[int] = frozenset()) -> None:
+    """A titled table as aligned plain columns (the `right` ones right-aligned) on stdout: a rich
+    table costs ~25 ms to lay out even for the ten rows of a library listing."""
+    widths = [max(len(str(c)) for c in column) for column in zip(header, *rows, strict=True)]
+    line = "  ".join(f"{{:{'>' if k in right else '<'}{w}}}" for k, w in enumerate(widths))
+    stdout.print(title, style="bold", markup=False, highlight=False)
+    stdout.print(line.format(*header).rstrip(), style="bold", markup=False, highlight=False)
+    sys.stdout.write("".join(line.format(*r).rstrip() + "\n" for r in rows))
+    sys.stdout.flush()
 
 
 def is_interactive() -> bool:
