@@ -22,7 +22,7 @@ import atexit
 import multiprocessing
 import os
 import signal
-from collections.abc import Generator, Sequence
+from collections.abc import Callable, Generator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
@@ -51,12 +51,18 @@ def can_pool(policy: Policy, rig: RigSettings, n: int, watched: bool) -> bool:
 
 
 def pooled_pours(policy: Policy, tasks: Sequence[PourTask], seeds: Sequence[int], *, rig: RigSettings,
-                 loop: LoopConfig, kind: str) -> Generator[Trial, None, None]:
-    """The trials of the pours of `tasks`, poured in the worker processes, yielded in order."""
+                 loop: LoopConfig, kind: str, meanwhile: Callable[[], None] | None = None,
+                 ) -> Generator[Trial, None, None]:
+    """The trials of the pours of `tasks`, poured in the worker processes, yielded in order.
+
+    `meanwhile` runs in this process once every pour is handed out (the workers are forked by then).
+    """
     env = {name: os.environ.get(name) for name in _ENVIRONMENT}
     futures: list[Future[Trial]] = [_workers().submit(_pour_one, policy, task, seed, rig, loop, kind, env)
                                     for task, seed in zip(tasks, seeds, strict=True)]
     try:
+        if meanwhile is not None:
+            meanwhile()
         for future in futures:
             try:
                 yield future.result()

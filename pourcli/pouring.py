@@ -188,8 +188,12 @@ def pour_amounts(
     loop: LoopConfig | None = None,
     on_pour: Callable[[PourResult], None] | None = None,
     watch: Watch | None = None,
+    meanwhile: Callable[[], None] | None = None,
 ) -> list[PourResult]:
     """Pour each requirement once with `policy`, writing `kind` trials to `session`.
+
+    `meanwhile`: work for this process while the pours run side by side in the workers (not called
+    when they pour one by one, here).
 
     A pour stopped by the operator (Ctrl-C, SIGTERM, abort) raises PourStopped: its trial is on
     disk (status aborted) but is not part of the result, so a resumed run pours it again.
@@ -200,7 +204,7 @@ def pour_amounts(
     rig, loop = rig or RigSettings(), loop or LoopConfig()
     tasks = [PourTask(container, material, material.to_grams(a.initial), material.to_grams(a.target))
              for a in amounts]
-    pooled = (pour_pool.pooled_pours(policy, tasks, seeds, rig=rig, loop=loop, kind=kind)
+    pooled = (pour_pool.pooled_pours(policy, tasks, seeds, rig=rig, loop=loop, kind=kind, meanwhile=meanwhile)
               if pour_pool.can_pool(policy, rig, len(tasks), watched=watch is not None) else None)
     out = []
     try:

@@ -180,7 +180,8 @@ def _practice(
         if len(it.requirements) >= total:  # all chosen already (random plan): one list, side by side on the sim
             pour_amounts(policy, container, material, it.requirements[done:total],
                          [practice_seed(cfg.seed, it.index, k) for k in range(done, total)], session=session,
-                         kind="practice", rig=rig, loop=loop, on_pour=keep, watch=listen.watch)
+                         kind="practice", rig=rig, loop=loop, on_pour=keep, watch=listen.watch,
+                         meanwhile=_warm_up_training)
         for k in range(len(it.pours), total):
             if k == len(it.requirements):  # active plan: choose it now, from every practice so far
                 it.requirements.append(_next_active(state, it, container, material, cfg))
@@ -191,6 +192,13 @@ def _practice(
         it.mean_error = error_stats(it.pours).mu_e
         save(None)
         listen.iteration_done(it, cfg.threshold if cfg.mode == "gradual" else None, material.unit)
+
+
+def _warm_up_training() -> None:
+    """The fine-tune's start-up (torch, the compiled kernels) while the practices pour side by side."""
+    from pourcli.learn.train import warm_up
+
+    warm_up()
 
 
 def _next_active(state: RunState, it: Iteration, container: Container, material: Material,

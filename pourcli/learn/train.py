@@ -41,7 +41,7 @@ from pourcli.learn.registry import (
     next_model_id,
     save_model,
 )
-from pourcli.policy.lstm import HELD_FEATURES, Normalization
+from pourcli.policy.lstm import HELD_FEATURES, N_FEATURES, Normalization
 from pourcli.sessions import Trial, TrialError
 
 # From scratch: 3e-3, not the paper's 1e-3. Full-batch Adam takes one step per epoch, and at 1e-3 the
@@ -352,6 +352,15 @@ def train_model(
     parent = load_model(parent_id) if parent_id else None
     trained = _train_and_save(trials, model_id=model_id, config=config, parent=parent, on_epoch=on_epoch)
     return replace(trained, skipped=[f"{u.path.name}: unreadable ({u.reason})" for u in unreadable] + trained.skipped)
+
+
+def warm_up() -> None:
+    """Load what a fine-tune needs before it starts: this module's imports (torch) and the compiled
+    step loops, which numba reads from its cache on their first call in a process (together ~2 s).
+    GSSP calls it while its practices pour in the worker processes, instead of after them."""
+    net = PouringNet(hidden_size=2)
+    y_train, y_val = net.forward_pair(torch.zeros(2, 1, N_FEATURES), [2])
+    (y_train.sum() + y_val.sum()).backward()
 
 
 def fine_tune(

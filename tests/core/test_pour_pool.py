@@ -23,9 +23,12 @@ def _pour_all(tmp_path, name: str, pooled: bool, monkeypatch) -> list[sessions.T
     assert pour_pool.can_pool(registry.load_model("M0").policy(), RigSettings(), len(AMOUNTS), False) is pooled
     folder = tmp_path / name
     folder.mkdir()
+    meanwhile = []  # the work for this process while the workers pour: once, side by side only
     results = pour_amounts(registry.load_model("M0").policy(), lib.container("red-cup"), lib.material("water"),
-                           AMOUNTS, SEEDS, session=folder, kind="practice")
+                           AMOUNTS, SEEDS, session=folder, kind="practice",
+                           meanwhile=lambda: meanwhile.append(len(list(folder.glob("*.h5")))))
     assert [r.target for r in results] == [a.target for a in AMOUNTS]
+    assert meanwhile == ([0] if pooled else [])  # before any trial is written
     return [sessions.read_trial(p) for p in sorted(folder.glob("*.h5"))]
 
 
