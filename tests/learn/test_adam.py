@@ -1,4 +1,4 @@
-"""The hand-written Adam is torch's: same weights to the bit, without importing torch._dynamo."""
+"""The hand-written Adam is torch's (same weights to the bit, without importing torch._dynamo); the warm-up."""
 
 from __future__ import annotations
 
@@ -39,3 +39,13 @@ def test_training_does_not_import_the_compiler() -> None:
             "(p ** 2).sum().backward(); opt.step()\nprint('torch._dynamo' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_warm_up_loads_the_compiled_kernels() -> None:
+    """GSSP's `meanwhile`: after it a fine-tune finds the kernels' machine code loaded in this process."""
+    code = ("from pourcli.learn import cell_kernels\nfrom pourcli.learn.train import warm_up\n"
+            "loaded = lambda: sum(len(getattr(f, 'signatures', ())) for f in vars(cell_kernels).values())\n"
+            "before = loaded(); warm_up(); print(before, loaded())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    before, after = map(int, out.stdout.split())
+    assert before == 0 < after
