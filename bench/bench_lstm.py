@@ -19,6 +19,7 @@ import argparse
 import copy
 import importlib.util
 import statistics
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -162,11 +163,21 @@ def fine_tune_phases_ms(net_classes: dict[str, type[PouringNet]], repeats: int) 
 
 
 def load_net_class(checkout: Path) -> type[PouringNet]:
-    """`PouringNet` of another checkout's learn/peephole.py (the rest of pourcli is this one's)."""
-    spec = importlib.util.spec_from_file_location("peephole_against", checkout / "pourcli" / "learn" / "peephole.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.PouringNet
+    """`PouringNet` of another checkout's learn/peephole.py, on its own learn/cell_kernels.py (the rest of
+    pourcli is this one's)."""
+    learn = sys.modules["pourcli.learn"]
+    ours = learn.cell_kernels
+    modules = {}
+    try:
+        for name in ("cell_kernels", "peephole"):
+            path = checkout / "pourcli" / "learn" / f"{name}.py"
+            spec = importlib.util.spec_from_file_location(f"against_{name}", path)
+            modules[name] = sys.modules[spec.name] = importlib.util.module_from_spec(spec)  # numba's cache imports it
+            spec.loader.exec_module(modules[name])
+            learn.cell_kernels = modules["cell_kernels"]  # what its peephole.py imports
+    finally:
+        learn.cell_kernels = ours
+    return modules["peephole"].PouringNet
 
 
 def inference_latency_us(n_ticks: int) -> tuple[float, float]:

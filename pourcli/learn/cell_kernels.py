@@ -5,12 +5,20 @@ Each step of a 16-unit cell is ~1-2 us of arithmetic; issued as ~20 numpy/torch 
 
 Layout: the computed (step, column) pairs are packed in step order, step t's need[t] columns at
 rows off[t] .. off[t] + need[t] (`need` non-increasing: the sequences still going in a batch
-sorted longest first), so no padding is computed. A step's rows are contiguous: its
-pre-activations are one BLAS product (n, H + I + 1) x (H + I + 1, 4H), bias folded in, and the
-gates are stored gate-major (4, N, H), so the gate loop runs flat over the step's n x H (column,
-unit) entries and vectorizes (loops over 16 units or a step's few columns are too short: their
-scalar remainders cost ~20 ns an exp). The packing also makes the weight gradient one matmul
-over exactly the computed pairs (the caller's, in torch).
+sorted longest first), so no padding is computed. A step's rows are contiguous and each row holds
+its gates side by side, (i, f, g, o) x H: the pre-activations are one BLAS product
+(n, H + I + 1) x (H + I + 1, 4H), bias folded in, written where the activations go, and BPTT's
+d loss / d pre-activations of a step are the rows the next products read as they are.
+
+Two ends: `forward`/`backward` give and take h (T, B, H) (the cell alone); `forward_head`/
+`backward_head` put dropout and the linear head (H -> 1) on h inside the step loop and give and
+take the network's outputs y (T, B), with and without dropout, so h never leaves the kernels. The
+dropout mask is a hash of (seed, row, unit) (SplitMix64), drawn where it is used and kept for BPTT.
+
+The weight gradient sum over rows of da (x) [h(t-1), x(t), 1] is taken a block of rows at a time as
+BPTT produces them (one BLAS product per block, while da is still in cache), so da is never stored
+whole; the memory traffic (the saved activations, ~60 MB an epoch on the wine batch) is what such
+a step loop spends most on besides its exps.
 
 sigmoid and tanh go through `_exp_parts`, a branch-free exp that vectorizes (libm's exp does
 not, and numba's scalar tanh is ~50 ns): 1 ulp; the tanh, written with an expm1, is within a few
@@ -36,6 +44,15 @@ _LN2_HI = 6.93147180369123816490e-01  # ln 2 split so that k * _LN2_HI is exact 
 _LN2_LO = 1.90821492927058770002e-10
 # 1/k! for k = 1..13: the Taylor series of exp(r) - 1 on |r| <= ln(2)/2 to below 1e-17
 _C = tuple(1.0 / math.factorial(k) for k in range(1, 14))
+
+# SplitMix64 (Steele, Lea & Flood 2014): the k-th number of the stream seeded s is _mix(s + k * gamma)
+_GAMMA = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+# Rows per block of the weight gradient (da of the block's rows x their hz, one BLAS product while both
+# are in cache). Small enough that OpenBLAS keeps the product on this thread (23 x 64 x 128 is below its
+# m n k < 2^18 threshold): handed to its second thread on a busy 2-core machine, it took ~10x longer.
+_BLOCK_ROWS = 128
 
 
 @njit(inline="always", **_JIT)
@@ -69,20 +86,51 @@ def _tanh(x: float) -> float:
     return math.copysign(-m / (2.0 + m), x)
 
 
-@njit(**_JIT)
-def _tiled(p: np.ndarray, width: int) -> np.ndarray:
-    """p (H,) repeated for `width` columns: a step's (column, unit) entries, flat."""
-    out = np.empty(width * p.size)
-    for j in range(width):
-        out[j * p.size : (j + 1) * p.size] = p
-    return out
+@njit(inline="always", **_JIT)
+def _uniform_bits(seed: np.uint64, k: int) -> np.uint64:
+    """The k-th number (k >= 0) of the SplitMix64 stream seeded `seed`, top 53 bits: uniform in [0, 2^53)."""
+    z = seed + np.uint64(k + 1) * _GAMMA
+    z = (z ^ (z >> np.uint64(30))) * _M1
+    z = (z ^ (z >> np.uint64(27))) * _M2
+    return (z ^ (z >> np.uint64(31))) >> np.uint64(11)
+
+
+def keep_threshold(p: float) -> int:
+    """The mask keeps a unit where its 53 uniform bits are >= this: with probability 1 - p (p * 2^53 rounded up)."""
+    return math.ceil(p * 2.0**53)
 
 
 @njit(inline="always", **_JIT)
-def _gate_rows(a: np.ndarray, row: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Rows row .. row + n of each gate of a (4, N, H), flat."""
-    return (a[0, row : row + n].reshape(-1), a[1, row : row + n].reshape(-1), a[2, row : row + n].reshape(-1),
-            a[3, row : row + n].reshape(-1))
+def _step(t: int, x: np.ndarray, hz: np.ndarray, act: np.ndarray, c: np.ndarray, tanh_c: np.ndarray,
+          w_gates: np.ndarray, peeps: np.ndarray, need: np.ndarray, off: np.ndarray, h: np.ndarray,
+          zero: np.ndarray) -> None:
+    """Step t of the recurrence on its need[t] rows: act, c and tanh_c, h(t) into h (n, H) and into the
+    h(t-1) part of step t + 1's hz rows. zero (H,): c(-1)."""
+    n_h, n_in = c.shape[1], x.shape[2]
+    n, row = need[t], off[t]
+    prev = off[t - 1] if t > 0 else row
+    for j in range(n):
+        if t == 0:
+            hz[row + j, :n_h] = 0.0  # h(-1)
+        hz[row + j, n_h : n_h + n_in] = x[t, j]
+        hz[row + j, n_h + n_in] = 1.0
+    np.dot(hz[row : row + n], w_gates, act[row : row + n])  # the pre-activations, activated in place
+    p_i, p_f, p_o = peeps[0], peeps[1], peeps[2]
+    for j in range(n):
+        a, c_new, th_new, h_new = act[row + j], c[row + j], tanh_c[row + j], h[j]
+        c_prev = c[prev + j] if t > 0 else zero
+        for u in range(n_h):  # i and f see c(t-1), o sees c(t)
+            i = _sigmoid(a[u] + p_i[u] * c_prev[u])
+            f = _sigmoid(a[n_h + u] + p_f[u] * c_prev[u])
+            g = _tanh(a[2 * n_h + u])
+            cc = f * c_prev[u] + i * g
+            o = _sigmoid(a[3 * n_h + u] + p_o[u] * cc)
+            th = _tanh(cc)
+            a[u], a[n_h + u], a[2 * n_h + u], a[3 * n_h + u] = i, f, g, o
+            c_new[u], th_new[u], h_new[u] = cc, th, o * th
+    if t + 1 < need.size:
+        nxt = off[t + 1]
+        hz[nxt : nxt + need[t + 1], :n_h] = h[: need[t + 1]]
 
 
 @njit(**_JIT)
@@ -90,105 +138,176 @@ def forward(
     x: np.ndarray, out: np.ndarray, hz: np.ndarray, act: np.ndarray, c: np.ndarray, tanh_c: np.ndarray,
     w_gates: np.ndarray, peeps: np.ndarray, need: np.ndarray, off: np.ndarray,
 ) -> None:
-    """The forward recurrence: x (T, B, I) in, h into out (T, H, B) (zeroed by the caller), and per
-    row: hz (N, H + I + 1) = [h(t-1), x(t), 1] (zeroed by the caller: h(-1) = 0), act (4, N, H)
-    the gate activations (i, f, g, o), c (N, H) c(t), tanh_c (N, H) tanh(c(t)).
+    """The forward recurrence: x (T, B, I) in, h into out (T, B, H) (zeroed by the caller), and per
+    row: hz (N, H + I + 1) = [h(t-1), x(t), 1], act (N, 4H) the gate activations (i, f, g, o) x H,
+    c (N, H) c(t), tanh_c (N, H) tanh(c(t)).
 
     w_gates (H + I + 1, 4H) = [weight_hh | weight_ih | bias]^T, so a step's pre-activations but
     the peepholes' terms are one product; peeps (3, H): i, f, o.
     """
-    n_h, n_in = c.shape[1], x.shape[2]
-    width = need[0] if need.size else 0
-    pre, pre_rows = np.empty(4 * width * n_h), np.empty((width, 4 * n_h))
-    # the peepholes tiled over a step's columns, so the gate loop runs flat over (column, unit)
-    p_i, p_f, p_o = _tiled(peeps[0], width), _tiled(peeps[1], width), _tiled(peeps[2], width)
-    zero = np.zeros(width * n_h)
-    c_flat, tanh_c_flat, h_step = c.reshape(-1), tanh_c.reshape(-1), np.empty(width * n_h)
+    h, zero = np.empty((need[0] if need.size else 0, c.shape[1])), np.zeros(c.shape[1])
+    for t in range(need.size):
+        if need[t] == 0:
+            break
+        _step(t, x, hz, act, c, tanh_c, w_gates, peeps, need, off, h, zero)
+        out[t, : need[t]] = h[: need[t]]
+
+
+@njit(**_JIT)
+def forward_head(
+    x: np.ndarray, y: np.ndarray, keep: np.ndarray, hz: np.ndarray, act: np.ndarray, c: np.ndarray,
+    tanh_c: np.ndarray, w_gates: np.ndarray, peeps: np.ndarray, head: np.ndarray, threshold: int, seed: int,
+    need: np.ndarray, off: np.ndarray,
+) -> None:
+    """`forward` with dropout and the linear head on h, h itself not kept: y (2, T, B) (the bias, set by
+    the caller, where no step ran) gets y(t) with dropout in y[0] and without in y[1]; keep (N, H) the
+    mask, 1 kept, 0 dropped.
+
+    head (H + 1) = [weight, bias]; a unit is kept where its number of the stream `seed` (the
+    row's, unit by unit) is >= `threshold` (`keep_threshold`), and then scaled by 1 / (1 - p).
+    """
+    n_h = c.shape[1]
+    h, zero = np.empty((need[0] if need.size else 0, n_h)), np.zeros(n_h)
+    w, bias = head[:n_h], head[n_h]
+    threshold_u, seed_u = np.uint64(threshold), np.uint64(seed)
+    scale = 2.0**53 / (2.0**53 - threshold)  # 1 / (1 - p) for the p the threshold stands for
+    keep_flat = keep.reshape(-1)
     for t in range(need.size):
         n, row = need[t], off[t]
         if n == 0:
             break
-        size = n * n_h
+        _step(t, x, hz, act, c, tanh_c, w_gates, peeps, need, off, h, zero)
+        for e in range(row * n_h, (row + n) * n_h):  # flat over the step's (column, unit): vectorizes
+            keep_flat[e] = _uniform_bits(seed_u, e) >= threshold_u
         for j in range(n):
-            for k in range(n_in):
-                hz[row + j, n_h + k] = x[t, j, k]
-            hz[row + j, n_h + n_in] = 1.0
-        np.dot(hz[row : row + n], w_gates, pre_rows[:n])  # (n, 4H), then gate-major for the flat loop
-        a = pre[: 4 * size].reshape((4, n, n_h))
-        for j in range(n):
-            for q in range(4):
-                for u in range(n_h):
-                    a[q, j, u] = pre_rows[j, q * n_h + u]
-        a_i, a_f, a_g, a_o = _gate_rows(a, 0, n)
-        i_, f_, g_, o_ = _gate_rows(act, row, n)
-        c_prev = c_flat[off[t - 1] * n_h : off[t - 1] * n_h + size] if t > 0 else zero[:size]
-        c_new, th_new = c_flat[row * n_h : row * n_h + size], tanh_c_flat[row * n_h : row * n_h + size]
-        for e in range(size):  # i and f see c(t-1), o sees c(t)
-            i = _sigmoid(a_i[e] + p_i[e] * c_prev[e])
-            f = _sigmoid(a_f[e] + p_f[e] * c_prev[e])
-            g = _tanh(a_g[e])
-            cc = f * c_prev[e] + i * g
-            o = _sigmoid(a_o[e] + p_o[e] * cc)
-            th = _tanh(cc)
-            i_[e], f_[e], g_[e], o_[e], c_new[e], th_new[e], h_step[e] = i, f, g, o, cc, th, o * th
-        h = h_step[:size].reshape((n, n_h))
-        if t + 1 < need.size:
-            hz[off[t + 1] : off[t + 1] + need[t + 1], :n_h] = h[: need[t + 1]]
+            kept, whole, m = 0.0, 0.0, keep[row + j]
+            for u in range(n_h):
+                wh = w[u] * h[j, u]
+                whole += wh
+                kept += wh * m[u]
+            y[0, t, j] = bias + scale * kept
+            y[1, t, j] = bias + whole
+
+
+@njit(inline="always", **_JIT)
+def _scratch(width: int, n_h: int, n_z: int) -> tuple[np.ndarray, ...]:
+    """BPTT's working arrays: dh, back (width, H); the da block (rows, 4H); carry (width, H), d loss / d c(t)
+    through step t + 1; sums (4, width, H) per (column, unit); part (H + I + 1, 4H); zero (H,)."""
+    return (np.empty((width, n_h)), np.empty((width, n_h)), np.empty((max(width, _BLOCK_ROWS), 4 * n_h)),
+            np.zeros((width, n_h)), np.zeros((4, width, n_h)), np.empty((n_z, 4 * n_h)), np.zeros(n_h))
+
+
+@njit(inline="always", **_JIT)
+def _flush(grad_w: np.ndarray, hz: np.ndarray, block: np.ndarray, lo: int, hi: int, part: np.ndarray) -> None:
+    """grad_w += hz[lo:hi]^T da of those rows (the block's last hi - lo rows)."""
+    if hi > lo:
+        np.dot(hz[lo:hi].T, block[block.shape[0] - (hi - lo) :], part)
+        grad_w += part
+
+
+@njit(inline="always", **_JIT)
+def _back_step(
+    t: int, lo: int, hi: int, dh: np.ndarray, back: np.ndarray, block: np.ndarray, carry: np.ndarray,
+    sums: np.ndarray, part: np.ndarray, zero: np.ndarray, grad_w: np.ndarray, hz: np.ndarray, act: np.ndarray,
+    c: np.ndarray, tanh_c: np.ndarray, w_hh: np.ndarray, peeps: np.ndarray, need: np.ndarray, off: np.ndarray,
+) -> tuple[int, int]:
+    """BPTT through step t, given dh (n, H) d loss / d h(t) from the outputs: adds the recurrence's share,
+    writes the step's da rows below the block's (flushing the block into grad_w first if they do not
+    fit), updates carry and the peepholes' sums. The block holds rows lo .. hi; returns the new lo, hi."""
+    n_h, rows = c.shape[1], block.shape[0]
+    n, row = need[t], off[t]
+    n_next = need[t + 1] if t + 1 < need.size else 0
+    if n_next > 0:  # dh(t) += da(t + 1) weight_hh, on the columns step t + 1 ran: one product
+        start = rows - (hi - lo)
+        np.dot(block[start : start + n_next], w_hh, back[:n_next])
+        dh[:n_next] += back[:n_next]
+    if hi - row > rows:
+        _flush(grad_w, hz, block, lo, hi, part)
+        hi = lo
+    lo = row
+    base = rows - (hi - lo)
+    prev = off[t - 1] if t > 0 else row
+    p_i, p_f, p_o = peeps[0], peeps[1], peeps[2]
+    for j in range(n):
+        a, d, th_now, c_now = act[row + j], block[base + j], tanh_c[row + j], c[row + j]
+        c_prev = c[prev + j] if t > 0 else zero
+        cj, dhj, s_i, s_f, s_o = carry[j], dh[j], sums[0, j], sums[1, j], sums[2, j]
         for u in range(n_h):
-            for j in range(n):
-                out[t, u, j] = h[j, u]
+            i, f, g, o, th = a[u], a[n_h + u], a[2 * n_h + u], a[3 * n_h + u], th_now[u]
+            dao = dhj[u] * th * o * (1.0 - o)
+            dc = dhj[u] * o * (1.0 - th * th) + dao * p_o[u] + cj[u]
+            dai = dc * g * i * (1.0 - i)
+            daf = dc * c_prev[u] * f * (1.0 - f)
+            d[u], d[n_h + u], d[2 * n_h + u], d[3 * n_h + u] = dai, daf, dc * i * (1.0 - g * g), dao
+            cj[u] = dc * f + dai * p_i[u] + daf * p_f[u]
+            s_i[u] += dai * c_prev[u]
+            s_f[u] += daf * c_prev[u]
+            s_o[u] += dao * c_now[u]
+    return lo, hi
 
 
 @njit(**_JIT)
 def backward(
-    da: np.ndarray, grad_peep: np.ndarray, grad_out: np.ndarray, act: np.ndarray, c: np.ndarray,
-    tanh_c: np.ndarray, w_hh: np.ndarray, peeps: np.ndarray, need: np.ndarray, off: np.ndarray,
+    grad_w: np.ndarray, grad_peep: np.ndarray, grad_x: np.ndarray, grad_out: np.ndarray, hz: np.ndarray,
+    act: np.ndarray, c: np.ndarray, tanh_c: np.ndarray, w_gates: np.ndarray, peeps: np.ndarray,
+    need: np.ndarray, off: np.ndarray,
 ) -> None:
-    """BPTT through the recurrence: fills da (4, N, H), d loss / d pre-activations (i, f, g, o) of
-    each row, from grad_out (T, H, B), d loss / d h; and grad_peep (3, H), the peepholes' gradients."""
-    n_h = c.shape[1]
-    width = need[0] if need.size else 0
-    p_i, p_f, p_o = _tiled(peeps[0], width), _tiled(peeps[1], width), _tiled(peeps[2], width)
-    zero = np.zeros(width * n_h)
-    dh, back, da_rows = np.empty((width, n_h)), np.empty((width, n_h)), np.empty((width, 4 * n_h))
-    carry = np.zeros(width * n_h)  # d loss / d c(t) through step t + 1 (its f and the i, f peepholes)
-    sums = np.zeros((3, width * n_h))  # the peepholes' gradients per (column, unit), summed at the end
-    dh_flat, c_flat, tanh_c_flat = dh.reshape(-1), c.reshape(-1), tanh_c.reshape(-1)
+    """BPTT from grad_out (T, B, H), d loss / d h: grad_w (H + I + 1, 4H) the gradient of w_gates
+    (zeroed by the caller), grad_peep (3, H) the peepholes'; and, unless it is empty, grad_x (T, B, I)
+    (zeroed by the caller)."""
+    width, n_h = (need[0] if need.size else 0), c.shape[1]
+    dh, back, block, carry, sums, part, zero = _scratch(width, n_h, hz.shape[1])
+    w_hh, w_x = np.ascontiguousarray(w_gates[:n_h].T), np.ascontiguousarray(w_gates[n_h:-1].T)
+    lo = hi = hz.shape[0]
+    for t in range(need.size - 1, -1, -1):
+        n = need[t]
+        if n == 0:
+            continue
+        dh[:n] = grad_out[t, :n]
+        lo, hi = _back_step(t, lo, hi, dh, back, block, carry, sums, part, zero, grad_w, hz, act, c, tanh_c, w_hh,
+                            peeps, need, off)
+        if grad_x.size:
+            base = block.shape[0] - (hi - lo)
+            np.dot(block[base : base + n], w_x, grad_x[t, :n])
+    _flush(grad_w, hz, block, lo, hi, part)
+    for k in range(3):
+        for j in range(width):
+            grad_peep[k] += sums[k, j]
+
+
+@njit(**_JIT)
+def backward_head(
+    grad_w: np.ndarray, grad_peep: np.ndarray, grad_head: np.ndarray, grad_x: np.ndarray, grad_y: np.ndarray,
+    keep: np.ndarray, hz: np.ndarray, act: np.ndarray, c: np.ndarray, tanh_c: np.ndarray, w_gates: np.ndarray,
+    peeps: np.ndarray, head: np.ndarray, threshold: int, need: np.ndarray, off: np.ndarray,
+) -> None:
+    """`backward` from grad_y (2, T, B), d loss / d y of `forward_head`'s two outputs: also grad_head
+    (H + 1) the head's weight and bias gradients (the bias's over every (step, column), run or not).
+    grad_w, grad_peep, grad_head and grad_x (unless empty) are zeroed by the caller."""
+    width, n_h = (need[0] if need.size else 0), c.shape[1]
+    dh, back, block, carry, sums, part, zero = _scratch(width, n_h, hz.shape[1])
+    w_hh, w_x = np.ascontiguousarray(w_gates[:n_h].T), np.ascontiguousarray(w_gates[n_h:-1].T)
+    w, scale = head[:n_h], 2.0**53 / (2.0**53 - threshold)
+    lo = hi = hz.shape[0]
     for t in range(need.size - 1, -1, -1):
         n, row = need[t], off[t]
         if n == 0:
             continue
-        size = n * n_h
-        for j in range(n):
+        for j in range(n):  # y = bias + w . (h * mask * scale), and without the mask: d / d h, d / d w
+            g_kept, g_whole, m, s_w = scale * grad_y[0, t, j], grad_y[1, t, j], keep[row + j], sums[3, j]
+            o, th = act[row + j, 3 * n_h :], tanh_c[row + j]
             for u in range(n_h):
-                dh[j, u] = grad_out[t, u, j]
-        n_next = need[t + 1] if t + 1 < need.size else 0
-        if n_next > 0:  # dh(t) += da(t + 1) weight_hh, on the columns step t + 1 ran: one product
-            rows_next = off[t + 1]
-            for j in range(n_next):
-                for q in range(4):
-                    for u in range(n_h):
-                        da_rows[j, q * n_h + u] = da[q, rows_next + j, u]
-            np.dot(da_rows[:n_next], w_hh, back[:n_next])
-            for j in range(n_next):
-                for u in range(n_h):
-                    dh[j, u] += back[j, u]
-        i_, f_, g_, o_ = _gate_rows(act, row, n)
-        d_i, d_f, d_g, d_o = _gate_rows(da, row, n)
-        c_prev = c_flat[off[t - 1] * n_h : off[t - 1] * n_h + size] if t > 0 else zero[:size]
-        c_now, th_now = c_flat[row * n_h : row * n_h + size], tanh_c_flat[row * n_h : row * n_h + size]
-        s_i, s_f, s_o = sums[0], sums[1], sums[2]
-        for e in range(size):
-            i, f, g, o, th, d = i_[e], f_[e], g_[e], o_[e], th_now[e], dh_flat[e]
-            dao = d * th * o * (1.0 - o)
-            dc = d * o * (1.0 - th * th) + dao * p_o[e] + carry[e]
-            dai = dc * g * i * (1.0 - i)
-            daf = dc * c_prev[e] * f * (1.0 - f)
-            d_i[e], d_f[e], d_g[e], d_o[e] = dai, daf, dc * i * (1.0 - g * g), dao
-            carry[e] = dc * f + dai * p_i[e] + daf * p_f[e]
-            s_i[e] += dai * c_prev[e]
-            s_f[e] += daf * c_prev[e]
-            s_o[e] += dao * c_now[e]
-    grad_peep[:] = 0.0
+                g = g_kept * m[u] + g_whole
+                dh[j, u] = w[u] * g
+                s_w[u] += o[u] * th[u] * g
+        lo, hi = _back_step(t, lo, hi, dh, back, block, carry, sums, part, zero, grad_w, hz, act, c, tanh_c, w_hh,
+                            peeps, need, off)
+        if grad_x.size:
+            base = block.shape[0] - (hi - lo)
+            np.dot(block[base : base + n], w_x, grad_x[t, :n])
+    _flush(grad_w, hz, block, lo, hi, part)
     for j in range(width):
-        grad_peep += sums[:, j * n_h : (j + 1) * n_h]
+        for k in range(3):
+            grad_peep[k] += sums[k, j]
+        grad_head[:n_h] += sums[3, j]
+    grad_head[n_h] = grad_y.sum()

@@ -1,9 +1,10 @@
 """The peephole LSTM network for training, with a hand-written BPTT in compiled step loops.
 
 Under autograd a Python loop over 520 steps builds ~15 tiny nodes per step, and even as ~20 numpy
-calls a step cost ~100-330 us against ~1-2 us of arithmetic. `PeepholeLSTMFunction` runs both
-recurrences in numba kernels (`cell_kernels`, float64) and does the whole-sequence work in torch:
-the weight gradients are one matmul over all steps.
+calls a step cost ~100-330 us against ~1-2 us of arithmetic. Both recurrences run in numba kernels
+(`cell_kernels`, float64): `PeepholeLSTMFunction` is the cell alone (x -> h), `PouringNetFunction`
+the whole network (x -> cell -> dropout -> head -> y, with and without dropout), h never leaving
+the kernels; torch only packs the weights and hands over arrays.
 
 Sequences are time-major (T, B, features), right-padded; the cell is causal, so padding after a
 sequence's end never reaches its valid steps, and only the loss needs a mask. Given the sequences'
@@ -14,6 +15,7 @@ batch sorted longest first (as `dataset.pad` makes it) computes its valid steps 
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Sequence
 
 import numpy as np
@@ -25,6 +27,70 @@ from pourcli.learn import cell_kernels
 from pourcli.policy.lstm import N_FEATURES
 
 
+class _StatePool:
+    """The per-row arrays of a pass (hz, act, c, tanh_c, keep), handed back once the pass is gone.
+
+    Fresh memory costs a page fault per 4 kB on first touch, ~1 ms a MB on this kind of machine: for
+    the ~35 MB of a wine-batch pass as much as its arithmetic. Training keeps two sets alive (epoch
+    k's outputs live on while epoch k + 1's pass runs); only the latest shape's are kept.
+    """
+
+    def __init__(self) -> None:
+        self._shape: tuple[int, int, int] | None = None
+        self._free: list[tuple[np.ndarray, ...]] = []
+
+    def take(self, rows: int, n: int, inputs: int) -> tuple[np.ndarray, ...]:
+        if (rows, n, inputs) == self._shape and self._free:
+            return self._free.pop()
+        return (np.empty((rows, n + inputs + 1)), np.empty((rows, 4 * n)), np.empty((rows, n)), np.empty((rows, n)),
+                np.empty((rows, n), dtype=np.uint8))
+
+    def give(self, shape: tuple[int, int, int], arrays: tuple[np.ndarray, ...]) -> None:
+        if shape != self._shape:
+            self._shape, self._free = shape, []
+        if len(self._free) < 2:
+            self._free.append(arrays)
+
+
+_POOL = _StatePool()
+
+
+class _Pass:
+    """What a forward leaves its backward: the per-row state (back to the pool when this is collected,
+    i.e. when autograd lets go of the pass), the float64 weights, need, off, x's shape and dtype."""
+
+    def __init__(self, x: torch.Tensor, weight_ih, weight_hh, bias, peep_i, peep_f, peep_o, need) -> None:
+        steps, batch, inputs = x.shape
+        n = weight_hh.shape[1]
+        self.need = np.full(steps, batch, dtype=np.int64) if need is None else need
+        self.off = np.concatenate(([0], np.cumsum(self.need)))  # step t's rows: off[t] .. off[t + 1]
+        shape = (int(self.off[-1]), n, inputs)
+        self.hz, self.act, self.c, self.tanh_c, self.keep = arrays = _POOL.take(*shape)
+        weakref.finalize(self, _POOL.give, shape, arrays)
+        w_cat = torch.cat((weight_hh, weight_ih, bias[:, None]), 1).detach()
+        self.w_gates = w_cat.to(torch.float64).t().contiguous().numpy()  # [weight_hh | weight_ih | bias]^T
+        self.peeps = torch.stack((peep_i, peep_f, peep_o)).detach().to(torch.float64).numpy()
+        self.x_shape, self.dtype = x.shape, x.dtype
+
+    def state(self) -> tuple[np.ndarray, ...]:
+        return self.hz, self.act, self.c, self.tanh_c
+
+    def cell_grads(self, grad_w: np.ndarray, grad_peep: np.ndarray, grad_x: np.ndarray) -> tuple[torch.Tensor, ...]:
+        """d x (None unless asked for), d weight_ih, d weight_hh, d bias, d peep_i, d peep_f, d peep_o."""
+        n, as_dtype = self.c.shape[1], lambda a: torch.from_numpy(a).to(self.dtype)
+        return (as_dtype(grad_x) if grad_x.size else None, as_dtype(grad_w[n:-1].T), as_dtype(grad_w[:n].T),
+                as_dtype(grad_w[-1]), *(as_dtype(g) for g in grad_peep))
+
+    def grad_buffers(self, needs_x: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Zeroed grad_w, grad_peep, and grad_x (empty unless asked for: only gradchecks ask)."""
+        return (np.zeros_like(self.w_gates), np.zeros_like(self.peeps),
+                np.zeros(self.x_shape if needs_x else (0, 0, 0)))
+
+
+def _f64(t: torch.Tensor) -> np.ndarray:
+    return t.detach().to(torch.float64).contiguous().numpy()
+
+
 class PeepholeLSTMFunction(torch.autograd.Function):
     """h(1..T) of a zero-initialised peephole LSTM over x (T, B, I); gate order i, f, g, o.
 
@@ -33,50 +99,52 @@ class PeepholeLSTMFunction(torch.autograd.Function):
 
     The kernels work in float64 whatever the dtype of x and the weights (the state is carried over
     up to ~1400 steps, and the cell's round-off stays far below the float32 inputs'); outputs and
-    gradients come back in that dtype. h is returned as a transposed view of a (T, H, B) tensor, the
-    layout `PouringNet`'s head and dropout mask work in (so the dropout draws are those of before).
+    gradients come back in that dtype.
     """
 
     @staticmethod
     def forward(ctx, x, weight_ih, weight_hh, bias, peep_i, peep_f, peep_o, need=None):
-        steps, batch, inputs = x.shape
-        n = weight_hh.shape[1]
-        need = np.full(steps, batch, dtype=np.int64) if need is None else need
-        off = np.concatenate(([0], np.cumsum(need)))  # step t's rows: off[t] .. off[t + 1]
-        rows, f64 = int(off[-1]), torch.float64
-        hz = torch.zeros(rows, n + inputs + 1, dtype=f64)  # [h(t-1), x(t), 1] of each row
-        act = torch.empty(4, rows, n, dtype=f64)
-        c, tanh_c = torch.empty(rows, n, dtype=f64), torch.empty(rows, n, dtype=f64)
-        w_cat = torch.cat((weight_hh, weight_ih, bias[:, None]), 1).detach().to(f64)  # acts on hz
-        peeps = torch.stack((peep_i, peep_f, peep_o)).detach().to(f64)
-        out = x.new_zeros(steps, n, batch)
-        cell_kernels.forward(
-            x.detach().contiguous().numpy(), out.numpy(), hz.numpy(), act.numpy(), c.numpy(), tanh_c.numpy(),
-            w_cat.t().contiguous().numpy(), peeps.numpy(), need, off,
-        )
-        ctx.kernel_state = hz, act, c, tanh_c, w_cat, peeps, need, off, x.shape, x.dtype
-        return out.transpose(1, 2)
+        ctx.pass_ = p = _Pass(x, weight_ih, weight_hh, bias, peep_i, peep_f, peep_o, need)
+        out = x.new_zeros(*x.shape[:2], weight_hh.shape[1])
+        cell_kernels.forward(x.detach().contiguous().numpy(), out.numpy(), *p.state(), p.w_gates, p.peeps, p.need,
+                             p.off)
+        return out
 
     @staticmethod
     @once_differentiable
     def backward(ctx, grad_out):
-        hz, act, c, tanh_c, w_cat, peeps, need, off, x_shape, dtype = ctx.kernel_state
-        n = c.shape[1]
-        da = torch.empty(4, len(hz), n, dtype=torch.float64)
-        grad_peep = torch.empty(3, n, dtype=torch.float64)
-        cell_kernels.backward(
-            da.numpy(), grad_peep.numpy(), grad_out.transpose(1, 2).contiguous().numpy(), act.numpy(), c.numpy(),
-            tanh_c.numpy(), w_cat[:, :n].contiguous().numpy(), peeps.numpy(), need, off,
+        p = ctx.pass_
+        grad_w, grad_peep, grad_x = p.grad_buffers(ctx.needs_input_grad[0])
+        cell_kernels.backward(grad_w, grad_peep, grad_x, _f64(grad_out), *p.state(), p.w_gates, p.peeps, p.need, p.off)
+        return *p.cell_grads(grad_w, grad_peep, grad_x), None
+
+
+class PouringNetFunction(torch.autograd.Function):
+    """The network's outputs over x (T, B, I), each (T, B): y with dropout and y without, from the
+    peephole LSTM (as `PeepholeLSTMFunction`), dropout (keep threshold `threshold`, mask seed `seed`:
+    `cell_kernels.forward_head`) and the linear head; y is the head's bias where no step ran."""
+
+    @staticmethod
+    def forward(ctx, x, weight_ih, weight_hh, bias, peep_i, peep_f, peep_o, head_w, head_b, need, threshold, seed):
+        ctx.pass_ = p = _Pass(x, weight_ih, weight_hh, bias, peep_i, peep_f, peep_o, need)
+        ctx.head, ctx.threshold = _f64(torch.cat((head_w.reshape(-1), head_b))), threshold
+        y = head_b.detach().to(x.dtype).expand(2, *x.shape[:2]).contiguous()
+        cell_kernels.forward_head(x.detach().contiguous().numpy(), y.numpy(), p.keep, *p.state(), p.w_gates, p.peeps,
+                                  ctx.head, threshold, seed, p.need, p.off)
+        return y[0], y[1]
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad_kept, grad_whole):
+        p = ctx.pass_
+        grad_w, grad_peep, grad_x = p.grad_buffers(ctx.needs_input_grad[0])
+        grad_head = np.zeros_like(ctx.head)
+        cell_kernels.backward_head(
+            grad_w, grad_peep, grad_head, grad_x, _f64(torch.stack((grad_kept, grad_whole))), p.keep, *p.state(),
+            p.w_gates, p.peeps, ctx.head, ctx.threshold, p.need, p.off,
         )
-        grad_w = (da.transpose(1, 2) @ hz).view(4 * n, -1)  # d w_cat, over every computed (step, column) at once
-        grad_x = None
-        if ctx.needs_input_grad[0]:  # the rows back to (step, column); only gradchecks ask
-            step_of = torch.from_numpy(np.repeat(np.arange(x_shape[0]), need))
-            column_of = torch.arange(len(hz)) - torch.from_numpy(off[:-1])[step_of]
-            grad_x = torch.zeros(x_shape, dtype=dtype)
-            grad_x[step_of, column_of] = (da.transpose(0, 1).reshape(len(hz), 4 * n) @ w_cat[:, n:-1]).to(dtype)
-        grads = (grad_w[:, n:-1], grad_w[:, :n], grad_w[:, -1], *grad_peep)
-        return grad_x, *(g.to(dtype) for g in grads), None
+        n, head_grad = p.c.shape[1], torch.from_numpy(grad_head).to(p.dtype)
+        return *p.cell_grads(grad_w, grad_peep, grad_x), head_grad[None, :n], head_grad[n:], None, None, None
 
 
 class PeepholeLSTM(nn.Module):
@@ -133,23 +201,23 @@ class PouringNet(nn.Module):
 
     def forward(self, x: torch.Tensor, lengths: Sequence[int] | None = None) -> torch.Tensor:
         """x (T, B, I) -> y (T, B); with `lengths`, the padding is skipped (y = bias there)."""
-        h = self.cell(x, lengths).transpose(1, 2)  # (T, H, B): the cell's own memory layout, no copy either way
-        return self._head(self._dropout(h) if self.training else h)
+        if self.training:
+            return self.forward_pair(x, lengths)[0]
+        return self._outputs(x, lengths, 0.0)[1]
 
     def forward_pair(self, x: torch.Tensor, lengths: Sequence[int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """One pass of the cell, two outputs: y with dropout (as in training) and without (as in eval).
 
         Dropout acts after the cell, so one batch can hold the training and the validation trials.
         """
-        h = self.cell(x, lengths).transpose(1, 2)
-        return self._head(self._dropout(h)), self._head(h)
+        return self._outputs(x, lengths, self.dropout_p)
 
-    def _dropout(self, h: torch.Tensor) -> torch.Tensor:
-        if self.dropout_p == 0:
-            return h
-        # rand < p is ~3x faster than nn.Dropout's bernoulli_ here (7 vs 22 ms per epoch).
-        keep = torch.rand_like(h) >= self.dropout_p
-        return h * keep.to(h.dtype).mul_(1.0 / (1.0 - self.dropout_p))
-
-    def _head(self, h: torch.Tensor) -> torch.Tensor:
-        return torch.matmul(self.head.weight, h).squeeze(1) + self.head.bias
+    def _outputs(self, x: torch.Tensor, lengths: Sequence[int] | None, p: float) -> tuple[torch.Tensor, torch.Tensor]:
+        # The mask's seed comes from torch's generator, so torch.manual_seed makes training reproducible.
+        seed = int(torch.randint(0, 2**62, (1,)).item()) if p > 0 else 0
+        cell = self.cell
+        return PouringNetFunction.apply(
+            x, cell.weight_ih, cell.weight_hh, cell.bias, cell.peep_i, cell.peep_f, cell.peep_o, self.head.weight,
+            self.head.bias, None if lengths is None else active_columns(lengths, x.shape[0]),
+            cell_kernels.keep_threshold(p), seed,
+        )

@@ -12,7 +12,7 @@ import torch
 
 from pourcli.containers import Container, Material
 from pourcli.learn import cell_kernels
-from pourcli.learn.peephole import PeepholeLSTMFunction, PouringNet, active_columns
+from pourcli.learn.peephole import PeepholeLSTMFunction, PouringNet, PouringNetFunction, active_columns
 from pourcli.policy.base import Observation
 from pourcli.policy.lstm import FEATURES, LSTMPolicy, Normalization, PeepholeWeights
 from pourcli.task import PourTask
@@ -182,6 +182,85 @@ def test_kernels_match_autograd_to_1e_10_on_a_random_padded_batch() -> None:
     torch.testing.assert_close(gx[valid], gx_ref[valid], rtol=1e-10, atol=1e-12)
     for k in grads:
         torch.testing.assert_close(grads[k], grads_ref[k], rtol=1e-10, atol=1e-12)
+
+
+def _splitmix_keep(seed: int, rows: int, n: int, p: float) -> np.ndarray:
+    """The dropout mask (rows, n) as `cell_kernels.forward_head` documents it, written out in numpy."""
+    with np.errstate(over="ignore"):
+        z = np.uint64(seed) + (np.arange(rows * n, dtype=np.uint64) + np.uint64(1)) * np.uint64(0x9E3779B97F4A7C15)
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    bits = (z ^ (z >> np.uint64(31))) >> np.uint64(11)
+    return (bits >= np.uint64(cell_kernels.keep_threshold(p))).reshape(rows, n)
+
+
+def test_the_network_kernels_match_autograd_to_1e_10_with_their_dropout_mask() -> None:
+    """y with and without dropout and every gradient (through both) of the fused network against the
+    autograd loop, the head and the documented mask applied in torch; float64, padding skipped."""
+    net = _net(10).double()
+    gen = torch.Generator().manual_seed(11)
+    lengths = [150, 140, 90, 90, 60, 33, 20]  # ~600 rows: the weight gradient's blocks of 128 rows
+    steps, p, seed = 150, 0.3, 987654321
+    valid = torch.arange(steps)[:, None] < torch.tensor(lengths)[None]
+    x = (torch.randn(steps, 7, 6, dtype=torch.float64, generator=gen) * valid[..., None]).requires_grad_(True)
+    w_kept, w_whole = (torch.rand(steps, 7, dtype=torch.float64, generator=gen) * valid for _ in range(2))
+    need = active_columns(lengths, steps)
+    rows = torch.from_numpy(np.repeat(np.arange(steps), need)), torch.from_numpy(
+        np.concatenate([np.arange(k) for k in need]))
+    mask = torch.zeros(steps, 7, 16, dtype=torch.float64)
+    mask[rows] = torch.from_numpy(_splitmix_keep(seed, int(need.sum()), 16, p)).double() / (1 - p)
+    assert 0.6 < float(mask[rows].bool().double().mean()) < 0.8  # ~1 - p kept
+
+    def fused():
+        cell = net.cell
+        return PouringNetFunction.apply(x, cell.weight_ih, cell.weight_hh, cell.bias, cell.peep_i, cell.peep_f,
+                                        cell.peep_o, net.head.weight, net.head.bias, need,
+                                        cell_kernels.keep_threshold(p), seed)
+
+    def reference():
+        h = _autograd_reference(x, net.cell)
+        return net.head(h * mask).squeeze(-1), net.head(h).squeeze(-1)
+
+    results = []
+    for forward in (fused, reference):
+        net.zero_grad()
+        x.grad = None
+        y_kept, y_whole = forward()
+        (w_kept * (y_kept - 0.3) ** 2 + w_whole * (y_whole + 0.2) ** 2).sum().backward()
+        results.append((y_kept.detach()[valid], y_whole.detach()[valid], x.grad.clone(),
+                        {k: q.grad.clone() for k, q in net.named_parameters()}))
+    (*ys, gx, grads), (*ys_ref, gx_ref, grads_ref) = results
+    for y, y_ref in zip(ys, ys_ref, strict=True):
+        torch.testing.assert_close(y, y_ref, rtol=0, atol=1e-10)
+    assert not torch.allclose(ys[0], ys[1])  # the mask did something
+    torch.testing.assert_close(gx[valid], gx_ref[valid], rtol=1e-10, atol=1e-12)
+    for k in grads:
+        assert grads[k].abs().max() > 1e-4  # a real signal
+        torch.testing.assert_close(grads[k], grads_ref[k], rtol=1e-10, atol=1e-12)
+
+
+def test_gradcheck_of_the_network_function_float64() -> None:
+    torch.manual_seed(3)
+    steps, batch, inputs, n = 7, 4, 6, 4
+    x = torch.randn(steps, batch, inputs, dtype=torch.float64, requires_grad=True)
+    params = [
+        torch.randn(*s, dtype=torch.float64, requires_grad=True)
+        for s in ((4 * n, inputs), (4 * n, n), (4 * n,), (n,), (n,), (n,), (1, n), (1,))
+    ]
+    for need in (None, np.asarray([4, 4, 3, 3, 1, 1, 0], dtype=np.int64)):
+        assert torch.autograd.gradcheck(
+            lambda *a, need=need: PouringNetFunction.apply(*a, need, cell_kernels.keep_threshold(0.5), 42),
+            (x, *params))
+
+
+def test_the_dropout_mask_is_drawn_anew_from_torchs_generator() -> None:
+    net = _net(12).train()
+    x = torch.randn(30, 3, 6)
+    torch.manual_seed(5)
+    first, second = net.forward_pair(x)[0], net.forward_pair(x)[0]
+    torch.manual_seed(5)
+    assert torch.equal(net.forward_pair(x)[0], first) and not torch.equal(first, second)
+    assert torch.equal(net.forward_pair(x)[1], net.eval()(x))  # the second output: no dropout
 
 
 def test_a_float32_batch_is_computed_in_float64_and_returned_in_float32() -> None:
