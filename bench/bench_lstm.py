@@ -150,14 +150,16 @@ def fine_tune_epoch(net_class: type[PouringNet]) -> Callable[[], list[float]]:
 
 
 def fine_tune_phases_ms(net_classes: dict[str, type[PouringNet]], repeats: int) -> dict[str, dict[str, float]]:
-    """Median ms per phase of a fine-tune epoch for each network, their epochs alternating."""
+    """Median ms per phase of a fine-tune epoch for each network, in blocks of epochs taking turns: drifts in
+    machine load hit all alike, and within a block the epochs run back to back as in `fit` (epochs of two
+    networks strictly alternating evict each other's ~35 MB of saved state from the cache)."""
     epochs = {name: fine_tune_epoch(cls) for name, cls in net_classes.items()}
     times: dict[str, list[list[float]]] = {name: [] for name in epochs}
-    for k in range(repeats + 2):
+    block = 4
+    for _ in range(-(-repeats // block)):
         for name, epoch in epochs.items():
-            phases = epoch()
-            if k >= 2:  # warm-up (and the kernels' compile, if not cached)
-                times[name].append(phases)
+            epoch()  # the block's first: warm-up (and the kernels' compile, if not cached)
+            times[name] += [epoch() for _ in range(block)]
     return {name: {phase: statistics.median(r[i] for r in rs) for i, phase in enumerate(PHASES)}
             for name, rs in times.items()}
 

@@ -101,36 +101,46 @@ def keep_threshold(p: float) -> int:
 
 
 @njit(inline="always", **_JIT)
+def _tiled(p: np.ndarray, width: int) -> np.ndarray:
+    """p (k, H) repeated for `width` columns: (k, width * H), a step's (column, unit) entries, flat."""
+    out = np.empty((p.shape[0], width * p.shape[1]))
+    for j in range(width):
+        out[:, j * p.shape[1] : (j + 1) * p.shape[1]] = p
+    return out
+
+
+@njit(inline="always", **_JIT)
 def _step(t: int, x: np.ndarray, hz: np.ndarray, act: np.ndarray, c: np.ndarray, tanh_c: np.ndarray,
           w_gates: np.ndarray, peeps: np.ndarray, need: np.ndarray, off: np.ndarray, h: np.ndarray,
           zero: np.ndarray) -> None:
-    """Step t of the recurrence on its need[t] rows: act, c and tanh_c, h(t) into h (n, H) and into the
-    h(t-1) part of step t + 1's hz rows. zero (H,): c(-1)."""
+    """Step t of the recurrence on its need[t] rows: act, c and tanh_c, h(t) flat into h (width H) and into
+    the h(t-1) part of step t + 1's hz rows. peeps (3, width H) tiled; zero (width H,): c(-1)."""
     n_h, n_in = c.shape[1], x.shape[2]
     n, row = need[t], off[t]
-    prev = off[t - 1] if t > 0 else row
+    size = n * n_h
     for j in range(n):
         if t == 0:
             hz[row + j, :n_h] = 0.0  # h(-1)
         hz[row + j, n_h : n_h + n_in] = x[t, j]
         hz[row + j, n_h + n_in] = 1.0
     np.dot(hz[row : row + n], w_gates, act[row : row + n])  # the pre-activations, activated in place
-    p_i, p_f, p_o = peeps[0], peeps[1], peeps[2]
-    for j in range(n):
-        a, c_new, th_new, h_new = act[row + j], c[row + j], tanh_c[row + j], h[j]
-        c_prev = c[prev + j] if t > 0 else zero
-        for u in range(n_h):  # i and f see c(t-1), o sees c(t)
-            i = _sigmoid(a[u] + p_i[u] * c_prev[u])
-            f = _sigmoid(a[n_h + u] + p_f[u] * c_prev[u])
-            g = _tanh(a[2 * n_h + u])
-            cc = f * c_prev[u] + i * g
-            o = _sigmoid(a[3 * n_h + u] + p_o[u] * cc)
-            th = _tanh(cc)
-            a[u], a[n_h + u], a[2 * n_h + u], a[3 * n_h + u] = i, f, g, o
-            c_new[u], th_new[u], h_new[u] = cc, th, o * th
+    a = act[row : row + n].reshape(-1)
+    c_prev = c[off[t - 1] : off[t - 1] + n].reshape(-1) if t > 0 else zero[:size]
+    c_new, th_new = c[row : row + n].reshape(-1), tanh_c[row : row + n].reshape(-1)
+    p_i, p_f, p_o = peeps[0, :size], peeps[1, :size], peeps[2, :size]
+    for e in range(size):  # i and f see c(t-1), o sees c(t)
+        i = _sigmoid(a[4 * e] + p_i[e] * c_prev[e])
+        f = _sigmoid(a[4 * e + 1] + p_f[e] * c_prev[e])
+        g = _tanh(a[4 * e + 2])
+        cc = f * c_prev[e] + i * g
+        o = _sigmoid(a[4 * e + 3] + p_o[e] * cc)
+        th = _tanh(cc)
+        a[4 * e], a[4 * e + 1], a[4 * e + 2], a[4 * e + 3] = i, f, g, o
+        c_new[e], th_new[e], h[e] = cc, th, o * th
     if t + 1 < need.size:
         nxt = off[t + 1]
-        hz[nxt : nxt + need[t + 1], :n_h] = h[: need[t + 1]]
+        for j in range(need[t + 1]):
+            hz[nxt + j, :n_h] = h[j * n_h : (j + 1) * n_h]
 
 
 @njit(**_JIT)
@@ -139,18 +149,20 @@ def forward(
     w_gates: np.ndarray, peeps: np.ndarray, need: np.ndarray, off: np.ndarray,
 ) -> None:
     """The forward recurrence: x (T, B, I) in, h into out (T, B, H) (zeroed by the caller), and per
-    row: hz (N, H + I + 1) = [h(t-1), x(t), 1], act (N, 4H) the gate activations (i, f, g, o) x H,
-    c (N, H) c(t), tanh_c (N, H) tanh(c(t)).
+    row: hz (N, H + I + 1) = [h(t-1), x(t), 1]; act (N, 4H) the gate activations, unit by unit
+    (i, f, g, o of unit 0, then of unit 1, ...); c (N, H) c(t); tanh_c (N, H) tanh(c(t)).
 
-    w_gates (H + I + 1, 4H) = [weight_hh | weight_ih | bias]^T, so a step's pre-activations but
-    the peepholes' terms are one product; peeps (3, H): i, f, o.
+    w_gates (H + I + 1, 4H) = [weight_hh | weight_ih | bias]^T with its columns in act's order, so a
+    step's pre-activations but the peepholes' terms are one product; peeps (3, H): i, f, o.
     """
-    h, zero = np.empty((need[0] if need.size else 0, c.shape[1])), np.zeros(c.shape[1])
+    width, n_h = (need[0] if need.size else 0), c.shape[1]
+    h, zero, tiles = np.empty(width * n_h), np.zeros(width * n_h), _tiled(peeps, width)
     for t in range(need.size):
-        if need[t] == 0:
+        n = need[t]
+        if n == 0:
             break
-        _step(t, x, hz, act, c, tanh_c, w_gates, peeps, need, off, h, zero)
-        out[t, : need[t]] = h[: need[t]]
+        _step(t, x, hz, act, c, tanh_c, w_gates, tiles, need, off, h, zero)
+        out[t, :n] = h[: n * n_h].reshape((n, n_h))
 
 
 @njit(**_JIT)
@@ -166,8 +178,8 @@ def forward_head(
     head (H + 1) = [weight, bias]; a unit is kept where its number of the stream `seed` (the
     row's, unit by unit) is >= `threshold` (`keep_threshold`), and then scaled by 1 / (1 - p).
     """
-    n_h = c.shape[1]
-    h, zero = np.empty((need[0] if need.size else 0, n_h)), np.zeros(n_h)
+    width, n_h = (need[0] if need.size else 0), c.shape[1]
+    h, zero, tiles = np.empty(width * n_h), np.zeros(width * n_h), _tiled(peeps, width)
     w, bias = head[:n_h], head[n_h]
     threshold_u, seed_u = np.uint64(threshold), np.uint64(seed)
     scale = 2.0**53 / (2.0**53 - threshold)  # 1 / (1 - p) for the p the threshold stands for
@@ -176,13 +188,14 @@ def forward_head(
         n, row = need[t], off[t]
         if n == 0:
             break
-        _step(t, x, hz, act, c, tanh_c, w_gates, peeps, need, off, h, zero)
+        _step(t, x, hz, act, c, tanh_c, w_gates, tiles, need, off, h, zero)
         for e in range(row * n_h, (row + n) * n_h):  # flat over the step's (column, unit): vectorizes
             keep_flat[e] = _uniform_bits(seed_u, e) >= threshold_u
         for j in range(n):
-            kept, whole, m = 0.0, 0.0, keep[row + j]
+            m = keep[row + j]
+            kept, whole = 0.0, 0.0
             for u in range(n_h):
-                wh = w[u] * h[j, u]
+                wh = w[u] * h[j * n_h + u]
                 whole += wh
                 kept += wh * m[u]
             y[0, t, j] = bias + scale * kept
@@ -190,60 +203,62 @@ def forward_head(
 
 
 @njit(inline="always", **_JIT)
-def _scratch(width: int, n_h: int, n_z: int) -> tuple[np.ndarray, ...]:
-    """BPTT's working arrays: dh, back (width, H); the da block (rows, 4H); carry (width, H), d loss / d c(t)
-    through step t + 1; sums (4, width, H) per (column, unit); part (H + I + 1, 4H); zero (H,)."""
-    return (np.empty((width, n_h)), np.empty((width, n_h)), np.empty((max(width, _BLOCK_ROWS), 4 * n_h)),
-            np.zeros((width, n_h)), np.zeros((4, width, n_h)), np.empty((n_z, 4 * n_h)), np.zeros(n_h))
+def _unit_bptt(dh: float, i: float, f: float, g: float, o: float, th: float, c_prev: float, carry: float,
+               p_i: float, p_f: float, p_o: float) -> tuple[float, float, float, float, float]:
+    """One (row, unit) of BPTT: d loss / d the pre-activations i, f, g, o, and the carry to step t - 1
+    (d loss / d c(t-1) through this step's f and the i, f peepholes), given dh = d loss / d h(t) and
+    carry = d loss / d c(t) through step t + 1."""
+    dao = dh * th * o * (1.0 - o)
+    dc = dh * o * (1.0 - th * th) + dao * p_o + carry
+    dai = dc * g * i * (1.0 - i)
+    daf = dc * c_prev * f * (1.0 - f)
+    return dai, daf, dc * i * (1.0 - g * g), dao, dc * f + dai * p_i + daf * p_f
 
 
 @njit(inline="always", **_JIT)
-def _flush(grad_w: np.ndarray, hz: np.ndarray, block: np.ndarray, lo: int, hi: int, part: np.ndarray) -> None:
-    """grad_w += hz[lo:hi]^T da of those rows (the block's last hi - lo rows)."""
+def _flush(grad_w: np.ndarray, hz: np.ndarray, da_block: np.ndarray, lo: int, hi: int, part: np.ndarray) -> None:
+    """grad_w += hz[lo:hi]^T da[lo:hi], da's rows the block's last."""
     if hi > lo:
-        np.dot(hz[lo:hi].T, block[block.shape[0] - (hi - lo) :], part)
+        np.dot(hz[lo:hi].T, da_block[da_block.shape[0] - (hi - lo) :], part)
         grad_w += part
 
 
 @njit(inline="always", **_JIT)
-def _back_step(
-    t: int, lo: int, hi: int, dh: np.ndarray, back: np.ndarray, block: np.ndarray, carry: np.ndarray,
-    sums: np.ndarray, part: np.ndarray, zero: np.ndarray, grad_w: np.ndarray, hz: np.ndarray, act: np.ndarray,
-    c: np.ndarray, tanh_c: np.ndarray, w_hh: np.ndarray, peeps: np.ndarray, need: np.ndarray, off: np.ndarray,
-) -> tuple[int, int]:
-    """BPTT through step t, given dh (n, H) d loss / d h(t) from the outputs: adds the recurrence's share,
-    writes the step's da rows below the block's (flushing the block into grad_w first if they do not
-    fit), updates carry and the peepholes' sums. The block holds rows lo .. hi; returns the new lo, hi."""
-    n_h, rows = c.shape[1], block.shape[0]
+def _enter_step(t: int, lo: int, hi: int, dh_next: np.ndarray, da_block: np.ndarray, grad_w: np.ndarray,
+                part: np.ndarray, hz: np.ndarray, w_hh: np.ndarray, need: np.ndarray, off: np.ndarray,
+                ) -> tuple[int, int, int]:
+    """BPTT's bookkeeping before step t: dh_next (flat) = da(t + 1) weight_hh on the columns step t + 1
+    ran, 0 on the others; the block of da rows (rows lo .. hi, the block's last) flushed into grad_w if
+    step t's do not fit below them. Returns the block's new lo, hi and the index of step t's first row."""
+    n_h, rows = w_hh.shape[1], da_block.shape[0]
     n, row = need[t], off[t]
     n_next = need[t + 1] if t + 1 < need.size else 0
-    if n_next > 0:  # dh(t) += da(t + 1) weight_hh, on the columns step t + 1 ran: one product
+    if n_next > 0:  # one product
         start = rows - (hi - lo)
-        np.dot(block[start : start + n_next], w_hh, back[:n_next])
-        dh[:n_next] += back[:n_next]
+        np.dot(da_block[start : start + n_next], w_hh, dh_next[: n_next * n_h].reshape((n_next, n_h)))
+    dh_next[n_next * n_h : n * n_h] = 0.0
     if hi - row > rows:
-        _flush(grad_w, hz, block, lo, hi, part)
+        _flush(grad_w, hz, da_block, lo, hi, part)
         hi = lo
-    lo = row
-    base = rows - (hi - lo)
-    prev = off[t - 1] if t > 0 else row
-    p_i, p_f, p_o = peeps[0], peeps[1], peeps[2]
-    for j in range(n):
-        a, d, th_now, c_now = act[row + j], block[base + j], tanh_c[row + j], c[row + j]
-        c_prev = c[prev + j] if t > 0 else zero
-        cj, dhj, s_i, s_f, s_o = carry[j], dh[j], sums[0, j], sums[1, j], sums[2, j]
-        for u in range(n_h):
-            i, f, g, o, th = a[u], a[n_h + u], a[2 * n_h + u], a[3 * n_h + u], th_now[u]
-            dao = dhj[u] * th * o * (1.0 - o)
-            dc = dhj[u] * o * (1.0 - th * th) + dao * p_o[u] + cj[u]
-            dai = dc * g * i * (1.0 - i)
-            daf = dc * c_prev[u] * f * (1.0 - f)
-            d[u], d[n_h + u], d[2 * n_h + u], d[3 * n_h + u] = dai, daf, dc * i * (1.0 - g * g), dao
-            cj[u] = dc * f + dai * p_i[u] + daf * p_f[u]
-            s_i[u] += dai * c_prev[u]
-            s_f[u] += daf * c_prev[u]
-            s_o[u] += dao * c_now[u]
-    return lo, hi
+    return row, hi, rows - (hi - row)
+
+
+@njit(inline="always", **_JIT)
+def _scratch(width: int, n_h: int, n_z: int) -> tuple[np.ndarray, ...]:
+    """BPTT's working arrays: dh_next (width H); the block of da rows (rows, 4H); carry (width H),
+    d loss / d c(t) through step t + 1; sums (4, width H) of the peepholes' (and the head's) gradients
+    per (column, unit); part (H + I + 1, 4H); zero (width H)."""
+    return (np.empty(width * n_h), np.empty((max(width, _BLOCK_ROWS), 4 * n_h)), np.zeros(width * n_h),
+            np.zeros((4, width * n_h)), np.empty((n_z, 4 * n_h)), np.zeros(width * n_h))
+
+
+@njit(inline="always", **_JIT)
+def _finish(grad_w: np.ndarray, grad_peep: np.ndarray, hz: np.ndarray, da_block: np.ndarray, lo: int, hi: int,
+            part: np.ndarray, sums: np.ndarray) -> None:
+    _flush(grad_w, hz, da_block, lo, hi, part)
+    n_h = grad_peep.shape[1]
+    for j in range(sums.shape[1] // n_h):
+        grad_peep += sums[:3, j * n_h : (j + 1) * n_h]
 
 
 @njit(**_JIT)
@@ -252,27 +267,33 @@ def backward(
     act: np.ndarray, c: np.ndarray, tanh_c: np.ndarray, w_gates: np.ndarray, peeps: np.ndarray,
     need: np.ndarray, off: np.ndarray,
 ) -> None:
-    """BPTT from grad_out (T, B, H), d loss / d h: grad_w (H + I + 1, 4H) the gradient of w_gates
-    (zeroed by the caller), grad_peep (3, H) the peepholes'; and, unless it is empty, grad_x (T, B, I)
-    (zeroed by the caller)."""
+    """BPTT from grad_out (T, B, H), d loss / d h: grad_w (H + I + 1, 4H) the gradient of w_gates,
+    grad_peep (3, H) the peepholes'; and, unless it is empty, grad_x (T, B, I). All zeroed by the caller."""
     width, n_h = (need[0] if need.size else 0), c.shape[1]
-    dh, back, block, carry, sums, part, zero = _scratch(width, n_h, hz.shape[1])
+    dh_next, da_block, carry, sums, part, zero = _scratch(width, n_h, hz.shape[1])
     w_hh, w_x = np.ascontiguousarray(w_gates[:n_h].T), np.ascontiguousarray(w_gates[n_h:-1].T)
+    tiles = _tiled(peeps, width)
     lo = hi = hz.shape[0]
     for t in range(need.size - 1, -1, -1):
-        n = need[t]
+        n, row = need[t], off[t]
         if n == 0:
             continue
-        dh[:n] = grad_out[t, :n]
-        lo, hi = _back_step(t, lo, hi, dh, back, block, carry, sums, part, zero, grad_w, hz, act, c, tanh_c, w_hh,
-                            peeps, need, off)
+        lo, hi, base = _enter_step(t, lo, hi, dh_next, da_block, grad_w, part, hz, w_hh, need, off)
+        size = n * n_h
+        a, d = act[row : row + n].reshape(-1), da_block[base : base + n].reshape(-1)
+        c_prev = c[off[t - 1] : off[t - 1] + n].reshape(-1) if t > 0 else zero[:size]
+        c_now, th, dh = c[row : row + n].reshape(-1), tanh_c[row : row + n].reshape(-1), grad_out[t, :n].reshape(-1)
+        p_i, p_f, p_o, s_i, s_f, s_o = tiles[0], tiles[1], tiles[2], sums[0], sums[1], sums[2]
+        for e in range(size):
+            dai, daf, dag, dao, carry[e] = _unit_bptt(dh[e] + dh_next[e], a[4 * e], a[4 * e + 1], a[4 * e + 2],
+                                                      a[4 * e + 3], th[e], c_prev[e], carry[e], p_i[e], p_f[e], p_o[e])
+            d[4 * e], d[4 * e + 1], d[4 * e + 2], d[4 * e + 3] = dai, daf, dag, dao
+            s_i[e] += dai * c_prev[e]
+            s_f[e] += daf * c_prev[e]
+            s_o[e] += dao * c_now[e]
         if grad_x.size:
-            base = block.shape[0] - (hi - lo)
-            np.dot(block[base : base + n], w_x, grad_x[t, :n])
-    _flush(grad_w, hz, block, lo, hi, part)
-    for k in range(3):
-        for j in range(width):
-            grad_peep[k] += sums[k, j]
+            np.dot(da_block[base : base + n], w_x, grad_x[t, :n])
+    _finish(grad_w, grad_peep, hz, da_block, lo, hi, part, sums)
 
 
 @njit(**_JIT)
@@ -283,31 +304,41 @@ def backward_head(
 ) -> None:
     """`backward` from grad_y (2, T, B), d loss / d y of `forward_head`'s two outputs: also grad_head
     (H + 1) the head's weight and bias gradients (the bias's over every (step, column), run or not).
-    grad_w, grad_peep, grad_head and grad_x (unless empty) are zeroed by the caller."""
+    All zeroed by the caller."""
     width, n_h = (need[0] if need.size else 0), c.shape[1]
-    dh, back, block, carry, sums, part, zero = _scratch(width, n_h, hz.shape[1])
+    dh_next, da_block, carry, sums, part, zero = _scratch(width, n_h, hz.shape[1])
     w_hh, w_x = np.ascontiguousarray(w_gates[:n_h].T), np.ascontiguousarray(w_gates[n_h:-1].T)
-    w, scale = head[:n_h], 2.0**53 / (2.0**53 - threshold)
+    tiles, w = _tiled(peeps, width), _tiled(head[:n_h].reshape((1, n_h)), width)[0]
+    scale = 2.0**53 / (2.0**53 - threshold)
+    g_kept, g_whole = np.empty(width * n_h), np.empty(width * n_h)  # the step's d loss / d y, per (column, unit)
+    keep_flat = keep.reshape(-1)
     lo = hi = hz.shape[0]
     for t in range(need.size - 1, -1, -1):
         n, row = need[t], off[t]
         if n == 0:
             continue
-        for j in range(n):  # y = bias + w . (h * mask * scale), and without the mask: d / d h, d / d w
-            g_kept, g_whole, m, s_w = scale * grad_y[0, t, j], grad_y[1, t, j], keep[row + j], sums[3, j]
-            o, th = act[row + j, 3 * n_h :], tanh_c[row + j]
-            for u in range(n_h):
-                g = g_kept * m[u] + g_whole
-                dh[j, u] = w[u] * g
-                s_w[u] += o[u] * th[u] * g
-        lo, hi = _back_step(t, lo, hi, dh, back, block, carry, sums, part, zero, grad_w, hz, act, c, tanh_c, w_hh,
-                            peeps, need, off)
+        lo, hi, base = _enter_step(t, lo, hi, dh_next, da_block, grad_w, part, hz, w_hh, need, off)
+        size = n * n_h
+        for j in range(n):
+            g_kept[j * n_h : (j + 1) * n_h] = scale * grad_y[0, t, j]
+            g_whole[j * n_h : (j + 1) * n_h] = grad_y[1, t, j]
+        a, d = act[row : row + n].reshape(-1), da_block[base : base + n].reshape(-1)
+        c_prev = c[off[t - 1] : off[t - 1] + n].reshape(-1) if t > 0 else zero[:size]
+        c_now, th, m = c[row : row + n].reshape(-1), tanh_c[row : row + n].reshape(-1), keep_flat[row * n_h :]
+        p_i, p_f, p_o, s_i, s_f, s_o, s_w = tiles[0], tiles[1], tiles[2], sums[0], sums[1], sums[2], sums[3]
+        for e in range(size):  # y = bias + w . (h mask scale), and without the mask
+            g = g_kept[e] * m[e] + g_whole[e]
+            o = a[4 * e + 3]
+            s_w[e] += o * th[e] * g
+            dai, daf, dag, dao, carry[e] = _unit_bptt(w[e] * g + dh_next[e], a[4 * e], a[4 * e + 1], a[4 * e + 2],
+                                                      o, th[e], c_prev[e], carry[e], p_i[e], p_f[e], p_o[e])
+            d[4 * e], d[4 * e + 1], d[4 * e + 2], d[4 * e + 3] = dai, daf, dag, dao
+            s_i[e] += dai * c_prev[e]
+            s_f[e] += daf * c_prev[e]
+            s_o[e] += dao * c_now[e]
         if grad_x.size:
-            base = block.shape[0] - (hi - lo)
-            np.dot(block[base : base + n], w_x, grad_x[t, :n])
-    _flush(grad_w, hz, block, lo, hi, part)
+            np.dot(da_block[base : base + n], w_x, grad_x[t, :n])
+    _finish(grad_w, grad_peep, hz, da_block, lo, hi, part, sums)
     for j in range(width):
-        for k in range(3):
-            grad_peep[k] += sums[k, j]
-        grad_head[:n_h] += sums[3, j]
+        grad_head[:n_h] += sums[3, j * n_h : (j + 1) * n_h]
     grad_head[n_h] = grad_y.sum()

@@ -57,7 +57,12 @@ _POOL = _StatePool()
 
 class _Pass:
     """What a forward leaves its backward: the per-row state (back to the pool when this is collected,
-    i.e. when autograd lets go of the pass), the float64 weights, need, off, x's shape and dtype."""
+    i.e. when autograd lets go of the pass), x, the float64 weights, need, off.
+
+    The kernels' gate columns go unit by unit (i, f, g, o of unit 0, then of unit 1, ...), so that a
+    step's loops run flat over its (column, unit) entries; `w_gates` is permuted so, and its
+    gradient back.
+    """
 
     def __init__(self, x: torch.Tensor, weight_ih, weight_hh, bias, peep_i, peep_f, peep_o, need) -> None:
         steps, batch, inputs = x.shape
@@ -68,9 +73,10 @@ class _Pass:
         self.hz, self.act, self.c, self.tanh_c, self.keep = arrays = _POOL.take(*shape)
         weakref.finalize(self, _POOL.give, shape, arrays)
         w_cat = torch.cat((weight_hh, weight_ih, bias[:, None]), 1).detach()
-        self.w_gates = w_cat.to(torch.float64).t().contiguous().numpy()  # [weight_hh | weight_ih | bias]^T
+        # [weight_hh | weight_ih | bias]^T, column u * 4 + q = gate q's of unit u
+        self.w_gates = w_cat.to(torch.float64).t()[:, _unit_major(n)].contiguous().numpy()
         self.peeps = torch.stack((peep_i, peep_f, peep_o)).detach().to(torch.float64).numpy()
-        self.x_shape, self.dtype = x.shape, x.dtype
+        self.x, self.x_shape, self.dtype = x.detach().contiguous().numpy(), x.shape, x.dtype
 
     def state(self) -> tuple[np.ndarray, ...]:
         return self.hz, self.act, self.c, self.tanh_c
@@ -78,6 +84,7 @@ class _Pass:
     def cell_grads(self, grad_w: np.ndarray, grad_peep: np.ndarray, grad_x: np.ndarray) -> tuple[torch.Tensor, ...]:
         """d x (None unless asked for), d weight_ih, d weight_hh, d bias, d peep_i, d peep_f, d peep_o."""
         n, as_dtype = self.c.shape[1], lambda a: torch.from_numpy(a).to(self.dtype)
+        grad_w = grad_w[:, np.argsort(_unit_major(n))]  # back to gate-major columns
         return (as_dtype(grad_x) if grad_x.size else None, as_dtype(grad_w[n:-1].T), as_dtype(grad_w[:n].T),
                 as_dtype(grad_w[-1]), *(as_dtype(g) for g in grad_peep))
 
@@ -85,6 +92,11 @@ class _Pass:
         """Zeroed grad_w, grad_peep, and grad_x (empty unless asked for: only gradchecks ask)."""
         return (np.zeros_like(self.w_gates), np.zeros_like(self.peeps),
                 np.zeros(self.x_shape if needs_x else (0, 0, 0)))
+
+
+def _unit_major(n: int) -> np.ndarray:
+    """Gate-major column q * n + u of each unit-major column u * 4 + q."""
+    return np.arange(4 * n).reshape(4, n).T.reshape(-1)
 
 
 def _f64(t: torch.Tensor) -> np.ndarray:
@@ -106,8 +118,7 @@ class PeepholeLSTMFunction(torch.autograd.Function):
     def forward(ctx, x, weight_ih, weight_hh, bias, peep_i, peep_f, peep_o, need=None):
         ctx.pass_ = p = _Pass(x, weight_ih, weight_hh, bias, peep_i, peep_f, peep_o, need)
         out = x.new_zeros(*x.shape[:2], weight_hh.shape[1])
-        cell_kernels.forward(x.detach().contiguous().numpy(), out.numpy(), *p.state(), p.w_gates, p.peeps, p.need,
-                             p.off)
+        cell_kernels.forward(p.x, out.numpy(), *p.state(), p.w_gates, p.peeps, p.need, p.off)
         return out
 
     @staticmethod
@@ -129,8 +140,8 @@ class PouringNetFunction(torch.autograd.Function):
         ctx.pass_ = p = _Pass(x, weight_ih, weight_hh, bias, peep_i, peep_f, peep_o, need)
         ctx.head, ctx.threshold = _f64(torch.cat((head_w.reshape(-1), head_b))), threshold
         y = head_b.detach().to(x.dtype).expand(2, *x.shape[:2]).contiguous()
-        cell_kernels.forward_head(x.detach().contiguous().numpy(), y.numpy(), p.keep, *p.state(), p.w_gates, p.peeps,
-                                  ctx.head, threshold, seed, p.need, p.off)
+        cell_kernels.forward_head(p.x, y.numpy(), p.keep, *p.state(), p.w_gates, p.peeps, ctx.head, threshold, seed,
+                                  p.need, p.off)
         return y[0], y[1]
 
     @staticmethod
