@@ -8,8 +8,8 @@ longest first, as `dataset.pad` makes it), so it skips the padding as training d
 Then one GSSP fine-tune epoch (`learn.train.fit`'s loop) on a batch shaped like batch GSSP's wine
 practices, phase by phase, and the per-epoch copy of the best weights as it was (deepcopy) and is
 (clone), in the same run; with `--against DIR` (another checkout, e.g. `git worktree add /tmp/before
-main`) also its `learn/peephole.py` on the same batch, the epochs of the two alternating, and the
-ratio. Also times the numpy policy's per-tick inference.
+main`) also its `learn/peephole.py` and `learn/cell_kernels.py` on the same batch, the two taking turns
+in blocks of epochs, and the ratio. Also times the numpy policy's per-tick inference.
 Run: .venv/bin/python bench/bench_lstm.py [--against DIR]
 """
 
@@ -20,10 +20,12 @@ import copy
 import importlib.util
 import statistics
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numba
 import numpy as np
 import torch
 from torch import nn
@@ -45,7 +47,7 @@ class TorchLSTM(nn.Module):
 
 
 class TorchDropoutNet(PouringNet):
-    """PouringNet with nn.Dropout (bernoulli_) instead of its rand-based mask: the research's setup."""
+    """The cell, then dropout and the head in torch: nn.Dropout (bernoulli_), the research's setup."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -56,11 +58,23 @@ class TorchDropoutNet(PouringNet):
         return self.head(self.torch_dropout(h)).squeeze(-1)
 
 
+class RandDropoutNet(TorchDropoutNet):
+    """The cell, then dropout and the head in torch, the mask drawn as rand >= p (~3x faster than bernoulli_):
+    how PouringNet ran before its dropout and head moved into the kernels, the baseline cell's fast dropout."""
+
+    def forward(self, x: torch.Tensor, lengths: list[int] | None = None) -> torch.Tensor:
+        h = self.cell(x, lengths)
+        keep = torch.rand_like(h) >= self.dropout_p
+        return self.head(h * keep.to(h.dtype).mul_(1.0 / (1.0 - self.dropout_p))).squeeze(-1)
+
+
 def make_net(cell: str, dropout: str) -> PouringNet:
-    """The same network (dropout, head, loss) around either cell, so only the cell differs."""
-    net = PouringNet() if dropout == "fast" else TorchDropoutNet()
-    if cell == "nn.LSTM":
-        net.cell = TorchLSTM(6, 16)
+    """The same network (dropout, head, loss) around either cell, so only the cell differs; "fast" dropout is
+    the peephole net's own (in its kernels, `PouringNet`) and `RandDropoutNet`'s around nn.LSTM."""
+    if cell == "peephole":
+        return PouringNet() if dropout == "fast" else TorchDropoutNet()
+    net = RandDropoutNet() if dropout == "fast" else TorchDropoutNet()
+    net.cell = TorchLSTM(6, 16)
     return net
 
 
@@ -168,7 +182,10 @@ def load_net_class(checkout: Path) -> type[PouringNet]:
     """`PouringNet` of another checkout's learn/peephole.py, on its own learn/cell_kernels.py (the rest of
     pourcli is this one's)."""
     learn = sys.modules["pourcli.learn"]
-    ours = learn.cell_kernels
+    ours, cache_dir = learn.cell_kernels, numba.config.CACHE_DIR
+    # Its kernels compile into a cache of the bench's own: under another module name, they would leave entries
+    # in the checkout's __pycache__ that its own pourcli then cannot load.
+    numba.config.CACHE_DIR = str(Path(tempfile.gettempdir()) / "pourcli-bench-numba")
     modules = {}
     try:
         for name in ("cell_kernels", "peephole"):
@@ -178,7 +195,7 @@ def load_net_class(checkout: Path) -> type[PouringNet]:
             spec.loader.exec_module(modules[name])
             learn.cell_kernels = modules["cell_kernels"]  # what its peephole.py imports
     finally:
-        learn.cell_kernels = ours
+        learn.cell_kernels, numba.config.CACHE_DIR = ours, cache_dir
     return modules["peephole"].PouringNet
 
 

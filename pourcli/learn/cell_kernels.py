@@ -5,25 +5,26 @@ Each step of a 16-unit cell is ~1-2 us of arithmetic; issued as ~20 numpy/torch 
 
 Layout: the computed (step, column) pairs are packed in step order, step t's need[t] columns at
 rows off[t] .. off[t] + need[t] (`need` non-increasing: the sequences still going in a batch
-sorted longest first), so no padding is computed. A step's rows are contiguous and each row holds
-its gates side by side, (i, f, g, o) x H: the pre-activations are one BLAS product
-(n, H + I + 1) x (H + I + 1, 4H), bias folded in, written where the activations go, and BPTT's
-d loss / d pre-activations of a step are the rows the next products read as they are.
+sorted longest first), so no padding is computed. A row's gates go unit by unit (i, f, g, o of
+unit 0, then unit 1, ...), so a step's pre-activations are one BLAS product (n, H + I + 1) x
+(H + I + 1, 4H) of its [h(t-1), x(t), 1] rows, bias folded in, written where the activations go;
+its loops run flat over the step's n x H (column, unit) entries (the gates 4 apart) and vectorize,
+and BPTT's d loss / d pre-activations of a step are the rows its products read as they are.
 
-Two ends: `forward`/`backward` give and take h (T, B, H) (the cell alone); `forward_head`/
+Two ends: `forward`/`backward` give and take h (T, B, H), the cell alone; `forward_head`/
 `backward_head` put dropout and the linear head (H -> 1) on h inside the step loop and give and
 take the network's outputs y (T, B), with and without dropout, so h never leaves the kernels. The
-dropout mask is a hash of (seed, row, unit) (SplitMix64), drawn where it is used and kept for BPTT.
+dropout mask is SplitMix64's stream from a seed, a number per (row, unit), drawn where it is used
+and kept for BPTT: ~1 ms a wine-batch epoch, where torch.rand_like over (T, H, B) took ~9.
 
-The weight gradient sum over rows of da (x) [h(t-1), x(t), 1] is taken a block of rows at a time as
-BPTT produces them (one BLAS product per block, while da is still in cache), so da is never stored
-whole; the memory traffic (the saved activations, ~60 MB an epoch on the wine batch) is what such
-a step loop spends most on besides its exps.
+The weight gradient, the sum over rows of [h(t-1), x(t), 1]^T da, is taken a block of rows at a
+time as BPTT produces da (one BLAS product while the block is in cache), so da is never stored
+whole.
 
 sigmoid and tanh go through `_exp_parts`, a branch-free exp that vectorizes (libm's exp does
-not, and numba's scalar tanh is ~50 ns): 1 ulp; the tanh, written with an expm1, is within a few
-ulp even near 0. A fast approximate tanh (3e-7) was tried first and made a model's outputs drift
-by up to 5e-2 at a sensitive step, hence full precision.
+not, and numba's scalar tanh is ~50 ns): within 1.5 ulp; the tanh, written with an expm1, is
+within a few ulp even near 0. A fast approximate tanh (3e-7) was tried first and made a model's
+outputs drift by up to 5e-2 at a sensitive step, hence full precision.
 
 `cache=True`: the compile (seconds) happens once per install, in `__pycache__` beside this file
 or, where that is not writable, in numba's user cache directory (`NUMBA_CACHE_DIR` overrides both).
@@ -42,8 +43,14 @@ _JIT = {"cache": True, "error_model": "numpy", "fastmath": {"contract"}, "nogil"
 _LOG2E = 1.4426950408889634
 _LN2_HI = 6.93147180369123816490e-01  # ln 2 split so that k * _LN2_HI is exact for |k| < 2^20
 _LN2_LO = 1.90821492927058770002e-10
-# 1/k! for k = 1..13: the Taylor series of exp(r) - 1 on |r| <= ln(2)/2 to below 1e-17
-_C = tuple(1.0 / math.factorial(k) for k in range(1, 14))
+# Adding 1.5 * 2^52 rounds to an integer k in the low bits of the mantissa, read off as k + the shifter's bits.
+_SHIFTER = 6755399441055744.0
+_SHIFTER_BITS = np.int64(np.float64(_SHIFTER).view(np.int64))
+# (e^r - 1) / r on |r| <= ln(2) / 2 to 1.8e-17: a Chebyshev fit of degree 10 (13 Taylor terms did it before;
+# together with the shifter's rounding, which replaced a floor and two conversions, sigmoid and tanh cost 23 % less)
+_C = (1.0, 0.5000000000000006, 0.1666666666666667, 0.04166666666657314, 0.008333333333326141,
+      0.0013888888932488599, 0.00019841269874800493, 2.4801504346997686e-05, 2.7557255425746435e-06,
+      2.7626357241447223e-07, 2.510520637395701e-08)
 
 # SplitMix64 (Steele, Lea & Flood 2014): the k-th number of the stream seeded s is _mix(s + k * gamma)
 _GAMMA = np.uint64(0x9E3779B97F4A7C15)
@@ -59,16 +66,17 @@ _BLOCK_ROWS = 128
 def _exp_parts(x: float) -> tuple[float, float]:
     """(2^k, q) with exp(x) = 2^k (1 + q): Cody-Waite reduction and a polynomial, no branches."""
     x = min(max(x, -700.0), 700.0)
-    k = math.floor(x * _LOG2E + 0.5)
+    shifted = x * _LOG2E + _SHIFTER
+    k = shifted - _SHIFTER
     r = (x - k * _LN2_HI) - k * _LN2_LO
-    # Estrin's scheme: 5 dependent FMAs instead of Horner's 13 (the loops were latency-bound)
+    # Estrin's scheme: 4 dependent FMAs instead of Horner's 10 (the loops were latency-bound)
     r2 = r * r
     r4 = r2 * r2
     p03 = (_C[0] + _C[1] * r) + (_C[2] + _C[3] * r) * r2
     p47 = (_C[4] + _C[5] * r) + (_C[6] + _C[7] * r) * r2
-    p8c = (_C[8] + _C[9] * r) + (_C[10] + _C[11] * r) * r2 + _C[12] * r4
-    p = p03 + (p47 + p8c * r4) * r4
-    scale = np.int64((np.int64(k) + 1023) << 52).view(np.float64)  # 2^k from its exponent bits
+    p8a = (_C[8] + _C[9] * r) + _C[10] * r2
+    p = p03 + (p47 + p8a * r4) * r4
+    scale = np.int64((np.float64(shifted).view(np.int64) - _SHIFTER_BITS + 1023) << 52).view(np.float64)  # 2^k
     return scale, p * r
 
 
