@@ -224,6 +224,28 @@ def _unit_bptt(dh: float, i: float, f: float, g: float, o: float, th: float, c_p
 
 
 @njit(inline="always", **_JIT)
+def _bptt_rows(size: int, dh: np.ndarray, a: np.ndarray, th: np.ndarray, c_prev: np.ndarray, c_now: np.ndarray,
+               carry: np.ndarray, tiles: np.ndarray, sums: np.ndarray, gates: np.ndarray, d: np.ndarray) -> None:
+    """BPTT through a step's `size` (column, unit) entries, flat: dh d loss / d h(t) in; d (the da rows, unit
+    by unit), carry and the peepholes' sums out; gates (4, width H) scratch.
+
+    Three loops, not one: in one, its ~15 arrays needed more runtime alias checks than LLVM makes,
+    and it stayed scalar (a third of the backward's time).
+    """
+    d_i, d_f, d_g, d_o = gates[0], gates[1], gates[2], gates[3]
+    p_i, p_f, p_o, s_i, s_f, s_o = tiles[0], tiles[1], tiles[2], sums[0], sums[1], sums[2]
+    for e in range(size):
+        d_i[e], d_f[e], d_g[e], d_o[e], carry[e] = _unit_bptt(dh[e], a[4 * e], a[4 * e + 1], a[4 * e + 2], a[4 * e + 3],
+                                                              th[e], c_prev[e], carry[e], p_i[e], p_f[e], p_o[e])
+    for e in range(size):
+        s_i[e] += d_i[e] * c_prev[e]
+        s_f[e] += d_f[e] * c_prev[e]
+        s_o[e] += d_o[e] * c_now[e]
+    for e in range(size):
+        d[4 * e], d[4 * e + 1], d[4 * e + 2], d[4 * e + 3] = d_i[e], d_f[e], d_g[e], d_o[e]
+
+
+@njit(inline="always", **_JIT)
 def _flush(grad_w: np.ndarray, hz: np.ndarray, da_block: np.ndarray, lo: int, hi: int, part: np.ndarray) -> None:
     """grad_w += hz[lo:hi]^T da[lo:hi], da's rows the block's last."""
     if hi > lo:
@@ -255,9 +277,10 @@ def _enter_step(t: int, lo: int, hi: int, dh_next: np.ndarray, da_block: np.ndar
 def _scratch(width: int, n_h: int, n_z: int) -> tuple[np.ndarray, ...]:
     """BPTT's working arrays: dh_next (width H); the block of da rows (rows, 4H); carry (width H),
     d loss / d c(t) through step t + 1; sums (4, width H) of the peepholes' (and the head's) gradients
-    per (column, unit); part (H + I + 1, 4H); zero (width H)."""
+    per (column, unit); part (H + I + 1, 4H); zero (width H); gates (4, width H) and dh (width H)."""
     return (np.empty(width * n_h), np.empty((max(width, _BLOCK_ROWS), 4 * n_h)), np.zeros(width * n_h),
-            np.zeros((4, width * n_h)), np.empty((n_z, 4 * n_h)), np.zeros(width * n_h))
+            np.zeros((4, width * n_h)), np.empty((n_z, 4 * n_h)), np.zeros(width * n_h), np.empty((4, width * n_h)),
+            np.empty(width * n_h))
 
 
 @njit(inline="always", **_JIT)
@@ -278,7 +301,7 @@ def backward(
     """BPTT from grad_out (T, B, H), d loss / d h: grad_w (H + I + 1, 4H) the gradient of w_gates,
     grad_peep (3, H) the peepholes'; and, unless it is empty, grad_x (T, B, I). All zeroed by the caller."""
     width, n_h = (need[0] if need.size else 0), c.shape[1]
-    dh_next, da_block, carry, sums, part, zero = _scratch(width, n_h, hz.shape[1])
+    dh_next, da_block, carry, sums, part, zero, gates, dh = _scratch(width, n_h, hz.shape[1])
     w_hh, w_x = np.ascontiguousarray(w_gates[:n_h].T), np.ascontiguousarray(w_gates[n_h:-1].T)
     tiles = _tiled(peeps, width)
     lo = hi = hz.shape[0]
@@ -290,15 +313,11 @@ def backward(
         size = n * n_h
         a, d = act[row : row + n].reshape(-1), da_block[base : base + n].reshape(-1)
         c_prev = c[off[t - 1] : off[t - 1] + n].reshape(-1) if t > 0 else zero[:size]
-        c_now, th, dh = c[row : row + n].reshape(-1), tanh_c[row : row + n].reshape(-1), grad_out[t, :n].reshape(-1)
-        p_i, p_f, p_o, s_i, s_f, s_o = tiles[0], tiles[1], tiles[2], sums[0], sums[1], sums[2]
+        g_out = grad_out[t, :n].reshape(-1)
         for e in range(size):
-            dai, daf, dag, dao, carry[e] = _unit_bptt(dh[e] + dh_next[e], a[4 * e], a[4 * e + 1], a[4 * e + 2],
-                                                      a[4 * e + 3], th[e], c_prev[e], carry[e], p_i[e], p_f[e], p_o[e])
-            d[4 * e], d[4 * e + 1], d[4 * e + 2], d[4 * e + 3] = dai, daf, dag, dao
-            s_i[e] += dai * c_prev[e]
-            s_f[e] += daf * c_prev[e]
-            s_o[e] += dao * c_now[e]
+            dh[e] = g_out[e] + dh_next[e]
+        _bptt_rows(size, dh, a, tanh_c[row : row + n].reshape(-1), c_prev, c[row : row + n].reshape(-1), carry, tiles,
+                   sums, gates, d)
         if grad_x.size:
             np.dot(da_block[base : base + n], w_x, grad_x[t, :n])
     _finish(grad_w, grad_peep, hz, da_block, lo, hi, part, sums)
@@ -314,7 +333,7 @@ def backward_head(
     (H + 1) the head's weight and bias gradients (the bias's over every (step, column), run or not).
     All zeroed by the caller."""
     width, n_h = (need[0] if need.size else 0), c.shape[1]
-    dh_next, da_block, carry, sums, part, zero = _scratch(width, n_h, hz.shape[1])
+    dh_next, da_block, carry, sums, part, zero, gates, dh = _scratch(width, n_h, hz.shape[1])
     w_hh, w_x = np.ascontiguousarray(w_gates[:n_h].T), np.ascontiguousarray(w_gates[n_h:-1].T)
     tiles, w = _tiled(peeps, width), _tiled(head[:n_h].reshape((1, n_h)), width)[0]
     scale = 2.0**53 / (2.0**53 - threshold)
@@ -332,18 +351,12 @@ def backward_head(
             g_whole[j * n_h : (j + 1) * n_h] = grad_y[1, t, j]
         a, d = act[row : row + n].reshape(-1), da_block[base : base + n].reshape(-1)
         c_prev = c[off[t - 1] : off[t - 1] + n].reshape(-1) if t > 0 else zero[:size]
-        c_now, th, m = c[row : row + n].reshape(-1), tanh_c[row : row + n].reshape(-1), keep_flat[row * n_h :]
-        p_i, p_f, p_o, s_i, s_f, s_o, s_w = tiles[0], tiles[1], tiles[2], sums[0], sums[1], sums[2], sums[3]
+        th, m, s_w = tanh_c[row : row + n].reshape(-1), keep_flat[row * n_h :], sums[3]
         for e in range(size):  # y = bias + w . (h mask scale), and without the mask
             g = g_kept[e] * m[e] + g_whole[e]
-            o = a[4 * e + 3]
-            s_w[e] += o * th[e] * g
-            dai, daf, dag, dao, carry[e] = _unit_bptt(w[e] * g + dh_next[e], a[4 * e], a[4 * e + 1], a[4 * e + 2],
-                                                      o, th[e], c_prev[e], carry[e], p_i[e], p_f[e], p_o[e])
-            d[4 * e], d[4 * e + 1], d[4 * e + 2], d[4 * e + 3] = dai, daf, dag, dao
-            s_i[e] += dai * c_prev[e]
-            s_f[e] += daf * c_prev[e]
-            s_o[e] += dao * c_now[e]
+            s_w[e] += a[4 * e + 3] * th[e] * g
+            dh[e] = w[e] * g + dh_next[e]
+        _bptt_rows(size, dh, a, th, c_prev, c[row : row + n].reshape(-1), carry, tiles, sums, gates, d)
         if grad_x.size:
             np.dot(da_block[base : base + n], w_x, grad_x[t, :n])
     _finish(grad_w, grad_peep, hz, da_block, lo, hi, part, sums)
