@@ -15,7 +15,7 @@ Two ends: `forward`/`backward` give and take h (T, B, H), the cell alone; `forwa
 `backward_head` put dropout and the linear head (H -> 1) on h inside the step loop and give and
 take the network's outputs y (T, B), with and without dropout, so h never leaves the kernels. The
 dropout mask is SplitMix64's stream from a seed, a number per (row, unit), drawn where it is used
-and kept for BPTT: ~1 ms a wine-batch epoch, where torch.rand_like over (T, H, B) took ~9.
+and kept for BPTT: ~2 ms a wine-batch epoch, where torch.rand_like over (T, H, B) took ~9.
 
 The weight gradient, the sum over rows of [h(t-1), x(t), 1]^T da, is taken a block of rows at a
 time as BPTT produces da (one BLAS product while the block is in cache), so da is never stored

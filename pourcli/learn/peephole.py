@@ -32,7 +32,8 @@ class _StatePool:
 
     Fresh memory costs a page fault per 4 kB on first touch, ~1 ms a MB on this kind of machine: for
     the ~35 MB of a wine-batch pass as much as its arithmetic. Training keeps two sets alive (epoch
-    k's outputs live on while epoch k + 1's pass runs); only the latest shape's are kept.
+    k's outputs live on while epoch k + 1's pass runs); at most two free sets are kept, of the latest
+    shape only (~70 MB held on after training the wine batch, until the process ends).
     """
 
     def __init__(self) -> None:
