@@ -12,7 +12,7 @@ import torch
 from typer.testing import CliRunner
 
 from pourcli import sessions
-from pourcli.gssp.state import DEFAULT_EPOCHS
+from pourcli.gssp.state import DEFAULT_EPOCHS, DEFAULT_LR
 from pourcli.learn import card as card_mod
 from pourcli.learn.card import ModelCard
 from pourcli.learn.dataset import (
@@ -312,6 +312,8 @@ def test_pour_train_cli(home: Path) -> None:
     default = runner.invoke(_app(), ["train", "demos", "--from", "C1", "--json"])
     assert default.exit_code == 0, default.output
     assert json.loads(default.stdout)["epochs"] == FINE_TUNE_EPOCHS == DEFAULT_EPOCHS["batch"]
+    card = load_model(json.loads(default.stdout)["model"]).card
+    assert card.metrics["lr"] == FINE_TUNE_LR == DEFAULT_LR["batch"]  # `pour train --from` fine-tunes as batch GSSP
 
 
 @pytest.mark.parametrize(
