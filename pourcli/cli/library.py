@@ -39,7 +39,7 @@ def containers(json: JsonOpt = False) -> None:
         shape = "bottle" if r["bottle"] else "cup"
         lines.append((r["id"], f"{r['H_mm']:.0f}", f"{r['D_mm']:.0f}", f"{r['capacity_ml']:.0f}", shape, sets))
     print_columns("Source containers", ("id", "H (mm)", "D (mm)", "capacity (mL)", "shape", "set"), lines,
-                  right=frozenset({1, 2, 3}))
+                  right=(1, 2, 3))
 
 
 def materials(json: JsonOpt = False) -> None:
@@ -66,7 +66,7 @@ def materials(json: JsonOpt = False) -> None:
         repose = "" if r["repose_deg"] is None else f"{r['repose_deg']:g}"
         lines.append((r["id"], r["kind"], f"{r['density_g_per_ml']:g}", visc, repose, r["unit"]))
     print_columns("Materials", ("id", "kind", "density (g/mL)", "viscosity (cP)", "repose (deg)", "unit"), lines,
-                  right=frozenset({2, 3, 4}))
+                  right=(2, 3, 4))
 
 
 def register(app: typer.Typer) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 
 from rich.console import Console
 
@@ -49,12 +49,18 @@ def reset() -> None:
     _printed.clear()
 
 
+def column_format(widths: Sequence[int], right: Collection[int] = ()) -> str:
+    """The format string of one line of plain columns, two spaces apart: "{:<13}  {:>10}  ..."
+    (the columns numbered in `right` right-aligned); a longer value shifts its line, it is not cut."""
+    return "  ".join(f"{{:{'>' if k in right else '<'}{w}}}" for k, w in enumerate(widths))
+
+
 def print_columns(title: str, header: Sequence[str], rows: Sequence[Sequence[str]],
-                  right: frozenset[int] = frozenset()) -> None:
-    """A titled table as aligned plain columns (the `right` ones right-aligned) on stdout: a rich
-    table costs ~25 ms to lay out even for the ten rows of a library listing."""
+                  right: Collection[int] = ()) -> None:
+    """A titled table as aligned plain columns on stdout (see `column_format`): a rich table costs
+    ~25 ms to lay out even for the ten rows of a library listing."""
     widths = [max(len(str(c)) for c in column) for column in zip(header, *rows, strict=True)]
-    line = "  ".join(f"{{:{'>' if k in right else '<'}{w}}}" for k, w in enumerate(widths))
+    line = column_format(widths, right)
     stdout.print(title, style="bold", markup=False, highlight=False)
     stdout.print(line.format(*header).rstrip(), style="bold", markup=False, highlight=False)
     sys.stdout.write("".join(line.format(*r).rstrip() + "\n" for r in rows))

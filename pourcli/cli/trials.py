@@ -17,7 +17,7 @@ import typer
 from rich.markup import escape
 
 from pourcli import sessions
-from pourcli.cli.output import print_json, stdout
+from pourcli.cli.output import column_format, print_json, stdout
 from pourcli.session_index import session_listing, trial_summary
 from pourcli.sessions import TrialError, TrialSummary, UnreadableTrial
 from pourcli.trial_quality import SessionSummary, trial_flags
@@ -102,7 +102,7 @@ def _dumps(value: object) -> str:
 _COLUMNS = (("trial", 13), ("kind", 8), ("container", 13), ("material", 9), ("policy", 11),
             ("target (g)", 10), ("poured (g)", 10), ("status", 6))
 _NUMERIC = (5, 6)
-_LINE = "  ".join(f"{{:{'>' if k in _NUMERIC else '<'}{w}}}" for k, (_, w) in enumerate(_COLUMNS))  # "{:<13}  ..."
+_LINE = column_format([w for _, w in _COLUMNS], _NUMERIC)
 
 
 def _print_session(folder: Path) -> None:
