@@ -27,6 +27,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
 from pourcli.control import LoopConfig
+from pourcli.cpu import cores
 from pourcli.errors import OperationFailed
 from pourcli.policy.base import Policy
 from pourcli.pouring import pour_on
@@ -37,11 +38,6 @@ from pourcli.task import PourTask
 _pool: ProcessPoolExecutor | None = None
 # Where a pour finds its workspace, rig configuration (the scale's calibration), twins and tilt tables.
 _ENVIRONMENT = ("POUR_HOME", "POUR_RIG_CONFIG", "POUR_CACHE_DIR", "XDG_CONFIG_HOME", "HOME")
-
-
-def cores() -> int:
-    """CPU cores this process may run on."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def can_pool(policy: Policy, rig: RigSettings, n: int, watched: bool) -> bool:

@@ -15,14 +15,16 @@ batch sorted longest first (as `dataset.pad` makes it) computes its valid steps 
 from __future__ import annotations
 
 import math
+import threading
 import weakref
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
 from torch import nn
 from torch.autograd.function import once_differentiable
 
+from pourcli.cpu import cores
 from pourcli.learn import cell_kernels
 from pourcli.policy.lstm import N_FEATURES
 
@@ -31,26 +33,29 @@ class _StatePool:
     """The per-row arrays of a pass (hz, act, c, tanh_c, keep), handed back once the pass is gone.
 
     Fresh memory costs a page fault per 4 kB on first touch, ~1 ms a MB on this kind of machine: for
-    the ~35 MB of a wine-batch pass as much as its arithmetic. Training keeps two sets alive (epoch
-    k's outputs live on while epoch k + 1's pass runs); at most two free sets are kept, of the latest
-    shape only (~70 MB held on after training the wine batch, until the process ends).
+    the ~35 MB of a wine-batch pass as much as its arithmetic. Training keeps two sets alive per
+    column group (epoch k's outputs live on while epoch k + 1's pass runs); at most two free sets are
+    kept per shape, of the latest two shapes (a pass split in two groups has two), ~70 MB held on
+    after training the wine batch, until the process ends.
     """
 
     def __init__(self) -> None:
-        self._shape: tuple[int, int, int] | None = None
-        self._free: list[tuple[np.ndarray, ...]] = []
+        self._free: dict[tuple[int, int, int], list[tuple[np.ndarray, ...]]] = {}
 
     def take(self, rows: int, n: int, inputs: int) -> tuple[np.ndarray, ...]:
-        if (rows, n, inputs) == self._shape and self._free:
-            return self._free.pop()
+        free = self._free.get((rows, n, inputs))
+        if free:
+            return free.pop()
         return (np.empty((rows, n + inputs + 1)), np.empty((rows, 4 * n)), np.empty((rows, n)), np.empty((rows, n)),
                 np.empty((rows, n), dtype=np.uint8))
 
     def give(self, shape: tuple[int, int, int], arrays: tuple[np.ndarray, ...]) -> None:
-        if shape != self._shape:
-            self._shape, self._free = shape, []
-        if len(self._free) < 2:
-            self._free.append(arrays)
+        free = self._free.pop(shape, [])  # popped and put back: the dict keeps the latest shapes last
+        if len(free) < 2:
+            free.append(arrays)
+        self._free[shape] = free
+        while len(self._free) > 2:
+            del self._free[next(iter(self._free))]
 
 
 _POOL = _StatePool()
@@ -134,29 +139,98 @@ class PeepholeLSTMFunction(torch.autograd.Function):
 class PouringNetFunction(torch.autograd.Function):
     """The network's outputs over x (T, B, I), each (T, B): y with dropout and y without, from the
     peephole LSTM (as `PeepholeLSTMFunction`), dropout (keep threshold `threshold`, mask seed `seed`:
-    `cell_kernels.forward_head`) and the linear head; y is the head's bias where no step ran."""
+    `cell_kernels.forward_head`) and the linear head; y is the head's bias where no step ran.
+
+    A large pass runs as `column_groups`, side by side on two cores (the kernels release the GIL):
+    the columns are independent sequences, so each group is a pass of its own, group k's mask drawn
+    from seed + k, and the weights' gradients are the groups' sums. One group is the pass whole."""
 
     @staticmethod
     def forward(ctx, x, weight_ih, weight_hh, bias, peep_i, peep_f, peep_o, head_w, head_b, need, threshold, seed):
-        ctx.pass_ = p = _Pass(x, weight_ih, weight_hh, bias, peep_i, peep_f, peep_o, need)
+        steps, batch = x.shape[:2]
+        need = np.full(steps, batch, dtype=np.int64) if need is None else need
+        ctx.passes = [(cols, _Pass(x[:, cols], weight_ih, weight_hh, bias, peep_i, peep_f, peep_o, group_need))
+                      for cols, group_need in column_groups(need, batch)]
         ctx.head, ctx.threshold = _f64(torch.cat((head_w.reshape(-1), head_b))), threshold
-        y = head_b.detach().to(x.dtype).expand(2, *x.shape[:2]).contiguous()
-        cell_kernels.forward_head(p.x, y.numpy(), p.keep, *p.state(), p.w_gates, p.peeps, ctx.head, threshold, seed,
-                                  p.need, p.off)
+        y = head_b.detach().to(x.dtype).expand(2, steps, batch).contiguous()
+        parts = [np.ascontiguousarray(y.numpy()[:, :, cols]) for cols, _ in ctx.passes]
+
+        def run(k: int) -> None:
+            p = ctx.passes[k][1]
+            cell_kernels.forward_head(p.x, parts[k], p.keep, *p.state(), p.w_gates, p.peeps, ctx.head, threshold,
+                                      seed + k, p.need, p.off)
+
+        _side_by_side(run, len(parts))
+        for (cols, _), part in zip(ctx.passes, parts, strict=True):
+            y.numpy()[:, :, cols] = part
         return y[0], y[1]
 
     @staticmethod
     @once_differentiable
     def backward(ctx, grad_kept, grad_whole):
-        p = ctx.pass_
-        grad_w, grad_peep, grad_x = p.grad_buffers(ctx.needs_input_grad[0])
-        grad_head = np.zeros_like(ctx.head)
-        cell_kernels.backward_head(
-            grad_w, grad_peep, grad_head, grad_x, _f64(torch.stack((grad_kept, grad_whole))), p.keep, *p.state(),
-            p.w_gates, p.peeps, ctx.head, ctx.threshold, p.need, p.off,
-        )
-        n, head_grad = p.c.shape[1], torch.from_numpy(grad_head).to(p.dtype)
-        return *p.cell_grads(grad_w, grad_peep, grad_x), head_grad[None, :n], head_grad[n:], None, None, None
+        grad_y, needs_x = _f64(torch.stack((grad_kept, grad_whole))), ctx.needs_input_grad[0]
+        grads = [(*p.grad_buffers(needs_x), np.zeros_like(ctx.head)) for _, p in ctx.passes]
+
+        def run(k: int) -> None:
+            (cols, p), (grad_w, grad_peep, grad_x, grad_head) = ctx.passes[k], grads[k]
+            cell_kernels.backward_head(
+                grad_w, grad_peep, grad_head, grad_x, np.ascontiguousarray(grad_y[:, :, cols]), p.keep, *p.state(),
+                p.w_gates, p.peeps, ctx.head, ctx.threshold, p.need, p.off,
+            )
+
+        _side_by_side(run, len(grads))
+        grad_w, grad_peep, grad_x, grad_head = grads[0]
+        if len(grads) > 1:  # the weights' gradients are the groups' sums; x's, each group's columns
+            grad_w, grad_peep, grad_head = (sum((g[i] for g in grads[1:]), start=grads[0][i]) for i in (0, 1, 3))
+            if needs_x:
+                grad_x = np.zeros((*grad_y.shape[1:], grad_x.shape[2]))
+                for (cols, _), g in zip(ctx.passes, grads, strict=True):
+                    grad_x[:, cols] = g[2]
+        first = ctx.passes[0][1]
+        n, head_grad = first.c.shape[1], torch.from_numpy(grad_head).to(first.dtype)
+        return *first.cell_grads(grad_w, grad_peep, grad_x), head_grad[None, :n], head_grad[n:], None, None, None
+
+
+# A pass of fewer (step, column) rows than this stays whole: starting a thread (~0.1 ms) and copying
+# the groups' inputs would cost more than the second core gives back.
+SPLIT_MIN_ROWS = 4096
+
+
+def column_groups(need: np.ndarray, batch: int) -> list[tuple[slice, np.ndarray]]:
+    """How a pass over `batch` columns, step t computing the leading need[t], is run, as (its columns,
+    its need) per group. A large pass is two groups, the even and the odd columns, so a batch sorted
+    longest first splits into two such batches of nearly equal work. The groups do not depend on the
+    machine (a single core runs them one after the other): a seed trains the same net anywhere."""
+    if batch < 2 or int(need.sum()) < SPLIT_MIN_ROWS:
+        return [(slice(None), need)]
+    return [(slice(0, None, 2), (need + 1) // 2), (slice(1, None, 2), need // 2)]
+
+
+def _side_by_side(run: Callable[[int], None], n: int) -> None:
+    """run(0) .. run(n - 1): at once where there are the cores (the first on this thread, each other on
+    a thread of its own), else one after the other."""
+    if cores() < 2:
+        for k in range(n):
+            run(k)
+        return
+    errors: list[BaseException] = []
+
+    def guarded(k: int) -> None:
+        try:
+            run(k)
+        except BaseException as error:  # handed to the caller's thread below
+            errors.append(error)
+
+    threads = [threading.Thread(target=guarded, args=(k,)) for k in range(1, n)]
+    for thread in threads:
+        thread.start()
+    try:
+        run(0)
+    finally:
+        for thread in threads:
+            thread.join()
+    if errors:
+        raise errors[0]
 
 
 class PeepholeLSTM(nn.Module):

@@ -11,8 +11,14 @@ import pytest
 import torch
 
 from pourcli.containers import Container, Material
-from pourcli.learn import cell_kernels
-from pourcli.learn.peephole import PeepholeLSTMFunction, PouringNet, PouringNetFunction, active_columns
+from pourcli.learn import cell_kernels, peephole
+from pourcli.learn.peephole import (
+    PeepholeLSTMFunction,
+    PouringNet,
+    PouringNetFunction,
+    active_columns,
+    column_groups,
+)
 from pourcli.policy.base import Observation
 from pourcli.policy.lstm import FEATURES, LSTMPolicy, Normalization, PeepholeWeights
 from pourcli.task import PourTask
@@ -251,6 +257,92 @@ def test_gradcheck_of_the_network_function_float64() -> None:
         assert torch.autograd.gradcheck(
             lambda *a, need=need: PouringNetFunction.apply(*a, need, cell_kernels.keep_threshold(0.5), 42),
             (x, *params))
+
+
+def _network_pass(net: PouringNet, x: torch.Tensor, need: np.ndarray, seed: int) -> tuple[torch.Tensor, ...]:
+    """y with and without dropout (p = 0.5), then the gradients of x and of every parameter of a loss on both."""
+    net.zero_grad()
+    x = x.detach().clone().requires_grad_(True)
+    cell = net.cell
+    y_kept, y_whole = PouringNetFunction.apply(x, cell.weight_ih, cell.weight_hh, cell.bias, cell.peep_i, cell.peep_f,
+                                               cell.peep_o, net.head.weight, net.head.bias, need,
+                                               cell_kernels.keep_threshold(0.5), seed)
+    ((y_kept - 0.3) ** 2 + (y_whole + 0.2) ** 2).sum().backward()
+    return y_kept.detach(), y_whole.detach(), x.grad, *(q.grad.clone() for q in net.parameters())
+
+
+def test_column_groups_split_a_large_pass_into_even_and_odd_columns() -> None:
+    need = active_columns([300, 300, 200, 120, 119, 40, 3], 300)
+    assert column_groups(need, 7) == [(slice(None), need)]  # 1282 rows: too few to be worth a thread
+    rows = int(need.sum())
+    big = active_columns([4000, 3000, 2000, 10, 9], 4000)
+    (even, even_need), (odd, odd_need) = column_groups(big, 5)
+    assert (even, odd) == (slice(0, None, 2), slice(1, None, 2))
+    assert even_need.sum() == 4000 + 2000 + 9 and odd_need.sum() == 3000 + 10  # columns 0, 2, 4 and 1, 3
+    assert rows < peephole.SPLIT_MIN_ROWS <= big.sum()
+
+
+def test_a_pass_split_in_two_is_the_two_column_groups_as_passes_of_their_own(monkeypatch) -> None:
+    """Group k's mask comes from seed + k; y and x's gradient are the groups' columns, the parameters'
+    gradients the groups' sums."""
+    net = _net(13).double().train()
+    lengths = [90, 90, 70, 41, 40, 12, 5]
+    x = torch.randn(90, 7, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+    need, seed = active_columns(lengths, 90), 2**62 - 7
+    monkeypatch.setattr(peephole, "SPLIT_MIN_ROWS", 0)
+    split = _network_pass(net, x, need, seed)
+    monkeypatch.setattr(peephole, "SPLIT_MIN_ROWS", 10**12)
+    even = _network_pass(net, x[:, 0::2], active_columns(lengths[0::2], 90), seed)
+    odd = _network_pass(net, x[:, 1::2], active_columns(lengths[1::2], 90), seed + 1)
+    for got, (a, b) in zip(split[:3], zip(even[:3], odd[:3], strict=True), strict=True):
+        torch.testing.assert_close(got[:, 0::2], a, rtol=0, atol=0)
+        torch.testing.assert_close(got[:, 1::2], b, rtol=0, atol=0)
+    for got, a, b in zip(split[3:], even[3:], odd[3:], strict=True):
+        assert a.abs().max() > 1e-4
+        torch.testing.assert_close(got, a + b, rtol=1e-12, atol=1e-12)
+    whole = _network_pass(net, x, need, seed)
+    assert not torch.equal(whole[0], split[0])  # one group: one mask stream, the batch's own
+    torch.testing.assert_close(whole[1], split[1], rtol=1e-12, atol=1e-14)  # without dropout: round-off apart
+
+
+def test_a_single_core_runs_the_groups_one_after_the_other_to_the_same_result(monkeypatch) -> None:
+    net = _net(14).train()
+    x = torch.randn(60, 5, 6, generator=torch.Generator().manual_seed(3))
+    need = active_columns([60, 50, 50, 20, 1], 60)
+    monkeypatch.setattr(peephole, "SPLIT_MIN_ROWS", 0)
+    two = _network_pass(net, x, need, 77)
+    monkeypatch.setattr(peephole, "cores", lambda: 1)
+    one = _network_pass(net, x, need, 77)
+    for a, b in zip(two, one, strict=True):
+        assert torch.equal(a, b)
+
+
+def test_gradcheck_of_the_network_function_split_in_two(monkeypatch) -> None:
+    monkeypatch.setattr(peephole, "SPLIT_MIN_ROWS", 0)
+    torch.manual_seed(4)
+    steps, batch, inputs, n = 6, 5, 6, 3
+    x = torch.randn(steps, batch, inputs, dtype=torch.float64, requires_grad=True)
+    params = [
+        torch.randn(*s, dtype=torch.float64, requires_grad=True)
+        for s in ((4 * n, inputs), (4 * n, n), (4 * n,), (n,), (n,), (n,), (1, n), (1,))
+    ]
+    need = np.asarray([5, 5, 4, 2, 1, 1], dtype=np.int64)
+    assert len(column_groups(need, batch)) == 2
+    assert torch.autograd.gradcheck(
+        lambda *a: PouringNetFunction.apply(*a, need, cell_kernels.keep_threshold(0.5), 42), (x, *params))
+
+
+def test_an_error_in_a_groups_thread_reaches_the_caller() -> None:
+    ran = []
+
+    def run(k: int) -> None:
+        ran.append(k)
+        if k == 1:
+            raise ValueError("group 1 failed")
+
+    with pytest.raises(ValueError, match="group 1 failed"):
+        peephole._side_by_side(run, 2)
+    assert sorted(ran) == [0, 1]  # the first group still ran, and was waited for
 
 
 def test_the_dropout_mask_is_drawn_anew_from_torchs_generator() -> None:
