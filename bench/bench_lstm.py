@@ -5,6 +5,9 @@ An epoch is forward, masked per-trial MSE, backward and an Adam step on one padd
 The baseline, nn.LSTM (no peepholes, oneDNN kernel), runs on the same batch in the same run.
 The peephole net runs twice: on the whole padded batch, and told the lengths (the batch sorted
 longest first, as `dataset.pad` makes it), so it skips the padding as training does.
+The peephole net's epoch split in two column groups on two threads (training's default for a large
+batch) is also timed against the same epoch as one group, on the scratch batch, on a wide one
+(800 x 400) and on the wine batch. Everything runs with OpenBLAS on one thread, as training does.
 Then one GSSP fine-tune epoch (`learn.train.fit`'s loop) on a batch shaped like batch GSSP's wine
 practices, phase by phase, and the per-epoch copy of the best weights as it was (deepcopy) and is
 (clone), in the same run; with `--against DIR` (another checkout, e.g. `git worktree add /tmp/before
@@ -30,7 +33,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from pourcli.learn.peephole import PouringNet
+from pourcli.cpu import cores
+from pourcli.learn import peephole
+from pourcli.learn.peephole import PouringNet, one_blas_thread
 from pourcli.policy.base import Observation
 from pourcli.policy.lstm import LSTMPolicy, Normalization, PeepholeWeights
 
@@ -130,6 +135,25 @@ def interleaved_median_ms(a: Callable[[], None], b: Callable[[], None], repeats:
             fn()
             times.append(time.perf_counter() - t0)
     return 1000 * statistics.median(times_a), 1000 * statistics.median(times_b)
+
+
+def split_against_whole_ms(x: torch.Tensor, y: torch.Tensor, w: torch.Tensor, lengths: list[int],
+                           repeats: int) -> tuple[float, float]:
+    """Median ms of a peephole epoch (padding skipped) with its pass split in column groups, and as one group."""
+    torch.manual_seed(0)
+    epoch = epoch_timer(PouringNet().train(), x, y, w, lengths)
+    default = peephole.SPLIT_MIN_ROWS
+
+    def with_threshold(rows: int) -> Callable[[], None]:
+        def run() -> None:
+            peephole.SPLIT_MIN_ROWS = rows
+            try:
+                epoch()
+            finally:
+                peephole.SPLIT_MIN_ROWS = default
+        return run
+
+    return interleaved_median_ms(with_threshold(default), with_threshold(2**62), repeats)
 
 
 PHASES = ("forward (training + validation pass)", "loss + backward", "Adam step", "best weights: deepcopy (before)",
@@ -241,6 +265,13 @@ def main() -> None:
                 f"nn.LSTM {ms_base:6.1f}   ratio {ms_ours / ms_base:4.2f}x (goal <= 1.0x)   "
                 f"2000 epochs: {2000 * ms_ours / 60000:.1f} min"
             )
+    wine = padded_batch(WINE_PRACTICE_TICKS[0], len(WINE_PRACTICE_TICKS), lengths=WINE_PRACTICE_TICKS)
+    for name, batch in ((f"scratch batch {args.batch} x {args.steps}", (x, y, w, lengths)),
+                        ("wide batch 800 x 400", padded_batch(400, 800)),
+                        (f"wine batch {len(WINE_PRACTICE_TICKS)} x {WINE_PRACTICE_TICKS[0]}", wine)):
+        split, whole = split_against_whole_ms(*batch, args.repeats)
+        print(f"two column groups on {cores()} cores, {name}: {split:6.1f} ms, one group {whole:6.1f} ms "
+              f"(ratio {split / whole:4.2f}x)")
     nets = {"this": PouringNet}
     if args.against is not None:
         nets["against"] = load_net_class(args.against)
@@ -266,4 +297,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with one_blas_thread():  # as training runs
+        main()

@@ -11,7 +11,8 @@ The workers are forked (where the platform can), once per process at its first l
 its later ones. Forked, not spawned: a spawned worker imports the parent's main module again, which
 runs `python -m pourcli` a second time and breaks a user's script without a main guard. A GSSP run
 forks them at its first list, usually before any training; a resumed one may fork after a
-fine-tune, which runs torch on one thread, and a worker never calls torch. The workers ignore Ctrl-C and
+fine-tune, whose threads (torch's one, the kernels' column groups, OpenBLAS held to one) have all
+ended by then, and a worker never calls torch. The workers ignore Ctrl-C and
 SIGTERM: the parent stops, cancels the pours not started and drops those in flight (none is
 written: a resumed run pours them again, with the same seeds).
 """

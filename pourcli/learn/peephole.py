@@ -17,10 +17,13 @@ from __future__ import annotations
 import math
 import threading
 import weakref
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 
 import numpy as np
+import scipy.linalg.cython_blas  # noqa: F401  the BLAS numba's np.dot calls: loaded, so one_blas_thread reaches it
 import torch
+from threadpoolctl import threadpool_limits
 from torch import nn
 from torch.autograd.function import once_differentiable
 
@@ -161,8 +164,9 @@ class PouringNetFunction(torch.autograd.Function):
                                       seed + k, p.need, p.off)
 
         _side_by_side(run, len(parts))
-        for (cols, _), part in zip(ctx.passes, parts, strict=True):
-            y.numpy()[:, :, cols] = part
+        if len(parts) > 1:  # one group wrote into y itself
+            for (cols, _), part in zip(ctx.passes, parts, strict=True):
+                y.numpy()[:, :, cols] = part
         return y[0], y[1]
 
     @staticmethod
@@ -206,9 +210,19 @@ def column_groups(need: np.ndarray, batch: int) -> list[tuple[slice, np.ndarray]
     return [(slice(0, None, 2), (need + 1) // 2), (slice(1, None, 2), need // 2)]
 
 
+@contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """OpenBLAS on one thread while training: the step loops' products are small, and OpenBLAS's own
+    threads beside the two column groups (or each other's) made a wide batch's epoch ~1.3x slower
+    (`bench/bench_lstm.py`). torch's threads are `TrainConfig.threads`."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
 def _side_by_side(run: Callable[[int], None], n: int) -> None:
     """run(0) .. run(n - 1): at once where there are the cores (the first on this thread, each other on
-    a thread of its own), else one after the other."""
+    a thread of its own), else one after the other. Returns once every one has ended, even on Ctrl-C
+    (a group's pass takes milliseconds), then raises the first error."""
     if cores() < 2:
         for k in range(n):
             run(k)
@@ -221,16 +235,31 @@ def _side_by_side(run: Callable[[int], None], n: int) -> None:
         except BaseException as error:  # handed to the caller's thread below
             errors.append(error)
 
-    threads = [threading.Thread(target=guarded, args=(k,)) for k in range(1, n)]
-    for thread in threads:
-        thread.start()
+    started: list[threading.Thread] = []
     try:
+        for k in range(1, n):
+            thread = threading.Thread(target=guarded, args=(k,))
+            thread.start()
+            started.append(thread)
         run(0)
     finally:
-        for thread in threads:
-            thread.join()
+        _join_all(started)
     if errors:
         raise errors[0]
+
+
+def _join_all(threads: list[threading.Thread]) -> None:
+    """Join every thread; a Ctrl-C while waiting is raised once all have ended."""
+    interrupt: KeyboardInterrupt | None = None
+    for thread in threads:
+        while True:
+            try:
+                thread.join()
+                break
+            except KeyboardInterrupt as error:
+                interrupt = error
+    if interrupt is not None:
+        raise interrupt
 
 
 class PeepholeLSTM(nn.Module):

@@ -197,6 +197,21 @@ def test_validation_in_the_training_pass_is_that_of_the_kept_weights() -> None:
     assert reports[result.best_epoch - 1].val_loss == result.best_val_loss
 
 
+def test_training_holds_openblas_to_one_thread_and_lets_go_after() -> None:
+    from threadpoolctl import threadpool_info
+
+    def blas_threads() -> set[int]:
+        return {lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"}
+
+    rng = np.random.default_rng(3)
+    seqs = [trial_sequence(pour_trial(rng)) for _ in range(4)]
+    seen, before = [], blas_threads()
+    fit(seqs[:3], seqs[3:], fit_normalization(seqs), TrainConfig(epochs=2),
+        on_epoch=lambda _: seen.append(blas_threads()))
+    assert seen and all(threads == {1} for threads in seen)
+    assert blas_threads() == before  # as it was
+
+
 def test_padding_and_the_per_trial_loss() -> None:
     rng = np.random.default_rng(1)
     seqs = [trial_sequence(pour_trial(rng)) for _ in range(3)]

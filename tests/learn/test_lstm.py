@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import math
 import pickle
+import time
 
 import numpy as np
 import pytest
@@ -273,7 +274,7 @@ def _network_pass(net: PouringNet, x: torch.Tensor, need: np.ndarray, seed: int)
 
 def test_column_groups_split_a_large_pass_into_even_and_odd_columns() -> None:
     need = active_columns([300, 300, 200, 120, 119, 40, 3], 300)
-    assert column_groups(need, 7) == [(slice(None), need)]  # 1282 rows: too few to be worth a thread
+    assert column_groups(need, 7) == [(slice(None), need)]  # 1082 rows: too few to be worth a thread
     rows = int(need.sum())
     big = active_columns([4000, 3000, 2000, 10, 9], 4000)
     (even, even_need), (odd, odd_need) = column_groups(big, 5)
@@ -343,6 +344,21 @@ def test_an_error_in_a_groups_thread_reaches_the_caller() -> None:
     with pytest.raises(ValueError, match="group 1 failed"):
         peephole._side_by_side(run, 2)
     assert sorted(ran) == [0, 1]  # the first group still ran, and was waited for
+
+
+def test_a_ctrl_c_in_the_callers_group_returns_once_the_other_group_has_ended(monkeypatch) -> None:
+    monkeypatch.setattr(peephole, "cores", lambda: 2)
+    ended = []
+
+    def run(k: int) -> None:
+        if k == 0:
+            raise KeyboardInterrupt
+        time.sleep(0.2)
+        ended.append(k)
+
+    with pytest.raises(KeyboardInterrupt):
+        peephole._side_by_side(run, 2)
+    assert ended == [1]  # no group is left running into a pass that is being torn down
 
 
 def test_the_dropout_mask_is_drawn_anew_from_torchs_generator() -> None:
