@@ -288,12 +288,10 @@ def store(report: CalibrationReport, rig_kind: str, config_path: str | None = No
 
 def load_calibration(rig_kind: str, config_path: str | None = None,
                      scale_class: str | None = None) -> Callable[[np.ndarray], np.ndarray] | None:
-    """The stored raw -> grams function of a rig kind, or None (identity) when none is stored or, on the
-    simulated rig, when it was fitted on another scale class than `scale_class` (None: `[sim] scale`)."""
-    config = load_rig_config(config_path)
-    if rig_kind not in config.calibration or config.calibration_note(rig_kind, scale_class):
-        return None
-    return config.calibration_for(rig_kind, scale_class).apply
+    """The stored raw -> grams function of a rig kind, or None (identity) when none is stored (on the
+    simulated rig: none for the scale class `scale_class`, None = `[sim] scale`)."""
+    stored = load_rig_config(config_path).stored_calibration(rig_kind, scale_class)
+    return None if stored is None else stored.apply
 
 
 # -- drift -------------------------------------------------------------------------------------

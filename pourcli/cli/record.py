@@ -380,7 +380,7 @@ def _print_calibration(doc: dict) -> None:
                 res = ", ".join(f"{r:+.3f}" for r in f["residuals_g"])
                 stdout.print(f"  {name:<9} rms {f['rms_g']:8.3f}  [{res}]{exact}")
         stdout.print(f"chosen: {doc['chosen']} ({doc['reason']})")
-        for_class = f" (for the {doc['scale']} scale class only)" if doc["rig"] == "sim" else ""
+        for_class = f" (the {doc['scale']} scale class's; other classes keep theirs)" if doc["rig"] == "sim" else ""
         stdout.print(f"stored in {doc['stored']}{for_class}" if doc["stored"] else "not stored (--no-store)")
     if "drift" in doc:
         d = doc["drift"]

@@ -30,9 +30,11 @@ One TOML file, given with `--config FILE` or found at the default per user
     [calibration.hardware]  # raw reading -> grams: c0 + c1*raw + c2*raw^2 ...
     coefficients = [0.0, 1.0]
 
-    [calibration.sim]     # the simulated scale's, as `pour calibrate` stores it
-    coefficients = [0.0, 1.0]
-    scale = "lab-balance" # the class it was fitted on (absent: the default class); others read raw
+    [calibration.sim.lab-balance]  # a simulated scale class's, as `pour calibrate --scale` stores it
+    coefficients = [0.0, 1.0]     # one table per class; a class without one reads raw
+
+A file from before the per-class tables holds one `[calibration.sim]` with `scale = "CLASS"` (absent:
+the default class): it is read as that class's, and rewritten as its table by the next calibration.
 
 Every section is optional; a missing one only matters to the command that needs it.
 """
@@ -125,39 +127,42 @@ class RigConfig:
     motor: MotorConfig | None = None
     scale: ScaleConfig | None = None
     angle_source: AngleSourceConfig | None = None
-    calibration: dict[str, ScaleCalibration] = field(default_factory=dict)
+    calibration: dict[str, ScaleCalibration] = field(default_factory=dict)  # "hardware": the bench scale's
     path: Path | None = None  # the file it was read from (None: no file)
     loop: LoopSettings = field(default_factory=LoopSettings)
     sim: SimSettings = field(default_factory=SimSettings)
+    sim_calibrations: dict[str, ScaleCalibration] = field(default_factory=dict)  # scale class -> its fit
 
     def calibration_for(self, rig_kind: str, scale_class: str | None = None) -> ScaleCalibration:
         """The stored calibration of a rig kind, identity when none is stored.
 
-        A simulated scale's fit belongs to the scale class it was made on: for another class
-        (`scale_class`; None = `[sim] scale`) it is identity too, see `calibration_note`.
+        On the simulated rig each scale class has its own (`scale_class`; None = `[sim] scale`): a
+        class without one reads raw, see `calibration_note`.
         """
-        cal = self._applying(rig_kind, scale_class)
+        cal = self.stored_calibration(rig_kind, scale_class)
         return ScaleCalibration() if cal is None else cal
 
-    def _applying(self, rig_kind: str, scale_class: str | None) -> ScaleCalibration | None:
-        """The stored calibration that applies to this scale, or None (none stored, or another class's)."""
-        cal = self.calibration.get(rig_kind)
-        if cal is None or (rig_kind == "sim" and cal.scale_class != (scale_class or self.sim.scale)):
-            return None
-        return cal
+    def stored_calibration(self, rig_kind: str, scale_class: str | None = None) -> ScaleCalibration | None:
+        """The stored calibration that applies to this scale, or None."""
+        if rig_kind == "sim":
+            return self.sim_calibrations.get(scale_class or self.sim.scale)
+        return self.calibration.get(rig_kind)
 
     def calibration_note(self, rig_kind: str, scale_class: str | None = None) -> str:
-        """Why the stored calibration is not applied to this scale class ("" when it is, or none is stored)."""
-        cal = self.calibration.get(rig_kind)
-        if rig_kind != "sim" or cal is None or self._applying(rig_kind, scale_class) is not None:
+        """Why this simulated scale class reads uncalibrated while others are calibrated ("" when it is
+        calibrated, or no class is)."""
+        if rig_kind != "sim" or not self.sim_calibrations or self.stored_calibration(rig_kind, scale_class):
             return ""
         wanted = scale_class or self.sim.scale
-        return (f"note: the stored scale calibration was fitted on the {cal.scale_class} scale class, so the "
-                f"{wanted} scale reads uncalibrated (`pour calibrate --scale {wanted}` fits it)")
+        fitted = sorted(self.sim_calibrations)
+        classes = (f"{fitted[0]} scale class" if len(fitted) == 1
+                   else f"{', '.join(fitted[:-1])} and {fitted[-1]} scale classes")
+        return (f"note: the stored scale calibrations were fitted on the {classes}, so the {wanted} scale "
+                f"reads uncalibrated (`pour calibrate --scale {wanted}` fits it)")
 
     def uncalibrated_note(self, rig_kind: str, scale_class: str | None = None) -> str:
         """What learning from this scale means when no calibration is stored for it ("" when one is)."""
-        if rig_kind != "sim" or self._applying(rig_kind, scale_class) is not None:
+        if rig_kind != "sim" or self.stored_calibration(rig_kind, scale_class) is not None:
             return ""
         return ("note: the scale is not calibrated, so practices are scored by its raw reading and a fine-tune "
                 "learns that reading's error as the truth (`pour calibrate` first fits it)")
@@ -275,7 +280,8 @@ def _parse(data: dict[str, Any], path: Path) -> RigConfig:
     sim = _section(SimSettings, data.get("sim"), "sim", path) or SimSettings()
     _check(sim.scale in SCALE_CLASSES, path,
            f"[sim] scale {sim.scale!r} is not a scale class (known: {', '.join(SCALE_CLASSES)})")
-    return RigConfig(motor, scale, angle, _calibrations(data.get("calibration", {}), path), path, loop, sim)
+    calibrations, sim_calibrations = _calibrations(data.get("calibration", {}), path)
+    return RigConfig(motor, scale, angle, calibrations, path, loop, sim, sim_calibrations)
 
 
 def _section(cls: type, raw: Any, name: str, path: Path) -> Any:
@@ -310,37 +316,57 @@ def _coerce(value: Any, type_name: Any, what: str, path: Path) -> Any:
     raise RigConfigError(f"{path}: {what} has the wrong type ({type(value).__name__}, expected {t})")
 
 
-def _calibrations(raw: Any, path: Path) -> dict[str, ScaleCalibration]:
+def _calibrations(raw: Any, path: Path) -> tuple[dict[str, ScaleCalibration], dict[str, ScaleCalibration]]:
+    """The hardware scale's calibration (by rig kind) and the simulated scale classes' (by class)."""
     if not isinstance(raw, dict):
         raise RigConfigError(f"{path}: [calibration] must be a table of [calibration.<rig kind>]")
-    out = {}
+    out, sim = {}, {}
     for kind, section in raw.items():
         if kind not in RIG_KINDS or not isinstance(section, dict):
             raise RigConfigError(f"{path}: [calibration.{kind}]: the rig kind must be one of {', '.join(RIG_KINDS)}")
-        coeffs = section.get("coefficients")
-        if (
-            not isinstance(coeffs, list)
-            or not coeffs
-            or not all(isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in coeffs)
-        ):
-            raise RigConfigError(f"{path}: [calibration.{kind}] coefficients must be a non-empty list of numbers")
-        out[kind] = ScaleCalibration(tuple(float(c) for c in coeffs), str(section.get("fitted_at", "")),
-                                     str(section.get("note", "")), _fitted_class(kind, section, path))
+        if kind == "hardware":
+            if "scale" in section:
+                raise RigConfigError(f"{path}: [calibration.hardware] scale: only the simulated rig's calibration "
+                                     "names a scale class (the hardware scale is the one in [scale])")
+            out[kind] = _calibration(section, "[calibration.hardware]", path)
+        else:
+            sim = _sim_calibrations(section, path)
+    return out, sim
+
+
+def _sim_calibrations(section: dict[str, Any], path: Path) -> dict[str, ScaleCalibration]:
+    """`[calibration.sim.CLASS]` tables, and a `[calibration.sim]` fit of before them (its `scale`)."""
+    out = {}
+    if "coefficients" in section:
+        single = {k: v for k, v in section.items() if not isinstance(v, dict)}
+        cls = single.get("scale", DEFAULT_SCALE_CLASS)
+        if cls not in SCALE_CLASSES:
+            raise RigConfigError(f"{path}: [calibration.sim] scale {cls!r} is not a scale class "
+                                 f"(known: {', '.join(SCALE_CLASSES)})")
+        out[cls] = _calibration(single, "[calibration.sim]", path, cls)
+    for cls, table in section.items():
+        if not isinstance(table, dict):
+            if "coefficients" not in section:
+                raise RigConfigError(f"{path}: [calibration.sim] {cls}: the simulated scale's calibrations are "
+                                     "tables [calibration.sim.CLASS]")
+            continue
+        if cls not in SCALE_CLASSES:
+            raise RigConfigError(f"{path}: [calibration.sim.{cls}]: {cls!r} is not a scale class "
+                                 f"(known: {', '.join(SCALE_CLASSES)})")
+        out[cls] = _calibration(table, f"[calibration.sim.{cls}]", path, cls)
     return out
 
 
-def _fitted_class(kind: str, section: dict[str, Any], path: Path) -> str:
-    """The scale class a `[calibration.sim]` was fitted on; files from before it was stored: the default."""
-    if kind != "sim":
-        if "scale" in section:
-            raise RigConfigError(f"{path}: [calibration.{kind}] scale: only the simulated rig's calibration names "
-                                 "a scale class (the hardware scale is the one in [scale])")
-        return ""
-    cls = section.get("scale", DEFAULT_SCALE_CLASS)
-    if cls not in SCALE_CLASSES:
-        raise RigConfigError(f"{path}: [calibration.sim] scale {cls!r} is not a scale class "
-                             f"(known: {', '.join(SCALE_CLASSES)})")
-    return str(cls)
+def _calibration(section: dict[str, Any], where: str, path: Path, scale_class: str = "") -> ScaleCalibration:
+    coeffs = section.get("coefficients")
+    if (
+        not isinstance(coeffs, list)
+        or not coeffs
+        or not all(isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in coeffs)
+    ):
+        raise RigConfigError(f"{path}: {where} coefficients must be a non-empty list of numbers")
+    return ScaleCalibration(tuple(float(c) for c in coeffs), str(section.get("fitted_at", "")),
+                            str(section.get("note", "")), scale_class)
 
 
 def _check(ok: bool, path: Path, message: str) -> None:
@@ -384,7 +410,8 @@ def load_calibration(rig_kind: str, path: str | Path | None = None, scale_class:
 def save_calibration(rig_kind: str, calibration: ScaleCalibration, path: str | Path | None = None) -> Path:
     """Store the calibration of `rig_kind` in the rig configuration, creating the file if needed.
 
-    Only the `[calibration.<rig_kind>]` table is rewritten; the rest of the file (and its
+    Only its table is rewritten (`[calibration.hardware]`, or the simulated scale class's
+    `[calibration.sim.CLASS]`: the other classes keep theirs); the rest of the file (and its
     comments) is kept as it was. The file is replaced atomically. Returns its path.
     """
     if rig_kind not in RIG_KINDS:
@@ -393,16 +420,18 @@ def save_calibration(rig_kind: str, calibration: ScaleCalibration, path: str | P
         raise RigConfigError("a calibration needs finite coefficients")
     path = Path(path) if path is not None else default_config_path()
     text = path.read_text() if path.is_file() else ""
-    kept = _without_table(text, f"calibration.{rig_kind}").rstrip("\n")
-    coeffs = ", ".join(repr(float(c)) for c in calibration.coefficients)
-    section = [f"[calibration.{rig_kind}]", f"coefficients = [{coeffs}]"]
-    if calibration.fitted_at:
-        section.append(f"fitted_at = {_toml_string(calibration.fitted_at)}")
-    if calibration.note:
-        section.append(f"note = {_toml_string(calibration.note)}")
     if rig_kind == "sim":
-        section.append(f"scale = {_toml_string(calibration.scale_class or DEFAULT_SCALE_CLASS)}")
-    new_text = (kept + "\n\n" if kept else "") + "\n".join(section) + "\n"
+        scale_class = calibration.scale_class or DEFAULT_SCALE_CLASS
+        kept, earlier = _without_single_sim_table(text, path), []
+        if (single := _single_sim_calibration(text, path)) is not None and single.scale_class != scale_class:
+            earlier = _calibration_lines(f"calibration.sim.{single.scale_class}", single)  # kept, as its class's table
+        kept = _without_table(kept, f"calibration.sim.{scale_class}").rstrip("\n")
+        sections = [earlier] if earlier else []
+        sections.append(_calibration_lines(f"calibration.sim.{scale_class}", calibration))
+    else:
+        kept = _without_table(text, f"calibration.{rig_kind}").rstrip("\n")
+        sections = [_calibration_lines(f"calibration.{rig_kind}", calibration)]
+    new_text = "\n\n".join(([kept] if kept else []) + ["\n".join(lines) for lines in sections]) + "\n"
     tomllib.loads(new_text)  # never write a file we could not read back
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
@@ -412,6 +441,35 @@ def save_calibration(rig_kind: str, calibration: ScaleCalibration, path: str | P
     finally:
         tmp.unlink(missing_ok=True)
     return path
+
+
+def _calibration_lines(name: str, calibration: ScaleCalibration) -> list[str]:
+    coeffs = ", ".join(repr(float(c)) for c in calibration.coefficients)
+    lines = [f"[{name}]", f"coefficients = [{coeffs}]"]
+    if calibration.fitted_at:
+        lines.append(f"fitted_at = {_toml_string(calibration.fitted_at)}")
+    if calibration.note:
+        lines.append(f"note = {_toml_string(calibration.note)}")
+    return lines
+
+
+def _single_sim_calibration(text: str, path: Path) -> ScaleCalibration | None:
+    """The one `[calibration.sim]` fit of a file from before the per-class tables, if it holds one."""
+    if not text.strip():
+        return None
+    try:
+        section = tomllib.loads(text).get("calibration", {}).get("sim", {})
+    except tomllib.TOMLDecodeError as e:
+        raise RigConfigError(f"{path}: not valid TOML ({e})") from None
+    if not isinstance(section, dict) or "coefficients" not in section:
+        return None
+    single = {k: v for k, v in section.items() if not isinstance(v, dict)}
+    return _sim_calibrations(single, path)[single.get("scale", DEFAULT_SCALE_CLASS)]
+
+
+def _without_single_sim_table(text: str, path: Path) -> str:
+    """`text` without a `[calibration.sim]` table that holds a fit itself (its class tables stay)."""
+    return _without_table(text, "calibration.sim") if _single_sim_calibration(text, path) is not None else text
 
 
 _HEADER = re.compile(r"^\s*\[\[?\s*([^\]]+?)\s*\]\]?\s*(#.*)?$")

@@ -74,7 +74,7 @@ def test_calibrating_the_simulated_scale_takes_out_its_nonlinearity(rig_config):
     assert report.chosen.model == "quadratic" and report.chosen.rms_g < 0.15
     cal.store(report, "sim")
     apply = cal.load_calibration("sim")
-    assert apply is not None and "quadratic" in load_rig_config(rig_config).calibration["sim"].note
+    assert apply is not None and "quadratic" in load_rig_config(rig_config).sim_calibrations["ft-sensor"].note
     # A new rig with the stored calibration reads a 300 g mass (not used in the fit) within 0.3 g.
     checked = _sim(seed=2, calibration=apply)
     source = cal.RigScale(checked)
@@ -144,7 +144,7 @@ def test_cli_calibrate_json_stores_the_fit(rig_config):
     doc = json.loads(result.stdout)
     assert doc["chosen"] == "quadratic" and doc["stored"] == str(rig_config)
     assert len(doc["points"]) == 4 and doc["linear"]["rms_g"] > doc["quadratic"]["rms_g"]
-    assert load_rig_config(rig_config).calibration["sim"].coefficients == tuple(doc["coefficients"])
+    assert load_rig_config(rig_config).sim_calibrations["ft-sensor"].coefficients == tuple(doc["coefficients"])
 
 
 @pytest.mark.parametrize("args", [["--mass", "0"], [], ["--drift", "3"], ["--rig", "moon", "--mass", "5"],

@@ -1,8 +1,8 @@
 """A simulated scale's calibration belongs to the scale class it was fitted on.
 
-`pour calibrate --scale CLASS` stores the class with `[calibration.sim]`; a pour on another class
-reads that scale uncalibrated and says so once. A file from before the class was stored means
-the default class.
+`pour calibrate --scale CLASS` stores it as `[calibration.sim.CLASS]`, beside the other classes'
+tables; a pour on a class without one reads that scale uncalibrated and says so once. A file with
+one `[calibration.sim]` (from before the per-class tables) is its `scale`'s, the default without one.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def test_a_sim_calibration_without_a_class_is_the_default_class(tmp_path):
     path = tmp_path / "rig.toml"
     path.write_text("[calibration.sim]\ncoefficients = [0.5, 1.03, -2e-05]\n")
     config = load_rig_config(path)
-    assert config.calibration["sim"].scale_class == DEFAULT_SCALE_CLASS
+    assert list(config.sim_calibrations) == [DEFAULT_SCALE_CLASS]
     assert config.calibration_for("sim", DEFAULT_SCALE_CLASS).coefficients == FIT
     assert config.calibration_for("sim").coefficients == FIT  # [sim] scale is the default too
     assert config.calibration_note("sim", DEFAULT_SCALE_CLASS) == ""
@@ -47,7 +47,7 @@ def test_the_class_is_stored_with_the_fit_and_picks_where_it_applies(tmp_path):
     path = tmp_path / "rig.toml"
     path.write_text('[sim]\nscale = "load-cell"\n')
     save_calibration("sim", ScaleCalibration(FIT, scale_class="load-cell"), path)
-    assert 'scale = "load-cell"' in path.read_text().split("[calibration.sim]")[1]
+    assert "[calibration.sim.load-cell]" in path.read_text()
     config = load_rig_config(path)
     assert config.calibration_for("sim").coefficients == FIT  # [sim] scale = load-cell
     assert config.calibration_for("sim", "lab-balance") == ScaleCalibration()
@@ -56,6 +56,45 @@ def test_the_class_is_stored_with_the_fit_and_picks_where_it_applies(tmp_path):
     assert calibration_note(RigSettings(config=str(path), scale="load-cell")) == ""
     assert "lab-balance" in calibration_note(RigSettings(config=str(path), scale="lab-balance"))
     assert calibration_note(RigSettings("hardware", str(path))) == ""
+
+
+OTHER_FIT = (-1.0, 0.97)
+
+
+def test_each_class_keeps_its_own_fit(tmp_path):
+    path = tmp_path / "rig.toml"
+    path.write_text('# my rig\n[sim]\nscale = "lab-balance"\n')
+    save_calibration("sim", ScaleCalibration(FIT, note="first", scale_class="load-cell"), path)
+    save_calibration("sim", ScaleCalibration(OTHER_FIT, scale_class="lab-balance"), path)
+    config = load_rig_config(path)
+    assert config.calibration_for("sim", "load-cell").coefficients == FIT
+    assert config.calibration_for("sim", "load-cell").note == "first"
+    assert config.calibration_for("sim").coefficients == OTHER_FIT  # [sim] scale = lab-balance
+    assert config.calibration_for("sim", "ft-sensor") == ScaleCalibration()
+    assert "load-cell and lab-balance scale classes" not in config.calibration_note("sim", "ft-sensor")
+    assert "lab-balance and load-cell scale classes" in config.calibration_note("sim", "ft-sensor")
+    save_calibration("sim", ScaleCalibration(OTHER_FIT, scale_class="load-cell"), path)  # a class's refit
+    text = path.read_text()
+    assert text.startswith("# my rig") and text.count("[calibration.sim.load-cell]") == 1
+    assert load_rig_config(path).calibration_for("sim", "load-cell").coefficients == OTHER_FIT
+
+
+@pytest.mark.parametrize(("single_class", "new_class"), [("load-cell", "lab-balance"), ("load-cell", "load-cell")])
+def test_a_single_sim_fit_of_before_becomes_its_classs_table(tmp_path, single_class, new_class):
+    """The next calibration rewrites it as `[calibration.sim.CLASS]`: kept for another class, replaced for its own."""
+    path = tmp_path / "rig.toml"
+    path.write_text(f'[calibration.sim]\ncoefficients = [0.5, 1.03, -2e-05]\nnote = "old"\nscale = "{single_class}"\n'
+                    '\n[calibration.hardware]\ncoefficients = [0.0, 2.0]\n')
+    save_calibration("sim", ScaleCalibration(OTHER_FIT, scale_class=new_class), path)
+    text = path.read_text()
+    assert "[calibration.sim]" not in text and "scale =" not in text
+    config = load_rig_config(path)
+    assert config.calibration_for("sim", new_class).coefficients == OTHER_FIT
+    if new_class != single_class:
+        assert config.calibration_for("sim", single_class) == ScaleCalibration(FIT, note="old",
+                                                                                scale_class=single_class)
+    assert set(config.sim_calibrations) == {single_class, new_class}
+    assert config.calibration_for("hardware").coefficients == (0.0, 2.0)
 
 
 def test_learning_from_a_scale_without_its_calibration_is_flagged(tmp_path):
@@ -72,6 +111,9 @@ def test_learning_from_a_scale_without_its_calibration_is_flagged(tmp_path):
 @pytest.mark.parametrize(("text", "words"), [
     ('[calibration.sim]\ncoefficients = [0.0, 1.0]\nscale = "kitchen"\n', "'kitchen' is not a scale class"),
     ('[calibration.hardware]\ncoefficients = [0.0, 1.0]\nscale = "load-cell"\n', "only the simulated rig's"),
+    ("[calibration.sim.kitchen]\ncoefficients = [0.0, 1.0]\n", "'kitchen' is not a scale class"),
+    ("[calibration.sim.load-cell]\ncoefficients = []\n", "load-cell] coefficients must be a non-empty list"),
+    ("[calibration.sim]\nnote = 1\n", "tables \\[calibration.sim.CLASS\\]"),
 ])
 def test_a_bad_class_in_a_calibration_is_bad_input(tmp_path, text, words):
     path = tmp_path / "rig.toml"
@@ -101,7 +143,7 @@ def test_pour_run_on_another_class_says_so_once_and_reads_raw(pour_cli, workspac
     code, out, err = pour_cli("calibrate", "--scale", "load-cell", "--mass", "100", "--mass", "250",
                               "--mass", "450", "--json")
     assert code == 0, err
-    assert load_rig_config().calibration["sim"].scale_class == "load-cell"
+    assert list(load_rig_config().sim_calibrations) == ["load-cell"]
 
     run = ("run", "--target", "100", "--policy", "switch-slow", "--seed", "1", "--json")
     code, out, err = pour_cli(*run, "--scale", "load-cell")
