@@ -422,11 +422,13 @@ def save_calibration(rig_kind: str, calibration: ScaleCalibration, path: str | P
     text = path.read_text() if path.is_file() else ""
     if rig_kind == "sim":
         scale_class = calibration.scale_class or DEFAULT_SCALE_CLASS
-        kept, earlier = _without_single_sim_table(text, path), []
-        if (single := _single_sim_calibration(text, path)) is not None and single.scale_class != scale_class:
-            earlier = _calibration_lines(f"calibration.sim.{single.scale_class}", single)  # kept, as its class's table
+        single, tables = _stored_sim_calibrations(text, path)
+        kept, sections = text, []
+        if single is not None:  # the one fit of before: rewritten as its class's table unless replaced
+            kept = _without_table(kept, "calibration.sim")
+            if single.scale_class not in (scale_class, *tables):
+                sections.append(_calibration_lines(f"calibration.sim.{single.scale_class}", single))
         kept = _without_table(kept, f"calibration.sim.{scale_class}").rstrip("\n")
-        sections = [earlier] if earlier else []
         sections.append(_calibration_lines(f"calibration.sim.{scale_class}", calibration))
     else:
         kept = _without_table(text, f"calibration.{rig_kind}").rstrip("\n")
@@ -453,23 +455,21 @@ def _calibration_lines(name: str, calibration: ScaleCalibration) -> list[str]:
     return lines
 
 
-def _single_sim_calibration(text: str, path: Path) -> ScaleCalibration | None:
-    """The one `[calibration.sim]` fit of a file from before the per-class tables, if it holds one."""
-    if not text.strip():
-        return None
+def _stored_sim_calibrations(text: str, path: Path) -> tuple[ScaleCalibration | None, set[str]]:
+    """The one `[calibration.sim]` fit of a file from before the per-class tables (None: it holds
+    none), and the classes that have a `[calibration.sim.CLASS]` table."""
     try:
-        section = tomllib.loads(text).get("calibration", {}).get("sim", {})
+        calibrations = tomllib.loads(text).get("calibration", {})
     except tomllib.TOMLDecodeError as e:
         raise RigConfigError(f"{path}: not valid TOML ({e})") from None
-    if not isinstance(section, dict) or "coefficients" not in section:
-        return None
+    section = calibrations.get("sim", {}) if isinstance(calibrations, dict) else None
+    if not isinstance(section, dict):
+        return None, set()
+    tables = {cls for cls, table in section.items() if isinstance(table, dict)}
+    if "coefficients" not in section:
+        return None, tables
     single = {k: v for k, v in section.items() if not isinstance(v, dict)}
-    return _sim_calibrations(single, path)[single.get("scale", DEFAULT_SCALE_CLASS)]
-
-
-def _without_single_sim_table(text: str, path: Path) -> str:
-    """`text` without a `[calibration.sim]` table that holds a fit itself (its class tables stay)."""
-    return _without_table(text, "calibration.sim") if _single_sim_calibration(text, path) is not None else text
+    return _sim_calibrations(single, path)[single.get("scale", DEFAULT_SCALE_CLASS)], tables
 
 
 _HEADER = re.compile(r"^\s*\[\[?\s*([^\]]+?)\s*\]\]?\s*(#.*)?$")

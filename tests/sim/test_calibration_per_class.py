@@ -97,6 +97,19 @@ def test_a_single_sim_fit_of_before_becomes_its_classs_table(tmp_path, single_cl
     assert config.calibration_for("hardware").coefficients == (0.0, 2.0)
 
 
+def test_a_class_table_beside_the_single_fit_of_before_wins_and_is_kept(tmp_path):
+    """A hand-edited file with both: the class's table is the one read, and it stays the one stored."""
+    path = tmp_path / "rig.toml"
+    path.write_text('[calibration.sim]\ncoefficients = [0.0, 1.0]\nscale = "load-cell"\n\n'
+                    "[calibration.sim.load-cell]\ncoefficients = [0.5, 1.03, -2e-05]\n")
+    assert load_rig_config(path).calibration_for("sim", "load-cell").coefficients == FIT
+    save_calibration("sim", ScaleCalibration(OTHER_FIT, scale_class="lab-balance"), path)
+    config = load_rig_config(path)
+    assert config.calibration_for("sim", "load-cell").coefficients == FIT
+    assert config.calibration_for("sim", "lab-balance").coefficients == OTHER_FIT
+    assert "[calibration.sim]" not in path.read_text()
+
+
 def test_learning_from_a_scale_without_its_calibration_is_flagged(tmp_path):
     """Practice and GSSP say when the practices' outcomes are the raw reading of an uncalibrated scale."""
     path = tmp_path / "rig.toml"
