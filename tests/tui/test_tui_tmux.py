@@ -41,14 +41,15 @@ class Tmux:
     def screen(self) -> str:
         return self._tmux("capture-pane", "-p", "-t", self.name)
 
-    def wait_for(self, text: str, timeout_s: float = 20.0) -> str:
+    def wait_for(self, *texts: str, timeout_s: float = 20.0) -> str:
+        """The screen once every one of `texts` is on it (a panel may be drawn a frame after another)."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             screen = self.screen()
-            if text in screen:
+            if all(text in screen for text in texts):
                 return screen
             time.sleep(0.1)
-        raise AssertionError(f"{text!r} never appeared; the screen was:\n{self.screen()}")
+        raise AssertionError(f"{texts!r} never all appeared; the screen was:\n{self.screen()}")
 
     def press(self, key: str) -> None:
         self._tmux("send-keys", "-t", self.name, key, check=True)
@@ -61,9 +62,8 @@ def test_pour_view_in_a_real_terminal(workspace) -> None:
     write_session("demo", n=2)
     tmux = Tmux(f"{shlex.quote(sys.executable)} -c {shlex.quote(VIEW)} view demo --speed 8", workspace)
     try:
-        screen = tmux.wait_for("replay: end")
+        screen = tmux.wait_for("replay: end", "result    ok", "+1.0 mL")
         assert "angle θ (deg)" in screen and "poured (mL)" in screen and "trial 1 of 2" in screen
-        assert "result    ok" in screen and "+1.0 mL" in screen
         assert any("\u2800" < ch <= "\u28ff" for ch in screen)  # the braille plot lines are drawn
         tmux.press("n")
         tmux.wait_for("trial 2 of 2")
@@ -81,8 +81,7 @@ def test_live_pour_aborts_with_space_and_keeps_the_result(workspace) -> None:
         tmux.press("q")  # refused while pouring
         tmux.wait_for("a pour is running")
         tmux.press("Space")
-        screen = tmux.wait_for("state     done", timeout_s=30)
-        assert "aborted by the operator" in screen and "result    aborted" in screen
+        tmux.wait_for("state     done", "aborted by the operator", "result    aborted", timeout_s=30)
         tmux.press("q")
         screen = tmux.wait_for("EXIT=")
         assert "RESULT aborted aborted by the operator" in screen and "EXIT=0" in screen
