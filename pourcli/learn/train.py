@@ -10,7 +10,8 @@ from __future__ import annotations
 import hashlib
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -115,6 +116,18 @@ class FitResult:
     seconds: float
 
 
+@contextmanager
+def _training_threads(torch_threads: int) -> Iterator[None]:
+    """torch on `torch_threads` and OpenBLAS on one (`peephole.one_blas_thread`), as they were after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(max(1, torch_threads))
+    try:
+        with one_blas_thread():
+            yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def fit(
     train_seqs: Sequence[TrialSequence],
     val_seqs: Sequence[TrialSequence],
@@ -129,65 +142,60 @@ def fit(
     Starting from `init_state` is a fine-tune (see `TrainConfig.resolved`).
     """
     config = config.resolved(fine_tune=init_state is not None)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(max(1, config.threads))
-    try:
-        with one_blas_thread():
-            torch.manual_seed(config.seed)
-            net = PouringNet(config.hidden_size, config.dropout)
-            if init_state is not None:
-                net.load_state_dict({k: torch.as_tensor(v) for k, v in init_state.items()})
-            # One batch for both: a pass of the cell on the weights after epoch k gives epoch k+1's training
-            # output (with dropout) and epoch k's validation output (without), for little more than one.
-            train_batch, val_batch = pad_together([train_seqs, val_seqs], norm)
-            x, lengths = train_batch.x, train_batch.lengths
-            opt = Adam(net.parameters(), lr=config.lr)
-            best = (math.inf, 0, math.nan)  # (val loss, epoch, train loss)
-            # The live tensors (Adam steps them in place), cloned at each better epoch: 0.06 ms against 1.3 ms
-            # for a deepcopy of the state dict, as much as the Adam step itself.
-            live = net.state_dict()
-            best_state = {k: v.clone() for k, v in live.items()}
-            epoch, interrupted, start = 0, False, time.perf_counter()  # epoch: Adam steps taken
-            train_loss = math.nan  # of the epoch whose validation comes next
-            done = 0  # the last epoch validated
+    with _training_threads(config.threads):
+        torch.manual_seed(config.seed)
+        net = PouringNet(config.hidden_size, config.dropout)
+        if init_state is not None:
+            net.load_state_dict({k: torch.as_tensor(v) for k, v in init_state.items()})
+        # One batch for both: a pass of the cell on the weights after epoch k gives epoch k+1's training
+        # output (with dropout) and epoch k's validation output (without), for little more than one.
+        train_batch, val_batch = pad_together([train_seqs, val_seqs], norm)
+        x, lengths = train_batch.x, train_batch.lengths
+        opt = Adam(net.parameters(), lr=config.lr)
+        best = (math.inf, 0, math.nan)  # (val loss, epoch, train loss)
+        # The live tensors (Adam steps them in place), cloned at each better epoch: 0.06 ms against 1.3 ms
+        # for a deepcopy of the state dict, as much as the Adam step itself.
+        live = net.state_dict()
+        best_state = {k: v.clone() for k, v in live.items()}
+        epoch, interrupted, start = 0, False, time.perf_counter()  # epoch: Adam steps taken
+        train_loss = math.nan  # of the epoch whose validation comes next
+        done = 0  # the last epoch validated
 
-            def validated(val_loss: float) -> bool:
-                """Epoch `epoch` is done and validated (the weights now are its own); True: stop."""
-                nonlocal best, best_state, done
-                if not (math.isfinite(train_loss) and math.isfinite(val_loss)):
-                    raise TrainingDiverged(
-                        f"training diverged at epoch {epoch} (train loss {train_loss:g}, validation loss "
-                        f"{val_loss:g}): no model saved; try a lower learning rate or check the training data")
-                if val_loss < best[0]:
-                    best, best_state = (val_loss, epoch, train_loss), {k: v.clone() for k, v in live.items()}
-                if on_epoch is not None:
-                    on_epoch(EpochReport(epoch, config.epochs, train_loss, val_loss, best[0], best[1]))
-                done = epoch  # once reported (an interrupt in the report leaves it unfinished)
-                return bool(config.patience) and epoch - best[1] >= config.patience
+        def validated(val_loss: float) -> bool:
+            """Epoch `epoch` is done and validated (the weights now are its own); True: stop."""
+            nonlocal best, best_state, done
+            if not (math.isfinite(train_loss) and math.isfinite(val_loss)):
+                raise TrainingDiverged(
+                    f"training diverged at epoch {epoch} (train loss {train_loss:g}, validation loss "
+                    f"{val_loss:g}): no model saved; try a lower learning rate or check the training data")
+            if val_loss < best[0]:
+                best, best_state = (val_loss, epoch, train_loss), {k: v.clone() for k, v in live.items()}
+            if on_epoch is not None:
+                on_epoch(EpochReport(epoch, config.epochs, train_loss, val_loss, best[0], best[1]))
+            done = epoch  # once reported (an interrupt in the report leaves it unfinished)
+            return bool(config.patience) and epoch - best[1] >= config.patience
 
-            net.train()
-            try:
-                while True:
-                    if epoch == config.epochs:  # the last epoch's validation alone
-                        with torch.no_grad():
-                            validated(float(val_batch.loss(net.forward_pair(x, lengths)[1])))
-                        break
-                    y_train, y_val = net.forward_pair(x, lengths)
-                    if epoch > 0 and validated(float(val_batch.loss(y_val.detach()))):
-                        break  # the validation loss stopped improving
-                    opt.zero_grad()
-                    loss = train_batch.loss(y_train)
-                    loss.backward()
-                    opt.step()
-                    train_loss = loss.item()
-                    epoch += 1
-            except KeyboardInterrupt:
-                interrupted = True
-                if best[1] == 0:
-                    raise
-            return FitResult(best_state, best[0], best[1], best[2], done, interrupted, time.perf_counter() - start)
-    finally:
-        torch.set_num_threads(threads)
+        net.train()
+        try:
+            while True:
+                if epoch == config.epochs:  # the last epoch's validation alone
+                    with torch.no_grad():
+                        validated(float(val_batch.loss(net.forward_pair(x, lengths)[1])))
+                    break
+                y_train, y_val = net.forward_pair(x, lengths)
+                if epoch > 0 and validated(float(val_batch.loss(y_val.detach()))):
+                    break  # the validation loss stopped improving
+                opt.zero_grad()
+                loss = train_batch.loss(y_train)
+                loss.backward()
+                opt.step()
+                train_loss = loss.item()
+                epoch += 1
+        except KeyboardInterrupt:
+            interrupted = True
+            if best[1] == 0:
+                raise
+        return FitResult(best_state, best[0], best[1], best[2], done, interrupted, time.perf_counter() - start)
 
 
 def usable_trials(trials: Sequence[Trial]) -> tuple[list[Trial], list[str]]:

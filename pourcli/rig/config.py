@@ -336,14 +336,8 @@ def _calibrations(raw: Any, path: Path) -> tuple[dict[str, ScaleCalibration], di
 
 def _sim_calibrations(section: dict[str, Any], path: Path) -> dict[str, ScaleCalibration]:
     """`[calibration.sim.CLASS]` tables, and a `[calibration.sim]` fit of before them (its `scale`)."""
-    out = {}
-    if "coefficients" in section:
-        single = {k: v for k, v in section.items() if not isinstance(v, dict)}
-        cls = single.get("scale", DEFAULT_SCALE_CLASS)
-        if cls not in SCALE_CLASSES:
-            raise RigConfigError(f"{path}: [calibration.sim] scale {cls!r} is not a scale class "
-                                 f"(known: {', '.join(SCALE_CLASSES)})")
-        out[cls] = _calibration(single, "[calibration.sim]", path, cls)
+    single = _single_sim_fit(section, path)
+    out = {} if single is None else {single.scale_class: single}
     for cls, table in section.items():
         if not isinstance(table, dict):
             if "coefficients" not in section:
@@ -355,6 +349,19 @@ def _sim_calibrations(section: dict[str, Any], path: Path) -> dict[str, ScaleCal
                                  f"(known: {', '.join(SCALE_CLASSES)})")
         out[cls] = _calibration(table, f"[calibration.sim.{cls}]", path, cls)
     return out
+
+
+def _single_sim_fit(section: dict[str, Any], path: Path) -> ScaleCalibration | None:
+    """The one fit a `[calibration.sim]` of before the per-class tables holds itself, for its `scale`
+    (absent: the default class); None when it holds none."""
+    if "coefficients" not in section:
+        return None
+    single = {k: v for k, v in section.items() if not isinstance(v, dict)}
+    cls = single.get("scale", DEFAULT_SCALE_CLASS)
+    if cls not in SCALE_CLASSES:
+        raise RigConfigError(f"{path}: [calibration.sim] scale {cls!r} is not a scale class "
+                             f"(known: {', '.join(SCALE_CLASSES)})")
+    return _calibration(single, "[calibration.sim]", path, cls)
 
 
 def _calibration(section: dict[str, Any], where: str, path: Path, scale_class: str = "") -> ScaleCalibration:
@@ -465,11 +472,7 @@ def _stored_sim_calibrations(text: str, path: Path) -> tuple[ScaleCalibration | 
     section = calibrations.get("sim", {}) if isinstance(calibrations, dict) else None
     if not isinstance(section, dict):
         return None, set()
-    tables = {cls for cls, table in section.items() if isinstance(table, dict)}
-    if "coefficients" not in section:
-        return None, tables
-    single = {k: v for k, v in section.items() if not isinstance(v, dict)}
-    return _sim_calibrations(single, path)[single.get("scale", DEFAULT_SCALE_CLASS)], tables
+    return _single_sim_fit(section, path), {cls for cls, table in section.items() if isinstance(table, dict)}
 
 
 _HEADER = re.compile(r"^\s*\[\[?\s*([^\]]+?)\s*\]\]?\s*(#.*)?$")

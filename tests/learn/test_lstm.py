@@ -246,14 +246,19 @@ def test_the_network_kernels_match_autograd_to_1e_10_with_their_dropout_mask() -
         torch.testing.assert_close(grads[k], grads_ref[k], rtol=1e-10, atol=1e-12)
 
 
-def test_gradcheck_of_the_network_function_float64() -> None:
-    torch.manual_seed(3)
-    steps, batch, inputs, n = 7, 4, 6, 4
+def _network_inputs(steps: int, batch: int, n: int, inputs: int = 6) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """Random float64 x and parameters of `PouringNetFunction` (cell, peepholes, head), for gradchecks."""
     x = torch.randn(steps, batch, inputs, dtype=torch.float64, requires_grad=True)
     params = [
         torch.randn(*s, dtype=torch.float64, requires_grad=True)
         for s in ((4 * n, inputs), (4 * n, n), (4 * n,), (n,), (n,), (n,), (1, n), (1,))
     ]
+    return x, params
+
+
+def test_gradcheck_of_the_network_function_float64() -> None:
+    torch.manual_seed(3)
+    x, params = _network_inputs(steps=7, batch=4, n=4)
     for need in (None, np.asarray([4, 4, 3, 3, 1, 1, 0], dtype=np.int64)):
         assert torch.autograd.gradcheck(
             lambda *a, need=need: PouringNetFunction.apply(*a, need, cell_kernels.keep_threshold(0.5), 42),
@@ -321,14 +326,9 @@ def test_a_single_core_runs_the_groups_one_after_the_other_to_the_same_result(mo
 def test_gradcheck_of_the_network_function_split_in_two(monkeypatch) -> None:
     monkeypatch.setattr(peephole, "SPLIT_MIN_ROWS", 0)
     torch.manual_seed(4)
-    steps, batch, inputs, n = 6, 5, 6, 3
-    x = torch.randn(steps, batch, inputs, dtype=torch.float64, requires_grad=True)
-    params = [
-        torch.randn(*s, dtype=torch.float64, requires_grad=True)
-        for s in ((4 * n, inputs), (4 * n, n), (4 * n,), (n,), (n,), (n,), (1, n), (1,))
-    ]
+    x, params = _network_inputs(steps=6, batch=5, n=3)
     need = np.asarray([5, 5, 4, 2, 1, 1], dtype=np.int64)
-    assert len(column_groups(need, batch)) == 2
+    assert len(column_groups(need, 5)) == 2
     assert torch.autograd.gradcheck(
         lambda *a: PouringNetFunction.apply(*a, need, cell_kernels.keep_threshold(0.5), 42), (x, *params))
 
