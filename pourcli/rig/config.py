@@ -405,15 +405,6 @@ def resolve_scale_class(rig_kind: str, flag: str | None, path: str | Path | None
 # -- the stored calibration -------------------------------------------------------------------
 
 
-def load_calibration(rig_kind: str, path: str | Path | None = None, scale_class: str | None = None
-                     ) -> ScaleCalibration:
-    """The stored scale calibration of `rig_kind` ("sim" | "hardware"); identity when none is stored
-    (on the simulated rig: none for the scale class `scale_class`, None = `[sim] scale`)."""
-    if rig_kind not in RIG_KINDS:
-        raise RigConfigError(f"unknown rig kind {rig_kind!r} (one of {', '.join(RIG_KINDS)})")
-    return load_rig_config(path).calibration_for(rig_kind, scale_class)
-
-
 def save_calibration(rig_kind: str, calibration: ScaleCalibration, path: str | Path | None = None) -> Path:
     """Store the calibration of `rig_kind` in the rig configuration, creating the file if needed.
 

@@ -8,7 +8,6 @@ import pytest
 from pourcli.rig.config import (
     RigConfigError,
     ScaleCalibration,
-    load_calibration,
     load_rig_config,
     save_calibration,
 )
@@ -84,8 +83,8 @@ def test_calibration_round_trips_and_keeps_the_rest_of_the_file(tmp_path):
     save_calibration("hardware", cal, path)  # replacing, not appending a second table
     text = path.read_text()
     assert "# the lab rig" in text and text.count("[calibration.hardware]") == 1
-    assert load_calibration("hardware", path) == cal
-    assert load_calibration("sim", path).coefficients == (0.1, 0.99)
+    assert load_rig_config(path).calibration_for("hardware") == cal
+    assert load_rig_config(path).calibration_for("sim").coefficients == (0.1, 0.99)
     assert load_rig_config(path).motor.id == 3
 
 
@@ -98,7 +97,7 @@ def test_calibration_is_a_polynomial_raw_to_grams():
 def test_save_creates_the_default_file(tmp_path, monkeypatch):
     monkeypatch.setenv("POUR_RIG_CONFIG", str(tmp_path / "sub" / "rig.toml"))
     path = save_calibration("sim", ScaleCalibration((0.0, 1.01)))
-    assert path.is_file() and load_calibration("sim").coefficients == (0.0, 1.01)
+    assert path.is_file() and load_rig_config().calibration_for("sim").coefficients == (0.0, 1.01)
     with pytest.raises(RigConfigError, match="unknown rig kind"):
         save_calibration("robot", ScaleCalibration())
 
