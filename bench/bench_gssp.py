@@ -5,7 +5,7 @@ with M0, 10 evaluation pours before and 10 after, and one fine-tune, in a fresh 
 workspace. The practices and evaluation pours are the same in both (fixed seeds), so only the
 fine-tune differs:
 - 300 at 1e-3: the schedule before (gradual GSSP's still),
-- defaults: batch GSSP's `gssp.state.DEFAULT_LR` (3e-3) for its `DEFAULT_EPOCHS` (60).
+- defaults: batch GSSP's `gssp.state.DEFAULT_LR` (3e-3) for its `DEFAULT_EPOCHS` (240).
 With `--against DIR` (another checkout, e.g. `git archive main | tar -x -C DIR`) the comparison is
 of the code instead: this checkout's defaults against DIR's, e.g. a faster cell that must keep the
 accuracy. The two alternate per seed (A/B), and each run prints its wall time, the fine-tune's

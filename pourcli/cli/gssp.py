@@ -232,7 +232,7 @@ def gssp_cmd(
         DEFAULT_MAX_ITERATIONS
     ),
     epochs: Annotated[int | None, typer.Option(
-        help="Fine-tuning epochs per model [default: batch 60 at lr 3e-3, gradual 300 at 1e-3].")] = None,
+        help="Fine-tuning epochs per model [default: batch 240 at lr 3e-3, gradual 300 at 1e-3].")] = None,
     with_demos: Annotated[
         list[str] | None, typer.Option(help="Also fine-tune on this session's demonstrations (repeatable).")
     ] = None,

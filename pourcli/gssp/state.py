@@ -26,12 +26,11 @@ DEFAULT_THRESHOLD = 2 * HUMAN_ERROR_ML  # Algorithm 1: twice the average human e
 DEFAULT_N = {"batch": 36, "gradual": 10}
 DEFAULT_MAX_ITERATIONS = 6
 # The fine-tune's epochs and learning rate per mode. Batch fine-tunes the base model once on its
-# 36-54 practices: 60 epochs at 3e-3 (learn.train.FINE_TUNE_EPOCHS and FINE_TUNE_LR, not imported
-# here: that module imports torch) poured as well as 300 at 1e-3 in a fifth of the time. Gradual
-# fine-tunes the current model every round on 10, 20, ... practices, and there 60 at 3e-3 ended
-# worse on the blue bottle (threshold 6 mL, seeds 0-2: final mu_e 4.21 -> 8.12 mL), so it keeps
-# 300 at 1e-3.
-DEFAULT_EPOCHS = {"batch": 60, "gradual": 300}
+# 36-54 practices: 240 epochs at 3e-3 (learn.train.FINE_TUNE_EPOCHS and FINE_TUNE_LR, not imported
+# here: that module imports torch; the figures are there). Gradual fine-tunes the current model
+# every round on 10, 20, ... practices at 1e-3 for 300 epochs (60 at 3e-3 ended worse on the blue
+# bottle there: threshold 6 mL, seeds 0-2, final mu_e 4.21 -> 8.12 mL).
+DEFAULT_EPOCHS = {"batch": 240, "gradual": 300}
 DEFAULT_LR = {"batch": 3e-3, "gradual": 1e-3}
 MODES = ("batch", "gradual")
 

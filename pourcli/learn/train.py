@@ -51,24 +51,28 @@ from pourcli.sessions import Trial, TrialError
 # levels off (best 1880, 0.053) and the model turns back decisively instead of easing off early and
 # under-pouring (red cup, calibrated scale: 5.13 -> 2.26 mL).
 SCRATCH_LR = 3e-3
-# A fine-tune runs 60 epochs at 3e-3, without early stopping. Against the
-# earlier 300 at 1e-3 (best epochs 130-293: still improving), on the same 36 batch practices of 3
-# seeds, each model poured on 4 sets of 10 evaluation amounts (eval seeds 0-3), truth-scored: wine
-# 6.52 -> 6.03 mL, blue bottle 6.79 -> 6.44 mL (M0: 7.50, 15.62), in a fifth of the epochs. 40
-# epochs at 3e-3 were unreliable (one wine model 14.0 mL, its best validation at epoch 28); so was a
-# patience of 20 at 3e-3 on an earlier rig (stopped at 36-40, less of the gain); at 1e-3 a patience
-# of 30 stopped the blue bottle's fine-tune at epoch 31 with the model of epoch 1. The validation
-# loss of a few practices says little about how a model pours, hence a fixed count.
-# `TrainConfig.patience` keeps early stopping available.
+# A fine-tune runs 240 epochs at 3e-3, without early stopping (full-batch Adam: one step an epoch).
+# Batch GSSP from M0, 36 practices, seeds 0-2, 15 evaluation pours, truth-scored, mean mu_e at 60 ->
+# 120 -> 240 -> 480 epochs: wine 2.47 -> 2.45 -> 2.10 -> 1.62 mL, blue bottle 3.91 -> 3.62 -> 3.74 ->
+# 3.47, rice (red cup) 61.0 -> 52.2 -> 39.5 -> 27.7 g, red beans 31.0 -> 28.9 -> 25.8 -> 22.0 g;
+# oil 1.28 -> 0.94 (240), syrup 2.45 -> 1.16. Grains need the largest correction of M0 (it pours
+# them as water and stops ~25% short), and 60 steps did not make it. 480 would cost the wine
+# bottle's GSSP ~16-17 s against 11-13 s (60: 6-9 s); twice the rate for 60 epochs was no shortcut
+# (6e-3: beans 62.9 g, one model never started a pour; 1.2e-2: blue 4.90 mL, wine 3.30). Before,
+# 300 at 1e-3 and then 60 at 3e-3 (which matched it in a fifth of the time on an earlier rig). The
+# validation loss of a few practices says little about how a model pours, hence a fixed count: 40
+# epochs at 3e-3 once kept a model of epoch 28 that poured worse than M0, and at 1e-3 a patience of
+# 30 stopped a blue bottle's fine-tune with the model of epoch 1. `TrainConfig.patience` keeps
+# early stopping available.
 FINE_TUNE_LR = 3e-3
 # A fine-tune's model is the mean of the weights after each of its last half of epochs (stochastic
 # weight averaging, Izmailov et al. 2018), not the epoch with the best validation loss: a few
 # practices' validation loss picks among epochs that pour differently (seed to seed the blue
 # bottle's models ended 4.0-7.9 mL apart). Batch GSSP, wine and blue bottle, seeds 0-2, eval seeds
-# 0 and 1, truth-scored: mean mu_e wine 2.69 -> 2.17 and 2.25 -> 1.89 mL, blue 6.08 -> 3.60 and
-# 6.22 -> 4.65 mL (README, "Training").
+# 0 and 1, truth-scored, 60 epochs then: mean mu_e wine 2.69 -> 2.17 and 2.25 -> 1.89 mL, blue 6.08 ->
+# 3.60 and 6.22 -> 4.65 mL (README, "Training").
 FINE_TUNE_AVERAGED_FRACTION = 0.5
-FINE_TUNE_EPOCHS = 60  # GSSP's and `pour train --from`'s default
+FINE_TUNE_EPOCHS = 240  # GSSP's and `pour train --from`'s default
 FINE_TUNE_PATIENCE = 0  # never stop early
 # Warming the step up over the first 50 epochs (Adam's first steps move every weight by ~lr) was
 # measured and left out: it helped on rice (36 practices: 32.5 -> 16.3 g instead of 24.5) but the

@@ -121,7 +121,7 @@ def test_a_model_trained_before_the_state_said_so_is_not_trained_again(base: str
 
 
 def test_each_mode_fine_tunes_on_its_own_schedule(base: str) -> None:
-    """Batch 60 epochs at 3e-3, gradual 300 at 1e-3, unless asked; the run state keeps what was used,
+    """Batch 240 epochs at 3e-3, gradual 300 at 1e-3, unless asked; the run state keeps what was used,
     and a state stored before the rate was recorded goes on at the 1e-3 every fine-tune used then."""
     plain = {k: v for k, v in SMALL.items() if k != "epochs"}
     for mode in ("batch", "gradual"):
