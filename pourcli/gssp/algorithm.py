@@ -262,8 +262,10 @@ def _fine_tune(
         "twin": cfg.twin or "",  # the twin's rig the practices were poured on ("" for the default simulator)
     }
     config = TrainConfig(epochs=cfg.epochs, lr=cfg.lr, seed=cfg.seed)
-    trained = fine_tune(it.model, trials, model_id=it.fine_tuned, config=config, on_epoch=on_epoch, gssp=provenance)
-    it.fine_tune_done = True
+    # (renumber: another run in the workspace may save a model under the planned id meanwhile)
+    trained = fine_tune(it.model, trials, model_id=it.fine_tuned, config=config, on_epoch=on_epoch, gssp=provenance,
+                        renumber=True)
+    it.fine_tuned, it.fine_tune_done = trained.model_id, True
     save(None)
     if trained.card.metrics.get("interrupted"):
         raise PourStopped(f"fine-tuning {trained.model_id} interrupted (the model so far kept)")

@@ -172,11 +172,15 @@ def next_model_id() -> str:
     return f"M{k}"
 
 
+class ModelIdTaken(ModelError):
+    """The id is already a workspace model (perhaps made meanwhile by another process)."""
+
+
 def check_new_model_id(model_id: str) -> str:
     """An id that `save_model` can write: valid, and not already a workspace model."""
     check_model_id(model_id)
     if (workspace.models_dir() / model_id).exists():
-        raise ModelError(
+        raise ModelIdTaken(
             f"model {model_id!r} already exists ({workspace.models_dir() / model_id}); choose another --out"
         )
     return model_id
@@ -224,9 +228,15 @@ def _write_model(root: Path, card: ModelCard, state: Mapping[str, torch.Tensor |
         tensors = {k: torch.as_tensor(v).detach().cpu().float().clone() for k, v in state.items()}
         torch.save(tensors, tmp / WEIGHTS)
         card.write(tmp / CARD)
+        taken = ModelIdTaken(f"model {card.id!r} was created meanwhile by another process; choose another --out")
         if final.exists():
-            raise ModelError(f"model {card.id!r} was created meanwhile by another process; choose another --out")
-        os.rename(tmp, final)  # fails if another process created the id meanwhile (a non-empty folder)
+            raise taken
+        try:
+            os.rename(tmp, final)
+        except OSError:
+            if final.exists():  # created between the test and the rename (a non-empty folder is not replaced)
+                raise taken from None
+            raise
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return final

@@ -37,6 +37,7 @@ from pourcli.learn.dataset import (
 from pourcli.learn.peephole import PouringNet, one_blas_thread
 from pourcli.learn.registry import (
     Model,
+    ModelIdTaken,
     check_models_writable,
     check_new_model_id,
     load_model,
@@ -74,6 +75,7 @@ FINE_TUNE_LR = 3e-3
 FINE_TUNE_AVERAGED_FRACTION = 0.5
 FINE_TUNE_EPOCHS = 240  # GSSP's and `pour train --from`'s default
 FINE_TUNE_PATIENCE = 0  # never stop early
+RENUMBER_ATTEMPTS = 10  # ids tried when other processes keep taking the next free one
 # Warming the step up over the first 50 epochs (Adam's first steps move every weight by ~lr) was
 # measured and left out: it helped on rice (36 practices: 32.5 -> 16.3 g instead of 24.5) but the
 # validation loss of a gradual fine-tune (2 of 10 practices) then picked a near-copy of the parent at
@@ -330,7 +332,9 @@ def _train_and_save(
     parent: Model | None,
     on_epoch: Callable[[EpochReport], None] | None,
     gssp: dict | None = None,
+    renumber: bool = False,
 ) -> Trained:
+    numbered = renumber or not model_id  # the id is the next free one, not the user's choice
     model_id = check_new_model_id(model_id) if model_id else next_model_id()
     check_models_writable()  # before the epochs: the model must have somewhere to go
     kept, skipped = usable_trials(_unique(trials))
@@ -376,8 +380,24 @@ def _train_and_save(
         seed=config.seed,
         gssp=dict(gssp or {}),
     )
-    path = save_model(card, result.state_dict)
-    return Trained(model_id, path, card, skipped)
+    if numbered:
+        card, path = _save_numbered(card, result.state_dict)
+    else:
+        path = save_model(card, result.state_dict)
+    return Trained(card.id, path, card, skipped)
+
+
+def _save_numbered(card: ModelCard, state: Mapping[str, torch.Tensor]) -> tuple[ModelCard, Path]:
+    """Save under the card's id, or, when another process took it during the epochs, the next free one.
+
+    (Two trainings in one workspace both number their model when they start.) Returns the card saved.
+    """
+    for _ in range(RENUMBER_ATTEMPTS - 1):
+        try:
+            return card, save_model(card, state)
+        except ModelIdTaken:
+            card = replace(card, id=next_model_id())
+    return card, save_model(card, state)
 
 
 def train_model(
@@ -427,11 +447,15 @@ def fine_tune(
     config: TrainConfig = TrainConfig(),
     on_epoch: Callable[[EpochReport], None] | None = None,
     gssp: dict | None = None,
+    renumber: bool = False,
 ) -> Trained:
     """GSSP's fine-tuning: start from `parent_id` (weights and normalization), train on `trials`.
 
-    `gssp` is the practice provenance written into the card (see `ModelCard.gssp`).
+    `gssp` is the practice provenance written into the card (see `ModelCard.gssp`). With `renumber`,
+    `model_id` is only the id planned: if another process saves a model under it during the epochs,
+    this one takes the next free id (`Trained.model_id` says which).
     """
     return _train_and_save(
-        trials, model_id=model_id, config=config, parent=load_model(parent_id), on_epoch=on_epoch, gssp=gssp
+        trials, model_id=model_id, config=config, parent=load_model(parent_id), on_epoch=on_epoch, gssp=gssp,
+        renumber=renumber,
     )

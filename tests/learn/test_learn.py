@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -25,7 +26,7 @@ from pourcli.learn.dataset import (
     unusable_reason,
 )
 from pourcli.learn.peephole import PouringNet
-from pourcli.learn.registry import DEFAULT_MODEL_ID, ModelError, list_models, load_model, save_model
+from pourcli.learn.registry import DEFAULT_MODEL_ID, ModelError, ModelIdTaken, list_models, load_model, save_model
 from pourcli.learn.rehearsal import demo_files, rehearsal_demos
 from pourcli.learn.train import (
     FINE_TUNE_EPOCHS,
@@ -315,6 +316,30 @@ def test_train_write_load_and_fine_tune(home: Path) -> None:
     assert card.metrics["lr"] == SCRATCH_LR and card.metrics["patience"] == 0
     stalled = fine_tune("T1", practice, model_id="T3", config=TrainConfig(epochs=400, patience=3))
     assert stalled.card.epochs_run == stalled.card.best_epoch + 3 < 400
+
+
+def test_a_numbered_model_whose_id_another_process_took_meanwhile_takes_the_next(home: Path) -> None:
+    """Two trainings in one workspace number their models as they start; the later one to save moves on,
+    and one whose id was asked for (`--out`) is refused in one line. No trained model is lost silently."""
+    train_model([demo_session(home, n=6)], model_id="T1", config=TrainConfig(epochs=2))
+    rng = np.random.default_rng(3)
+    practice = [pour_trial(rng, kind="practice") for _ in range(4)]
+
+    def another_process_saves(planned: str) -> Callable[[object], None]:
+        def on_epoch(_report: object) -> None:
+            if not (home / "models" / planned).exists():
+                save_model(replace(load_model("T1").card, id=planned), load_model("T1").state_dict)
+        return on_epoch
+
+    numbered = fine_tune("T1", practice, model_id="M1", config=TrainConfig(epochs=2), renumber=True,
+                         on_epoch=another_process_saves("M1"))
+    assert numbered.model_id == numbered.card.id == "M2" and load_model("M2").card.parent == "T1"
+    assert load_model("M1").card.parent is None  # the other process's model is untouched
+    demos = home / "sessions" / "demos"
+    auto = train_model([demos], config=TrainConfig(epochs=2), on_epoch=another_process_saves("M3"))
+    assert auto.model_id == "M4"
+    with pytest.raises(ModelIdTaken, match="created meanwhile by another process|already exists"):
+        fine_tune("T1", practice, model_id="M5", config=TrainConfig(epochs=2), on_epoch=another_process_saves("M5"))
 
 
 def test_a_card_that_does_not_match_its_weights_is_a_clear_error(home: Path) -> None:

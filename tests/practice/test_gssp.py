@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -118,6 +119,24 @@ def test_a_model_trained_before_the_state_said_so_is_not_trained_again(base: str
     (folder / STATE_FILE).write_text(json.dumps(raw))
     again = gssp.run(gssp.resume(folder), folder)
     assert again.new_model == "M1" and not registry.model_exists("M2")
+
+
+def test_a_model_saved_meanwhile_under_the_planned_id_moves_the_run_to_the_next(base: str) -> None:
+    """Another run in the workspace saves its model under the id this one planned: this one's is the
+    next free id, and the state, the report and the evaluation after all name it."""
+    class OtherRunSaves(gssp.Listener):
+        def fine_tune(self, parent: str, model_id: str, n_trials: int, epochs: int):
+            def on_epoch(_report: object) -> None:
+                if not registry.model_exists(model_id):
+                    m0 = registry.load_model("M0")
+                    registry.save_model(replace(m0.card, id=model_id), m0.state_dict)
+            return on_epoch
+
+    folder = sessions.resolve_session("taken", create=True)
+    state = gssp.run(gssp.start(GsspConfig(**SMALL, mode="batch", n=4), folder), folder, OtherRunSaves())
+    doc = gssp.report(state, folder)
+    assert state.iterations[0].fine_tuned == doc["new_model"] == doc["after"]["model"] == "M2"
+    assert registry.load_model("M2").card.parent == "M0" and registry.load_model("M1").card.parent is None
 
 
 def test_each_mode_fine_tunes_on_its_own_schedule(base: str) -> None:
