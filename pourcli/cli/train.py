@@ -23,7 +23,7 @@ def register(app: typer.Typer) -> None:
 def train(
     sessions: Annotated[list[str], typer.Argument(help="Sessions to train on, by name or folder path.")],
     epochs: Annotated[int | None, typer.Option(
-        min=1, help="Epochs (full passes, Adam at lr 3e-3) [default: 2000; a fine-tune (--from): 60].")] = None,
+        min=1, help="Epochs (full passes, Adam at lr 3e-3) [default: 2000; a fine-tune (--from): 240].")] = None,
     out: Annotated[str | None, typer.Option(help="Id of the new model (default: the next free M<k>).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of the train/validation split and the initial weights.")] = 0,
     parent: Annotated[
