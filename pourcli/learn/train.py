@@ -75,11 +75,12 @@ FINE_TUNE_LR = 3e-3
 FINE_TUNE_AVERAGED_FRACTION = 0.5
 FINE_TUNE_EPOCHS = 240  # GSSP's and `pour train --from`'s default
 FINE_TUNE_PATIENCE = 0  # never stop early
-RENUMBER_ATTEMPTS = 10  # ids tried when other processes keep taking the next free one
 # Warming the step up over the first 50 epochs (Adam's first steps move every weight by ~lr) was
 # measured and left out: it helped on rice (36 practices: 32.5 -> 16.3 g instead of 24.5) but the
 # validation loss of a gradual fine-tune (2 of 10 practices) then picked a near-copy of the parent at
 # epoch 1 round after round, and the blue bottle no longer converged in 6 iterations (3 without).
+
+RENUMBER_ATTEMPTS = 10  # ids tried when other processes keep taking the next free one
 
 
 class TrainingDiverged(OperationFailed):
