@@ -10,7 +10,10 @@ container upright and the pour ends normally, its outcome measured like any othe
 "Close to the target" is half of it, or any amount once the flow has clearly started
 (`started_g`): a model that pours grains as if they were water eases off early, the grains stop at
 once, and it waits for an after-flow that never comes, whatever the target. Before the flow starts
-(a slow start, the container still coming up to the lip) nothing trips.
+a slow start is no hover (the container may still be coming up to the lip), so the window is longer
+there and only the net tilt counts: a policy that has stopped short of where the material starts
+to flow (M0 on red beans, which slide only past ~90 deg, halts at 79 deg with nothing poured) is
+brought back after `unstarted_window_s` of standing still.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ class StallDetector:
     target_g: float
     rate_hz: float = TICK_HZ
     window_s: float = 1.5  # no progress for this long = hovering
+    unstarted_window_s: float = 4.5  # before the flow started: tilted on less than hover_deg in this long
     near_fraction: float = 0.5  # once this fraction of the target is in,
     started_g: float = 5.0  # or this much: the flow has started (before it, a slow start)
     min_gain_g: float = 1.0  # poured less than this over the window = no progress
@@ -37,10 +41,20 @@ class StallDetector:
     tripped: bool = False
     _angles: deque[float] = field(init=False, repr=False)
     _weights: deque[float] = field(init=False, repr=False)
+    _unstarted_angles: deque[float] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         n = max(2, round(self.window_s * self.rate_hz))
         self._angles, self._weights = deque(maxlen=n), deque(maxlen=n)
+        self._unstarted_angles = deque(maxlen=max(2, round(self.unstarted_window_s * self.rate_hz)))
+
+    def flow_started(self, weight_g: float) -> bool:
+        """Whether this much poured counts as the flow under way."""
+        return weight_g >= min(self.near_fraction * self.target_g, self.started_g)
+
+    def window_for(self, weight_g: float) -> float:
+        """Seconds of standing still that trip the detector with this much poured."""
+        return self.window_s if self.flow_started(weight_g) else self.unstarted_window_s
 
     def update(self, angle_deg: float, weight_g: float) -> bool:
         """One tick: the angle and the filtered poured weight. Returns whether the pour is hovering."""
@@ -48,12 +62,16 @@ class StallDetector:
             return True
         self._angles.append(angle_deg)
         self._weights.append(weight_g)
-        if len(self._angles) < (self._angles.maxlen or 0) or not math.isfinite(self.target_g):
+        self._unstarted_angles.append(angle_deg)
+        if not math.isfinite(self.target_g) or angle_deg <= self.tilted_deg:
             return False
-        self.tripped = (
-            angle_deg > self.tilted_deg
-            and weight_g >= min(self.near_fraction * self.target_g, self.started_g)
-            and self._weights[-1] - self._weights[0] < self.min_gain_g
-            and max(self._angles) - min(self._angles) < self.hover_deg
-        )
+        if not self.flow_started(weight_g):
+            early = self._unstarted_angles
+            self.tripped = len(early) == early.maxlen and abs(early[-1] - early[0]) < self.hover_deg
+        else:
+            self.tripped = (
+                len(self._angles) == self._angles.maxlen
+                and self._weights[-1] - self._weights[0] < self.min_gain_g
+                and max(self._angles) - min(self._angles) < self.hover_deg
+            )
         return self.tripped

@@ -94,7 +94,8 @@ def _without_stall(trial: Trial, n: int) -> np.ndarray:
     keep = np.ones(n, dtype=bool)
     if math.isfinite(trial.stall_tripped_s):
         trip = round(trial.stall_tripped_s * TICK_HZ)
-        window = round(StallDetector.window_s * TICK_HZ)
+        weight_at_trip = float(trial.weight_g[min(max(trip - 1, 0), n)])
+        window = round(StallDetector(trial.target_g).window_for(weight_at_trip) * TICK_HZ)
         keep[max(1, trip - window): min(trip, n)] = False
     return keep
 

@@ -159,6 +159,14 @@ def test_the_stall_guards_hover_window_is_not_taught() -> None:
     assert len(trial_sequence(trial)) == len(full)
 
 
+def test_a_pour_that_never_started_loses_the_longer_window_it_stood_still() -> None:
+    trial = pour_trial(np.random.default_rng(0), kind="practice")
+    full = trial_sequence(trial)
+    trial.weight_g[:] = 0.0  # nothing poured: the guard waited 4.5 s (270 ticks), not 1.5 s (90)
+    trial.stall_tripped_s = 200 / 60
+    assert len(full) > 200 and len(trial_sequence(trial)) == len(full) - 199  # all of [1, 200) is cut
+
+
 def test_a_practice_that_timed_out_teaches_nothing() -> None:
     """Standing still until the timeout (never started, or hovering) is no outcome to learn from."""
     trial = pour_trial(np.random.default_rng(0), kind="practice")

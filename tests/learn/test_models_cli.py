@@ -130,6 +130,19 @@ def test_hovering_far_short_of_the_target_once_the_flow_started_trips() -> None:
     assert not any(out[:89]) and all(out[90:])
 
 
+def test_standing_still_before_the_flow_started_trips_after_the_longer_window() -> None:
+    """M0 on red beans: it halts at 79 deg, short of where the beans slide, with nothing poured."""
+    d = StallDetector(target_g=30.0)
+    out = ticks(d, [78.8] * 300, [0.3] * 300)
+    assert not any(out[:269]) and all(out[269:])  # 4.5 s, not the 1.5 s of a hover once it flows
+    assert d.window_for(0.3) == d.unstarted_window_s and d.window_for(15.0) == d.window_s
+
+
+def test_a_slow_start_still_tilting_on_is_not_standing_still() -> None:
+    creeping = [60.0 + 0.8 * k / 60 for k in range(600)]  # 0.8 deg/s for 10 s, nothing poured yet
+    assert not any(ticks(StallDetector(target_g=30.0), creeping, [0.0] * 600))
+
+
 def test_the_loop_brings_a_hovering_policy_back() -> None:
     from pourcli.control import LoopConfig, pour
     from pourcli.rig.sim import SimRig
