@@ -18,7 +18,8 @@ What omega(t) a trial teaches depends on who moved the container:
 
 A pour the stall guard ended hovered for the guard's window before it was brought back; those
 ticks (no progress, the angle still) are cut out, so the practice teaches turning back where the
-flow stopped, not hovering.
+flow stopped, not hovering. From the tick a guard took over, the commands are the guard's, not the
+policy's: they weigh GUARD_TICK_WEIGHT in the loss, against 1 for the policy's own (see there).
 """
 
 from __future__ import annotations
@@ -38,6 +39,14 @@ from pourcli.stall import StallDetector
 STATIC_FEATURES = ("f_total_g", "f_2pour_g", "H_mm", "kappa_per_mm")  # their ranges go in the card
 VAL_FRACTION = 63 / 284  # the paper's split: 221 training and 63 validation demos
 COMMANDED_KINDS = ("practice", "eval")  # robot pours: omega(t) is the command that was sent
+# A guard's return (-60 deg/s from a container the policy held still) is no command of the policy's,
+# and in full weight it dominated the squared error of the practices it ended: M0 pours grains as
+# water, the stall guard ends 9-15 of 15 rice pours, and the fine-tune learnt the guard's returns
+# rather than how to pour rice (batch GSSP, red cup, 240 epochs, seeds 0-2, eval seed 0 / 1: rice
+# 39.5 / 38.2 g, red beans 25.8 / 27.1). Weighed at 0.05: rice 3.2 / 3.3, beans 21.1 / 18.3; at 0.2:
+# rice 5.8 / 6.4, beans 26.8 / 26.6. At 0 the model is never taught to finish turning back and
+# re-tilts from upright until the timeout (rice: 2 of 15 pours).
+GUARD_TICK_WEIGHT = 0.05
 
 
 @dataclass(frozen=True)
@@ -46,6 +55,7 @@ class TrialSequence:
 
     x: np.ndarray
     y: np.ndarray
+    weight: np.ndarray | None = None  # per tick, in the loss relative to 1 (None: all 1)
 
     def __len__(self) -> int:
         return len(self.y)
@@ -77,7 +87,9 @@ def trial_sequence(trial: Trial) -> TrialSequence:
     x[:, 1] = f[:-1]
     x[:, 2:] = (trial.initial_g, trial.poured_g, trial.H_mm, 2.0 / trial.D_mm)
     keep = _without_stall(trial, ticks - 1)
-    return TrialSequence(x=x[keep], y=omega_labels(trial, ticks)[keep])
+    weight = _guard_weights(trial, ticks - 1)
+    return TrialSequence(x=x[keep], y=omega_labels(trial, ticks)[keep],
+                         weight=None if weight is None else weight[keep])
 
 
 def omega_labels(trial: Trial, ticks: int) -> np.ndarray:
@@ -100,12 +112,22 @@ def _without_stall(trial: Trial, n: int) -> np.ndarray:
     return keep
 
 
+def _guard_weights(trial: Trial, n: int) -> np.ndarray | None:
+    """Loss weights of the ticks: GUARD_TICK_WEIGHT from the first a guard commanded; None if none did."""
+    trips = [t for t in (trial.stall_tripped_s, trial.guard_tripped_s) if math.isfinite(t)]
+    if not trips:
+        return None
+    weight = np.ones(n)
+    weight[min(round(min(trips) * TICK_HZ), n):] = GUARD_TICK_WEIGHT
+    return weight
+
+
 def held(seq: TrialSequence, ranges: dict[str, list[float]]) -> TrialSequence:
     """The sequence with the container's description held to `ranges`, as the policy holds it."""
     lo, hi = held_ranges(ranges)
     x = seq.x.copy()
     x[:, N_DYNAMIC:] = np.clip(x[:, N_DYNAMIC:], lo, hi)
-    return TrialSequence(x=x, y=seq.y)
+    return TrialSequence(x=x, y=seq.y, weight=seq.weight)
 
 
 def fit_normalization(sequences: Sequence[TrialSequence]) -> Normalization:
@@ -138,7 +160,8 @@ class PaddedBatch:
     """Normalized, right-padded, time-major tensors, longest sequence first (so the network can
     skip the padding); `weights` turn squared errors into the loss.
 
-    loss = sum(weights * (y_hat - y)^2) = mean over trials of each trial's mean squared error.
+    loss = sum(weights * (y_hat - y)^2) = mean over trials of each trial's mean squared error (a
+    weighted mean where a guard took over: `TrialSequence.weight`).
     """
 
     x: torch.Tensor  # (T, N, 6)
@@ -168,7 +191,10 @@ def pad_together(
     for k, (s, g) in enumerate(tagged):
         x[: len(s), k] = (s.x - mean) / std
         y[: len(s), k] = (s.y - norm.y_mean) / norm.y_std
-        weights[g, : len(s), k] = 1.0 / (len(s) * len(groups[g]))
+        if s.weight is None:
+            weights[g, : len(s), k] = 1.0 / (len(s) * len(groups[g]))
+        else:
+            weights[g, : len(s), k] = s.weight / (s.weight.sum() * len(groups[g]))
     x_t, y_t = torch.from_numpy(x).to(dtype), torch.from_numpy(y).to(dtype)
     lengths = tuple(len(s) for s, _ in tagged)
     return [PaddedBatch(x_t, y_t, torch.from_numpy(w).to(dtype), lengths) for w in weights]

@@ -17,6 +17,7 @@ from pourcli.gssp.state import DEFAULT_EPOCHS, DEFAULT_LR
 from pourcli.learn import card as card_mod
 from pourcli.learn.card import ModelCard
 from pourcli.learn.dataset import (
+    GUARD_TICK_WEIGHT,
     fit_normalization,
     held,
     pad,
@@ -39,6 +40,7 @@ from pourcli.learn.train import (
     provenance,
     train_model,
 )
+from pourcli.policy.lstm import N_FEATURES, Normalization
 
 
 def pour_trial(rng: np.random.Generator, *, H: float = 120.0, D: float = 80.0, kind: str = "demo") -> sessions.Trial:
@@ -165,6 +167,21 @@ def test_a_pour_that_never_started_loses_the_longer_window_it_stood_still() -> N
     trial.weight_g[:] = 0.0  # nothing poured: the guard waited 4.5 s (270 ticks), not 1.5 s (90)
     trial.stall_tripped_s = 200 / 60
     assert len(full) > 200 and len(trial_sequence(trial)) == len(full) - 199  # all of [1, 200) is cut
+
+
+def test_the_ticks_a_guard_commanded_weigh_less_in_the_loss() -> None:
+    trial = pour_trial(np.random.default_rng(0), kind="practice")
+    assert trial_sequence(trial).weight is None  # the policy's own pour: a plain mean
+    trial.guard_tripped_s = 150 / 60  # the overshoot guard took over at tick 150
+    seq = trial_sequence(trial)
+    assert np.all(seq.weight[:150] == 1.0) and np.all(seq.weight[150:] == GUARD_TICK_WEIGHT)
+    batch = pad([seq], Normalization(mean=(0.0,) * N_FEATURES, std=(1.0,) * N_FEATURES))
+    w = batch.weights[: len(seq), 0].numpy()
+    assert w.sum() == pytest.approx(1.0) and w[0] == pytest.approx(w[200] / GUARD_TICK_WEIGHT)
+    wrong_after = batch.y.clone()
+    wrong_after[150:] += 1.0  # an error of 1 only where the guard commanded
+    assert float(batch.loss(wrong_after)) == pytest.approx(w[150:].sum())
+    assert w[150:].sum() < 0.05  # 38 % of the ticks, 3 % of the loss
 
 
 def test_a_practice_that_timed_out_teaches_nothing() -> None:
