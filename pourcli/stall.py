@@ -14,6 +14,12 @@ a slow start is no hover (the container may still be coming up to the lip), so t
 there and only the net tilt counts: a policy that has stopped short of where the material starts
 to flow (M0 on red beans, which slide only past ~90 deg, halts at 79 deg with nothing poured) is
 brought back after `unstarted_window_s` of standing still.
+
+Tilting on slowly is no hover either, as long as it goes past the furthest angle of the pour: red
+beans stop between avalanches, and a fine-tuned model that tilts on at 1-2 deg/s for the next one
+was brought back 20-58 g short on 14 of 15 pours. Tilting slowly back up through angles already
+passed, with nothing coming, still trips (M0 on rice from the fat bottle would creep there until
+the timeout).
 """
 
 from __future__ import annotations
@@ -23,6 +29,8 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from pourcli.rate import TICK_HZ
+
+FURTHEST_TOLERANCE_DEG = 0.5  # within this of the furthest angle is still at it (encoder steps)
 
 
 @dataclass
@@ -36,9 +44,11 @@ class StallDetector:
     near_fraction: float = 0.5  # once this fraction of the target is in,
     started_g: float = 5.0  # or this much: the flow has started (before it, a slow start)
     min_gain_g: float = 1.0  # poured less than this over the window = no progress
-    hover_deg: float = 3.0  # the angle moved less than this over the window, either way
+    hover_deg: float = 3.0  # the angle moved less than this over the window, either way,
+    creep_deg: float = 1.5  # and tilted on less than this past the pour's furthest angle
     tilted_deg: float = 3.0  # the container is tilted (pouring) above this angle
     tripped: bool = False
+    _furthest_deg: float = field(default=-math.inf, init=False, repr=False)
     _angles: deque[float] = field(init=False, repr=False)
     _weights: deque[float] = field(init=False, repr=False)
     _unstarted_angles: deque[float] = field(init=False, repr=False)
@@ -56,6 +66,12 @@ class StallDetector:
         """Seconds of standing still that trip the detector with this much poured."""
         return self.window_s if self.flow_started(weight_g) else self.unstarted_window_s
 
+    def _creeping_on(self, angle_deg: float) -> bool:
+        """Tilting on slowly into angles the pour has not reached before: grains slide in
+        avalanches, each a few degrees of tilt after the last, with nothing coming in between."""
+        return angle_deg >= self._furthest_deg - FURTHEST_TOLERANCE_DEG and (
+            self._angles[-1] - self._angles[0] >= self.creep_deg)
+
     def update(self, angle_deg: float, weight_g: float) -> bool:
         """One tick: the angle and the filtered poured weight. Returns whether the pour is hovering."""
         if self.tripped:
@@ -63,6 +79,7 @@ class StallDetector:
         self._angles.append(angle_deg)
         self._weights.append(weight_g)
         self._unstarted_angles.append(angle_deg)
+        self._furthest_deg = max(self._furthest_deg, angle_deg)
         if not math.isfinite(self.target_g) or angle_deg <= self.tilted_deg:
             return False
         if not self.flow_started(weight_g):
@@ -73,5 +90,6 @@ class StallDetector:
                 len(self._angles) == self._angles.maxlen
                 and self._weights[-1] - self._weights[0] < self.min_gain_g
                 and max(self._angles) - min(self._angles) < self.hover_deg
+                and not self._creeping_on(angle_deg)
             )
         return self.tripped

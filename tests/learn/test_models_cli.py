@@ -143,6 +143,17 @@ def test_a_slow_start_still_tilting_on_is_not_standing_still() -> None:
     assert not any(ticks(StallDetector(target_g=30.0), creeping, [0.0] * 600))
 
 
+def test_tilting_on_slowly_for_the_next_avalanche_is_progress_but_not_through_angles_passed() -> None:
+    """Red beans stop between avalanches: tilting on at 1.2 deg/s past the furthest angle is no hover."""
+    on = [100.0 + 1.2 * k / 60 for k in range(300)]
+    assert not any(ticks(StallDetector(target_g=100.0), on, [60.0] * 300))
+    back_up = [110.0 - 0.2 * k for k in range(50)] + [100.0 + 1.2 * k / 60 for k in range(300)]
+    out = ticks(StallDetector(target_g=100.0), back_up, [60.0] * 350)  # 10 deg back, then up again
+    assert any(out)  # the same slow climb as above, but below the 110 deg reached before
+    slower = [100.0 + 0.6 * k / 60 for k in range(300)]  # 0.9 deg in the window: hovering
+    assert any(ticks(StallDetector(target_g=100.0), slower, [60.0] * 300))
+
+
 def test_the_loop_brings_a_hovering_policy_back() -> None:
     from pourcli.control import LoopConfig, pour
     from pourcli.rig.sim import SimRig
