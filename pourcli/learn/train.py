@@ -57,7 +57,9 @@ SCRATCH_LR = 3e-3
 # 120 -> 240 -> 480 epochs: wine 2.47 -> 2.45 -> 2.10 -> 1.62 mL, blue bottle 3.91 -> 3.62 -> 3.74 ->
 # 3.47, rice (red cup) 61.0 -> 52.2 -> 39.5 -> 27.7 g, red beans 31.0 -> 28.9 -> 25.8 -> 22.0 g;
 # oil 1.28 -> 0.94 (240), syrup 2.45 -> 1.16. Grains need the largest correction of M0 (it pours
-# them as water and stops ~25% short), and 60 steps did not make it. 480 would cost the wine
+# them as water and stops ~25% short), and 60 steps did not make it (these grain figures are from
+# before the guard's ticks were weighed down, dataset.GUARD_TICK_WEIGHT: now at 240 rice 3.22 g,
+# red beans 15.1 g). 480 would cost the wine
 # bottle's GSSP ~16-17 s against 11-13 s (60: 6-9 s); twice the rate for 60 epochs was no shortcut
 # (6e-3: beans 62.9 g, one model never started a pour; 1.2e-2: blue 4.90 mL, wine 3.30). Before,
 # 300 at 1e-3 and then 60 at 3e-3 (which matched it in a fifth of the time on an earlier rig). The
