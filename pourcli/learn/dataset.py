@@ -44,7 +44,7 @@ COMMANDED_KINDS = ("practice", "eval")  # robot pours: omega(t) is the command t
 # water, the stall guard ends 9-15 of 15 rice pours, and the fine-tune learnt the guard's returns
 # rather than how to pour rice (batch GSSP, red cup, 240 epochs, seeds 0-2, eval seed 0 / 1: rice
 # 39.5 / 38.2 g, red beans 25.8 / 27.1). Weighed at 0.05: rice 3.22 / 3.35, beans 15.1 / 12.8 (21.1 /
-# 18.3 before the stall guard let a slow tilt on past the furthest angle be); at 0.2 (before that):
+# 18.3 while the stall guard still cut short a slow tilt on past the furthest angle); at 0.2 (then):
 # rice 5.8 / 6.4, beans 26.8 / 26.6. At 0 the model is never taught to finish turning back and
 # re-tilts from upright until the timeout (rice: 2 of 15 pours).
 GUARD_TICK_WEIGHT = 0.05
@@ -107,7 +107,7 @@ def _without_stall(trial: Trial, n: int) -> np.ndarray:
     keep = np.ones(n, dtype=bool)
     if math.isfinite(trial.stall_tripped_s):
         trip = round(trial.stall_tripped_s * TICK_HZ)
-        weight_at_trip = float(trial.weight_g[min(max(trip - 1, 0), n)])
+        weight_at_trip = float(trial.weight_g[min(max(trip - 1, 0), n)])  # what the detector saw
         window = round(StallDetector(trial.target_g).window_for(weight_at_trip) * TICK_HZ)
         keep[max(1, trip - window): min(trip, n)] = False
     return keep
