@@ -80,3 +80,15 @@ def test_the_guard_takes_over_a_policy_that_tilts_forward_past_the_target() -> N
     bare = run(Relapse(), LoopConfig(guard=False, timeout_s=8.0))
     assert math.isnan(bare.guard_tripped_s)
     assert bare.poured_g > trial.poured_g + 20
+
+
+def test_m0_halting_short_of_where_red_beans_slide_is_brought_back_not_left_until_the_timeout() -> None:
+    """M0 pours beans as water: with 210 g in the red cup it stops near 79 deg, where nothing slides."""
+    from pourcli.learn.registry import load_model
+
+    lib = load_library()
+    task = PourTask(lib.container("red-cup"), lib.material("red-beans"), 210.0, 32.0)
+    with SimRig(task, seed=2007) as rig:  # `pour eval --materials red-beans --seed 2`, its 8th pour
+        trial = pour(rig, load_model("M0").policy(), task, config=LoopConfig(guard=False))
+    assert trial.status == "ok" and not trial.timed_out
+    assert trial.poured_g < 5.0 and 4.5 < trial.stall_tripped_s < 20.0  # stood still 4.5 s, not 30
