@@ -40,7 +40,7 @@ class StallDetector:
     target_g: float
     rate_hz: float = TICK_HZ
     window_s: float = 1.5  # no progress for this long = hovering
-    unstarted_window_s: float = 4.5  # before the flow started: tilted on less than hover_deg in this long
+    unstarted_window_s: float = 4.5  # before the flow started: no progress and a net move under hover_deg
     near_fraction: float = 0.5  # once this fraction of the target is in,
     started_g: float = 5.0  # or this much: the flow has started (before it, a slow start)
     min_gain_g: float = 1.0  # poured less than this over the window = no progress
@@ -52,11 +52,13 @@ class StallDetector:
     _angles: deque[float] = field(init=False, repr=False)
     _weights: deque[float] = field(init=False, repr=False)
     _unstarted_angles: deque[float] = field(init=False, repr=False)
+    _unstarted_weights: deque[float] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         n = max(2, round(self.window_s * self.rate_hz))
         self._angles, self._weights = deque(maxlen=n), deque(maxlen=n)
-        self._unstarted_angles = deque(maxlen=max(2, round(self.unstarted_window_s * self.rate_hz)))
+        n = max(2, round(self.unstarted_window_s * self.rate_hz))
+        self._unstarted_angles, self._unstarted_weights = deque(maxlen=n), deque(maxlen=n)
 
     def flow_started(self, weight_g: float) -> bool:
         """Whether this much poured counts as the flow under way."""
@@ -79,12 +81,17 @@ class StallDetector:
         self._angles.append(angle_deg)
         self._weights.append(weight_g)
         self._unstarted_angles.append(angle_deg)
+        self._unstarted_weights.append(weight_g)
         self._furthest_deg = max(self._furthest_deg, angle_deg)
         if not math.isfinite(self.target_g) or angle_deg <= self.tilted_deg:
             return False
         if not self.flow_started(weight_g):
-            early = self._unstarted_angles
-            self.tripped = len(early) == early.maxlen and abs(early[-1] - early[0]) < self.hover_deg
+            early, early_weights = self._unstarted_angles, self._unstarted_weights
+            self.tripped = (
+                len(early) == early.maxlen
+                and early_weights[-1] - early_weights[0] < self.min_gain_g
+                and abs(early[-1] - early[0]) < self.hover_deg
+            )
         else:
             self.tripped = (
                 len(self._angles) == self._angles.maxlen

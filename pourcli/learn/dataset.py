@@ -107,7 +107,7 @@ def _without_stall(trial: Trial, n: int) -> np.ndarray:
     keep = np.ones(n, dtype=bool)
     if math.isfinite(trial.stall_tripped_s):
         trip = round(trial.stall_tripped_s * TICK_HZ)
-        weight_at_trip = float(trial.weight_g[min(max(trip - 1, 0), n)])  # what the detector saw
+        weight_at_trip = float(trial.weight_g[min(trip, n)])  # what the detector saw when it tripped
         window = round(StallDetector(trial.target_g).window_for(weight_at_trip) * TICK_HZ)
         keep[max(1, trip - window): min(trip, n)] = False
     return keep
@@ -167,7 +167,7 @@ class PaddedBatch:
 
     x: torch.Tensor  # (T, N, 6)
     y: torch.Tensor  # (T, N)
-    weights: torch.Tensor  # (T, N): 1 / (len_i * N) on valid ticks, 0 on padding
+    weights: torch.Tensor  # (T, N): 1 / (len_i * N) on valid ticks (or w_t / (sum w * N)), 0 on padding
     lengths: tuple[int, ...]  # per column, non-increasing
 
     def loss(self, y_hat: torch.Tensor) -> torch.Tensor:

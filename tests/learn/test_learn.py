@@ -182,6 +182,11 @@ def test_the_ticks_a_guard_commanded_weigh_less_in_the_loss() -> None:
     wrong_after[150:] += 1.0  # an error of 1 only where the guard commanded
     assert float(batch.loss(wrong_after)) == pytest.approx(w[150:].sum())
     assert w[150:].sum() < 0.05  # 38 % of the ticks, 3 % of the loss
+    trial.guard_tripped_s = float("nan")  # the stall guard instead: its hover window is cut as well
+    trial.stall_tripped_s = 200 / 60
+    seq = trial_sequence(trial)
+    assert len(seq.weight) == len(seq.y) == len(trial_sequence(replace(trial, stall_tripped_s=float("nan")))) - 90
+    assert np.all(seq.weight[:110] == 1.0) and np.all(seq.weight[110:] == GUARD_TICK_WEIGHT)
 
 
 def test_a_practice_that_timed_out_teaches_nothing() -> None:

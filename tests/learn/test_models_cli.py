@@ -138,18 +138,23 @@ def test_standing_still_before_the_flow_started_trips_after_the_longer_window() 
     assert d.window_for(0.3) == d.unstarted_window_s and d.window_for(15.0) == d.window_s
 
 
-def test_a_slow_start_still_tilting_on_is_not_standing_still() -> None:
+def test_a_slow_start_still_tilting_on_or_trickling_is_not_standing_still() -> None:
     creeping = [60.0 + 0.8 * k / 60 for k in range(600)]  # 0.8 deg/s for 10 s, nothing poured yet
     assert not any(ticks(StallDetector(target_g=30.0), creeping, [0.0] * 600))
+    trickle = [0.5 * k / 60 for k in range(600)]  # held still, 0.5 g/s coming: under 5 g for 10 s
+    assert not any(ticks(StallDetector(target_g=30.0), [78.8] * 600, trickle))
 
 
 def test_tilting_on_slowly_for_the_next_avalanche_is_progress_but_not_through_angles_passed() -> None:
     """Red beans stop between avalanches: tilting on at 1.2 deg/s past the furthest angle is no hover."""
     on = [100.0 + 1.2 * k / 60 for k in range(300)]
     assert not any(ticks(StallDetector(target_g=100.0), on, [60.0] * 300))
-    back_up = [110.0 - 0.2 * k for k in range(50)] + [100.0 + 1.2 * k / 60 for k in range(300)]
-    out = ticks(StallDetector(target_g=100.0), back_up, [60.0] * 350)  # 10 deg back, then up again
-    assert any(out)  # the same slow climb as above, but below the 110 deg reached before
+    # Back 10 deg, up again at 4 deg/s for a second, then on at 1.2 deg/s: the same slow climb,
+    # through angles already passed. Without the drop the climb is new ground, and no hover.
+    climb = [100.0 + 4.0 * k / 60 for k in range(60)] + [104.0 + 1.2 * k / 60 for k in range(240)]
+    back_up = [110.0 - k for k in range(10)] + climb
+    assert any(ticks(StallDetector(target_g=100.0), back_up, [60.0] * len(back_up)))
+    assert not any(ticks(StallDetector(target_g=100.0), climb, [60.0] * len(climb)))
     slower = [100.0 + 0.6 * k / 60 for k in range(300)]  # 0.9 deg in the window: hovering
     assert any(ticks(StallDetector(target_g=100.0), slower, [60.0] * 300))
 
