@@ -43,7 +43,7 @@ COMMANDED_KINDS = ("practice", "eval")  # robot pours: omega(t) is the command t
 # and in full weight it dominated the squared error of the practices it ended: M0 pours grains as
 # water, the stall guard ends 9-15 of 15 rice pours, and the fine-tune learnt the guard's returns
 # rather than how to pour rice (batch GSSP, red cup, 240 epochs, seeds 0-2, eval seed 0 / 1: rice
-# 39.5 / 38.2 g, red beans 25.8 / 27.1). Weighed at 0.05: rice 3.22 / 3.35, beans 15.1 / 12.8 (21.1 /
+# 39.5 / 38.2 g, red beans 25.8 / 27.1). Weighed at 0.05: rice 3.22 / 3.35, beans 16.4 / 12.1 (21.1 /
 # 18.3 while the stall guard still cut short a slow tilt on past the furthest angle); at 0.2 (then):
 # rice 5.8 / 6.4, beans 26.8 / 26.6. At 0 the model is never taught to finish turning back and
 # re-tilts from upright until the timeout (rice: 2 of 15 pours).
