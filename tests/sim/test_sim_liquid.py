@@ -106,8 +106,7 @@ def test_bottles_glug_with_neck_limited_flow(container):
     flow = trace["flow_g_s"][held] / 0.997
     assert held.sum() > 60
     assert 20.0 < flow.mean() < 80.0
-    on = flow > 0
-    assert np.sum(np.diff(on.astype(int)) == 1) >= 5  # pulses, not a steady jet
+    assert flow.std() > 0.2 * flow.mean()  # pulses, not a steady jet
     assert trace["gauge_pa"][held].min() < -200.0  # the headspace is sucked down between glugs
 
 
@@ -163,17 +162,45 @@ def test_a_half_full_bottle_tilted_steadily_glugs_at_tens_of_ml_s_and_never_tric
     assert source[-1] < 60.0  # the bottle empties
 
 
-def test_each_glug_leaves_over_tens_of_ms_whatever_the_step():
+def _glug_starts(gauge_pa: np.ndarray) -> np.ndarray:
+    """The ticks at which a bubble breaks in: the headspace pressure stops falling and starts to rise."""
+    moved = np.nonzero(np.diff(gauge_pa) != 0)[0] + 1  # ticks at which a fluid step changed it
+    rising = np.diff(gauge_pa[moved]) > 0
+    return moved[1:][np.nonzero(~rising[:-1] & rising[1:])[0] + 1]
+
+
+def test_each_glug_pulses_the_flow_at_about_10_hz_whatever_the_step():
+    per_glug_ml = []
     for step in (0.001, 1.0 / 240.0):
         trace = _steady_bottle_pour(10.0, step, 20.0)
-        flow, source = trace["flow_g_s"], trace["source_g"]
-        on = ((flow > 0) & (source < 300) & (source > 100)).astype(int)
-        starts, ends = np.nonzero(np.diff(on) == 1)[0], np.nonzero(np.diff(on) == -1)[0]
-        ends = ends[ends > starts[0]]
-        n = min(len(starts), len(ends))
-        durations_ms = (ends[:n] - starts[:n]) * 1.0  # 1 ms ticks
-        volumes = np.array([flow[a + 1:b + 1].sum() * 0.001 for a, b in zip(starts[:n], ends[:n], strict=True)])
-        assert n > 20
-        assert 20.0 < np.median(durations_ms) < 120.0
+        flow, source = trace["flow_g_s"] / 0.997, trace["source_g"]
+        starts = _glug_starts(trace["gauge_pa"])
+        starts = starts[(source[starts] < 300) & (source[starts] > 100)]
+        cycles = list(zip(starts[:-1], starts[1:], strict=True))
+        period_ms = np.diff(starts) * 1.0  # 1 ms ticks
+        volumes = np.array([flow[a:b].sum() * 0.001 for a, b in cycles])
+        swing = np.array([flow[a:b].max() / max(flow[a:b].min(), 1e-9) for a, b in cycles])
+        assert len(cycles) > 20
+        assert 4.0 < 1000.0 / np.median(period_ms) < 20.0  # ~10 Hz
         assert 1.0 < np.median(volumes) < 10.0  # a few mL per glug
-        assert 4.0 < n / (trace["t_s"][ends[n - 1]] - trace["t_s"][starts[0]]) < 20.0  # ~10 Hz
+        assert np.median(swing) > 1.3  # each glug's liquid leaves as a pulse over its cycle
+        per_glug_ml.append(np.median(volumes))
+    assert per_glug_ml[0] == pytest.approx(per_glug_ml[1], rel=0.1)
+
+
+def test_a_bottle_does_not_trickle_once_its_mouth_seals():
+    # Just past the seal the suction a bubble needs is tiny; the neck's column must not be stopped
+    # by every little break-in (it was: 8 mL/s for half a second, after 91 mL/s with the mouth open).
+    rig = make_rig("blue-bottle", "water", 800)
+    with rig:
+        trace = drive(rig, lambda truth: 5.0 if truth.angle_deg < 105 else 0.0, 24.0)
+        assert trace.mass_error_g < 0.1
+    t, source, gauge = trace["t_s"], trace["source_g"] / 0.997, trace["gauge_pa"]
+    sealed = int(np.argmax(gauge < -1.0))
+    assert sealed > 0 and trace["received_g"][sealed] > 50.0  # it poured open-mouthed, then sealed
+    window = int(round(0.25 / (t[1] - t[0])))
+    span = slice(sealed - window, sealed + 6 * window)  # from just before the seal to 1.5 s after it
+    flow = (source[span][:-window] - source[span][window:]) / 0.25
+    limit = flooding_limit_ml_s(25.0, 0.997)
+    assert flow.min() > 0.4 * limit
+    assert flow.max() <= 1.01 * limit

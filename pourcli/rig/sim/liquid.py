@@ -22,11 +22,16 @@ Model (the tilting-ladle model of Noda, Terashima et al.; README, "The simulated
   expands, and when the suction has brought h_eff down to the breakthrough margin above the top of
   the mouth (the step's outflow is capped exactly there) air breaks in;
   air: a bubble of ~(pi/6) D_N^3 enters at the Taylor-bubble rate A_N 0.45 sqrt(g D_N) (Dumitrescu
-  1943; faster in inclined tubes, Bendiksen 1984), blocking the liquid, until it is in or the
-  headspace is back at the atmosphere.
-  So each glug's few mL leave over tens of ms, the cycle runs at ~10 Hz and its mean is capped near
-  k sqrt(g) D_N^2.5 (Schwefler et al. 2023): a steadily tilted bottle always glugs, it never
-  trickles. The breakthrough margin is the head a counter-current bubble needs, Fr^2 D_N / 2.
+  1943; faster in inclined tubes, Bendiksen 1984), until it is in or the headspace is back at the
+  atmosphere. In a tilted neck the bubble rides along its top while the liquid runs out beneath
+  it, so the column is not stopped dead: it runs down over its inertial time tau, still pouring.
+  (Stopped dead, every tiny break-in just after the mouth seals, where a glug's suction budget is
+  a few hundredths of a mL, restarted the column from rest: the flow fell from the open mouth's
+  91 mL/s to 8 mL/s for half a second, a trickle.) The orifice flow the column accelerates toward
+  is capped at the neck's flooding limit, as an open mouth's stream is (below).
+  So the flow pulses at ~7-10 Hz, a few mL per glug, and its mean lies in k sqrt(g) D_N^2.5 with
+  k ~ 0.1-0.3 (Schwefler et al. 2023): a steadily tilted bottle always glugs, it never trickles.
+  The breakthrough margin is the head a counter-current bubble needs, Fr^2 D_N / 2.
   Before the mouth is sealed, air comes in over the stream through the same neck, at the rate the
   liquid leaves: the stream is capped at the neck's counter-current flooding limit (Wallis 1969,
   sqrt(j_g*) + sqrt(j_l*) = C), `flooding_limit_ml_s`. Without it the Torricelli flow of a nearly
@@ -49,6 +54,7 @@ START_FRACTION = 1.0  # and starts above this fraction of it
 # inclined tubes (Bendiksen 1984); a pouring neck is inclined, so take a value in between.
 TAYLOR_BUBBLE_FROUDE = 0.45
 MIN_AIR_ML = 1e-3
+STOPPED_ML_S = 0.5  # a neck column slower than this has stopped
 AIR_DENSITY_KG_M3 = 1.2
 # Wallis's flooding constant for a sharp-edged entry (0.725; 0.88-1.0 with the end effects smoothed):
 # a bottle's shoulder meets its neck abruptly.
@@ -119,7 +125,8 @@ class LiquidPool:
         self.gauge_pa = 0.0  # headspace pressure relative to the atmosphere
         self._air_atm_ml = self.tables.capacity_ml - volume_ml  # air in the headspace, at 1 atm
         self._bubble_left_ml = 0.0  # > 0: a bubble is coming in (the air phase of a glug)
-        self._glug_q = 0.0  # the neck column's flow in the liquid phase (mL/s)
+        self._glug_q = 0.0  # the neck column's flow (mL/s)
+        self._glug_tau = 0.0  # its inertial time constant in the last liquid phase (s)
 
     def step(self, theta0_deg: float, theta_deg: float, dt: float) -> float:
         """Advance `dt` s while the tilt moves from `theta0_deg` to `theta_deg`; return the outflow (mL)."""
@@ -199,16 +206,24 @@ class LiquidPool:
         for _ in range(4):  # at most a few phase changes within one step
             if left_s <= 1e-12:
                 break
-            if self._bubble_left_ml > 0.0:  # air phase: the bubble fills the neck
-                p_abs = ATM_PA * self._air_atm_ml / (air_ml + out_ml)
+            if self._bubble_left_ml > 0.0:  # air phase: a bubble comes in along the top of the neck
                 entered = min(self._bubble_left_ml, self._bubble_rate_ml_s * left_s)
-                left_s -= entered / self._bubble_rate_ml_s
+                used_s = entered / self._bubble_rate_ml_s
+                left_s -= used_s
+                # The liquid keeps running out beneath it, its column slowing over its inertial time
+                # (exact exponential): a short break-in just after the mouth seals barely slows it.
+                q0 = self._glug_q
+                if q0 > 0.0:
+                    decay = math.exp(-used_s / self._glug_tau)
+                    out_ml += q0 * self._glug_tau * (1.0 - decay)
+                    self._glug_q = q0 * decay
+                if self._glug_q < STOPPED_ML_S:
+                    self._glug_q = self.jet_m_s = 0.0
+                p_abs = ATM_PA * self._air_atm_ml / (air_ml + out_ml)
                 self._bubble_left_ml -= entered
                 self._air_atm_ml = min(self._air_atm_ml + entered * p_abs / ATM_PA, air_ml + out_ml)
                 if self._air_atm_ml >= air_ml + out_ml:
                     self._bubble_left_ml = 0.0  # back at the atmosphere: no more suction to fill
-                self._glug_q = 0.0
-                self.jet_m_s = 0.0
                 continue
             air = air_ml + out_ml
             p_abs = ATM_PA * self._air_atm_ml / air
@@ -220,10 +235,11 @@ class LiquidPool:
             if to_break_ml <= 1e-9:
                 self._bubble_left_ml = self._bubble_ml
                 continue
-            # The neck column accelerates toward the orifice flow (exact exponential over the time left).
-            q_orifice = self._lip_flow(i, f, h_eff)
+            # The neck column accelerates toward the orifice flow (exact exponential over the time left),
+            # which the air coming in against it caps at the flooding limit, as it caps an open mouth.
+            q_orifice = min(self._lip_flow(i, f, h_eff), self._flood_ml_s)
             jet = math.sqrt(0.002 * G_M_S2 * max(h_eff, 0.0))  # sqrt(2 g h_eff), h_eff in mm
-            tau = self._cd * self._cd * self._neck_m / max(jet, 1e-3)
+            tau = self._glug_tau = self._cd * self._cd * self._neck_m / max(jet, 1e-3)
             q_new = q_orifice + (self._glug_q - q_orifice) * math.exp(-left_s / tau)
             q = 0.5 * (self._glug_q + q_new)
             self.jet_m_s = jet
