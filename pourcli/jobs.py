@@ -63,6 +63,10 @@ class LiveListener(Listener):
 
     def pour_done(self, record: PourResult, done: int, total: int) -> None:
         self.finished.append(record)
+        if self.kind == "eval" and total and done == total:  # no next pour's label will say it
+            mu = error_stats(self.finished, truth=True).mu_e  # scored as the evaluation is
+            mean = "-" if mu is None else f"{mu:.1f} {self.unit}"
+            self.send(JobStatus(f"{self.text}: {total} pours · mean |e| {mean}"))
 
     def label(self) -> str:
         """e.g. "iteration 2: practising with M1 · practice 3 of 10 · mean |e| 14.2 mL"."""

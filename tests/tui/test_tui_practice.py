@@ -16,7 +16,7 @@ from pourcli.gssp.state import GsspConfig
 from pourcli.learn import registry
 from pourcli.live import start
 from pourcli.policy.baselines import make_baseline
-from pourcli.pouring import Amounts, PourResult, Watch
+from pourcli.pouring import Amounts, PourResult, Status, Watch
 from pourcli.stream import JobStatus, LiveRecord, PourContext
 from pourcli.tui.app import PourDashboard
 from pourcli.tui.widgets.status import StatusPanel
@@ -57,6 +57,21 @@ def test_a_watched_practice_announces_each_pour_with_its_label() -> None:
     assert results[1].trial.endswith(records[1].trial)
     ticks = [i for i, r in enumerate(sent) if isinstance(r, TickRecord)]
     assert ticks and sent.index(contexts[1]) > sent.index(results[0])  # ticks of pour 1, then pour 2's context
+
+
+def test_an_evaluation_stage_reports_its_mean_error_once_its_last_pour_is_in() -> None:
+    sent: list[LiveRecord] = []
+    listener = jobs.LiveListener(sent.append, None, "mL")
+    listener.stage("before: evaluating M0", 2, kind="eval")
+    def result(target: float, poured: float, true_poured: float) -> PourResult:
+        return PourResult(initial=300.0, target=target, poured=poured, duration_s=8.0, status=Status.OK,
+                          status_reason="", unit="mL", seed=0, trial="", true_poured=true_poured)
+
+    first, second = result(80.0, 84.0, 83.0), result(120.0, 118.0, 115.0)  # scored as eval does: the truth
+    listener.pour_done(first, 1, 2)
+    assert not [r for r in sent if isinstance(r, JobStatus)]  # the next pour's label carries it
+    listener.pour_done(second, 2, 2)
+    assert [r.text for r in sent if isinstance(r, JobStatus)] == ["before: evaluating M0: 2 pours · mean |e| 4.0 mL"]
 
 
 async def test_practice_in_the_child_shows_a_context_per_pour_and_the_result(base: str) -> None:  # noqa: F811
