@@ -3,6 +3,7 @@ process, no clock), and the small GSSP settings the practice tests share. Fixtur
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,15 @@ from pourcli.sessions import Status, Trial
 from pourcli.stream import JobFinished, LiveRecord, PourContext
 
 TARGET_ML = 100.0
+
+
+async def wait_for(pilot, condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+    """Let the app run until `condition()` holds (a loaded machine may run its timers late), or time out."""
+    for _ in range(int(timeout_s / 0.05)):
+        if condition():
+            return True
+        await pilot.pause(0.05)
+    return condition()
 
 
 def pour_records(n: int = 600, target: float = TARGET_ML) -> list[LiveRecord]:

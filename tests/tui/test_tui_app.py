@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from helpers import TARGET_ML, FakeSource, pour_records, write_session
+from helpers import TARGET_ML, FakeSource, pour_records, wait_for, write_session
 from textual.widgets import Static
 
 from pourcli.stream import JobFinished
@@ -17,11 +17,7 @@ from pourcli.tui.widgets.status import StatusPanel
 async def test_ticks_reach_the_plots_and_the_status() -> None:
     app = PourDashboard(FakeSource(pour_records(), per_poll=100, finish=False))
     async with app.run_test(size=(120, 40)) as pilot:
-        for _ in range(200):  # 7 polls needed; a loaded machine may run the timer late
-            if app.trace.n == 600:
-                break
-            await pilot.pause(0.05)
-        assert app.trace.n == 600
+        assert await wait_for(pilot, lambda: app.trace.n == 600)  # 7 polls
         assert app.context is not None and app.context.target == TARGET_ML
         poured = app.query_one("#poured", TimePlot)
         t_end, lo, hi = poured.limits()
@@ -35,18 +31,15 @@ async def test_q_refuses_while_pouring_and_space_aborts() -> None:
     source = FakeSource(pour_records(), per_poll=2)  # ~8 s of polls: still pouring when the keys come
     app = PourDashboard(source)
     async with app.run_test(size=(120, 40)) as pilot:
-        await pilot.pause(0.1)
+        assert await wait_for(pilot, lambda: app.trace.n > 0)  # pouring
         await pilot.press("q")
         await pilot.pause()
         assert app.is_running and app.finished is None  # still pouring: q only warns
         await pilot.press("space")
         await pilot.press("escape")  # a second abort key press asks nothing more
         assert source.aborts == 1 and app.aborting
-        for _ in range(200):
-            if app.finished is not None:
-                break
-            await pilot.pause(0.05)
-        assert app.finished is not None and app.result is not None and app.result.status == "aborted"
+        assert await wait_for(pilot, lambda: app.finished is not None)
+        assert app.result is not None and app.result.status == "aborted"
         assert "aborted" in app.query_one(StatusPanel).plain  # the result stays on screen
         await pilot.press("q")
     assert app.return_value is not None and app.return_value.value == "outcome"
@@ -55,12 +48,10 @@ async def test_q_refuses_while_pouring_and_space_aborts() -> None:
 async def test_a_tiny_terminal_gets_a_message_not_a_crash() -> None:
     app = PourDashboard(FakeSource(pour_records(120)))
     async with app.run_test(size=(40, 10)) as pilot:
-        await pilot.pause(0.1)
-        assert app.screen.has_class("too-small")
+        assert await wait_for(pilot, lambda: app.screen.has_class("too-small"))
         assert "too small" in str(app.query_one("#too-small", Static).content)
         await pilot.resize_terminal(120, 40)
-        await pilot.pause(0.1)
-        assert not app.screen.has_class("too-small")
+        assert await wait_for(pilot, lambda: not app.screen.has_class("too-small"))
 
 
 async def test_replay_plays_steps_and_moves_between_trials() -> None:
@@ -77,14 +68,14 @@ async def test_replay_plays_steps_and_moves_between_trials() -> None:
         assert app.trace.n == 2 * STEP_TICKS
         await pilot.press("space")
         now[0] += 100.0  # much longer than the trial: it plays to the end
-        await pilot.pause(0.1)
-        assert source.at_end and app.result is not None and app.result.poured == 101.0
+        assert await wait_for(pilot, lambda: source.at_end and app.result is not None)
+        assert app.result.poured == 101.0
         await pilot.press("n")
-        await pilot.pause()
+        assert await wait_for(pilot, lambda: app.context is not None and "trial 2 of 2" in app.context.label)
         assert source.index == 1 and app.context is not None and "trial 2 of 2" in app.context.label
         assert app.result is None and app.trace.n == 0
         now[0] += 100.0
-        await pilot.pause(0.1)
+        assert await wait_for(pilot, lambda: app.result is not None)
         assert math.isclose(app.result.poured, 102.0)
         await pilot.press("q")
     assert not app.is_running
@@ -98,11 +89,11 @@ async def test_ctrl_c_aborts_like_space_and_the_command_ends_as_on_ctrl_c() -> N
     interrupts.reset()
     try:
         async with app.run_test(size=(120, 40)) as pilot:
-            await pilot.pause(0.1)
+            assert await wait_for(pilot, lambda: app.trace.n > 0)  # pouring
             await pilot.press("ctrl+c")
             assert source.aborts == 1
-            await pilot.pause(0.3)
-            assert not app.is_running  # once the pour is over, the dashboard closes: Ctrl-C ends the command
+            # once the pour is over, the dashboard closes: Ctrl-C ends the command
+            assert await wait_for(pilot, lambda: not app.is_running)
         assert interrupts.exit_code() == 130  # (space aborts too, but the command then ends with 1)
     finally:
         interrupts.reset()
@@ -112,7 +103,7 @@ async def test_a_failed_job_is_shown_and_q_then_quits() -> None:
     records = [*pour_records(30), JobFinished(error="RigFault: the scale sent no reading")]
     app = PourDashboard(FakeSource(records, finish=False))
     async with app.run_test(size=(120, 40)) as pilot:
-        await pilot.pause(0.1)
+        assert await wait_for(pilot, lambda: "state failed" in app.query_one(StatusPanel).plain)
         plain = app.query_one(StatusPanel).plain
         assert "state failed" in plain and "the scale sent no reading" in plain
         await pilot.press("q")
@@ -123,7 +114,7 @@ async def test_without_colour_the_target_line_still_reads(monkeypatch) -> None:
     monkeypatch.setenv("NO_COLOR", "1")
     app = PourDashboard(FakeSource(pour_records()))
     async with app.run_test(size=(120, 40)) as pilot:
-        await pilot.pause(0.1)
-        assert app.no_color
         poured = app.query_one("#poured", TimePlot)
+        assert await wait_for(pilot, lambda: poured.frames >= 1)
+        assert app.no_color
         assert poured.series[1].dash > 0 and poured.frames >= 1

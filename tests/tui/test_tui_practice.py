@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 
 import pytest
-from helpers import SMALL, practice_files
+from helpers import SMALL, practice_files, wait_for
 
 from pourcli import jobs, sessions
 from pourcli.containers import load_library
@@ -82,11 +82,8 @@ async def test_practice_in_the_child_shows_a_context_per_pour_and_the_result(bas
     app = PourDashboard(tap)
     try:
         async with app.run_test(size=(140, 40)) as pilot:
-            for _ in range(600):
-                if app.finished is not None:
-                    break
-                await pilot.pause(0.05)
-            assert app.finished is not None and not app.finished.error
+            assert await wait_for(pilot, lambda: app.finished is not None, timeout_s=30.0)
+            assert not app.finished.error
             status = app.query_one(StatusPanel).plain
             assert "practice 2 of 2" in status and "result" in status and "done" in status
             await pilot.press("q")
@@ -105,15 +102,9 @@ async def test_space_mid_practice_aborts_the_child_run_upright_with_the_pour_wri
     app = PourDashboard(live)
     try:
         async with app.run_test(size=(140, 40)) as pilot:
-            for _ in range(400):
-                if app.trace.n > 30:  # half a second into the first practice (real time)
-                    break
-                await pilot.pause(0.05)
+            assert await wait_for(pilot, lambda: app.trace.n > 30, timeout_s=20.0)  # half a second in (real time)
             await pilot.press("space")
-            for _ in range(400):
-                if app.finished is not None:
-                    break
-                await pilot.pause(0.05)
+            assert await wait_for(pilot, lambda: app.finished is not None, timeout_s=20.0)
             assert app.result is not None and app.result.status == "aborted"
             await pilot.press("q")
     finally:

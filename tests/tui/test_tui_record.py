@@ -6,6 +6,7 @@ import threading
 import time
 
 import pytest
+from helpers import wait_for
 
 from pourcli import jobs, sessions
 from pourcli.live import start
@@ -35,11 +36,7 @@ async def test_the_dashboard_forwards_the_tilt_and_prompt_keys_to_the_child() ->
         async with app.run_test(size=(140, 40)) as pilot:
             for key in pressed:
                 await pilot.press(key)
-            for _ in range(400):
-                if app.finished is not None:
-                    break
-                await pilot.pause(0.05)
-            assert app.finished is not None
+            assert await wait_for(pilot, lambda: app.finished is not None, timeout_s=20.0)
             await pilot.press("q")  # the job is over: q quits
         assert not app.is_running
     finally:
