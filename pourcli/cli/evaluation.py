@@ -62,7 +62,8 @@ def eval_cmd(
     if plot is not None:
         check_plot_path(plot)  # before the pours: a bad path must not cost the table
     scale_class = resolve_scale_class("sim", scale)
-    rig = RigSettings(scale=scale_class, twin=check_twin(twin, scale=scale))  # (before the session is made)
+    pairs = [(c, m) for c in _split(containers) for m in _split(materials)]
+    rig = RigSettings(scale=scale_class, twin=check_twin(twin, scale=scale, pours=pairs))  # (before the session)
     lib = load_library()
     cases = [(lib.container(c), lib.material(m)) for c in _split(containers) for m in _split(materials)]
     if not cases:

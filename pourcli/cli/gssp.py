@@ -93,7 +93,7 @@ def practice_cmd(
     from pourcli.rig.config import resolve_scale_class
 
     scale_class = resolve_scale_class("sim", scale)
-    twin = check_twin(twin, scale=scale)
+    twin = check_twin(twin, scale=scale, pours=[(container, material)])
 
     check_seed(seed)
     lib = load_library()
@@ -285,7 +285,7 @@ def gssp_cmd(
             n=n if n is not None else DEFAULT_N.get(mode, 10), threshold=threshold,
             max_iterations=max_iterations, epochs=epochs, eval_pours=eval_pours, eval_seed=eval_seed,
             seed=seed, with_demos=demos, guard=not no_guard, scale=resolve_scale_class("sim", scale), plan=plan,
-            rehearse=rehearse, eval_guard=eval_guard, twin=check_twin(twin, scale=scale),
+            rehearse=rehearse, eval_guard=eval_guard, twin=check_twin(twin, scale=scale, pours=[(container, material)]),
         ).check()
         registry.find_model(config.base_model)  # an unknown model fails before a session is made
         folder = sessions.resolve_session(session or _stamp("gssp"), create=True)

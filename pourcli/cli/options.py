@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
+from pourcli.cli.output import stderr
 from pourcli.errors import BadInput
 
 ScaleOpt = Annotated[
@@ -18,9 +20,11 @@ ScaleOpt = Annotated[
 ]
 
 
-def check_twin(name: str | None, rig: str = "sim", scale: str | None = None) -> str | None:
+def check_twin(name: str | None, rig: str = "sim", scale: str | None = None,
+               pours: Iterable[tuple[str, str]] = ()) -> str | None:
     """`--twin NAME` of a pouring command: the twin must exist, the rig be the simulated one, and no
-    `--scale` be given (a twin brings its own scale)."""
+    `--scale` be given (a twin brings its own scale). `pours`: the (container, material) pairs the
+    command pours; a note on stderr says which of them the twin was not fitted on."""
     if name is None:
         return None
     if rig != "sim":
@@ -29,7 +33,20 @@ def check_twin(name: str | None, rig: str = "sim", scale: str | None = None) -> 
         raise BadInput("--scale does not apply with --twin: the twin brings its own scale")
     from pourcli.twin import store
 
-    return store.load(name).name
+    twin = store.load(name)
+    if note := twin_note(twin.name, twin.container, twin.material, pours):
+        stderr.print(note)
+    return twin.name
+
+
+def twin_note(name: str, container: str, material: str, pours: Iterable[tuple[str, str]]) -> str | None:
+    """What of a twin fitted on (container, material) applies to other pours, or None if all are its own."""
+    other = sorted({f"{c} · {m}" for c, m in pours if (c, m) != (container, material)})
+    if not other:
+        return None
+    return (f"note: twin {name} was fitted on the {container} with {material}; pouring {', '.join(other)}, it "
+            "brings its fitted motor, stream and scale, but the simulator's own lip for another container and "
+            "capillary length for another material")
 
 
 PLOT_FORMATS = (".png", ".pdf", ".svg")

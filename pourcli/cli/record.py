@@ -158,7 +158,6 @@ def record(
     scale_class = resolve_scale_class("hardware" if demonstrator == "hardware" else "sim", scale, config)
     if twin is not None and demonstrator != "synthetic":
         raise BadInput("--twin applies to the synthetic demonstrator only (the others pour on their own rig)")
-    twin = check_twin(twin, scale=scale)
     if yes and demonstrator == "keyboard":
         raise BadInput("--yes does not apply to the keyboard demonstrator: it reads the pour's keys from a terminal")
     lib = load_library()
@@ -170,6 +169,7 @@ def record(
                        "the training containers")
     seed = seed if seed is not None else random.SystemRandom().randrange(2**31)
     plans = plan_demos(count, containers=ids, material=material, seed=seed, library=lib)
+    twin = check_twin(twin, scale=scale, pours=[(p.container, p.material) for p in plans])
     # Refuse what cannot run before the session folder is created.
     if demonstrator != "synthetic" and not yes and not sys.stdin.isatty():
         hint = " (or pass --yes to record without prompts)" if demonstrator == "hardware" else ""

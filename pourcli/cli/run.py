@@ -73,7 +73,7 @@ def run(
         session=session,
         seed=seed,
         rig=RigSettings(rig, config, realtime=realtime or watching, scale=scale_class,
-                        twin=check_twin(twin, rig, scale)),
+                        twin=check_twin(twin, rig, scale, [(container, material)])),
         loop=_loop_config(rig, config, guard=not no_guard, timeout_s=timeout),
     )
     if watching and not no_tui and can_show_dashboard():

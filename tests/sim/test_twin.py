@@ -136,6 +136,21 @@ def test_practice_and_synthetic_demos_on_a_twin(pour_cli):
     assert code == 2 and "synthetic demonstrator only" in err
 
 
+def test_a_twin_poured_on_what_it_was_not_fitted_on_says_so(pour_cli):
+    write_twin("cup-rig", TRUE)  # fitted on the red cup with water
+    code, _, err = pour_cli("run", "--target", "60", "--initial", "300", "--policy", "switch-fast",
+                            "--twin", "cup-rig", "--json")
+    assert code == 0 and "was fitted on" not in err
+    code, _, err = pour_cli("run", "--target", "60", "--initial", "300", "--policy", "switch-fast",
+                            "--container", "glass", "--twin", "cup-rig", "--json")
+    assert code == 0, err
+    assert "note: twin cup-rig was fitted on the red-cup with water; pouring glass · water" in err
+    code, _, err = pour_cli("eval", "--policy", "switch-fast", "--pours", "1", "--containers", "red-cup,glass",
+                            "--materials", "water,oil", "--twin", "cup-rig", "--json")
+    assert code == 0, err
+    assert "pouring glass · oil, glass · water, red-cup · oil," in err
+
+
 def no_twin_written(workspace) -> bool:
     folder = workspace / "twins"
     return not folder.exists() or not any(folder.iterdir())
