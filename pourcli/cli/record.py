@@ -152,10 +152,8 @@ def record(
     if demonstrator not in DEMONSTRATORS:
         raise BadInput(f"--demonstrator must be one of {', '.join(DEMONSTRATORS)}, got {demonstrator!r}")
     check_seed(seed)
-    if scale is not None and demonstrator == "hardware":
-        raise BadInput("--scale picks the simulated scale; the hardware demonstrator pours on the bench, whose "
-                       "scale is the one in [scale] of the rig configuration")
-    scale_class = resolve_scale_class("hardware" if demonstrator == "hardware" else "sim", scale, config)
+    scale_class = resolve_scale_class("hardware" if demonstrator == "hardware" else "sim", scale, config,
+                                      hardware_by="the hardware demonstrator")
     if twin is not None and demonstrator != "synthetic":
         raise BadInput("--twin applies to the synthetic demonstrator only (the others pour on their own rig)")
     if yes and demonstrator == "keyboard":

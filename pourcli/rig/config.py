@@ -388,15 +388,17 @@ def _check(ok: bool, path: Path, message: str) -> None:
 # -- the simulated scale's class ----------------------------------------------------------------
 
 
-def resolve_scale_class(rig_kind: str, flag: str | None, path: str | Path | None = None) -> str | None:
+def resolve_scale_class(rig_kind: str, flag: str | None, path: str | Path | None = None, *,
+                        hardware_by: str = "--rig hardware") -> str | None:
     """The scale class a pour on `rig_kind` uses: `--scale`, else `[sim] scale`, else the default.
 
     None on hardware, whose scale is the one on the bench ([scale] of the rig configuration);
-    `--scale` there is bad input. An unknown class is bad input too (RigConfigError, exit 2).
+    `--scale` there is bad input, whose message names what chose the hardware (`hardware_by`). An
+    unknown class is bad input too (RigConfigError, exit 2).
     """
     if rig_kind == "hardware":
         if flag is not None:
-            raise RigConfigError("--scale picks the simulated scale; with --rig hardware the scale is the one "
+            raise RigConfigError(f"--scale picks the simulated scale; with {hardware_by} the scale is the one "
                                  "in [scale] of the rig configuration")
         return None
     if flag is not None:

@@ -52,7 +52,7 @@ def nothing_written(workspace: Path) -> bool:
         (("export", "nothing", ""), "give the file"),
         (("show", "nowhere.h5"), "no trial file nowhere.h5"),
         (("eval", "--pours", "2", "--twin", "nosuch"), "no twin 'nosuch'"),
-        (("record", "--demonstrator", "hardware", "--scale", "lab-balance"), "the hardware demonstrator pours on"),
+        (("record", "--demonstrator", "hardware", "--scale", "lab-balance"), "with the hardware demonstrator the"),
         (("show", "."), "is a folder: show takes a trial file"),
         # a count past any real use is a typo, and planning it would fill the memory
         (("eval", "--pours", "99999999999", "--policy", "switch-slow"), "less than or equal to 1000"),
