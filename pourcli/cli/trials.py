@@ -98,10 +98,11 @@ def _dumps(value: object) -> str:
     return dumps(value, allow_nan=False, default=str)
 
 
-# Column widths that fit the shipped ids; a longer value shifts its line rather than being cut.
-_COLUMNS = (("trial", 13), ("kind", 8), ("container", 13), ("material", 9), ("policy", 11),
-            ("target (g)", 10), ("poured (g)", 10), ("status", 6))
-_NUMERIC = (5, 6)
+# Column widths that fit the shipped ids and the longest kind's file name (0001-practice.h5; its
+# kind is in the name, so it has no column of its own); a longer value shifts its line, uncut.
+_COLUMNS = (("trial", 16), ("container", 13), ("material", 9), ("policy", 11),
+            ("target g", 8), ("poured g", 8), ("status", 7))
+_NUMERIC = (4, 5)
 _LINE = column_format([w for _, w in _COLUMNS], _NUMERIC)
 
 
@@ -120,7 +121,7 @@ def _print_session(folder: Path) -> None:
             continue
         r = _trial_row(t)
         summary.add(t, r["flags"])
-        sys.stdout.write(line((t.path.name, r["kind"], r["container"], r["material"], r["model"] or r["policy"],
+        sys.stdout.write(line((t.path.name, r["container"], r["material"], r["model"] or r["policy"],
                                _fmt(r["target_g"]), _fmt(r["poured_g"]), r["status"])) + "\n")
     sys.stdout.flush()
     doc = summary.as_dict()

@@ -75,6 +75,19 @@ def test_sessions_and_show(pour_cli):
     assert shown["policy"] == "switch-fast" and shown["n_ticks"] > 60
 
 
+def test_the_session_listing_keeps_practice_rows_in_their_columns_within_80_characters(pour_cli):
+    pour_cli("practice", "--n", "1", "--session", "p", "--json")
+    pour_cli("run", "--target", "100", "--policy", "switch-fast", "--json")
+    code, out, _ = pour_cli("sessions")
+    assert code == 0
+    lines = out.splitlines()
+    header = next(line for line in lines if line.startswith("trial"))
+    rows = [line for line in lines if line.startswith("0001-")]
+    assert {row.split()[0] for row in rows} == {"0001-practice.h5", "0001-eval.h5"}
+    for row in rows:
+        assert row.index("red-cup") == header.index("container") and len(row) <= 80
+
+
 def test_containers_json(pour_cli):
     code, out, _ = pour_cli("containers", "--json")
     assert code == 0
