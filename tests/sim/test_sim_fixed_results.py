@@ -8,7 +8,8 @@ outflow is taken at the midpoint head, where explicit it poured ~0.1% too much a
 wine bottle's deep pours were re-measured when its open-mouth stream was capped at the neck's
 flooding limit: 75.31 -> 69.62 g of water, 89.31 -> 86.94 g of syrup; and again when a sealed neck's
 column was no longer stopped dead by every bubble, nor let past that limit between them: 67.70 g of
-water, 83.77 g of syrup.)
+water, 83.77 g of syrup; and the syrup once more when a viscous column relaxed at its Poiseuille
+rate too: 81.36 g.)
 """
 
 import math
@@ -47,7 +48,7 @@ FIXED = {
     ("red-cup", "rice", 300, "bench", None): (2.6045, 248.2382),
     ("red-cup", "water", 300, "fast", None): (299.0366, 549.8676),
     ("wine-bottle", "water", 600, "deep", None): (67.6976, 314.2647),
-    ("wine-bottle", "syrup", 500, "deep", None): (83.7748, 330.5676),
+    ("wine-bottle", "syrup", 500, "deep", None): (81.3599, 328.1176),
     ("red-cup", "rice", 300, "deep", None): (253.817, 503.7029),
     ("red-cup", "water", 400, "bench", "lab-balance"): (315.0112, None),
 }

@@ -188,6 +188,39 @@ def test_each_glug_pulses_the_flow_at_about_10_hz_whatever_the_step():
     assert per_glug_ml[0] == pytest.approx(per_glug_ml[1], rel=0.1)
 
 
+def _held_flow(container: str, material: str, amount: float, fluid_step_s: float) -> tuple[float, np.ndarray]:
+    """Tilted to 140 deg at 60 deg/s and held: (mean outflow while held, g/s; the flow per 1 ms tick)."""
+    lib = load_library()
+    m = lib.material(material)
+    rig = SimRig(PourTask(lib.container(container), m, m.to_grams(amount), float("nan")), seed=0,
+                 config=SimRigConfig(fluid_step_s=fluid_step_s))
+    with rig:
+        trace = drive(rig, lambda truth: 60.0 if truth.angle_deg < 140 else 0.0, 4.0, tick_s=0.001)
+        assert trace.mass_error_g < 0.1
+    held = trace["angle_deg"] > 139.0
+    t, source = trace["t_s"][held], trace["source_g"][held]
+    assert trace["gauge_pa"][held].min() < -200.0  # sealed: it glugs
+    return (source[0] - source[-1]) / (t[-1] - t[0]), trace["flow_g_s"][held]
+
+
+@pytest.mark.parametrize("container", ["small-bottle", "water-bottle", "blue-bottle"])
+def test_a_sealed_bottle_glugs_the_same_at_any_step(container):
+    # A wide neck just sealed breaks in every few ms; an air phase that always used up the rest of
+    # its step made the small bottle pour 72.3 g/s at 1 ms steps and 68.7 at 1/240 s.
+    fine, _ = _held_flow(container, "water", 350, 0.001)
+    coarse, _ = _held_flow(container, "water", 350, 1.0 / 240.0)
+    assert coarse == pytest.approx(fine, rel=0.02)
+
+
+def test_a_viscous_neck_column_stops_between_glugs_and_water_runs_on():
+    # The column relaxes at its inertial rate plus Poiseuille's 32 nu / D^2: ~8 ms for syrup in the
+    # wine bottle's 19 mm neck, 86 ms for water, so syrup's pulses go down to nothing and water's do not.
+    _, water = _held_flow("wine-bottle", "water", 500, 0.001)
+    _, syrup = _held_flow("wine-bottle", "syrup", 500, 0.001)
+    assert np.percentile(water, 5) > 0.3 * np.percentile(water, 95)
+    assert np.mean(syrup == 0.0) > 0.1 and np.percentile(syrup, 95) > 20.0
+
+
 def test_a_bottle_does_not_trickle_once_its_mouth_seals():
     # Just past the seal the suction a bubble needs is tiny; the neck's column must not be stopped
     # by every little break-in (it was: 8 mL/s for half a second, after 91 mL/s with the mouth open).

@@ -24,14 +24,19 @@ Model (the tilting-ladle model of Noda, Terashima et al.; README, "The simulated
   air: a bubble of ~(pi/6) D_N^3 enters at the Taylor-bubble rate A_N 0.45 sqrt(g D_N) (Dumitrescu
   1943; faster in inclined tubes, Bendiksen 1984), until it is in or the headspace is back at the
   atmosphere. In a tilted neck the bubble rides along its top while the liquid runs out beneath
-  it, so the column is not stopped dead: it runs down over its inertial time tau, still pouring.
+  it, so the column is not stopped dead: it runs down over its relaxation time, still pouring.
   (Stopped dead, every tiny break-in just after the mouth seals, where a glug's suction budget is
   a few hundredths of a mL, restarted the column from rest: the flow fell from the open mouth's
-  91 mL/s to 8 mL/s for half a second, a trickle.) The orifice flow the column accelerates toward
-  is capped at the neck's flooding limit, as an open mouth's stream is (below).
-  So the flow pulses at ~7-10 Hz, a few mL per glug, and its mean lies in k sqrt(g) D_N^2.5 with
-  k ~ 0.1-0.3 (Schwefler et al. 2023): a steadily tilted bottle always glugs, it never trickles.
-  The breakthrough margin is the head a counter-current bubble needs, Fr^2 D_N / 2.
+  91 mL/s to 8 mL/s for half a second, a trickle.) The relaxation rate is the inertial one plus
+  Poiseuille's viscous 32 nu / D_N^2: ~86 ms for water in the wine bottle's neck, ~8 ms for
+  syrup. The orifice flow the column accelerates toward is capped at the neck's flooding limit,
+  an empirical bound (an open mouth's stream is capped there too, below).
+  So in the wine and blue bottles the flow pulses at ~7.5 Hz, a few mL per glug (syrup's down to
+  nothing between glugs, water's to about half); a wider or shorter neck breaks in more often
+  (the water bottle's at 15-20 Hz; the small and fat bottles' every few ms, a near-steady stream).
+  The mean lies in k sqrt(g) D_N^2.5 with k ~ 0.1-0.3 (Schwefler et al. 2023): a steadily tilted
+  bottle always glugs, it never trickles. The breakthrough margin is the head a counter-current
+  bubble needs, Fr^2 D_N / 2.
   Before the mouth is sealed, air comes in over the stream through the same neck, at the rate the
   liquid leaves: the stream is capped at the neck's counter-current flooding limit (Wallis 1969,
   sqrt(j_g*) + sqrt(j_l*) = C), `flooding_limit_ml_s`. Without it the Torricelli flow of a nearly
@@ -55,6 +60,7 @@ START_FRACTION = 1.0  # and starts above this fraction of it
 TAYLOR_BUBBLE_FROUDE = 0.45
 MIN_AIR_ML = 1e-3
 STOPPED_ML_S = 0.5  # a neck column slower than this has stopped
+MAX_PHASES = 64  # glug phases in one fluid step, at most
 AIR_DENSITY_KG_M3 = 1.2
 # Wallis's flooding constant for a sharp-edged entry (0.725; 0.88-1.0 with the end effects smoothed):
 # a bottle's shoulder meets its neck abruptly.
@@ -113,6 +119,8 @@ class LiquidPool:
         self._bubble_rate_ml_s = math.pi / 4.0 * neck_m**2 * TAYLOR_BUBBLE_FROUDE * math.sqrt(G_M_S2 * neck_m) * 1e6
         self._margin_mm = 0.5 * TAYLOR_BUBBLE_FROUDE**2 * neck_m * 1000.0
         self._neck_m = neck_length_mm(container) / 1000.0
+        # A viscous column relaxes faster than its inertia alone would let it: Poiseuille's 32 nu / D^2
+        self._viscous_rate_s = 32.0 * self._nu / (2.0 * container.lip_radius_mm) ** 2
         self._flood_ml_s = flooding_limit_ml_s(2.0 * container.lip_radius_mm, material.density_g_per_ml)
         self.flowing = False
         # How many of the rig's fluid steps may be taken as one now (`SimRigConfig.merge_steps`).
@@ -197,33 +205,41 @@ class LiquidPool:
     def _glug(self, i: int, f: float, h: float, top: float, dt: float) -> float:
         """One step of the glug cycle; returns the mean liquid flow (mL/s) over the step.
 
-        A phase that ends inside the step hands the rest of the step to the next one, so the cycle's
+        A phase that ends inside the step hands the rest of the step to the next one (an air phase
+        ends where the bubble is in or where the headspace is back at the atmosphere), so the cycle's
         timing does not depend on the step size.
         """
         air_ml = max(self.tables.capacity_ml - self.volume_ml, MIN_AIR_ML)
         left_s = dt
         out_ml = 0.0
-        for _ in range(4):  # at most a few phase changes within one step
+        rate = self._bubble_rate_ml_s
+        for _ in range(MAX_PHASES):  # a wide neck just sealed breaks in every few ms
             if left_s <= 1e-12:
                 break
             if self._bubble_left_ml > 0.0:  # air phase: a bubble comes in along the top of the neck
-                entered = min(self._bubble_left_ml, self._bubble_rate_ml_s * left_s)
-                used_s = entered / self._bubble_rate_ml_s
-                left_s -= used_s
-                # The liquid keeps running out beneath it, its column slowing over its inertial time
-                # (exact exponential): a short break-in just after the mouth seals barely slows it.
                 q0 = self._glug_q
+                used_s = min(self._bubble_left_ml / rate, left_s)
+                # The headspace is back at the atmosphere once the air in has made up its deficit and
+                # what leaves meanwhile: then there is no suction left to draw the rest of the bubble.
+                deficit_ml = air_ml + out_ml - self._air_atm_ml
+                at_atm_s = deficit_ml / (rate - q0) if rate > q0 else math.inf
+                filled = at_atm_s <= used_s
+                used_s = max(0.0, min(used_s, at_atm_s))
+                left_s -= used_s
+                # The liquid keeps running out beneath the bubble, its column slowing over its
+                # relaxation time (exact exponential): a short break-in barely slows it.
                 if q0 > 0.0:
                     decay = math.exp(-used_s / self._glug_tau)
                     out_ml += q0 * self._glug_tau * (1.0 - decay)
                     self._glug_q = q0 * decay
                 if self._glug_q < STOPPED_ML_S:
                     self._glug_q = self.jet_m_s = 0.0
+                entered = rate * used_s
                 p_abs = ATM_PA * self._air_atm_ml / (air_ml + out_ml)
                 self._bubble_left_ml -= entered
                 self._air_atm_ml = min(self._air_atm_ml + entered * p_abs / ATM_PA, air_ml + out_ml)
-                if self._air_atm_ml >= air_ml + out_ml:
-                    self._bubble_left_ml = 0.0  # back at the atmosphere: no more suction to fill
+                if filled or self._bubble_left_ml <= 1e-12 or self._air_atm_ml >= air_ml + out_ml:
+                    self._bubble_left_ml = 0.0
                 continue
             air = air_ml + out_ml
             p_abs = ATM_PA * self._air_atm_ml / air
@@ -236,10 +252,12 @@ class LiquidPool:
                 self._bubble_left_ml = self._bubble_ml
                 continue
             # The neck column accelerates toward the orifice flow (exact exponential over the time left),
-            # which the air coming in against it caps at the flooding limit, as it caps an open mouth.
+            # bounded by the neck's flooding limit: its liquid and air take turns in one neck, so its
+            # pulses are capped like an open mouth's stream (an empirical bound, Schwefler et al. 2023).
             q_orifice = min(self._lip_flow(i, f, h_eff), self._flood_ml_s)
             jet = math.sqrt(0.002 * G_M_S2 * max(h_eff, 0.0))  # sqrt(2 g h_eff), h_eff in mm
-            tau = self._glug_tau = self._cd * self._cd * self._neck_m / max(jet, 1e-3)
+            # relaxation rate: inertial (sqrt(2 g h) / (c^2 L)) plus viscous (32 nu / D^2)
+            tau = self._glug_tau = 1.0 / (max(jet, 1e-3) / (self._cd * self._cd * self._neck_m) + self._viscous_rate_s)
             q_new = q_orifice + (self._glug_q - q_orifice) * math.exp(-left_s / tau)
             q = 0.5 * (self._glug_q + q_new)
             self.jet_m_s = jet
