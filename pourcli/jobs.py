@@ -73,7 +73,7 @@ class LiveListener(Listener):
         noun = "practice" if self.kind == "practice" else "pour"
         parts = [self.text] if self.text else []
         parts.append(f"{noun} {len(self.finished) + 1} of {self.total}")
-        mu = error_stats(self.finished).mu_e
+        mu = error_stats(self.finished, truth=self.kind == "eval").mu_e  # an evaluation is scored on the truth
         if mu is not None:
             parts.append(f"mean |e| {mu:.1f} {self.unit}")
         return " · ".join(parts)

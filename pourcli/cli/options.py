@@ -31,9 +31,14 @@ def check_twin(name: str | None, rig: str = "sim", scale: str | None = None,
         raise BadInput("--twin needs the simulated rig (--rig sim)")
     if scale is not None:
         raise BadInput("--scale does not apply with --twin: the twin brings its own scale")
+    from pourcli.containers import load_library
     from pourcli.twin import store
 
     twin = store.load(name)
+    pours = list(pours)
+    lib = load_library()
+    for container, material in pours:  # an unknown id is its own error, not a note's subject
+        lib.container(container), lib.material(material)
     if note := twin_note(twin.name, twin.container, twin.material, pours):
         stderr.print(note)
     return twin.name

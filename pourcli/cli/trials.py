@@ -99,9 +99,10 @@ def _dumps(value: object) -> str:
 
 
 # Column widths that fit the shipped ids and the longest kind's file name (0001-practice.h5; its
-# kind is in the name, so it has no column of its own); a longer value shifts its line, uncut.
+# kind is in the name, so it has no column of its own), 80 characters at most; a longer value
+# shifts its line, uncut. Amounts are in grams, as the session's title line says.
 _COLUMNS = (("trial", 16), ("container", 13), ("material", 9), ("policy", 11),
-            ("target g", 8), ("poured g", 8), ("status", 7))
+            ("target", 6), ("poured", 6), ("status", 7))
 _NUMERIC = (4, 5)
 _LINE = column_format([w for _, w in _COLUMNS], _NUMERIC)
 
@@ -112,7 +113,7 @@ def _print_session(folder: Path) -> None:
         return _LINE.format(*cells).rstrip()
 
     outside = f"  (outside the workspace: {escape(str(folder))})" if sessions.is_outside(folder) else ""
-    stdout.print(f"[bold]{escape(folder.name)}[/]{outside}")
+    stdout.print(f"[bold]{escape(folder.name)}[/]  [dim](amounts in g)[/]{outside}")
     stdout.print(line(tuple(name for name, _ in _COLUMNS)), style="bold", markup=False, highlight=False, soft_wrap=True)
     summary, unreadable = SessionSummary(), []
     for t in _listing(folder):

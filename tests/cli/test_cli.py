@@ -78,12 +78,14 @@ def test_sessions_and_show(pour_cli):
 def test_the_session_listing_keeps_practice_rows_in_their_columns_within_80_characters(pour_cli):
     pour_cli("practice", "--n", "1", "--session", "p", "--json")
     pour_cli("run", "--target", "100", "--policy", "switch-fast", "--json")
+    pour_cli("run", "--target", "300", "--policy", "switch-slow", "--timeout", "1", "--json")  # aborted
     code, out, _ = pour_cli("sessions")
     assert code == 0
     lines = out.splitlines()
     header = next(line for line in lines if line.startswith("trial"))
-    rows = [line for line in lines if line.startswith("0001-")]
-    assert {row.split()[0] for row in rows} == {"0001-practice.h5", "0001-eval.h5"}
+    rows = [line for line in lines if line.startswith("000")]
+    assert {row.split()[0] for row in rows} == {"0001-practice.h5", "0001-eval.h5", "0002-eval.h5"}
+    assert any(row.endswith("aborted") for row in rows) and len(header) <= 80
     for row in rows:
         assert row.index("red-cup") == header.index("container") and len(row) <= 80
 

@@ -149,6 +149,8 @@ def test_a_twin_poured_on_what_it_was_not_fitted_on_says_so(pour_cli):
                             "--materials", "water,oil", "--twin", "cup-rig", "--json")
     assert code == 0, err
     assert "pouring glass · oil, glass · water, red-cup · oil," in err
+    code, _, err = pour_cli("run", "--target", "60", "--container", "teapot", "--twin", "cup-rig")
+    assert code == 2 and "note:" not in err and "teapot" in err and err.count("\n") == 1
 
 
 def no_twin_written(workspace) -> bool:

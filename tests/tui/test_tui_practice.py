@@ -70,6 +70,7 @@ def test_an_evaluation_stage_reports_its_mean_error_once_its_last_pour_is_in() -
     first, second = result(80.0, 84.0, 83.0), result(120.0, 118.0, 115.0)  # scored as eval does: the truth
     listener.pour_done(first, 1, 2)
     assert not [r for r in sent if isinstance(r, JobStatus)]  # the next pour's label carries it
+    assert listener.label() == "before: evaluating M0 · pour 2 of 2 · mean |e| 3.0 mL"  # the truth, as the end
     listener.pour_done(second, 2, 2)
     assert [r.text for r in sent if isinstance(r, JobStatus)] == ["before: evaluating M0: 2 pours · mean |e| 4.0 mL"]
 
