@@ -134,7 +134,7 @@ class LiquidPool:
         self._air_atm_ml = self.tables.capacity_ml - volume_ml  # air in the headspace, at 1 atm
         self._bubble_left_ml = 0.0  # > 0: a bubble is coming in (the air phase of a glug)
         self._glug_q = 0.0  # the neck column's flow (mL/s)
-        self._glug_tau = 0.0  # its inertial time constant in the last liquid phase (s)
+        self._glug_tau = 0.0  # its relaxation time in the last liquid phase (s)
 
     def step(self, theta0_deg: float, theta_deg: float, dt: float) -> float:
         """Advance `dt` s while the tilt moves from `theta0_deg` to `theta_deg`; return the outflow (mL)."""
