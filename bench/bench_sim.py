@@ -3,10 +3,12 @@
 Run: .venv/bin/python bench/bench_sim.py
 Prints, per scenario, the time of 8 simulated seconds driven by a 60 Hz loop (sleep, read,
 command) as wall and CPU time, the speed-up over real time by each (the goal is >= 500x: an 8 s
-pour in <= 16 ms), the ratio against the same loop on a rig-free baseline (a VirtualClock with a
-numpy mean per tick) measured in the same run, and the physics' share of the wall time (the rest:
-the scale, the reading, the loop). Each figure is the best of REPEATS runs; the CPU time is less
-sensitive than the wall time to other work on a loaded machine.
+pour in <= 16 ms), the ratio against the same loop on a rig-free baseline (a VirtualClock with the
+pour loop's tick mean of the samples, `signal.tick_mean`) measured in the same run, and the
+physics' share of the wall time (the rest: the scale, the reading, the loop). Each figure is the
+best of REPEATS runs; the CPU time is less sensitive than the wall time to other work on a loaded
+machine, but not to the machine itself: on the shared 2-core machine of this project the same code
+read 387x to 811x real time for the red cup over one day, so compare against the same run.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 from pourcli.containers import load_library
 from pourcli.rig.base import VirtualClock
 from pourcli.rig.sim import SimRig, tilt_tables
+from pourcli.signal import tick_mean
 from pourcli.task import PourTask
 
 POUR_S = 8.0
@@ -45,7 +48,7 @@ def timed_pour(container: str, material: str, amount: float) -> tuple[float, flo
             rig._advance()  # the physics alone; read() then only samples the scale
             physics += time.perf_counter() - t0
             reading = rig.read()
-            float(np.mean(reading.weight_g))
+            tick_mean(reading.weight_g, 0.0)  # what the pour loop makes of the samples each tick
             rig.command_velocity(pour_velocity(k * TICK_S))
     return time.perf_counter() - start, time.process_time() - cpu, physics
 
@@ -56,7 +59,7 @@ def baseline_loop() -> float:
     start = time.perf_counter()
     for k in range(1, int(POUR_S / TICK_S) + 1):
         clock.sleep_until(k * TICK_S)
-        float(np.mean(samples))
+        tick_mean(samples, 0.0)
     return time.perf_counter() - start
 
 
