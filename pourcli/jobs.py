@@ -64,16 +64,20 @@ class LiveListener(Listener):
     def pour_done(self, record: PourResult, done: int, total: int) -> None:
         self.finished.append(record)
         if self.kind == "eval" and total and done == total:  # no next pour's label will say it
-            mu = error_stats(self.finished, truth=True).mu_e  # scored as the evaluation is
+            mu = self._mean_error()
             mean = "-" if mu is None else f"{mu:.1f} {self.unit}"
             self.send(JobStatus(f"{self.text}: {total} pours · mean |e| {mean}"))
+
+    def _mean_error(self) -> float | None:
+        """Over the stage's finished pours; an evaluation is scored on the truth, as its figures are."""
+        return error_stats(self.finished, truth=self.kind == "eval").mu_e
 
     def label(self) -> str:
         """e.g. "iteration 2: practising with M1 · practice 3 of 10 · mean |e| 14.2 mL"."""
         noun = "practice" if self.kind == "practice" else "pour"
         parts = [self.text] if self.text else []
         parts.append(f"{noun} {len(self.finished) + 1} of {self.total}")
-        mu = error_stats(self.finished, truth=self.kind == "eval").mu_e  # an evaluation is scored on the truth
+        mu = self._mean_error()
         if mu is not None:
             parts.append(f"mean |e| {mu:.1f} {self.unit}")
         return " · ".join(parts)

@@ -65,7 +65,7 @@ def eval_cmd(
     pairs = [(c, m) for c in _split(containers) for m in _split(materials)]
     rig = RigSettings(scale=scale_class, twin=check_twin(twin, scale=scale, pours=pairs))  # (before the session)
     lib = load_library()
-    cases = [(lib.container(c), lib.material(m)) for c in _split(containers) for m in _split(materials)]
+    cases = [(lib.container(c), lib.material(m)) for c, m in pairs]
     if not cases:
         raise JobError("give at least one container and one material")
     specs = [{"model": m} for m in _split(model)] + [{"policy": p} for p in _split(policy)]

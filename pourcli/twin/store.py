@@ -95,11 +95,8 @@ def load(name: str) -> Twin:
 
 def list_twins() -> tuple[list[Twin], list[tuple[str, str]]]:
     """The workspace's twins, and (name, why) of the folders in `twins/` that hold none it can read."""
-    root = twins_dir()
-    if not root.is_dir():
-        return [], []
     good, broken = [], []
-    for folder in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+    for folder in _folders():
         if not (folder / "twin.json").is_file():
             broken.append((folder.name, "no twin.json"))
             continue
@@ -110,8 +107,13 @@ def list_twins() -> tuple[list[Twin], list[tuple[str, str]]]:
     return good, broken
 
 
-def _folders_with_a_twin() -> list[str]:
+def _folders() -> list[Path]:
+    """The folders of `twins/` (not the hidden ones a save writes first), by name."""
     root = twins_dir()
     if not root.is_dir():
         return []
-    return sorted(p.name for p in root.iterdir() if not p.name.startswith(".") and (p / "twin.json").is_file())
+    return sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+
+
+def _folders_with_a_twin() -> list[str]:
+    return [p.name for p in _folders() if (p / "twin.json").is_file()]

@@ -13,10 +13,10 @@ from pourcli.rig.sim.trace import drive
 from pourcli.task import PourTask
 
 
-def make_rig(container: str, material: str, amount: float, seed: int = 0) -> SimRig:
+def make_rig(container: str, material: str, amount: float, seed: int = 0, config: SimRigConfig | None = None) -> SimRig:
     lib = load_library()
     m = lib.material(material)
-    return SimRig(PourTask(lib.container(container), m, m.to_grams(amount), float("nan")), seed=seed)
+    return SimRig(PourTask(lib.container(container), m, m.to_grams(amount), float("nan")), seed=seed, config=config)
 
 
 def tilt_then(forward_deg_s: float, until_deg: float, after_deg_s: float):
@@ -139,10 +139,7 @@ def test_wine_bottle_neck_limits_the_flow_to_30_50_ml_s():
 
 
 def _steady_bottle_pour(rate_deg_s: float, fluid_step_s: float = 1.0 / 240.0, duration_s: float = 30.0):
-    lib = load_library()
-    water = lib.material("water")
-    rig = SimRig(PourTask(lib.container("wine-bottle"), water, 375 * water.density_g_per_ml, float("nan")),
-                 seed=0, config=SimRigConfig(fluid_step_s=fluid_step_s))  # half full
+    rig = make_rig("wine-bottle", "water", 375, config=SimRigConfig(fluid_step_s=fluid_step_s))  # half full
     with rig:
         trace = drive(rig, lambda truth: rate_deg_s if truth.angle_deg < 150 else 0.0, duration_s, tick_s=0.001)
         assert trace.mass_error_g < 0.1
@@ -190,10 +187,7 @@ def test_each_glug_pulses_the_flow_at_about_10_hz_whatever_the_step():
 
 def _held_flow(container: str, material: str, amount: float, fluid_step_s: float) -> tuple[float, np.ndarray]:
     """Tilted to 140 deg at 60 deg/s and held: (mean outflow while held, g/s; the flow per 1 ms tick)."""
-    lib = load_library()
-    m = lib.material(material)
-    rig = SimRig(PourTask(lib.container(container), m, m.to_grams(amount), float("nan")), seed=0,
-                 config=SimRigConfig(fluid_step_s=fluid_step_s))
+    rig = make_rig(container, material, amount, config=SimRigConfig(fluid_step_s=fluid_step_s))
     with rig:
         trace = drive(rig, lambda truth: 60.0 if truth.angle_deg < 140 else 0.0, 4.0, tick_s=0.001)
         assert trace.mass_error_g < 0.1
