@@ -21,8 +21,9 @@ from pourcli.rig.factory import RigSettings, calibration_note
 from pourcli.workflow import DEFAULT_BASELINE, JobError, check_seed, named_policy
 
 
-def _split(value: str | None) -> list[str]:
-    return [v.strip() for v in value.split(",") if v.strip()] if value else []
+def _split(values: list[str] | None) -> list[str]:
+    """Ids given comma-separated, or with the option repeated (every use counts, not the last)."""
+    return [v.strip() for value in values or [] for v in value.split(",") if v.strip()]
 
 
 def _default_spec() -> dict:
@@ -35,11 +36,15 @@ def _default_spec() -> dict:
 
 
 def eval_cmd(
-    containers: Annotated[str, typer.Option(help="Comma-separated container ids.")] = "red-cup",
-    materials: Annotated[str, typer.Option(help="Comma-separated material ids.")] = "water",
+    containers: Annotated[list[str] | None, typer.Option(
+        metavar="IDS", help="Container ids, comma-separated or the option repeated [default: red-cup].")] = None,
+    materials: Annotated[list[str] | None, typer.Option(
+        metavar="IDS", help="Material ids, comma-separated or the option repeated [default: water].")] = None,
     pours: Annotated[int, typer.Option(min=1, max=MAX_POURS, help="Pours per container/material and policy.")] = 15,
-    model: Annotated[str | None, typer.Option(help="Model id(s) to evaluate, comma-separated.")] = None,
-    policy: Annotated[str | None, typer.Option(help="Baseline(s) to evaluate, comma-separated.")] = None,
+    model: Annotated[list[str] | None, typer.Option(
+        metavar="IDS", help="Model id(s) to evaluate, comma-separated or the option repeated.")] = None,
+    policy: Annotated[list[str] | None, typer.Option(
+        metavar="NAMES", help="Baseline(s) to evaluate, comma-separated or the option repeated.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of the amounts and of the simulated rig.")] = 0,
     plot: Annotated[Path | None, typer.Option(help="Write actual-vs-target scatter plots to this PNG.")] = None,
     session: Annotated[str | None, typer.Option(help="Session for the eval trials [default: eval-<time>].")] = None,
@@ -62,7 +67,7 @@ def eval_cmd(
     if plot is not None:
         check_plot_path(plot)  # before the pours: a bad path must not cost the table
     scale_class = resolve_scale_class("sim", scale)
-    pairs = [(c, m) for c in _split(containers) for m in _split(materials)]
+    pairs = [(c, m) for c in _split(containers or ["red-cup"]) for m in _split(materials or ["water"])]
     rig = RigSettings(scale=scale_class, twin=check_twin(twin, scale=scale, pours=pairs))  # (before the session)
     lib = load_library()
     cases = [(lib.container(c), lib.material(m)) for c, m in pairs]

@@ -288,6 +288,7 @@ def gssp_cmd(
             rehearse=rehearse, eval_guard=eval_guard, twin=check_twin(twin, scale=scale, pours=[(container, material)]),
         ).check()
         registry.find_model(config.base_model)  # an unknown model fails before a session is made
+        gssp.check_rehearsal(config)  # and so does --rehearse without the demos to rehearse
         folder = sessions.resolve_session(session or _stamp("gssp"), create=True)
         state = gssp.start(config, folder)
     _say_calibration_note(state.config.scale, state.config.twin or None)

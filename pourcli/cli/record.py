@@ -133,8 +133,9 @@ def _demo_line(r: PourResult) -> str:
 def record(
     demonstrator: Annotated[str, typer.Option(help="synthetic, keyboard or hardware.")] = "synthetic",
     n: Annotated[int | None, typer.Option("--n", help="Demos to record [default: 284 synthetic, else 10].")] = None,
-    containers: Annotated[str | None, typer.Option(help="Comma-separated container ids [default: the nine "
-                                                        "training containers].")] = None,
+    containers: Annotated[list[str] | None, typer.Option(
+        metavar="IDS", help="Container ids, comma-separated or the option repeated [default: the nine training "
+                            "containers].")] = None,
     material: Annotated[str, typer.Option(help="Material id.")] = "water",
     session: Annotated[str, typer.Option(help="Session (name or folder) the demos are written to.")] = "demos",
     seed: Annotated[int | None, typer.Option(help="Seed of the plan, people and rig [default: random].")] = None,
@@ -161,7 +162,7 @@ def record(
     lib = load_library()
     mat = lib.material(material)
     count = n if n is not None else (284 if demonstrator == "synthetic" else 10)
-    ids = [c.strip() for c in containers.split(",") if c.strip()] if containers is not None else None
+    ids = [c.strip() for value in containers for c in value.split(",") if c.strip()] if containers else None
     if ids == []:
         raise BadInput("--containers names no container: give ids separated by commas, or leave it out for "
                        "the training containers")

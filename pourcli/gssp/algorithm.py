@@ -250,6 +250,7 @@ def _fine_tune(
         )
     rehearsed = []  # asked for: as many of the base model's demos as there are usable practices
     if cfg.rehearse and not cfg.with_demos:
+        check_rehearsal(cfg)  # (a resumed run: the demos may have gone since it started)
         rehearsed = rehearsal_demos(registry.load_model(cfg.base_model).card, len(usable), cfg.seed)
         trials += rehearsed
     on_epoch = listen.fine_tune(it.model, it.fine_tuned, len(usable) + len(rehearsed), cfg.epochs)
@@ -280,6 +281,17 @@ def _fine_tune(
                           f"{cfg.epochs} (kept as it was; a resumed run fine-tunes again)")
     it.fine_tune_done = True
     save(None)
+
+
+def check_rehearsal(cfg: GsspConfig) -> None:
+    """GsspError when `--rehearse` is asked for but none of the base model's demos is in the workspace."""
+    from pourcli.learn import registry
+    from pourcli.learn.rehearsal import missing_demos
+
+    if cfg.rehearse and not cfg.with_demos:
+        reason = missing_demos(registry.load_model(cfg.base_model).card)
+        if reason:
+            raise GsspError(reason)
 
 
 def _made_by(model_id: str, session: Path, iteration: int) -> bool:

@@ -9,7 +9,8 @@ there are practices keep that in the fine-tuned model. It is asked for (`pour gs
 not the default: where no pour hangs without it, it costs accuracy (see the README).
 
 The demos are the ones the base model's card lists (`training_data`), read from the workspace;
-when they are not there, fine-tuning goes on with the practices alone, and says so.
+when none of them is there, `--rehearse` is refused before anything is practised
+(`missing_demos`), rather than fine-tuning on the practices alone as if it had rehearsed.
 """
 
 from __future__ import annotations
@@ -34,6 +35,17 @@ def demo_files(card: ModelCard) -> list[Path]:
             continue
         out += [folder / name for name in names if name.endswith("-demo.h5") and (folder / name).is_file()]
     return out
+
+
+def missing_demos(card: ModelCard) -> str | None:
+    """Why the card's model cannot be rehearsed in this workspace (None when some of its demos are here)."""
+    if demo_files(card):
+        return None
+    listed = [entry.get("session") or entry.get("path") for entry in card.training_data]
+    where = f" (session {', '.join(map(str, listed))})" if listed else ""
+    how = f"record them with its recipe ({card.recipe[0]})" if card.recipe else "record or copy them here"
+    return (f"--rehearse: none of {card.id}'s demonstrations{where} are in this workspace; {how}, "
+            "or leave out --rehearse")
 
 
 def _folder(entry: dict) -> Path | None:

@@ -87,3 +87,11 @@ def test_eval_table_says_how_it_measured(pour_cli, monkeypatch) -> None:
     assert "guard off" in out and "against the truth" in out
     assert "μe (scale)" in out and "σe (scale)" in out
     assert "guard · stall · timeout" in out
+
+
+def test_a_repeated_option_adds_to_the_list_rather_than_replacing_it(pour_cli) -> None:
+    code, out, err = pour_cli("eval", "--policy", "switch-fast", "--policy", "pid,switch-slow", "--pours", "1",
+                              "--containers", "red-cup", "--containers", "glass", "--json")
+    assert code == 0, err
+    rows = [(r["container"], r["policy"]) for r in json.loads(out)["results"]]
+    assert rows == [(c, p) for c in ("red-cup", "glass") for p in ("switch-fast", "pid", "switch-slow")]

@@ -352,6 +352,25 @@ def test_rehearsal_adds_as_many_of_the_base_models_demos_as_usable_practices(bas
     assert len(card.training_data[1]["trials"]) == card.gssp["rehearsal_demos"] == min(len(usable), 5)
 
 
+def test_rehearsal_without_the_demos_is_refused_before_anything_is_poured(base: str, home: Path, pour_cli) -> None:
+    card_file = home / "models" / base / "card.json"
+    card = json.loads(card_file.read_text())
+    card_file.write_text(json.dumps({**card, "training_data": [{"session": "gone", "path": "/nowhere/gone",
+                                                                  "trials": ["0001-demo.h5"]}],
+                                     "recipe": ["pour record --n 5 --session gone"]}))
+    code, out, err = pour_cli("gssp", "--mode", "batch", "--n", "3", "--rehearse", "--session", "nodemos")
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "--rehearse" in err and "session gone" in err and "pour record --n 5 --session gone" in err
+    assert not (home / "sessions" / "nodemos").exists()
+    # a run that was started while they were there stops at its fine-tune, its practices kept
+    folder = sessions.resolve_session("later", create=True)
+    state = gssp.start(GsspConfig(**SMALL, mode="batch", n=2), folder)
+    state.config = replace(state.config, rehearse=True)
+    with pytest.raises(GsspError, match="none of M0's demonstrations"):
+        gssp.run(state, folder)
+    assert len(practice_files(folder)) == 2
+
+
 def test_the_active_plan_picks_each_practice_from_those_before_it(base: str) -> None:
     state, folder = run("a", mode="gradual", n=3, threshold=0.001, max_iterations=2, plan="active")
     doc = gssp.report(state, folder)

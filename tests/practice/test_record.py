@@ -154,6 +154,13 @@ def test_cli_record_then_sessions_json():
     assert shown["flags"] == [] and shown["settled"] is True
 
 
+def test_cli_record_takes_every_use_of_a_repeated_containers_option():
+    result = CliRunner().invoke(_app(), ["record", "--n", "2", "--containers", "mug", "--containers", "jar",
+                                         "--seed", "3", "--json"])
+    assert result.exit_code == 0, result.output
+    assert [d["container"] for d in json.loads(result.stdout)["demos"]] == ["mug", "jar"]
+
+
 @pytest.mark.parametrize("args", [["--n", "0"], ["--demonstrator", "robot"], ["--containers", "nope"]])
 def test_cli_record_bad_input_raises_bad_input(args):
     result = CliRunner().invoke(_app(), ["record", *args])
