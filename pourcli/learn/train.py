@@ -338,7 +338,12 @@ def _train_and_save(
     renumber: bool = False,
 ) -> Trained:
     numbered = renumber or not model_id  # the id is the next free one, not the user's choice
-    model_id = check_new_model_id(model_id) if model_id else next_model_id()
+    try:
+        model_id = check_new_model_id(model_id) if model_id else next_model_id()
+    except ModelIdTaken:
+        if not renumber:
+            raise
+        model_id = next_model_id()  # taken since it was planned (another run in this workspace saved it)
     check_models_writable()  # before the epochs: the model must have somewhere to go
     kept, skipped = usable_trials(_unique(trials))
     seqs = [trial_sequence(t) for t in kept]

@@ -373,11 +373,16 @@ def test_a_numbered_model_whose_id_another_process_took_meanwhile_takes_the_next
                          on_epoch=another_process_saves("M1"))
     assert numbered.model_id == numbered.card.id == "M2" and load_model("M2").card.parent == "T1"
     assert load_model("M1").card.parent is None  # the other process's model is untouched
+    # taken already when the epochs start (saved between GSSP planning the id and fine-tuning): the next too
+    early = fine_tune("T1", practice, model_id="M1", config=TrainConfig(epochs=2), renumber=True)
+    assert early.model_id == early.card.id == "M3" and load_model("M3").card.parent == "T1"
     demos = home / "sessions" / "demos"
-    auto = train_model([demos], config=TrainConfig(epochs=2), on_epoch=another_process_saves("M3"))
-    assert auto.model_id == "M4"
+    auto = train_model([demos], config=TrainConfig(epochs=2), on_epoch=another_process_saves("M4"))
+    assert auto.model_id == "M5"
     with pytest.raises(ModelIdTaken, match="created meanwhile by another process|already exists"):
-        fine_tune("T1", practice, model_id="M5", config=TrainConfig(epochs=2), on_epoch=another_process_saves("M5"))
+        fine_tune("T1", practice, model_id="M6", config=TrainConfig(epochs=2), on_epoch=another_process_saves("M6"))
+    with pytest.raises(ModelIdTaken, match="already exists"):  # asked for by name, the id is not moved
+        fine_tune("T1", practice, model_id="M6", config=TrainConfig(epochs=2))
 
 
 def test_a_card_that_does_not_match_its_weights_is_a_clear_error(home: Path) -> None:
