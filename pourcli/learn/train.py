@@ -60,7 +60,8 @@ SCRATCH_LR = 3e-3
 # them as water and stops ~25% short), and 60 steps did not make it (these grain figures are from
 # before the guard's ticks were weighed down, dataset.GUARD_TICK_WEIGHT: now at 240 rice 3.22 g,
 # red beans 16.4 g). 480 would cost the wine
-# bottle's GSSP ~16-17 s against 11-13 s (60: 6-9 s); twice the rate for 60 epochs was no shortcut
+# bottle's GSSP ~16-17 s against 11-13 s (60: 6-9 s), and on today's rig it breaks rice (README,
+# "Training": 12.4 g, most pours ended by the stall guard); twice the rate for 60 epochs was no shortcut
 # (6e-3: beans 62.9 g, one model never started a pour; 1.2e-2: blue 4.90 mL, wine 3.30). Before,
 # 300 at 1e-3 and then 60 at 3e-3 (which matched it in a fifth of the time on an earlier rig). The
 # validation loss of a few practices says little about how a model pours, hence a fixed count: 40
