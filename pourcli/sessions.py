@@ -17,6 +17,7 @@ import math
 import os
 import re
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from datetime import UTC, datetime
 from enum import StrEnum
@@ -391,31 +392,25 @@ def _write_dataset(f: h5py.File, name: str, values: np.ndarray) -> None:
 
 def read_trial(path: str | Path) -> Trial:
     import h5py
-    import numpy as np
 
     path = Path(path)
     try:
         with h5py.File(path, "r") as f:
             if f.attrs.get("schema") != SCHEMA:
                 raise TrialError(f"{path}: not a pourcli trial (schema {f.attrs.get('schema')!r})")
-            attrs = {k: _plain(v) for k, v in f.attrs.items()}
-            data = {name: np.asarray(f[name][()], dtype=np.float64) for name in (*TICK_DATASETS, *RAW_DATASETS)}
+            attrs = _root_attributes(path, f)
+            data = {name: _series(path, f, name) for name in (*TICK_DATASETS, *RAW_DATASETS)}
             if TRUTH_DATASET in f:
-                data["true_poured_tick_g"] = np.asarray(f[TRUTH_DATASET][()], dtype=np.float64)
+                data["true_poured_tick_g"] = _series(path, f, TRUTH_DATASET)
     except TrialError:
         raise
-    except (OSError, KeyError) as e:
-        raise TrialError(f"{path}: unreadable trial ({e})") from None
-    missing = [name for name in _REQUIRED if name not in attrs]
-    if missing:
-        raise TrialError(f"{path}: missing attribute {missing[0]!r}")
-    core = {name: attrs.pop(name) for name in _ATTRS if name in attrs}
-    attrs.pop("schema")
-    if core["status"] not in STATUSES:
-        raise TrialError(f"{path}: unknown trial status {core['status']!r}")
+    except Exception as e:  # a damaged file makes h5py raise almost anything (RuntimeError, TypeError, ...)
+        raise TrialError(f"{path}: unreadable trial ({_one_line(e)})") from None
+    _check_lengths(path, data)
+    core, extra = _split_attributes(path, attrs, _ATTRS)
     core["status"] = Status(core["status"])
     timed_out = core["status"] == Status.ABORTED and core["status_reason"].startswith(TIMEOUT_PREFIX)
-    return Trial(**core, **data, extra=attrs, path=path, timed_out=timed_out)
+    return Trial(**core, **data, extra=extra, path=path, timed_out=timed_out)
 
 
 def read_trial_summary(path: str | Path) -> TrialSummary:
@@ -428,24 +423,108 @@ def read_trial_summary(path: str | Path) -> TrialSummary:
         with h5py.File(path, "r") as f:
             if f.attrs.get("schema") != SCHEMA:
                 raise TrialError(f"{path}: not a pourcli trial (schema {f.attrs.get('schema')!r})")
-            attrs = {k: _plain(v) for k, v in f.attrs.items()}
-            shapes = {name: f[name].shape for name in (*TICK_DATASETS, *RAW_DATASETS)}
-            n_ticks = shapes["t_s"][0] if shapes["t_s"] else 0
-            final = float(f["weight_g"][-1]) if n_ticks and shapes["weight_g"][0] else math.nan
-            angle = np.asarray(f["angle_deg"][()], dtype=np.float64) if n_ticks else np.empty(0)
-            raw = shapes["weight_raw_g"][0] if shapes["weight_raw_g"] else 0
+            attrs = _root_attributes(path, f)
+            lengths = {name: _series_length(path, f, name) for name in (*TICK_DATASETS, *RAW_DATASETS)}
+            _check_lengths(path, lengths)
+            n_ticks, raw = lengths["t_s"], lengths["weight_raw_g"]
+            final = float(f["weight_g"][-1]) if n_ticks else math.nan
+            angle = _series(path, f, "angle_deg") if n_ticks else np.empty(0)
     except TrialError:
         raise
-    except (OSError, KeyError, ValueError, IndexError) as e:
-        raise TrialError(f"{path}: unreadable trial ({e})") from None
+    except Exception as e:  # a damaged file makes h5py raise almost anything (RuntimeError, TypeError, ...)
+        raise TrialError(f"{path}: unreadable trial ({_one_line(e)})") from None
+    core, extra = _split_attributes(path, attrs, _SUMMARY_ATTRS)
+    max_angle = float(angle.max()) if len(angle) else math.nan
+    return TrialSummary(**core, n_ticks=int(n_ticks), final_weight_g=final, max_angle_deg=max_angle,
+                        raw_samples=int(raw), extra=extra, path=path)
+
+
+# What each typed root attribute must hold (the rest are `extra`: a str, number or bool each).
+_STR_ATTRS = {"kind", "rig", "container", "material", "policy", "model", "started_at", "status", "status_reason"}
+_INT_ATTRS = {"seed", "pour_ticks"}
+_BOOL_ATTRS = {"settled", "guard", "stall_guard"}
+
+
+def _root_attributes(path: Path, f: h5py.File) -> dict:
+    attrs = {}
+    for key, value in f.attrs.items():
+        if not isinstance(key, str):
+            raise TrialError(f"{path}: unreadable trial (an attribute name is not text)")
+        attrs[key] = _plain(value)
+    return attrs
+
+
+def _split_attributes(path: Path, attrs: dict, typed: Sequence[str]) -> tuple[dict, dict]:
+    """(the typed attributes, checked; the further ones) of a trial's root attributes."""
     missing = [name for name in _REQUIRED if name not in attrs]
     if missing:
         raise TrialError(f"{path}: missing attribute {missing[0]!r}")
-    core = {name: attrs.pop(name) for name in _SUMMARY_ATTRS if name in attrs}
+    attrs = dict(attrs)
     attrs.pop("schema")
-    max_angle = float(angle.max()) if len(angle) else math.nan
-    return TrialSummary(**core, n_ticks=int(n_ticks), final_weight_g=final, max_angle_deg=max_angle,
-                        raw_samples=int(raw), extra=attrs, path=path)
+    core = {name: attrs.pop(name) for name in typed if name in attrs}
+    for name, value in core.items():
+        if not _valid_attribute(name, value):
+            raise TrialError(f"{path}: attribute {name!r} holds {value!r}, not a valid {_kind(name)}")
+    if core["status"] not in STATUSES:
+        raise TrialError(f"{path}: unknown trial status {core['status']!r}")
+    for name, value in attrs.items():
+        if not isinstance(value, str | int | float | bool):
+            raise TrialError(f"{path}: attribute {name!r} holds {type(value).__name__}, not a text, number or flag")
+    return core, attrs
+
+
+def _kind(name: str) -> str:
+    return ("text" if name in _STR_ATTRS else "whole number" if name in _INT_ATTRS
+            else "flag" if name in _BOOL_ATTRS else "number (finite or NaN)")
+
+
+def _valid_attribute(name: str, value: object) -> bool:
+    if name in _STR_ATTRS:
+        return isinstance(value, str)
+    if name in _BOOL_ATTRS:
+        return isinstance(value, bool)
+    if isinstance(value, bool):  # (a bool is an int to Python: never a count or an amount here)
+        return False
+    if name in _INT_ATTRS:
+        return isinstance(value, int)
+    return isinstance(value, int | float) and not math.isinf(value)
+
+
+def _dataset(path: Path, f: h5py.File, name: str) -> h5py.Dataset:
+    """The trial's 1-D numeric dataset `name`, or TrialError."""
+    import h5py
+
+    node = f[name]
+    if not isinstance(node, h5py.Dataset) or node.ndim != 1 or node.dtype.kind not in "fiu":
+        raise TrialError(f"{path}: {name!r} is not a 1-D numeric dataset")
+    return node
+
+
+def _series(path: Path, f: h5py.File, name: str) -> np.ndarray:
+    import numpy as np
+
+    return np.asarray(_dataset(path, f, name)[()], dtype=np.float64)
+
+
+def _series_length(path: Path, f: h5py.File, name: str) -> int:
+    return _dataset(path, f, name).shape[0]
+
+
+def _check_lengths(path: Path, data: dict) -> None:
+    """The tick datasets (and the truth's) share one length, the raw stream's two another."""
+    def length(x: object) -> int:
+        return x if isinstance(x, int) else len(x)
+
+    ticks = length(data["t_s"])
+    for name in (*TICK_DATASETS, "true_poured_tick_g"):
+        if name in data and length(data[name]) != ticks:
+            raise TrialError(f"{path}: {name!r} has {length(data[name])} values for {ticks} ticks")
+    if length(data["weight_raw_g"]) != length(data["weight_raw_t_s"]):
+        raise TrialError(f"{path}: 'weight_raw_g' and 'weight_raw_t_s' differ in length")
+
+
+def _one_line(e: Exception) -> str:
+    return " ".join(str(e).split()) or type(e).__name__
 
 
 def _plain(value: object) -> object:

@@ -64,6 +64,80 @@ def test_unreadable_trial_is_a_clear_error(tmp_path):
         read_trial(tmp_path / "other.h5")
 
 
+
+def _damage_string_target(f):
+    f.attrs["target_g"] = "150"
+
+
+def _damage_weight_as_group(f):
+    del f["weight_g"]
+    f.create_group("weight_g")
+
+
+def _damage_two_dimensional_angle(f):
+    del f["angle_deg"]
+    f["angle_deg"] = np.zeros((10, 2))
+
+
+def _damage_short_angle(f):
+    del f["angle_deg"]
+    f["angle_deg"] = np.zeros(4)
+
+
+def _damage_infinite_amount(f):
+    f.attrs["poured_g"] = np.inf
+
+
+def _damage_array_initial(f):
+    f.attrs["initial_g"] = np.array([300.0, 1.0])
+
+
+def _damage_text_angle(f):
+    del f["angle_deg"]
+    f["angle_deg"] = np.array([b"a"] * 10)
+
+
+def _damage_raw_pair(f):
+    del f["weight_raw_t_s"]
+    f["weight_raw_t_s"] = np.zeros(3)
+
+
+def _damage_bool_seed(f):
+    f.attrs["seed"] = True
+
+
+def _damage_list_extra(f):
+    f.attrs["demonstrator"] = np.array([1, 2, 3])
+
+
+@pytest.mark.parametrize("damage", [
+    _damage_string_target, _damage_weight_as_group, _damage_two_dimensional_angle, _damage_short_angle,
+    _damage_infinite_amount, _damage_array_initial, _damage_text_angle, _damage_raw_pair, _damage_bool_seed,
+    _damage_list_extra,
+])
+def test_a_trial_off_the_schema_is_one_clear_error_for_the_reader_and_the_listing(tmp_path, damage):
+    path = write_trial(tmp_path, make_trial())
+    with h5py.File(path, "r+") as f:
+        damage(f)
+    for read in (read_trial, sessions.read_trial_summary):
+        with pytest.raises(TrialError) as e:
+            read(path)
+        assert str(e.value).startswith(str(path)) and "\n" not in str(e.value)
+    trials, unreadable = sessions.readable_trials(tmp_path)
+    assert (trials, [u.path for u in unreadable]) == ([], [path])
+
+
+def test_a_trial_made_elsewhere_with_further_attributes_still_reads(tmp_path):
+    path = write_trial(tmp_path, make_trial())
+    with h5py.File(path, "r+") as f:
+        f.attrs["demonstrator"] = "ana"
+        f.attrs["plan_index"] = np.int64(4)
+        f.attrs["tare_g"] = np.nan
+    back = read_trial(path)
+    assert back.extra == {"demonstrator": "ana", "plan_index": 4} and math.isnan(back.tare_g)
+    assert sessions.read_trial_summary(path).extra["plan_index"] == 4
+
+
 def test_resolve_session_by_name_or_path(workspace, tmp_path):
     created = sessions.resolve_session("demos-1", create=True)
     assert created == workspace / "sessions" / "demos-1"
