@@ -229,6 +229,10 @@ def resolve_session(name_or_path: str | Path, *, create: bool = False) -> Path:
         if not path.is_absolute() or not (os.environ.get(OUTSIDE_ENV) or _is_listed_outside(path)):
             raise TrialError(f"session {text!r} is outside the workspace's sessions/ ({root}): give a session "
                              "name, or an absolute folder with `pour --outside-workspace ...`")
+        home, folder = workspace.home().resolve(), path.resolve()
+        if home.is_relative_to(folder) or folder.is_relative_to(home):
+            raise TrialError(f"session {text!r}: a folder outside the workspace may not hold the workspace ({home}) "
+                             "or lie inside it: give a session name, or a folder of its own")
         ensure_writable(path)
         _list_outside(path)
         return path

@@ -78,23 +78,27 @@ class PourOutcome:
     notes: list[str] = field(default_factory=list)  # which model was picked and why, range warnings
 
 
-def build_task(request: PourRequest, library: Library | None = None) -> PourTask:
-    """The validated task of a request; raises JobError (or LibraryError) for bad input."""
+def build_task(request: PourRequest, library: Library | None = None,
+               names: tuple[str, str] = ("--target", "--initial")) -> PourTask:
+    """The validated task of a request; raises JobError (or LibraryError) for bad input, naming the
+    target and the initial amount as `names` (the options they came from)."""
     lib = library or load_library()
     container = lib.container(request.container)
     material = lib.material(request.material)
     unit = material.unit
     capacity = capacity_in_unit(container, material)
     initial = request.initial if request.initial is not None else _default_fill(container.default_fill_ml, material)
-    for name, value in (("target", request.target), ("initial", initial)):
+    target_name, initial_name = names
+    for name, value in ((target_name, request.target), (initial_name, initial)):
         if not math.isfinite(value) or value <= 0:
-            raise JobError(f"--{name} must be a positive number of {unit}, got {value:g}")
+            raise JobError(f"{name} must be a positive number of {unit}, got {value:g}")
     if initial > capacity:
-        raise JobError(f"--initial {initial:g} {unit} does not fit the {container.id} ({capacity:.0f} {unit})")
+        raise JobError(f"{initial_name} {initial:g} {unit} does not fit the {container.id} ({capacity:.0f} {unit})")
     if request.target >= initial:
-        raise JobError(f"--target {request.target:g} {unit} must be below the initial amount ({initial:g} {unit})")
+        raise JobError(f"{target_name} {request.target:g} {unit} must be below the initial amount "
+                       f"({initial:g} {unit})")
     if material.to_grams(request.target) < SCALE_RESOLUTION_G:
-        raise JobError(f"--target {request.target:g} {unit} is below what the scale resolves "
+        raise JobError(f"{target_name} {request.target:g} {unit} is below what the scale resolves "
                        f"({SCALE_RESOLUTION_G:g} g)")
     return PourTask(container, material, material.to_grams(initial), material.to_grams(request.target))
 

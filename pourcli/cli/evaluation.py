@@ -21,9 +21,12 @@ from pourcli.rig.factory import RigSettings, calibration_note
 from pourcli.workflow import DEFAULT_BASELINE, JobError, check_seed, named_policy
 
 
-def _split(values: list[str] | None) -> list[str]:
+def _split(values: list[str] | None, option: str) -> list[str]:
     """Ids given comma-separated, or with the option repeated (every use counts, not the last)."""
-    return [v.strip() for value in values or [] for v in value.split(",") if v.strip()]
+    ids = [v.strip() for value in values or [] for v in value.split(",") if v.strip()]
+    if values is not None and not ids:
+        raise JobError(f"{option} names no id: give ids separated by commas, or leave it out for its default")
+    return ids
 
 
 def _default_spec() -> dict:
@@ -67,13 +70,14 @@ def eval_cmd(
     if plot is not None:
         check_plot_path(plot)  # before the pours: a bad path must not cost the table
     scale_class = resolve_scale_class("sim", scale)
-    pairs = [(c, m) for c in _split(containers or ["red-cup"]) for m in _split(materials or ["water"])]
+    pairs = [(c, m) for c in _split(containers or ["red-cup"], "--containers")
+             for m in _split(materials or ["water"], "--materials")]
     rig = RigSettings(scale=scale_class, twin=check_twin(twin, scale=scale, pours=pairs))  # (before the session)
     lib = load_library()
     cases = [(lib.container(c), lib.material(m)) for c, m in pairs]
     if not cases:
         raise JobError("give at least one container and one material")
-    specs = [{"model": m} for m in _split(model)] + [{"policy": p} for p in _split(policy)]
+    specs = [{"model": m} for m in _split(model, "--model")] + [{"policy": p} for p in _split(policy, "--policy")]
     policies = [named_policy(**spec) for spec in (specs or [_default_spec()])]
     folder = sessions.resolve_session(session or evaluate.eval_session_name(), create=True)
     if note := calibration_note(RigSettings(scale=scale_class)):

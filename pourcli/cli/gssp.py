@@ -14,7 +14,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.tree import Tree
 
 from pourcli import sessions
-from pourcli.cli.options import ScaleOpt, check_twin
+from pourcli.cli.options import ScaleOpt, check_twin, flag, given
 from pourcli.cli.output import can_show_dashboard, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.errors import Interrupted
@@ -72,6 +72,7 @@ def _default_model() -> str:
 
 
 def practice_cmd(
+    ctx: typer.Context,
     n: Annotated[int, typer.Option("--n", min=1, max=MAX_POURS, help="Number of practices.")] = 10,
     container: Annotated[str, typer.Option(help="Source container id.")] = "red-cup",
     material: Annotated[str, typer.Option(help="Material id.")] = "water",
@@ -101,17 +102,17 @@ def practice_cmd(
     seed = seed if seed is not None else random.SystemRandom().randrange(2**20)
     if plan not in PLANS:
         raise GsspError(f"unknown --plan {plan!r} (known: {', '.join(PLANS)})")
-    if amounts and plan != DEFAULT_PLAN:
-        raise GsspError("--amounts gives the requirements: leave out --plan")
-    reqs: list[Amounts] | int = (parse_amounts(amounts, c, m) if amounts
+    if amounts is not None and (contradicting := given(ctx, "n", "plan")):
+        raise GsspError(f"--amounts gives the requirements: leave out {' and '.join(map(flag, contradicting))}")
+    reqs: list[Amounts] | int = (parse_amounts(amounts, c, m) if amounts is not None
                                  else n if plan == "active" else practice_amounts(c, m, n, seed))
     model_id = model or _default_model()
     policy = registry.load_model(model_id).policy()  # a missing model fails before the session is made
     folder = sessions.resolve_session(session or _stamp("practice"), create=True)
     _say_calibration_note(scale_class, twin)
     about = {"session": folder.name, "model": model_id, "container": c.id, "material": m.id, "unit": m.unit,
-             "seed": seed, "plan": "given" if amounts else plan, "guard": not no_guard, "scale": scale_class,
-             "twin": twin or ""}  # what the document says, finished or stopped
+             "seed": seed, "plan": "given" if amounts is not None else plan, "guard": not no_guard,
+             "scale": scale_class, "twin": twin or ""}  # what the document says, finished or stopped
     if _watching(json, no_tui):
         from pourcli.tui import run_with_dashboard
 
@@ -225,6 +226,7 @@ class _Progress(gssp.Listener):
 
 
 def gssp_cmd(
+    ctx: typer.Context,
     mode: Annotated[str, typer.Option(help="batch: practice once, fine-tune once; gradual: Algorithm 1.")] = "gradual",
     container: Annotated[str, typer.Option(help="Source container id.")] = "wine-bottle",
     material: Annotated[str, typer.Option(help="Material id.")] = "water",
@@ -272,7 +274,17 @@ def gssp_cmd(
             raise GsspError("--scale and --twin cannot change a run being resumed: it keeps the rig it started with")
         folder = sessions.resolve_session(resume)
         state = gssp.resume(folder)
+        asked = {"mode": mode, "container": container, "material": material, "model": model, "n": n,
+                 "threshold": threshold, "max_iterations": max_iterations, "epochs": epochs,
+                 "eval_pours": eval_pours, "eval_seed": eval_seed, "seed": seed, "plan": plan,
+                 "rehearse": rehearse, "eval_guard": eval_guard, "no_guard": no_guard,
+                 "with_demos": with_demos, "session": session}
+        _check_resumed(state.config, folder, {name: asked[name] for name in given(ctx, *asked)})
     else:
+        if mode == "batch" and (gradual_only := given(ctx, "threshold", "max_iterations")):
+            verb = "apply" if len(gradual_only) > 1 else "applies"
+            raise GsspError(f"{' and '.join(map(flag, gradual_only))} {verb} to --mode gradual: batch practises "
+                            "once and fine-tunes once")
         from pourcli.learn import registry
 
         check_seed(seed)
@@ -315,6 +327,40 @@ def gssp_cmd(
         print_json(doc)
         return
     _print_report(doc)
+
+
+def _check_resumed(config: GsspConfig, folder: Path, asked: dict[str, object]) -> None:
+    """GsspError when an option given with --resume contradicts the run stored in `folder`."""
+    stored = {"mode": config.mode, "container": config.container, "material": config.material,
+              "model": config.base_model, "n": config.n, "threshold": config.threshold,
+              "max_iterations": config.max_iterations, "epochs": config.epochs, "eval_pours": config.eval_pours,
+              "eval_seed": config.eval_seed, "seed": config.seed, "plan": config.plan, "rehearse": config.rehearse,
+              "eval_guard": config.eval_guard, "no_guard": not config.guard,
+              "with_demos": sorted(config.with_demos), "session": str(folder.resolve())}
+    for name, value in asked.items():
+        if name == "with_demos":
+            value = sorted(str(sessions.resolve_session(s).resolve()) for s in value or [])
+        elif name == "session":
+            value = str(_folder_if_any(value))
+        if value != stored[name]:
+            raise GsspError(f"{flag(name)} {_shown(value)} contradicts the run being resumed "
+                            f"({_shown(stored[name])}): drop it, or start another run in a new --session")
+
+
+def _folder_if_any(session: str) -> Path | str:
+    """The folder of session `session` when there is one, else the name as given."""
+    try:
+        return sessions.resolve_session(session).resolve()
+    except sessions.TrialError:
+        return session
+
+
+def _shown(value: object) -> str:
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if isinstance(value, list):
+        return ", ".join(value) or "none"
+    return str(value)
 
 
 def _gssp_stopped(reason: str, folder: Path) -> Interrupted:

@@ -54,6 +54,17 @@ def twin_note(name: str, container: str, material: str, pours: Iterable[tuple[st
             "capillary length for another material")
 
 
+def given(ctx: typer.Context, *names: str) -> list[str]:
+    """Those of the parameters `names` that the command line set (not left at their default)."""
+    sources = {name: ctx.get_parameter_source(name) for name in names}
+    return [name for name, source in sources.items() if source is not None and source.name == "COMMANDLINE"]
+
+
+def flag(name: str) -> str:
+    """The option of parameter `name`: "max_iterations" -> "--max-iterations"."""
+    return "--" + name.replace("_", "-")
+
+
 PLOT_FORMATS = (".png", ".pdf", ".svg")
 
 

@@ -12,6 +12,7 @@ from pourcli.cli.options import ScaleOpt, check_twin
 from pourcli.cli.output import can_show_dashboard, is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig, TickRecord
+from pourcli.errors import BadInput
 from pourcli.rig.factory import RigSettings
 from pourcli.workflow import PourJob, PourRequest, run_job
 
@@ -64,6 +65,8 @@ def run(
     """Pour TARGET on the rig (the simulated rig by default) and write the trial."""
     from pourcli.rig.config import resolve_scale_class
 
+    if policy is not None and model != "auto":
+        raise BadInput(f"--policy {policy} and --model {model} name two policies: give one")
     scale_class = resolve_scale_class(rig, scale, config) if rig in ("sim", "hardware") else None
     watching = is_interactive() and not json
     job = PourJob(

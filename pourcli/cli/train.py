@@ -12,7 +12,7 @@ from pourcli import workspace
 from pourcli.cli.output import print_json
 from pourcli.cli.progress import epoch_progress
 from pourcli.errors import BadInput, Interrupted
-from pourcli.learn.registry import update_card
+from pourcli.learn.registry import check_model_id, update_card
 from pourcli.learn.train import FINE_TUNE_EPOCHS, TrainConfig, train_model
 from pourcli.sessions import KINDS, resolve_session
 from pourcli.workflow import check_seed
@@ -42,6 +42,8 @@ def train(
     if bad := [k for k in kinds if k not in KINDS]:
         raise BadInput(f"unknown trial kind {bad[0]!r} (known: {', '.join(KINDS)})")
     check_seed(seed)
+    if out is not None:
+        check_model_id(out)  # (an empty --out would otherwise pick the next free id)
     if epochs is None:
         epochs = FINE_TUNE_EPOCHS if parent else TrainConfig.epochs
     config = TrainConfig(epochs=epochs, seed=seed)

@@ -180,12 +180,17 @@ def _print_twin(name: str, doc: dict) -> None:
     held = Table("held-out trial", "recorded (g)", "RMS default (g)", "RMS twin (g)", "final default (mL)",
                  "final twin (mL)", title="Held-out pours: default simulator vs twin")
     for r in rep["held_out"]:
-        held.add_row(r["trial"], f"{r['recorded_g']:.1f}", f"{r['default']['trace_rms_g']:.2f}",
-                     f"{r['twin']['trace_rms_g']:.2f}", f"{r['default']['final_error_ml']:+.2f}",
-                     f"{r['twin']['final_error_ml']:+.2f}")
+        held.add_row(r["trial"], _figure(r["recorded_g"], ".1f"), _figure(r["default"]["trace_rms_g"], ".2f"),
+                     _figure(r["twin"]["trace_rms_g"], ".2f"), _figure(r["default"]["final_error_ml"], "+.2f"),
+                     _figure(r["twin"]["final_error_ml"], "+.2f"))
     stdout.print(held)
     s = rep["held_out_summary"]
     lag = "" if rep["motor_lag_identified"] else " (motor lag: no motor commands in the trials, default kept)"
     worst_default, worst_twin = s["default"]["max_abs_final_error_ml"], s["twin"]["max_abs_final_error_ml"]
     stdout.print(f"{rep['train_trials']} trials fitted, {rep['held_out_trials']} held out; max |final error| "
-                 f"default {worst_default:.2f} mL, twin {worst_twin:.2f} mL{lag}")
+                 f"default {_figure(worst_default, '.2f')} mL, twin {_figure(worst_twin, '.2f')} mL{lag}")
+
+
+def _figure(value: float | None, spec: str) -> str:
+    """A report figure; the report holds null for one that was not finite."""
+    return "n/a" if value is None else format(value, spec)

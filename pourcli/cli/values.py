@@ -6,15 +6,18 @@ the rest of `pour show`. `check_plain_values` gives each single str, int or floa
 check that takes the plainly valid values itself: any str as it is, a plain decimal integer or
 number within the parameter's bounds, a default of the exact type. Those are exactly what
 pydantic makes of them (`tests/cli/test_cli_values.py` compares the two). Anything else (a
-typo, `1e3`, `inf`, a value out of range, a list) goes to typer's own check, so every value
-typer would refuse is refused with typer's message.
+typo, `1e3`, a value out of range, a list) goes to typer's own check, so every value typer would
+refuse is refused with typer's message. A number option also refuses what typer would take but no
+option of `pour` means: `inf` and `nan` (a replay at infinite speed, a pour with no timeout).
 """
 
 from __future__ import annotations
 
+import math
 import re
 from typing import TYPE_CHECKING, Any
 
+from typer import BadParameter
 from typer._coercion import TypeDescriptor, build_runtime_param
 from typer.core import TyperArgument, TyperOption
 
@@ -39,7 +42,10 @@ class PlainValues:
         plain = self.plain(value)
         if plain is not None:
             return plain
-        return build_runtime_param(self.descriptor).coerce(value, param=param, ctx=ctx)
+        number = build_runtime_param(self.descriptor).coerce(value, param=param, ctx=ctx)
+        if isinstance(number, float) and not math.isfinite(number):
+            raise BadParameter("Input should be a finite number", ctx=ctx, param=param)
+        return number
 
     def plain(self, value: Any) -> str | int | float | None:
         """`value` checked, or None when it is not plainly valid."""

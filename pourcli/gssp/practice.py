@@ -79,7 +79,8 @@ def parse_amounts(text: str, container: Container, material: Material) -> list[A
             initial, target = (float(v) for v in item.split(":"))
         except ValueError:
             raise GsspError(f"--amounts: {item!r} is not INITIAL:TARGET (e.g. 400:120)") from None
-        build_task(PourRequest(target, container.id, material.id, initial))
+        build_task(PourRequest(target, container.id, material.id, initial),
+                   names=(f"--amounts {item}: the target", f"--amounts {item}: the initial amount"))
         out.append(Amounts(initial, target))
     if not out:
         raise GsspError("--amounts: give at least one INITIAL:TARGET pair")

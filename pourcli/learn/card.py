@@ -67,6 +67,7 @@ class ModelCard:
             card = cls(**fields)
         except (KeyError, TypeError, ValueError) as e:
             raise ModelError(f"{source}: malformed model card ({e})") from None
+        _check_field_types(card, source)
         n = len(card.features)
         if len(card.normalization.mean) != n or len(card.normalization.std) != n:
             raise ModelError(f"{source}: normalization has the wrong length for {n} features")
@@ -102,6 +103,35 @@ class ModelCard:
         if not isinstance(raw, dict):
             raise ModelError(f"{path}: a model card is a JSON object")
         return cls.from_json(raw, path)
+
+
+_NUMBER = (int, float)
+# The JSON type each field of a card must hold (a hand-edited card can hold anything).
+_FIELD_TYPES: dict[str, tuple[type, ...]] = {
+    "id": (str,), "hidden_size": (int,), "dropout": _NUMBER, "architecture": (str,), "layers": (int,),
+    "rate_hz": _NUMBER, "ranges": (dict,), "training_data": (list,), "epochs": (int,), "epochs_run": (int,),
+    "best_epoch": (int,), "best_val_loss": _NUMBER, "metrics": (dict,), "parent": (str, type(None)),
+    "created_at": (str,), "seed": (int,), "gssp": (dict,), "recipe": (list,),
+}
+
+
+def _check_field_types(card: ModelCard, source: Path | str) -> None:
+    for name, types in _FIELD_TYPES.items():
+        value = getattr(card, name)
+        if isinstance(value, bool) or not isinstance(value, types):
+            raise ModelError(f"{source}: malformed model card ({name} holds {json.dumps(value)}, "
+                             f"not {' or '.join(_JSON_NAMES[t] for t in types)})")
+    if not all(isinstance(entry, dict) for entry in card.training_data):
+        raise ModelError(f"{source}: malformed model card (training_data holds an entry that is not an object)")
+    if not all(isinstance(line, str) for line in card.recipe):
+        raise ModelError(f"{source}: malformed model card (recipe holds a line that is not text)")
+    for key in ("before", "after"):
+        if not isinstance(card.gssp.get(key), dict | None):
+            raise ModelError(f"{source}: malformed model card (gssp.{key} is not an object)")
+
+
+_JSON_NAMES = {str: "text", int: "a whole number", float: "a number", dict: "an object", list: "a list",
+               type(None): "null"}
 
 
 # Static features as the range check names them: (card key, label, unit, scale from the stored unit).

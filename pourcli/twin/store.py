@@ -86,11 +86,43 @@ def load(name: str) -> Twin:
         raise TwinStoreError(f"no twin {name!r} (known: {known})")
     try:
         doc = json.loads(path.read_text())
-        if doc.get("schema") != SCHEMA:
-            raise ValueError(f"schema {doc.get('schema')!r}")
-        return Twin(name, str(doc["container"]), str(doc["material"]), TwinParams.from_json(doc["params"]), doc)
+        if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
+            raise ValueError(f"schema {doc.get('schema') if isinstance(doc, dict) else None!r}")
+        _check_shape(doc, _DOC_SHAPE, "")
+        TwinParams.from_json(doc["defaults"])
+        return Twin(name, doc["container"], doc["material"], TwinParams.from_json(doc["params"]), doc)
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise TwinStoreError(f"{path}: unreadable twin ({e})") from None
+
+
+_NUMBER = (int, float, type(None))  # the report writes a figure that is not finite as null
+_SIDE = {"trace_rms_g": _NUMBER, "final_error_ml": _NUMBER}
+_SUMMARY = {"max_abs_final_error_ml": _NUMBER}
+# What `pour twin list|show` read of a twin.json, by key: a type, an object's shape, or [the shape of each item].
+_DOC_SHAPE = {
+    "container": str, "material": str, "created_at": str, "params": dict, "defaults": dict, "trials": [dict],
+    "report": {"train_trials": int, "held_out_trials": int, "motor_lag_identified": bool,
+               "held_out": [{"trial": str, "recorded_g": _NUMBER, "default": _SIDE, "twin": _SIDE}],
+               "held_out_summary": {"default": _SUMMARY, "twin": _SUMMARY}},
+}
+
+
+def _check_shape(value: object, shape: object, where: str) -> None:
+    """ValueError naming the first place where `value` (parsed JSON) does not have `shape`."""
+    if isinstance(shape, dict):
+        if not isinstance(value, dict):
+            raise ValueError(f"{where or 'the file'} is not an object")
+        for key, inner in shape.items():
+            if key not in value:
+                raise ValueError(f"missing {where + '.' if where else ''}{key}")
+            _check_shape(value[key], inner, f"{where + '.' if where else ''}{key}")
+    elif isinstance(shape, list):
+        if not isinstance(value, list):
+            raise ValueError(f"{where} is not a list")
+        for i, item in enumerate(value):
+            _check_shape(item, shape[0], f"{where}[{i}]")
+    elif isinstance(value, bool) and shape is not bool or not isinstance(value, shape):
+        raise ValueError(f"{where} holds {json.dumps(value)}")
 
 
 def list_twins() -> tuple[list[Twin], list[tuple[str, str]]]:

@@ -64,6 +64,11 @@ def nothing_written(workspace: Path) -> bool:
         (("calibrate", "--drift", "1e9"), "--drift takes 10 to 3600 seconds"),
         (("calibrate", "--drift", "60", "--drift-mass", "1e9"), "--drift-mass must be a positive number"),
         (("calibrate", "--mass", "1e9"), "beyond any scale"),
+        # contradictions and empty values are refused, never silently resolved
+        (("run", "--target", "100", "--policy", "pid", "--model", "T1"), "name two policies: give one"),
+        (("eval", "--pours", "1", "--model", ","), "--model names no id"),
+        (("eval", "--pours", "1", "--policy", "pid", "--materials", " "), "--materials names no id"),
+        (("train", "demos", "--out", ""), "invalid model id ''"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(pour_cli, workspace, args, words):

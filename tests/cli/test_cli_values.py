@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 from typer._coercion import build_runtime_param
 
@@ -50,7 +52,10 @@ def test_the_rest_gets_typers_check_and_message(key: str) -> None:
     param = params()[key]
     check = param.get_runtime_param()
     for value in VALUES:
-        assert repr(_outcome(check, param, value)) == repr(typers_own(param, value)), (key, value)
+        own = typers_own(param, value)
+        if isinstance(own, float) and not math.isfinite(own):
+            own = "error: Input should be a finite number"  # what typer takes but pour refuses
+        assert repr(_outcome(check, param, value)) == repr(own), (key, value)
 
 
 def _outcome(check, param, value):
@@ -67,3 +72,11 @@ def test_a_value_error_is_typers_message(pour_cli) -> None:
                            "Input should be a valid number, unable to parse string as a number")
     code, _, err = pour_cli("run", "--target", "100", "--timeout", "0.5")
     assert code == 2 and "Invalid value for '--timeout': Input should be greater than or equal to 1" in err
+
+
+@pytest.mark.parametrize("args", [("view", "x", "--speed", "inf"), ("run", "--target", "nan"),
+                                  ("run", "--target", "100", "--timeout", "inf"), ("run", "--target", "-inf")])
+def test_an_infinite_or_nan_number_is_refused_in_one_line(pour_cli, args) -> None:
+    code, out, err = pour_cli(*args)
+    assert code == 2 and out == ""
+    assert err.strip().endswith("Input should be a finite number") and err.count("\n") == 1

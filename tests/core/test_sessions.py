@@ -175,6 +175,16 @@ def test_a_folder_outside_the_workspace_is_asked_for_plainly_and_listed(workspac
     assert sessions.resolve_session(str(outside), create=True) == outside  # once listed, it stays writable
 
 
+@pytest.mark.parametrize("where", ["/", "workspace", "workspace/models", "workspace/models/M0", "parent"])
+def test_a_folder_outside_the_workspace_never_holds_it_nor_lies_inside_it(workspace, monkeypatch, where):
+    folder = {"/": Path("/"), "parent": workspace.parent, "workspace": workspace,
+              "workspace/models": workspace / "models", "workspace/models/M0": workspace / "models" / "M0"}[where]
+    monkeypatch.setenv(sessions.OUTSIDE_ENV, "1")
+    with pytest.raises(TrialError, match="may not hold the workspace .* or lie inside it"):
+        sessions.resolve_session(str(folder.resolve()), create=True)
+    assert not (workspace / "models").exists() and sessions.outside_sessions_text() == []
+
+
 def test_a_session_path_inside_sessions_is_the_session(workspace):
     folder = sessions.resolve_session(str(workspace / "sessions" / "by-path"), create=True)
     assert folder == workspace / "sessions" / "by-path" and folder.is_dir()

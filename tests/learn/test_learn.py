@@ -406,6 +406,13 @@ def test_a_card_that_does_not_match_its_weights_is_a_clear_error(home: Path) -> 
     (lambda raw: raw["ranges"].update(H_mm=[180.0, 90.0]), "ranges.H_mm must be"),
     (lambda raw: raw["ranges"].update(H_mm=[90.0]), "ranges.H_mm must be"),
     (lambda raw: raw.update(id="../elsewhere"), "the card names model '../elsewhere'"),
+    (lambda raw: raw.update(ranges=None), "ranges holds null, not an object"),
+    (lambda raw: raw.update(hidden_size="16"), 'hidden_size holds "16", not a whole number'),
+    (lambda raw: raw.update(epochs=True), "epochs holds true"),
+    (lambda raw: raw.update(training_data=[1]), "training_data holds an entry that is not an object"),
+    (lambda raw: raw.update(recipe=[["pour", "train"]]), "recipe holds a line that is not text"),
+    (lambda raw: raw.update(gssp={"before": 5}), "gssp.before is not an object"),
+    (lambda raw: raw.update(parent=7), "parent holds 7, not text or null"),
 ])
 def test_a_card_that_cannot_pour_is_refused_at_load(home: Path, edit, words: str) -> None:
     """A hand-edited card is refused in one line before any pour, not with numpy warnings at the first tick."""

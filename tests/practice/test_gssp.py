@@ -289,7 +289,7 @@ def test_cli_gssp_json_and_practice(base: str, pour_cli) -> None:
     doc = json.loads(out)
     assert doc.keys() >= {"base_model", "new_model", "before", "after"}
     assert doc["before"].keys() >= {"mu_e", "sigma_e", "n"} and doc["after"]["n"] == 2
-    code, out, err = pour_cli("gssp", "--resume", "cli", "--json")
+    code, out, err = pour_cli("gssp", "--resume", "cli", "--mode", "batch", "--n", "3", "--json")  # as it started
     assert code == 0 and json.loads(out)["new_model"] == doc["new_model"]
     code, out, err = pour_cli("practice", "--n", "2", "--container", "red-cup", "--seed", "3", "--json")
     assert code == 0, err
@@ -306,12 +306,38 @@ def test_cli_gssp_json_and_practice(base: str, pour_cli) -> None:
      (["gssp", "--resume", "nowhere"], "no session"), (["practice", "--amounts", "100:300"], "below"),
      (["practice", "--amounts", "abc"], "INITIAL:TARGET"), (["practice", "--model", "M9"], "no model"),
      (["practice", "--plan", "clever"], "unknown --plan"), (["gssp", "--plan", "clever"], "unknown --plan"),
-     (["practice", "--plan", "active", "--amounts", "300:100"], "leave out --plan")],
+     (["practice", "--plan", "active", "--amounts", "300:100"], "leave out --plan"),
+     (["practice", "--n", "2", "--amounts", "300:100"], "leave out --n"),
+     (["practice", "--amounts", ""], "at least one"),
+     (["practice", "--amounts", "300:500"], "--amounts 300:500: the target 500 mL must be below"),
+     (["gssp", "--mode", "batch", "--threshold", "5"], "--threshold applies to --mode gradual"),
+     (["gssp", "--mode", "batch", "--max-iterations", "2", "--threshold", "5"],
+      "--threshold and --max-iterations apply to --mode gradual")],
 )
 def test_cli_bad_input_is_one_line_and_exit_2(pour_cli, args: list[str], words: str) -> None:
     code, out, err = pour_cli(*args)
     assert code == 2, err
     assert words in err and len(err.strip().splitlines()) == 1 and out == ""
+
+
+@pytest.mark.parametrize(("args", "words"), [
+    (["--container", "blue-bottle"], "--container blue-bottle contradicts the run being resumed (red-cup)"),
+    (["--mode", "gradual"], "--mode gradual contradicts the run being resumed (batch)"),
+    (["--n", "4"], "--n 4 contradicts the run being resumed (3)"),
+    (["--model", "M7"], "--model M7 contradicts the run being resumed (M0)"),
+    (["--epochs", "9"], "--epochs 9 contradicts the run being resumed (2)"),
+    (["--rehearse"], "--rehearse on contradicts the run being resumed (off)"),
+    (["--with-demos", "demos"], "--with-demos"),
+    (["--session", "another"], "--session"),
+])
+def test_an_option_that_contradicts_the_run_being_resumed_is_refused(pour_cli, workspace, args, words) -> None:
+    folder = sessions.resolve_session("held", create=True)
+    sessions.resolve_session("demos", create=True)
+    gssp.start(GsspConfig(mode="batch", container="red-cup", material="water", base_model="M0", n=3, epochs=2),
+               folder)
+    code, out, err = pour_cli("gssp", "--resume", "held", *args)
+    assert code == 2 and words in err and len(err.strip().splitlines()) == 1, err
+    assert list(folder.glob("*.h5")) == []  # nothing was poured
 
 
 @pytest.mark.parametrize(("content", "words"), [(b"[]", "not a GSSP run state"), (b'"text"', "not a GSSP run state"),

@@ -94,9 +94,14 @@ def test_fit_recovers_a_rig_and_predicts_held_out_pours(pour_cli, workspace):
     assert code == 0 and "lip discharge coefficient" in out and "Held-out" in out
 
 
+EMPTY_REPORT = {"train_trials": 0, "held_out_trials": 0, "motor_lag_identified": False, "held_out": [],
+                "held_out_summary": {"default": {"max_abs_final_error_ml": None},
+                                     "twin": {"max_abs_final_error_ml": None}}}
+
+
 def write_twin(name: str, params: TwinParams) -> None:
-    store.save(name, {"container": "red-cup", "material": "water", "params": params.to_json(),
-                      "defaults": DEFAULTS.to_json(), "trials": [], "report": {}})
+    store.save(name, {"container": "red-cup", "material": "water", "created_at": sessions.now_iso(),
+                      "params": params.to_json(), "defaults": DEFAULTS.to_json(), "trials": [], "report": EMPTY_REPORT})
 
 
 def test_run_on_a_twin_says_so_in_the_trial(pour_cli):
@@ -215,3 +220,30 @@ def test_a_twin_folder_without_its_file_or_with_impossible_values_is_one_line(po
     rows = {r["name"]: r for r in json.loads(out)}
     assert "error" not in rows["good"] and rows["empty"]["error"] == "no twin.json"
     assert "lip_cd = -1 is outside" in rows["negative-cd"]["error"]  # listed as broken, not hidden
+
+
+@pytest.mark.parametrize(("edit", "words"), [
+    (lambda doc: doc.update(trials=None), "trials is not a list"),
+    (lambda doc: doc["report"].update(held_out=[{"trial": "a"}]), "missing report.held_out[0].recorded_g"),
+    (lambda doc: doc["report"]["held_out_summary"].update(twin=3), "report.held_out_summary.twin is not an object"),
+    (lambda doc: doc.update(container=5), "container holds 5"),
+    (lambda doc: doc["defaults"].pop("lip_cd"), "missing parameters: lip_cd"),
+    (lambda doc: doc.pop("report"), "missing report"),
+])
+def test_a_hand_edited_twin_file_is_listed_as_broken_and_refused_in_one_line(pour_cli, workspace, edit, words):
+    write_twin("edited", TRUE)
+    path = workspace / "twins" / "edited" / "twin.json"
+    doc = json.loads(path.read_text())
+    edit(doc)
+    path.write_text(json.dumps(doc))
+    code, out, err = pour_cli("twin", "list", "--json")
+    assert code == 0 and words in json.loads(out)[0]["error"], out
+    for args in (("twin", "show", "edited"), ("run", "--target", "60", "--twin", "edited")):
+        code, _, err = pour_cli(*args)
+        assert code == 2 and words in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_a_twin_shows_a_figure_that_was_not_finite_as_n_a(pour_cli):
+    write_twin("empty-report", TRUE)
+    code, out, err = pour_cli("twin", "show", "empty-report")
+    assert code == 0 and "default n/a mL, twin n/a mL" in out, err
