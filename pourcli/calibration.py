@@ -19,7 +19,13 @@ import numpy as np
 
 from pourcli.errors import BadInput
 from pourcli.rig.base import Clock, Rig
-from pourcli.rig.config import ScaleCalibration, load_rig_config, save_calibration
+from pourcli.rig.config import (
+    PLAUSIBLE,
+    ScaleCalibration,
+    load_rig_config,
+    plausible_coefficients,
+    save_calibration,
+)
 from pourcli.sessions import now_iso
 
 LBF_G = 453.59237  # the paper's 1.0 lbf test weight, in grams
@@ -218,6 +224,9 @@ def fit_response(
     chosen, reason = _choose(model, linear, quadratic, noise)
     report = CalibrationReport(tare, tuple(points), before, linear, quadratic, chosen, noise, reason)
     _check_monotone(chosen.calibration, tare, ordered[-1])
+    if not plausible_coefficients(chosen.calibration.coefficients):
+        raise CalibrationError(f"the {chosen.model} fit {list(chosen.calibration.coefficients)} is no scale's "
+                               f"({PLAUSIBLE}): check the masses and the scale's units; nothing stored")
     floor = 3.0 * noise * math.sqrt(2.0)  # a difference of two readings, three standard errors
     if report.improvement_g <= floor:
         raise CalibrationError(

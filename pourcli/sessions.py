@@ -606,6 +606,9 @@ def export_session(session: Path, out: Path, *, force: bool = False) -> tuple[in
                 os.link(tmp, out)  # fails if OUT appeared meanwhile: never overwrite without --force
             except FileExistsError:
                 raise TrialError(f"{out} exists: pass --force to replace it") from None
+    except OSError as e:  # h5py names its temporary file and flags; what matters is OUT and why
+        why = os.strerror(e.errno) if e.errno else _one_line(e)
+        raise OperationFailed(f"cannot write the export {out}: {why}") from None
     finally:
         tmp.unlink(missing_ok=True)
     return len(trials), unreadable
@@ -619,7 +622,8 @@ def check_export_target(out: Path, *, force: bool) -> None:
         raise TrialError(f"{out} is a folder: give the file to write the export to")
     parent = out.resolve().parent
     if not parent.is_dir():
-        raise TrialError(f"cannot export to {out}: the folder {out.parent} does not exist")
+        why = "is a file, not a folder" if parent.exists() else "does not exist"
+        raise TrialError(f"cannot export to {out}: {out.parent} {why}")
     if parent in {p.resolve() for p in list_sessions()} or any(_TRIAL_NAME.match(p.name) for p in parent.iterdir()):
         raise TrialError(f"{out} is inside a session folder: export somewhere else")
     if out.exists() and not force:

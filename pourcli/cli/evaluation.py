@@ -14,7 +14,7 @@ from pourcli.cli.options import ScaleOpt, check_plot_path, check_twin
 from pourcli.cli.output import print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig
-from pourcli.errors import Interrupted
+from pourcli.errors import Interrupted, OperationFailed
 from pourcli.evaluate import MAX_POURS
 from pourcli.pouring import PourStopped, hang_counts
 from pourcli.rig.factory import RigSettings, calibration_note
@@ -99,17 +99,23 @@ def eval_cmd(
             total = len(cases) * len(policies) * pours
             raise Interrupted(f"stopped after {finished[0]} of {total} pours; their trials are in {folder}",
                               {"session": folder.name, "pours_done": finished[0], "pours": total}) from None
+    plot_error = None
     if plot is not None:
-        evaluate.plot(rows, plot)
+        try:
+            evaluate.plot(rows, plot)
+        except OSError as e:  # the folder was checked before the pours; the table must not be lost now
+            plot_error = f"--plot {plot}: cannot write it ({e.strerror or e}); the table stands, trials in {folder}"
+    written = plot if plot is not None and plot_error is None else None
     if json:
         scored = "truth" if any(r.scored_against == "truth" for r in rows) else "scale"
         print_json({"session": folder.name, "seed": seed, "pours": pours, "guard": guard, "scale": scale_class,
-                    "twin": twin or "",
-                    "scored_against": scored, "plot": str(plot) if plot else None,
-                    "results": [r.to_json() for r in rows]})
-        return
-    stdout.print(_table(rows, guard=guard, seed=seed, scale=scale_class))
-    stdout.print(f"trials: {folder}" + (f"   plot: {plot}" if plot else ""), style="dim")
+                    "twin": twin or "", "scored_against": scored, "plot": str(written) if written else None,
+                    **({"plot_error": plot_error} if plot_error else {}), "results": [r.to_json() for r in rows]})
+    else:
+        stdout.print(_table(rows, guard=guard, seed=seed, scale=scale_class))
+        stdout.print(f"trials: {folder}" + (f"   plot: {written}" if written else ""), style="dim")
+    if plot_error:
+        raise OperationFailed(plot_error)
 
 
 def _table(rows: list[evaluate.EvalRow], *, guard: bool, seed: int, scale: str) -> Table:

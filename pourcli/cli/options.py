@@ -74,6 +74,7 @@ def check_plot_path(path: Path, formats: tuple[str, ...] = PLOT_FORMATS) -> None
         raise BadInput(f"--plot {path}: the file must end in {', '.join(formats)}")
     folder = path.parent
     if not folder.is_dir():
-        raise BadInput(f"--plot {path}: the folder {folder} does not exist")
+        why = "is a file, not a folder" if folder.exists() else "does not exist"
+        raise BadInput(f"--plot {path}: {folder} {why}")
     if path.is_dir() or not os.access(folder, os.W_OK):
         raise BadInput(f"--plot {path}: cannot write there")

@@ -242,6 +242,8 @@ class RunState:
     @classmethod
     def load(cls, folder: Path) -> RunState | None:
         path = folder / STATE_FILE
+        if path.exists() and not path.is_file():
+            raise GsspError(f"{path} is not a file: a GSSP run state is one JSON file")
         if not path.is_file():
             return None
         try:

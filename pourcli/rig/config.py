@@ -45,6 +45,7 @@ import math
 import os
 import re
 import tomllib
+from collections.abc import Sequence
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -334,6 +335,20 @@ def _calibrations(raw: Any, path: Path) -> tuple[dict[str, ScaleCalibration], di
     return out, sim
 
 
+# A calibration's gain, in grams per raw unit: from an HX711's counts (~1e-3 g each for a 5 kg cell)
+# to a reading in kilograms (1000 g each), with a decade's margin either side.
+GAIN_RANGE = (1e-5, 1e4)
+MAX_COEFFICIENT = 1e6  # of any term: no scale has a larger one (and large raw values overflow with it)
+PLAUSIBLE = (f"the gain must be {GAIN_RANGE[0]:g} to {GAIN_RANGE[1]:g} g per raw unit, no coefficient beyond "
+             f"{MAX_COEFFICIENT:g}")
+
+
+def plausible_coefficients(coeffs: Sequence[float]) -> bool:
+    """A scale's raw -> grams polynomial: a gain too small reads as good as nothing (a pour would empty
+    the source), a coefficient too large overflows on a large raw value."""
+    return GAIN_RANGE[0] <= coeffs[1] <= GAIN_RANGE[1] and max(abs(c) for c in coeffs) <= MAX_COEFFICIENT
+
+
 def _sim_calibrations(section: dict[str, Any], path: Path) -> dict[str, ScaleCalibration]:
     """`[calibration.sim.CLASS]` tables, and a `[calibration.sim]` fit of before them (its `scale`)."""
     single = _single_sim_fit(section, path)
@@ -376,6 +391,9 @@ def _calibration(section: dict[str, Any], where: str, path: Path, scale_class: s
         # a scale that reads less (or nothing) for more load would let a pour run until the source is empty
         raise RigConfigError(f"{path}: {where} coefficients must read more grams for more load (the second, "
                              f"the gain, must be positive; got {coeffs}): calibrate again with `pour calibrate`")
+    if not plausible_coefficients(coeffs):
+        raise RigConfigError(f"{path}: {where} coefficients {coeffs} are no scale's ({PLAUSIBLE}): "
+                             "calibrate again with `pour calibrate`")
     return ScaleCalibration(tuple(float(c) for c in coeffs), str(section.get("fitted_at", "")),
                             str(section.get("note", "")), scale_class)
 

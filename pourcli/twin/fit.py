@@ -25,7 +25,7 @@ import numpy as np
 from scipy.optimize import OptimizeResult, minimize, minimize_scalar
 
 from pourcli.containers import Container, Material
-from pourcli.errors import BadInput
+from pourcli.errors import BadInput, OperationFailed
 from pourcli.rig.sim.motor import SimMotor
 from pourcli.rig.sim.rig import SimRigConfig
 from pourcli.rig.sim.scale import SCALE_CLASSES
@@ -60,7 +60,11 @@ MAX_RELATIVE_RMS = 0.15
 
 
 class TwinError(BadInput):
-    """Trials that cannot make a twin, or a fit that did not converge (exit code 2)."""
+    """Trials that cannot make a twin, or whose best fit still misses them (exit code 2)."""
+
+
+class TwinFitFailed(OperationFailed):
+    """The fit did not converge within its budget of physics runs (exit code 1)."""
 
 
 @dataclass(frozen=True)
@@ -256,7 +260,8 @@ def fit(
                             "maxfev": max_evaluations})
     fitted: TwinParams = state.get("params", base)
     if not res.success or not math.isfinite(state["best"]):
-        raise TwinError(f"the fit did not converge within {max_evaluations} evaluations ({res.message.strip()})")
+        raise TwinFitFailed(f"the fit did not converge within {max_evaluations} evaluations "
+                            f"({res.message.strip()}); give it more with --max-evaluations")
     train_rms = math.sqrt(np.mean([predict(r, replay_load(r, fitted), fitted).rms_g ** 2 for r in train]))
     scale_of_pours = float(np.mean([r.poured_g for r in train]))
     if train_rms > max(2.0, MAX_RELATIVE_RMS * scale_of_pours):

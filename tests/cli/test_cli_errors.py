@@ -334,3 +334,43 @@ def test_no_dashboard_without_a_keyboard(monkeypatch):
     assert not gssp_cli._watching(json=False, no_tui=False)
     monkeypatch.setattr("sys.stdin", Tty())
     assert output.can_show_dashboard() and gssp_cli._watching(json=False, no_tui=False)
+
+
+def test_a_plot_that_cannot_be_written_after_the_pours_keeps_the_table(pour_cli, workspace, monkeypatch):
+    from pourcli import evaluate
+
+    def disk_full(rows, path):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(evaluate, "plot", disk_full)
+    args = ("eval", "--pours", "2", "--policy", "pid", "--plot", str(workspace / "x.png"))
+    code, out, err = pour_cli(*args)
+    assert code == 1 and "Errors of pouring" in out and "pid" in out
+    assert "cannot write it (No space left on device); the table stands, trials in " in one_line(err)
+    code, out, err = pour_cli(*args, "--json")
+    doc = json.loads(out)
+    assert code == 1 and doc["plot"] is None and "No space left on device" in doc["plot_error"]
+    assert len(doc["results"]) == 1 and len(doc["results"][0]["pours"]) == 2
+
+
+def test_files_where_folders_belong_and_unwritable_places_are_one_line(pour_cli, workspace):
+    code, out, _ = pour_cli(*RUN, "--session", "s", "--json")
+    assert code == 0
+    (workspace / "afile").write_text("")
+    for args, code_wanted, words in (
+        (("export", "s", str(workspace / "afile" / "x.h5")), 2, "afile is a file, not a folder"),
+        (("eval", "--pours", "1", "--policy", "pid", "--plot", str(workspace / "afile" / "x.png")), 2,
+         "afile is a file, not a folder"),
+    ):
+        code, _, err = pour_cli(*args)
+        assert code == code_wanted and words in one_line(err), err
+    (workspace / "sessions" / "g" / "gssp-state.json").mkdir(parents=True)
+    code, _, err = pour_cli("gssp", "--resume", "g")
+    assert code == 2 and "gssp-state.json is not a file" in one_line(err)
+
+
+def test_an_export_the_system_refuses_names_the_file_not_h5pys_temporary(pour_cli, workspace):
+    pour_cli(*RUN, "--session", "s")
+    code, _, err = pour_cli("export", "s", "/proc/pourcli-export.h5")
+    line = one_line(err)
+    assert code in (1, 2) and "/proc/pourcli-export.h5" in line and ".tmp-" not in line and "o_flags" not in line

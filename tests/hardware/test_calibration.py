@@ -115,6 +115,13 @@ def test_a_mass_that_reads_lighter_is_refused():
         cal.fit_response(tare, [_point(100.0, 200.0), _point(200.0, 150.0)], ScaleCalibration())
 
 
+def test_a_fit_no_scale_could_have_is_never_stored():
+    """Raw readings in micrograms per count (a wrong unit): a gain of 1e-6 g would read as almost nothing."""
+    tare = _point(0.0, 0.0)
+    with pytest.raises(cal.CalibrationError, match="is no scale's .*nothing stored"):
+        cal.fit_response(tare, [_point(100.0, 1e8)], ScaleCalibration())
+
+
 def test_drift_over_300_s_like_the_paper():
     rig = _sim(seed=3)
     d = cal.record_drift(cal.RigScale(rig), cal.LBF_G, 300.0, _placer(rig))

@@ -131,6 +131,9 @@ def test_learning_from_a_scale_without_its_calibration_is_flagged(tmp_path):
     ("[calibration.sim.ft-sensor]\ncoefficients = [0.0, -1.0]\n", "the gain, must be positive"),
     ("[calibration.sim.ft-sensor]\ncoefficients = [0.0, 0.0]\n", "the gain, must be positive"),
     ("[calibration.hardware]\ncoefficients = [5.0]\n", "the gain, must be positive"),
+    # a gain as good as no reading would pour the whole source; a huge term overflows
+    ("[calibration.sim.ft-sensor]\ncoefficients = [0.0, 1e-9]\n", "are no scale's \\(the gain must be"),
+    ("[calibration.hardware]\ncoefficients = [0.0, 1.0, 1e308]\n", "no coefficient beyond 1e\\+06"),
 ])
 def test_a_bad_class_in_a_calibration_is_bad_input(tmp_path, text, words):
     path = tmp_path / "rig.toml"

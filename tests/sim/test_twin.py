@@ -189,7 +189,7 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(pour_cli, workspace):
     assert not Path("/nonexistent/dir").exists()
     # a fit that does not converge within its budget
     code, _, err = pour_cli("twin", "fit", "real", "--container", "red-cup", "--out", "x", "--max-evaluations", "4")
-    assert code == 2 and err.strip().endswith(")") and "did not converge" in err
+    assert code == 1 and err.strip().endswith("give it more with --max-evaluations") and "did not converge" in err
     assert no_twin_written(workspace)
     # an existing twin is never overwritten
     write_twin("taken", TRUE)
