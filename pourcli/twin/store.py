@@ -3,6 +3,8 @@
 The file holds the fitted parameters, the default simulator's values they replace, the trials the
 twin came from (with content hashes, and which were held out) and the fit report. It is written to
 a temporary folder and renamed into place: a twin is complete or absent, and never overwritten.
+Loading checks the file's shape against what the commands read of it (`_DOC_SHAPE`), so a
+hand-edited twin is one `TwinStoreError` (listed as broken), not a crash in `pour twin list`.
 """
 
 from __future__ import annotations
