@@ -144,7 +144,7 @@ class _Loop:
     def _tick(self, phase: str, choose: Callable[[float, float], tuple[float, float]]) -> None:
         """Wait for tick i, read, filter, ask `choose(angle, weight)` for (omega_model, omega_cmd), send."""
         if self.abort is not None and self.abort.is_set():
-            raise PourInterrupted("aborted by the operator")
+            raise PourInterrupted(getattr(self.abort, "reason", "") or "aborted by the operator")
         clock = self.rig.clock
         scheduled = self.t0 + self.slip + self.i * self.dt
         clock.sleep_until(scheduled)
@@ -346,20 +346,22 @@ class _Loop:
 
 @contextmanager
 def _sigterm_interrupts() -> Iterator[None]:
-    """Turn SIGTERM into `PourInterrupted` for the duration of a pour (main thread only)."""
+    """Turn SIGTERM and SIGHUP into `PourInterrupted` for the duration of a pour (main thread only)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def handler(signum: int, frame: object) -> None:
-        interrupts.note("SIGTERM")  # the command ends with SIGTERM's exit code once the trial is written
-        raise PourInterrupted("terminated (SIGTERM)")
+        name = interrupts.name_of(signum)
+        interrupts.note(name)  # the command ends with that signal's exit code once the trial is written
+        raise PourInterrupted(interrupts.MESSAGES[name])
 
-    previous = os_signal.signal(os_signal.SIGTERM, handler)
+    previous = {signum: os_signal.signal(signum, handler) for signum in interrupts.TERMINATING}
     try:
         yield
     finally:
-        os_signal.signal(os_signal.SIGTERM, previous)
+        for signum, old in previous.items():
+            os_signal.signal(signum, old)
 
 
 def pour(

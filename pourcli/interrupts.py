@@ -1,10 +1,11 @@
-"""One interrupt rule for every command: Ctrl-C (SIGINT) and SIGTERM stop the work the same way.
+"""One interrupt rule for every command: Ctrl-C (SIGINT), SIGTERM and SIGHUP stop the work the same way.
 
-SIGTERM is turned into `Terminated`, a `KeyboardInterrupt`, so every place that keeps the work
-done so far on Ctrl-C (the pour loop brings the container upright and writes the trial, training
-keeps its model so far, GSSP stays resumable) does the same on SIGTERM. The signal that arrived is
-remembered, so that the command ends with the exit code of that signal (130 or 143) even when
-the work in progress handled the interrupt and finished normally.
+SIGTERM and SIGHUP (the terminal or the SSH session closed) are turned into `Terminated`, a
+`KeyboardInterrupt`, so every place that keeps the work done so far on Ctrl-C (the pour loop
+brings the container upright and writes the trial, training keeps its model so far, GSSP stays
+resumable) does the same on them: a closed terminal must never leave a container tilted. The
+signal that arrived is remembered, so that the command ends with the exit code of that signal
+(130, 143 or 129) even when the work in progress handled the interrupt and finished normally.
 """
 
 from __future__ import annotations
@@ -12,23 +13,34 @@ from __future__ import annotations
 import signal
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-EXIT_CODES = {"SIGINT": 130, "SIGTERM": 143}  # 128 + the signal number, as a shell reports it
-MESSAGES = {"SIGINT": "interrupted (Ctrl-C)", "SIGTERM": "terminated (SIGTERM)"}  # when nothing else says more
+EXIT_CODES = {"SIGINT": 130, "SIGTERM": 143, "SIGHUP": 129}  # 128 + the signal number, as a shell reports it
+MESSAGES = {"SIGINT": "interrupted (Ctrl-C)", "SIGTERM": "terminated (SIGTERM)",
+            "SIGHUP": "hung up (SIGHUP: the terminal closed)"}  # when nothing else says more
+TERMINATING = (signal.SIGTERM, signal.SIGHUP)  # stop as on Ctrl-C
 _received: list[str] = []
 
 
 class Terminated(KeyboardInterrupt):
-    """SIGTERM: stop as on Ctrl-C."""
+    """SIGTERM or SIGHUP: stop as on Ctrl-C."""
+
+    def __init__(self, name: str = "SIGTERM") -> None:
+        super().__init__(name)
+        self.name = name
 
     def __str__(self) -> str:
-        return "terminated (SIGTERM)"
+        return MESSAGES[self.name]
+
+
+def name_of(signum: int) -> str:
+    """"SIGINT", "SIGTERM" or "SIGHUP"."""
+    return signal.Signals(signum).name
 
 
 def note(name: str) -> None:
-    """Remember that the signal `name` ("SIGINT" | "SIGTERM") asked the process to stop."""
+    """Remember that the signal `name` ("SIGINT" | "SIGTERM" | "SIGHUP") asked the process to stop."""
     if name not in _received:
         _received.append(name)
 
@@ -52,34 +64,41 @@ def _on_sigint(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
-def _on_sigterm(signum: int, frame: object) -> None:
-    note("SIGTERM")
-    raise Terminated
+def _on_terminating(signum: int, frame: object) -> None:
+    note(name_of(signum))
+    raise Terminated(name_of(signum))
 
 
 def _just_note(signum: int, frame: object) -> None:
-    note("SIGTERM" if signum == signal.SIGTERM else "SIGINT")
+    note(name_of(signum))
 
 
 @contextmanager
-def _handlers(on_sigint, on_sigterm) -> Iterator[bool]:
-    """SIGINT and SIGTERM handled so while inside, then as before; yields whether they are (main thread only)."""
+def _handlers(handlers: dict[int, Callable[[int, object], None]]) -> Iterator[bool]:
+    """The signals handled so while inside, then as before; yields whether they are (main thread only)."""
     if threading.current_thread() is not threading.main_thread():
         yield False
         return
-    previous = signal.signal(signal.SIGINT, on_sigint), signal.signal(signal.SIGTERM, on_sigterm)
+    previous = {signum: signal.signal(signum, handler) for signum, handler in handlers.items()}
     try:
         yield True
     finally:
-        signal.signal(signal.SIGINT, previous[0])
-        signal.signal(signal.SIGTERM, previous[1])
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 @contextmanager
-def deferred() -> Iterator[None]:
-    """While inside, SIGINT and SIGTERM are only noted (`received`), not raised: for an event loop
-    (the dashboard) that polls for them, since an interrupt raised inside it tears its tasks apart."""
-    with _handlers(_just_note, _just_note):
+def deferred(on_hangup: Callable[[], None] | None = None) -> Iterator[None]:
+    """While inside, SIGINT, SIGTERM and SIGHUP are only noted (`received`), not raised: for an event
+    loop (the dashboard) that polls for them, since an interrupt raised inside it tears its tasks
+    apart. `on_hangup` is called on SIGHUP, too: the terminal is gone, and a screen drawn on it may
+    block for good, so the loop would never poll again."""
+    def hangup(signum: int, frame: object) -> None:
+        note("SIGHUP")
+        if on_hangup is not None:
+            on_hangup()
+
+    with _handlers({signal.SIGINT: _just_note, signal.SIGTERM: _just_note, signal.SIGHUP: hangup}):
         yield
 
 
@@ -99,9 +118,9 @@ def _unraisable(hook):
 
 @contextmanager
 def installed() -> Iterator[None]:
-    """Route SIGINT and SIGTERM through the rule above while inside (main thread only)."""
+    """Route SIGINT, SIGTERM and SIGHUP through the rule above while inside (main thread only)."""
     reset()
-    with _handlers(_on_sigint, _on_sigterm) as routed:
+    with _handlers({signal.SIGINT: _on_sigint} | {signum: _on_terminating for signum in TERMINATING}) as routed:
         if not routed:
             yield
             return

@@ -24,6 +24,7 @@ from collections.abc import Callable
 from contextlib import suppress
 from typing import Any
 
+from pourcli import interrupts
 from pourcli.control import TickRecord
 from pourcli.errors import BadInput, JobFailed
 from pourcli.stream import JobFinished, LiveRecord
@@ -34,6 +35,26 @@ _FINAL_PUT_TIMEOUT_S = 30.0
 
 
 JobFunction = Callable[..., Any]  # fn(job, *, on_tick, abort) -> value
+_REASON_BYTES = 120
+
+
+class AbortRequest:
+    """The child's `abort`: an event (`is_set`, as a `threading.Event`) and why it was set."""
+
+    def __init__(self, event: Any, reason: Any) -> None:
+        self._event, self._reason = event, reason
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+    @property
+    def reason(self) -> str:
+        """Why the pour was stopped ("" until `LiveJob.abort` or a signal said)."""
+        return self._reason.value.decode(errors="replace")
+
+
+def _set_reason(reason: Any, text: str) -> None:
+    reason.value = text.encode()[:_REASON_BYTES - 1]
 
 
 class _Sender:
@@ -72,19 +93,26 @@ class KeyInbox:
                 return out
 
 
-def _child_main(fn: JobFunction, job: Any, q: Any, abort: Any, quiet: bool, keys: Any) -> None:
+def _child_main(fn: JobFunction, job: Any, q: Any, abort: Any, reason: Any, quiet: bool, keys: Any) -> None:
     """Entry point of the child process."""
     if quiet:  # the dashboard owns the terminal: a stray warning would tear the screen
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, 1)
         os.dup2(devnull, 2)
-    # Ctrl-C in the terminal reaches the whole process group: here it becomes an abort, so the
-    # loop brings the container upright and writes the trial instead of dying mid-pour.
-    signal.signal(signal.SIGINT, lambda signum, frame: abort.set())
+    # Ctrl-C in the terminal reaches the whole process group, and so does the SIGHUP of a terminal
+    # that closed: here each becomes an abort, so the loop brings the container upright and writes
+    # the trial instead of dying mid-pour.
+    def on_signal(signum: int, frame: object) -> None:
+        if not abort.is_set():
+            _set_reason(reason, interrupts.MESSAGES[interrupts.name_of(signum)])
+            abort.set()
+
+    for signum in (signal.SIGINT, *interrupts.TERMINATING):
+        signal.signal(signum, on_signal)
     send = _Sender(q)
     extra = {} if keys is None else {"keys": KeyInbox(keys)}
     try:
-        final = JobFinished(value=fn(job, on_tick=send, abort=abort, **extra))
+        final = JobFinished(value=fn(job, on_tick=send, abort=AbortRequest(abort, reason), **extra))
     except BadInput as e:
         final = JobFinished(error=str(e), bad_input=True)
     except Exception as e:  # reported to the parent as one line, not a traceback on a torn screen
@@ -101,9 +129,10 @@ class LiveJob:
         ctx = mp.get_context("spawn")
         self._queue = ctx.Queue(maxsize=queue_size)
         self._abort = ctx.Event()
+        self._reason = ctx.Array("c", _REASON_BYTES)
         self._keys = ctx.Queue(maxsize=KEY_QUEUE_SIZE) if keys else None
-        self._process = ctx.Process(target=_child_main, args=(fn, job, self._queue, self._abort, quiet, self._keys),
-                                    name="pour-loop", daemon=True)
+        self._process = ctx.Process(target=_child_main, name="pour-loop", daemon=True,
+                                    args=(fn, job, self._queue, self._abort, self._reason, quiet, self._keys))
         self.finished: JobFinished | None = None
         self._process.start()
 
@@ -116,9 +145,12 @@ class LiveJob:
     def pid(self) -> int | None:
         return self._process.pid
 
-    def abort(self) -> None:
-        """Ask the loop to stop: it brings the container upright and writes the trial (aborted)."""
-        self._abort.set()
+    def abort(self, reason: str = "") -> None:
+        """Ask the loop to stop: it brings the container upright and writes the trial (aborted,
+        for `reason`: the operator's abort when none is given)."""
+        if not self._abort.is_set():
+            _set_reason(self._reason, reason)
+            self._abort.set()
 
     def send_key(self, name: str) -> None:
         """Forward a key press to the job's `keys()`; dropped if the job is not reading them."""

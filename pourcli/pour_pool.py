@@ -90,8 +90,8 @@ def stop_workers() -> None:
 
 def _ignore_stop_signals() -> None:
     """The parent decides when to stop; a worker's pour is never half-done by a signal to the group."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, signal.SIG_IGN)
 
 
 def _pour_one(policy: Policy, task: PourTask, seed: int, rig_settings: RigSettings, loop: LoopConfig,

@@ -57,7 +57,7 @@ class FakeSource:
             self.finish = False
         return out
 
-    def abort(self) -> None:
+    def abort(self, reason: str = "") -> None:
         self.aborts += 1
         self.records = []  # the loop stops ticking the plots once it turns back upright
 

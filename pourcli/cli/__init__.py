@@ -6,7 +6,7 @@ torch, and plain option values are checked without pydantic (`values`). Help is 
 layout (`rich_markup_mode=None`): typer's rich help imports markdown, syntax highlighting and
 tracebacks (~110 modules, a third of `pour --help`'s CPU time) for panels. `main` turns every
 expected error into one line on stderr: exit code 2 for bad input (usage errors included), 1
-for a failed operation, 130 for Ctrl-C and 143 for SIGTERM (`pourcli.interrupts`). With
+for a failed operation, 130 for Ctrl-C, 143 for SIGTERM and 129 for SIGHUP (`pourcli.interrupts`). With
 `--json` a failure also prints one JSON document on stdout, `{"error": ..., "exit_code": ...}`,
 so that a script never parses nothing.
 """
@@ -151,9 +151,9 @@ def main(argv: list[str] | None = None) -> None:
         if code == 130:  # typer's answer to a bare KeyboardInterrupt (raised without a signal, too)
             interrupts.note("SIGINT")
         signal_code = interrupts.exit_code()
-    if signal_code is not None:  # Ctrl-C or SIGTERM arrived: that decides the exit code
+    if signal_code is not None:  # Ctrl-C, SIGTERM or SIGHUP arrived: that decides the exit code
         code = signal_code
-    if signal_code is not None and code in (130, 143) and not message:  # an interrupt nobody reported
+    if signal_code is not None and code in interrupts.EXIT_CODES.values() and not message:  # nobody reported it
         message = f"pour: {interrupts.MESSAGES[interrupts.received() or 'SIGINT']}"
     if message:
         print(message, file=sys.stderr)
@@ -170,7 +170,7 @@ def main(argv: list[str] | None = None) -> None:
 def _outcome(args: list[str]) -> tuple[int, str, dict]:
     """(exit code, the one line to print on stderr or "", what was done) of `pour ARGS`.
 
-    Exit codes: 0 done, 1 an operation failed, 2 bad input, 130 Ctrl-C, 143 SIGTERM.
+    Exit codes: 0 done, 1 an operation failed, 2 bad input, 130 Ctrl-C, 143 SIGTERM, 129 SIGHUP.
     """
     try:
         # Outside standalone mode a command's `typer.Exit(n)` comes back as the return value.

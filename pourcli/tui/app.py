@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from contextlib import suppress
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar, NoReturn, Protocol
 
 import numpy as np
 from textual.app import App, ComposeResult
@@ -29,7 +29,7 @@ from textual.widgets import Footer, Static
 from pourcli import interrupts
 from pourcli.control import TickRecord
 from pourcli.jobs import pour_job
-from pourcli.live import JobFunction, start
+from pourcli.live import JobFunction, LiveJob, start
 from pourcli.pouring import PourResult
 from pourcli.stream import JobFinished, JobStatus, LiveRecord, PourContext, Prompt
 from pourcli.tui.replay import ReplaySource
@@ -41,6 +41,7 @@ from pourcli.workflow import PourJob, build_task
 FPS = 40.0  # polls per second; ~35 redraws/s reached in a 160x50 tmux (bench/bench_tui.py)
 STATUS_HZ = 5.0  # the panel's figures change slowly; each update re-lays out the screen (~10 ms)
 MIN_SIZE = (60, 18)  # below this the plots are unreadable: a message instead
+HANG_UP_WAIT_S = 60.0  # after a hang-up, for the job to bring the container upright and write its trial
 UI_NICENESS = 5  # the screen yields the CPU to the loop's process when both want it
 
 
@@ -57,7 +58,7 @@ def yield_cpu_to_loop() -> None:
 class RecordSource(Protocol):
     def drain(self) -> list[LiveRecord]: ...
 
-    def abort(self) -> None: ...
+    def abort(self, reason: str = "") -> None: ...
 
 
 class PourDashboard(App[JobFinished | None]):
@@ -198,12 +199,13 @@ class PourDashboard(App[JobFinished | None]):
         if self.finished is not None or self.aborting or self.replay:
             return
         self.aborting = True
-        self.source.abort()
+        signalled = interrupts.received()  # the trial says why: the operator's abort, or that signal
+        self.source.abort(interrupts.MESSAGES[signalled] if signalled else "")
         self.notify("abort requested: the container is turned back upright first")
         self.redraw()
 
     def _on_signal(self) -> None:
-        """A SIGINT or SIGTERM from outside: abort as Ctrl-C does, and close once the work is safe
+        """A SIGINT, SIGTERM or SIGHUP from outside: abort as Ctrl-C does, and close once the work is safe
         (nobody may be at the keyboard to press q)."""
         if self.replay or self.finished is not None:
             self.exit(self.finished)
@@ -300,7 +302,8 @@ def run_with_dashboard(job: Any, fn: JobFunction = pour_job, *, dashboard: type[
     live = start(fn, job, quiet=True, keys=keys)
     yield_cpu_to_loop()
     try:
-        with interrupts.deferred():  # the dashboard polls for them (PourDashboard.poll)
+        # The dashboard polls for the signals (PourDashboard.poll); a hang-up cannot wait for that.
+        with interrupts.deferred(on_hangup=lambda: _hung_up(live)):
             dashboard(live).run()
         if live.running:  # quit with ctrl+q mid-pour: abort, bring upright, keep the trial
             live.abort()
@@ -310,7 +313,17 @@ def run_with_dashboard(job: Any, fn: JobFunction = pour_job, *, dashboard: type[
     return live.value()
 
 
+def _hung_up(live: LiveJob | None = None) -> NoReturn:
+    """SIGHUP: the terminal closed, and Textual blocks for good drawing on it (its writer thread
+    dies and the queue to it fills), so the screen is never closed. The job's process brings the
+    container upright and writes the trial (it was told why); then this process ends at once."""
+    if live is not None:
+        live.abort(interrupts.MESSAGES["SIGHUP"])
+        live.close(timeout_s=HANG_UP_WAIT_S)
+    os._exit(interrupts.EXIT_CODES["SIGHUP"])
+
+
 def replay(paths: Sequence[Path], *, speed: float = 1.0) -> None:
     """Replay recorded trials in the dashboard (`pour view`)."""
-    with interrupts.deferred():
+    with interrupts.deferred(on_hangup=_hung_up):
         ReplayDashboard(ReplaySource(paths, speed=speed)).run()

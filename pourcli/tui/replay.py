@@ -90,7 +90,7 @@ class ReplaySource:
         out, self._pending = self._pending, []
         return out + self._ticks_until(self.head)
 
-    def abort(self) -> None:
+    def abort(self, reason: str = "") -> None:
         """A replay moves nothing: there is nothing to abort."""
 
     def toggle(self) -> None:

@@ -1,6 +1,6 @@
 """Issue 11.10: one interrupt rule for every command.
 
-Ctrl-C ends with exit code 130 and SIGTERM with 143, the work done so far is kept and said in one
+Ctrl-C ends with exit code 130, SIGTERM with 143 and SIGHUP with 129, the work done so far is kept and said in one
 line, and with --json the document of what was done says "status": "interrupted". The signals are
 real (sent to this process while `pour` runs in it, or to a `pour` child process).
 """
@@ -13,7 +13,7 @@ import signal
 import subprocess
 import sys
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +23,8 @@ from pourcli import sessions
 from pourcli.cli import run as run_cli
 from pourcli.cli import train as train_cli
 
-SIGNALS = [(signal.SIGINT, 130, "Ctrl-C"), (signal.SIGTERM, 143, "SIGTERM")]
+# SIGHUP: the terminal or the SSH session closed (it used to kill `pour` mid-pour, the container tilted)
+SIGNALS = [(signal.SIGINT, 130, "Ctrl-C"), (signal.SIGTERM, 143, "SIGTERM"), (signal.SIGHUP, 129, "SIGHUP")]
 
 
 @pytest.fixture()
@@ -116,7 +117,7 @@ def pour_process(home: Path, *args: str) -> subprocess.Popen:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGHUP, 129)])
 def test_a_pour_process_signalled_mid_pour_exits_with_the_signals_code(workspace, sig, code):
     """The console entry point itself, signalled from outside as a terminal or a supervisor would."""
     proc = pour_process(workspace, "run", "--target", "250", "--policy", "switch-slow", "--seed", "4",
@@ -275,3 +276,47 @@ def test_practice_interrupted_says_what_it_practised_as_a_finished_run_does(pour
     assert doc["status"] == "interrupted" and doc["exit_code"] == 143
     assert {"model", "container", "material", "seed", "plan", "mu_e", "sigma_e", "n_timed_out"} <= set(doc)
     assert doc["n"] == len(doc["practices"]) >= 1 and doc["model"] == "M0" and doc["container"] == "red-cup"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs a pseudo-terminal")
+def test_a_terminal_that_closes_mid_pour_leaves_the_container_upright_and_pour_exits(workspace):
+    """The dashboard on a pty; the pty closes (the terminal or SSH session went): SIGHUP.
+
+    Before, SIGHUP killed `pour` at once (nothing written, the container tilted); with the screen
+    gone Textual then blocked for good writing to it, so the process never ended."""
+    import fcntl
+    import termios
+    import threading
+
+    master, slave = os.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, b"\x28\x00\x78\x00\x00\x00\x00\x00")  # 40 rows, 120 columns
+
+    def controlling_terminal() -> None:
+        os.setsid()
+        fcntl.ioctl(0, termios.TIOCSCTTY, 0)
+
+    env = {**os.environ, "POUR_HOME": str(workspace), "PYTHONPATH": os.pathsep.join(sys.path), "TERM": "xterm"}
+    proc = subprocess.Popen([sys.executable, "-m", "pourcli", "run", "--target", "300", "--policy", "switch-slow",
+                             "--seed", "4", "--session", "h"], env=env, stdin=slave, stdout=slave, stderr=slave,
+                            preexec_fn=controlling_terminal)
+    os.close(slave)
+    screen = []
+
+    def drain() -> None:
+        with suppress(OSError):
+            while chunk := os.read(master, 65536):
+                screen.append(chunk)
+
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
+    deadline = time.monotonic() + 60
+    while b"pouring" not in b"".join(screen) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(3.0)  # the pour under way, tilted
+    os.close(master)  # the terminal is gone
+    assert proc.wait(timeout=90) == 129
+    (path,) = sessions.list_trials(workspace / "sessions" / "h")
+    trial = sessions.read_trial(path)
+    assert (trial.status, trial.status_reason) == ("aborted", "hung up (SIGHUP: the terminal closed)")
+    assert trial.angle_deg.max() > 8 and trial.angle_deg[-1] <= 1.0

@@ -22,7 +22,7 @@ def ticking_job(n: int, *, on_tick, abort) -> dict:
     on_tick(PourContext("red-cup", "water", "mL", 1.0, 100.0, "test"))
     for i in range(n):
         if abort.is_set():
-            return {"ticks": i, "aborted": True}
+            return {"ticks": i, "aborted": True, "reason": abort.reason}
         clock.sleep_until(i * 0.005)
         on_tick(TickRecord(i, i / 60, "pour", float(i), 0.0, 0.0, 1.0, 1.0, 0.0))
     return {"ticks": n, "aborted": False}
@@ -65,13 +65,38 @@ def test_abort_reaches_the_child_loop() -> None:
     assert value["aborted"] and value["ticks"] < 100_000
 
 
-def test_sigint_in_the_child_is_an_abort_not_a_crash() -> None:
+@pytest.mark.parametrize(("sig", "reason"), [(signal.SIGINT, "interrupted (Ctrl-C)"),
+                                             (signal.SIGHUP, "hung up (SIGHUP: the terminal closed)"),
+                                             (signal.SIGTERM, "terminated (SIGTERM)")])
+def test_a_stop_signal_in_the_child_is_an_abort_not_a_crash(sig, reason) -> None:
+    """The terminal's Ctrl-C, or its SIGHUP when it closes, reaches the loop's process too."""
     live = start(ticking_job, 100_000)
     while not any(isinstance(r, TickRecord) for r in live.drain()):
         time.sleep(0.01)
-    os.kill(live.pid, signal.SIGINT)
-    assert live.wait()["aborted"]
+    os.kill(live.pid, sig)
+    value = live.wait()
+    assert value["aborted"] and value["reason"] == reason
     live.close()
+
+
+def test_an_abort_carries_its_reason_into_the_trial(workspace) -> None:
+    """The dashboard aborting for a SIGTERM records that, not "aborted by the operator"."""
+    from pourcli.jobs import pour_job
+    from pourcli.rig.factory import RigSettings
+    from pourcli.sessions import read_trial
+    from pourcli.workflow import PourJob, PourRequest
+
+    job = PourJob(PourRequest(150.0, "red-cup", "water", 400.0), policy="switch-slow", seed=2,
+                  rig=RigSettings(realtime=True))
+    live = start(pour_job, job)
+    while not any(isinstance(r, TickRecord) and r.angle_deg > 5 for r in live.drain()):
+        time.sleep(0.01)
+    live.abort("terminated (SIGTERM)")
+    outcome = live.wait()
+    live.close()
+    trial = read_trial(outcome.summary["trial"])
+    assert (trial.status, trial.status_reason) == ("aborted", "terminated (SIGTERM)")
+    assert trial.angle_deg[-1] <= 1.0
 
 
 def test_a_full_queue_drops_records_and_never_blocks_the_producer() -> None:

@@ -35,8 +35,8 @@ class Tap:
         self.seen += out
         return out
 
-    def abort(self) -> None:
-        self.live.abort()
+    def abort(self, reason: str = "") -> None:
+        self.live.abort(reason)
 
 
 def test_a_watched_practice_announces_each_pour_with_its_label() -> None:
