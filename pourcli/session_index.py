@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Iterator
+from contextlib import suppress
 from dataclasses import fields
 from pathlib import Path
 from typing import IO
@@ -134,9 +135,11 @@ class _IndexWriter:
 
     def abandon(self) -> None:
         if self.file is not None:
-            self.file.close()
+            with suppress(OSError):
+                self.file.close()
             self.file = None
-        self.tmp.unlink(missing_ok=True)
+        with suppress(OSError):  # (on a read-only file system even a missing file's unlink fails: EROFS)
+            self.tmp.unlink(missing_ok=True)
 
 
 def session_listing(session: Path) -> Iterator[Entry]:

@@ -7,6 +7,7 @@ checked against the card before anything runs them.
 
 from __future__ import annotations
 
+import io
 import math
 import os
 import re
@@ -228,7 +229,11 @@ def _write_model(root: Path, card: ModelCard, state: Mapping[str, torch.Tensor |
     tmp.mkdir()
     try:
         tensors = {k: torch.as_tensor(v).detach().cpu().float().clone() for k, v in state.items()}
-        torch.save(tensors, tmp / WEIGHTS)
+        # Serialized in memory, written as plain bytes: torch.save onto a full disk raises a bare
+        # RuntimeError ("basic_ios::clear: iostream error"), a write an OSError that the caller rescues.
+        weights = io.BytesIO()
+        torch.save(tensors, weights)
+        (tmp / WEIGHTS).write_bytes(weights.getvalue())
         card.write(tmp / CARD)
         taken = ModelIdTaken(f"model {card.id!r} was created meanwhile by another process; choose another --out")
         if final.exists():

@@ -317,6 +317,30 @@ def test_a_model_that_cannot_reach_the_workspace_after_training_is_kept_elsewher
     assert load_model("R1").card.epochs_run == 2
 
 
+def test_a_full_disk_when_the_weights_are_written_rescues_the_model(no_shipped, workspace, tmp_path, monkeypatch):
+    """torch.save onto a full disk raised a bare RuntimeError: a traceback, and the model was lost."""
+    from pourcli.learn.registry import ModelRescued
+    from pourcli.learn.train import TrainConfig, train_model
+
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))
+    folder = workspace / "sessions" / "demos"
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        sessions.write_trial(folder, demo_trial(rng))
+    real, full = Path.write_bytes, []
+
+    def disk_full_in_the_workspace(self, data):
+        if full and self.is_relative_to(workspace):
+            raise OSError(28, "No space left on device", str(self))
+        return real(self, data)
+
+    monkeypatch.setattr(Path, "write_bytes", disk_full_in_the_workspace)
+    with pytest.raises(ModelRescued, match=r"No space left on device\); it is kept in"):
+        train_model([folder], model_id="R2", config=TrainConfig(epochs=2), on_epoch=lambda report: full.append(1))
+    assert (tmp_path / "state" / "pourcli" / "rescued" / "models" / "R2" / registry.WEIGHTS).is_file()
+    assert not (workspace / "models" / "R2").exists()
+
+
 def test_no_dashboard_without_a_keyboard(monkeypatch):
     """`pour run </dev/null` in a terminal drew a dashboard nobody could quit, spinning a core."""
     import io

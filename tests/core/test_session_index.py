@@ -276,3 +276,27 @@ def test_a_session_folder_that_cannot_be_read_is_listed_as_such(workspace: Path,
     assert b["n_trials"] == 1
     code, out, _ = pour_cli("sessions")
     assert code == 0 and "unreadable session folder" in out and "0001-eval.h5" in out
+
+
+def test_a_read_only_session_is_listed_in_full_without_an_index(session: Path, monkeypatch) -> None:
+    """On a read-only file system every write fails with EROFS, even the unlink of a missing file
+    (`missing_ok` does not cover it): the listing raised after its first lines."""
+    import builtins
+
+    real_open, real_unlink = builtins.open, Path.unlink
+
+    def read_only_open(file, mode="r", *args, **kwargs):
+        if "w" in mode and str(file).startswith(str(session)):
+            raise OSError(30, "Read-only file system", str(file))
+        return real_open(file, mode, *args, **kwargs)
+
+    def read_only_unlink(self, missing_ok=False):
+        if self.is_relative_to(session):
+            raise OSError(30, "Read-only file system", str(self))
+        return real_unlink(self, missing_ok=missing_ok)
+
+    monkeypatch.setattr(builtins, "open", read_only_open)
+    monkeypatch.setattr(Path, "unlink", read_only_unlink)
+    listed = session_listing(session)
+    assert names(listed) == ["0001-eval.h5", "0002-eval.h5", "0003-eval.h5"]
+    assert all(isinstance(t, TrialSummary) for t in listed) and not (session / INDEX_NAME).exists()
