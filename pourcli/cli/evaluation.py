@@ -26,6 +26,8 @@ def _split(values: list[str] | None, option: str) -> list[str]:
     ids = [v.strip() for value in values or [] for v in value.split(",") if v.strip()]
     if values is not None and not ids:
         raise JobError(f"{option} names no id: give ids separated by commas, or leave it out for its default")
+    if twice := next((i for k, i in enumerate(ids) if i in ids[:k]), None):
+        raise JobError(f"{option} names {twice} twice: each is evaluated once")
     return ids
 
 

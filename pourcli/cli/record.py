@@ -15,7 +15,7 @@ from rich.text import Text
 
 from pourcli import calibration as cal
 from pourcli import sessions
-from pourcli.cli.options import ScaleOpt, check_twin
+from pourcli.cli.options import ScaleOpt, check_twin, given
 from pourcli.cli.output import is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import TickRecord
@@ -288,6 +288,7 @@ class OperatorPlacer:
 
 
 def calibrate(
+    ctx: typer.Context,
     mass: Annotated[list[float] | None, typer.Option("--mass", help="A known mass in grams (repeatable).")] = None,
     rig: Annotated[str, typer.Option(help="sim or hardware.")] = "sim",
     model: Annotated[str, typer.Option(help="auto, linear or quadratic.")] = "auto",
@@ -315,6 +316,11 @@ def calibrate(
     if not (math.isfinite(tolerance) and tolerance > 0 and math.isfinite(settle_timeout) and settle_timeout > 0):
         raise BadInput("--tolerance and --settle-timeout must be positive")
     masses = cal.check_masses(mass) if mass else ()
+    if model == "quadratic" and len(masses) < 2:  # before the operator places a mass for nothing
+        raise BadInput("a quadratic fit needs at least two known masses (--mass, repeated)")
+    check_seed(seed)
+    if drift is None and given(ctx, "drift_mass"):
+        raise BadInput("--drift-mass is the load of --drift: give --drift SECONDS too")
     if drift is not None:
         if not math.isfinite(drift) or not 10 <= drift <= cal.MAX_DRIFT_S:
             raise BadInput(f"--drift takes 10 to {cal.MAX_DRIFT_S:g} seconds, got {drift:g}")
@@ -323,8 +329,8 @@ def calibrate(
                            f"got {drift_mass:g}")
     scale_class = resolve_scale_class(rig, scale, config)
     rig_config = load_rig_config(config)
-    if store and masses:
-        check_config_writable(config)  # before anything is measured: the fit must have somewhere to go
+    if store and masses:  # before anything is measured: the fit must have somewhere to go
+        check_config_writable(config, rig, scale_class or "")
     current = rig_config.calibration_for(rig, scale_class)
     rule = cal.SettleRule(tolerance_g=tolerance, timeout_s=settle_timeout)
     doc: dict = {"rig": rig, "scale": scale_class if rig == "sim" else rig_config.require_scale().protocol}

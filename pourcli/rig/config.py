@@ -241,10 +241,13 @@ def check_config_path(path: Path) -> None:
         raise RigConfigError(f"the rig configuration {path} is not a file (check --config or POUR_RIG_CONFIG)")
 
 
-def check_config_writable(path: str | Path | None) -> Path:
-    """The file a calibration will be stored in, checked before anything is measured."""
-    target = Path(path) if path is not None else default_config_path()
+def check_config_writable(path: str | Path | None, rig_kind: str = "sim", scale_class: str = "") -> Path:
+    """The file a calibration will be stored in, checked before anything is measured: writable,
+    and in a form the calibration's table can be rewritten in (a placeholder fit tried on it)."""
+    target = _calibration_file(path)
     check_config_path(target)
+    if target.is_file():
+        _with_calibration(_read_config_text(target), target, rig_kind, ScaleCalibration(scale_class=scale_class))
     folder = target.parent
     existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
     if existing is None or not existing.is_dir() or not os.access(existing, os.W_OK):
@@ -339,14 +342,30 @@ def _calibrations(raw: Any, path: Path) -> tuple[dict[str, ScaleCalibration], di
 # to a reading in kilograms (1000 g each), with a decade's margin either side.
 GAIN_RANGE = (1e-5, 1e4)
 MAX_COEFFICIENT = 1e6  # of any term: no scale has a larger one (and large raw values overflow with it)
+PLAUSIBLE_SPAN_G = 2000.0  # the loads a pour's scale reads about its zero: a receiver and what is poured
+MAX_NONLINEARITY = 0.5  # of the linear reading: the higher terms' share anywhere over that span
 PLAUSIBLE = (f"the gain must be {GAIN_RANGE[0]:g} to {GAIN_RANGE[1]:g} g per raw unit, no coefficient beyond "
-             f"{MAX_COEFFICIENT:g}")
+             f"{MAX_COEFFICIENT:g}, and within {PLAUSIBLE_SPAN_G:g} g of zero the reading must rise with the load "
+             f"and its higher terms stay under {MAX_NONLINEARITY:.0%} of the linear one")
 
 
 def plausible_coefficients(coeffs: Sequence[float]) -> bool:
     """A scale's raw -> grams polynomial: a gain too small reads as good as nothing (a pour would empty
-    the source), a coefficient too large overflows on a large raw value."""
-    return GAIN_RANGE[0] <= coeffs[1] <= GAIN_RANGE[1] and max(abs(c) for c in coeffs) <= MAX_COEFFICIENT
+    the source), a coefficient too large overflows on a large raw value, and a polynomial whose
+    higher terms dominate (or that falls) over the loads of a pour reads nonsense there."""
+    gain = coeffs[1]
+    if not (GAIN_RANGE[0] <= gain <= GAIN_RANGE[1] and max(abs(c) for c in coeffs) <= MAX_COEFFICIENT):
+        return False
+    def higher(raw: float) -> float:
+        return sum(c * raw**n for n, c in enumerate(coeffs) if n >= 2)
+
+    zero, half_span = -coeffs[0] / gain, PLAUSIBLE_SPAN_G / gain  # the raw reading of no load (about), the span
+    for k in range(-100, 101):
+        raw = zero + half_span * k / 100
+        slope = sum(n * c * raw ** (n - 1) for n, c in enumerate(coeffs) if n >= 1)
+        if slope <= 0 or abs(higher(raw) - higher(zero)) > MAX_NONLINEARITY * abs(gain * (raw - zero)):
+            return False
+    return True
 
 
 def _sim_calibrations(section: dict[str, Any], path: Path) -> dict[str, ScaleCalibration]:
@@ -373,7 +392,7 @@ def _single_sim_fit(section: dict[str, Any], path: Path) -> ScaleCalibration | N
         return None
     single = {k: v for k, v in section.items() if not isinstance(v, dict)}
     cls = single.get("scale", DEFAULT_SCALE_CLASS)
-    if cls not in SCALE_CLASSES:
+    if not isinstance(cls, str) or cls not in SCALE_CLASSES:
         raise RigConfigError(f"{path}: [calibration.sim] scale {cls!r} is not a scale class "
                              f"(known: {', '.join(SCALE_CLASSES)})")
     return _calibration(single, "[calibration.sim]", path, cls)
@@ -436,12 +455,38 @@ def save_calibration(rig_kind: str, calibration: ScaleCalibration, path: str | P
     `[calibration.sim.CLASS]`: the other classes keep theirs); the rest of the file (and its
     comments) is kept as it was. The file is replaced atomically. Returns its path.
     """
-    if rig_kind not in RIG_KINDS:
-        raise RigConfigError(f"unknown rig kind {rig_kind!r} (one of {', '.join(RIG_KINDS)})")
     if not calibration.coefficients or not all(math.isfinite(c) for c in calibration.coefficients):
         raise RigConfigError("a calibration needs finite coefficients")
-    path = Path(path) if path is not None else default_config_path()
-    text = path.read_text() if path.is_file() else ""
+    path = _calibration_file(path)
+    new_text = _with_calibration(_read_config_text(path) if path.is_file() else "", path, rig_kind, calibration)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        tmp.write_text(new_text)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _calibration_file(path: str | Path | None) -> Path:
+    """The rig configuration a calibration goes to; a symbolic link is followed (replacing the link
+    with a file would leave the file it names as it was)."""
+    target = Path(path) if path is not None else default_config_path()
+    return Path(os.path.realpath(target)) if target.is_symlink() else target
+
+
+def _read_config_text(path: Path) -> str:
+    try:
+        return path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise RigConfigError(f"cannot read the rig configuration {path}: {getattr(e, 'strerror', None) or e}") from None
+
+
+def _with_calibration(text: str, path: Path, rig_kind: str, calibration: ScaleCalibration) -> str:
+    """The configuration `text` with the calibration table of `rig_kind` replaced by `calibration`."""
+    if rig_kind not in RIG_KINDS:
+        raise RigConfigError(f"unknown rig kind {rig_kind!r} (one of {', '.join(RIG_KINDS)})")
     if rig_kind == "sim":
         scale_class = calibration.scale_class or DEFAULT_SCALE_CLASS
         single, tables = _stored_sim_calibrations(text, path)
@@ -456,15 +501,13 @@ def save_calibration(rig_kind: str, calibration: ScaleCalibration, path: str | P
         kept = _without_table(text, f"calibration.{rig_kind}").rstrip("\n")
         sections = [_calibration_lines(f"calibration.{rig_kind}", calibration)]
     new_text = "\n\n".join(([kept] if kept else []) + ["\n".join(lines) for lines in sections]) + "\n"
-    tomllib.loads(new_text)  # never write a file we could not read back
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
-        tmp.write_text(new_text)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+        tomllib.loads(new_text)  # never write a file we could not read back
+    except tomllib.TOMLDecodeError:
+        raise RigConfigError(f"{path}: its [calibration] is written with dotted keys or inline tables, which "
+                             "pourcli cannot rewrite: write each fit as a table, [calibration.hardware] or "
+                             "[calibration.sim.CLASS]") from None
+    return new_text
 
 
 def _calibration_lines(name: str, calibration: ScaleCalibration) -> list[str]:

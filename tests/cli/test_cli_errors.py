@@ -64,6 +64,10 @@ def nothing_written(workspace: Path) -> bool:
         (("calibrate", "--drift", "1e9"), "--drift takes 10 to 3600 seconds"),
         (("calibrate", "--drift", "60", "--drift-mass", "1e9"), "--drift-mass must be a positive number"),
         (("calibrate", "--mass", "1e9"), "beyond any scale"),
+        (("calibrate", "--mass", "100", "--seed", "-1", "--no-store"), "--seed must be between 0"),
+        (("calibrate", "--mass", "100", "--model", "quadratic"), "a quadratic fit needs at least two known masses"),
+        (("calibrate", "--mass", "100", "--drift-mass", "200"), "--drift-mass is the load of --drift"),
+        (("eval", "--pours", "1", "--model", "M0,M0"), "--model names M0 twice"),
         # contradictions and empty values are refused, never silently resolved
         (("run", "--target", "100", "--policy", "pid", "--model", "T1"), "name two policies: give one"),
         (("eval", "--pours", "1", "--model", ","), "--model names no id"),
@@ -398,3 +402,23 @@ def test_an_export_the_system_refuses_names_the_file_not_h5pys_temporary(pour_cl
     code, _, err = pour_cli("export", "s", "/proc/pourcli-export.h5")
     line = one_line(err)
     assert code in (1, 2) and "/proc/pourcli-export.h5" in line and ".tmp-" not in line and "o_flags" not in line
+
+
+def test_a_calibration_written_in_a_form_pourcli_cannot_rewrite_is_refused_before_measuring(pour_cli, tmp_path):
+    config = tmp_path / "rig.toml"
+    for text in ("calibration.sim.ft-sensor.coefficients = [0.0, 1.0]\n",
+                 "[calibration]\nsim = { ft-sensor = { coefficients = [0.0, 1.0] } }\n"):
+        config.write_text(text)
+        code, out, err = pour_cli("calibrate", "--mass", "100", "--config", str(config))
+        assert code == 2 and "dotted keys or inline tables" in one_line(err) and "raw" not in err  # nothing measured
+        assert config.read_text() == text
+
+
+def test_a_calibration_stored_through_a_link_updates_the_file_it_names(pour_cli, tmp_path):
+    real = tmp_path / "real.toml"
+    real.write_text("[sim]\n")
+    link = tmp_path / "link.toml"
+    link.symlink_to(real)
+    code, _, err = pour_cli("calibrate", "--mass", "100", "--mass", "300", "--config", str(link))
+    assert code == 0, err
+    assert link.is_symlink() and "[calibration.sim.ft-sensor]" in real.read_text()

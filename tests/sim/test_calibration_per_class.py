@@ -134,6 +134,11 @@ def test_learning_from_a_scale_without_its_calibration_is_flagged(tmp_path):
     # a gain as good as no reading would pour the whole source; a huge term overflows
     ("[calibration.sim.ft-sensor]\ncoefficients = [0.0, 1e-9]\n", "are no scale's \\(the gain must be"),
     ("[calibration.hardware]\ncoefficients = [0.0, 1.0, 1e308]\n", "no coefficient beyond 1e\\+06"),
+    # higher terms that swamp the linear one over a pour's loads read nonsense (-117 L for a pour)
+    ("[calibration.sim.ft-sensor]\ncoefficients = [0, 1, 1000]\n", "higher terms stay under 50%"),
+    ("[calibration.sim.ft-sensor]\ncoefficients = [0, 1, 1e-300, 1e6]\n", "higher terms stay under 50%"),
+    ("[calibration.sim.ft-sensor]\ncoefficients = [0, 1, -1e-3]\n", "must rise with the load"),
+    ('[calibration.sim]\ncoefficients = [0.0, 1.0]\nscale = ["x"]\n', "scale \\['x'\\] is not a scale class"),
 ])
 def test_a_bad_class_in_a_calibration_is_bad_input(tmp_path, text, words):
     path = tmp_path / "rig.toml"
