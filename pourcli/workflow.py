@@ -107,6 +107,18 @@ def _default_fill(fill_ml: float, material: Material) -> float:
     return fill_ml if material.unit == "mL" else round(fill_ml * material.density_g_per_ml, -1)
 
 
+def _rig_of(rig: RigSettings) -> tuple[str | None, str]:
+    """(scale class, twin) of the rig a pour runs on, as a GSSP card records its own; (None, "") on
+    hardware, whose models all practised on the simulated rig."""
+    if rig.kind != "sim":
+        return None, ""
+    if rig.twin:
+        return None, rig.twin  # a twin brings its own scale
+    from pourcli.rig.config import resolve_scale_class
+
+    return resolve_scale_class("sim", rig.scale, rig.config), ""
+
+
 def named_policy(policy: str | None = None, model: str | None = None) -> Policy:
     """The baseline named `policy`, else the learned model `model` (an id: no selection here)."""
     if policy is not None:
@@ -133,7 +145,7 @@ def build_policy(job: PourJob, task: PourTask, notes: list[str] | None = None) -
     notes = notes if notes is not None else []
     model_id = job.model
     if model_id in (None, "auto"):
-        model_id, why = registry.select_model(task.container.id, task.material.id)
+        model_id, why = registry.select_model(task.container.id, task.material.id, *_rig_of(job.rig))
         if model_id is None:
             notes.append(f"{why}: pouring with the baseline {DEFAULT_BASELINE}")
             return make_baseline(DEFAULT_BASELINE)

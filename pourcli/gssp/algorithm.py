@@ -268,6 +268,7 @@ def _fine_tune(
         "practice_mean_error": it.mean_error,
         "unit": unit,
         "twin": cfg.twin or "",  # the twin's rig the practices were poured on ("" for the default simulator)
+        "scale": cfg.scale,  # the simulated scale's class they were read by
     }
     config = TrainConfig(epochs=cfg.epochs, lr=cfg.lr, seed=cfg.seed)
     # (renumber: another run in the workspace may save a model under the planned id meanwhile)

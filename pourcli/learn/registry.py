@@ -263,21 +263,31 @@ def _gssp_mu_e(card: ModelCard, which: str) -> float:
     return float(value) if value is not None else math.nan
 
 
-def select_model(container: str, material: str) -> tuple[str | None, str]:
-    """The model `--model auto` pours with: the one GSSP specialized for this container and material.
+MIN_SELECTION_POURS = 10  # an evaluation on fewer pours is too noisy to rank models by
 
-    A candidate is a model fine-tuned for (container, material) whose GSSP evaluation beat its base
-    model on the same amounts (intermediate models of a gradual run are not evaluated, so they are
-    never picked); the lowest evaluated error wins, the newest among equals. Without one it is the
-    default model; (None, why) when there is no learned model at all.
+
+def select_model(container: str, material: str, scale: str | None = None, twin: str = "") -> tuple[str | None, str]:
+    """The model `--model auto` pours with: the one GSSP specialized for this container and material
+    on this rig.
+
+    A candidate is a model fine-tuned for (container, material) on the same rig (the twin it
+    practised on, `""` for none, and the simulated scale class; `scale` None: any, as on hardware,
+    and a card from before the class was recorded matches any) whose GSSP evaluation, on at least
+    `MIN_SELECTION_POURS` pours, beat its base model on the same amounts (intermediate models of a
+    gradual run are not evaluated, so they are never picked); the lowest evaluated error wins, the
+    newest among equals. Without one it is the default model; (None, why) when there is no learned
+    model at all.
     """
     candidates = []
     for entry in list_models():
         card = entry.card
         if card is None or card.gssp.get("container") != container or card.gssp.get("material") != material:
             continue
-        if _gssp_mu_e(card, "after") < _gssp_mu_e(card, "before"):  # False when either is missing
-            candidates.append(card)
+        if card.gssp.get("twin", "") != twin or scale is not None and (card.gssp.get("scale") or scale) != scale:
+            continue
+        evaluated = min((card.gssp.get(k) or {}).get("n", 0) for k in ("before", "after"))
+        if evaluated >= MIN_SELECTION_POURS and _gssp_mu_e(card, "after") < _gssp_mu_e(card, "before"):
+            candidates.append(card)  # (False when either error is missing)
     if candidates:
         candidates.sort(key=lambda c: c.created_at, reverse=True)  # newest first among equals (stable sort)
         card = min(candidates, key=lambda c: _gssp_mu_e(c, "after"))

@@ -82,6 +82,32 @@ def test_the_selector_picks_the_specialized_model_that_beat_its_base() -> None:
     assert registry.select_model("wine-bottle", "syrup")[0] == "M0"
 
 
+def test_the_selector_keeps_to_the_rig_a_model_practised_on_and_to_a_fair_evaluation() -> None:
+    """A model fine-tuned on a twin, or on another scale class, is no specialist of this rig; an
+    evaluation of 3 pours ranks by luck."""
+    save("M0")
+    save("M1", "M0", {**specialized("red-cup", 5.0, 1.0), "twin": "tw5"}, created="2025-01-02")
+    save("M2", "M0", {**specialized("red-cup", 5.0, 2.0), "scale": "lab-balance"}, created="2025-01-03")
+    lucky = specialized("red-cup", 5.0, 0.5)
+    lucky["after"]["n"] = lucky["before"]["n"] = 3
+    save("M3", "M0", lucky, created="2025-01-04")
+    assert registry.select_model("red-cup", "water", "ft-sensor")[0] == "M0"
+    assert registry.select_model("red-cup", "water", "lab-balance")[0] == "M2"
+    assert registry.select_model("red-cup", "water", None, twin="tw5")[0] == "M1"
+    save("M4", "M0", specialized("red-cup", 5.0, 3.0), created="2025-01-05")  # before scales were recorded
+    assert registry.select_model("red-cup", "water", "ft-sensor")[0] == "M4"
+    assert registry.select_model("red-cup", "water", "lab-balance")[0] == "M2"  # (2.0 beats 3.0)
+
+
+def test_pour_run_picks_the_specialist_of_its_own_rig(pour_cli, workspace) -> None:
+    save("M0")
+    save("M2", "M0", {**specialized("red-cup", 5.0, 2.0), "scale": "lab-balance"}, created="2025-01-03")
+    code, out, err = pour_cli("run", "--target", "50", "--seed", "1", "--json")
+    assert code in (0, 1) and json.loads(out)["model"] == "M0", err
+    code, out, err = pour_cli("run", "--target", "50", "--seed", "1", "--scale", "lab-balance", "--json")
+    assert json.loads(out)["model"] == "M2" and "fine-tuned by GSSP for red-cup" in err
+
+
 def test_range_warning_names_the_features_outside_and_suggests_gssp() -> None:
     lib = load_library()
     norm = Normalization(mean=(0.0,) * N_FEATURES, std=(1.0,) * N_FEATURES)
