@@ -272,6 +272,7 @@ def _parse(data: dict[str, Any], path: Path) -> RigConfig:
         _check(0 <= motor.return_delay_us <= 508, path, "[motor] return_delay_us must be 0..508")
         _check(0 < motor.sdk_latency_ms <= 100, path, "[motor] sdk_latency_ms must be in (0, 100]")
         _check(0 <= motor.watchdog_ms <= 127 * 20, path, "[motor] watchdog_ms must be 0..2540 (0 = off)")
+        _check("://" not in motor.port, path, "[motor] port: the Dynamixel SDK opens a serial device, not a URL")
     if scale is not None:
         _check(scale.protocol in SCALE_PROTOCOLS, path, f"[scale] protocol must be one of {', '.join(SCALE_PROTOCOLS)}")
         _check(scale.baud > 0 and scale.stale_s > 0, path, "[scale] baud and stale_s must be > 0")
@@ -279,13 +280,21 @@ def _parse(data: dict[str, Any], path: Path) -> RigConfig:
         kinds = ", ".join(ANGLE_SOURCE_KINDS)
         _check(angle.kind in ANGLE_SOURCE_KINDS, path, f"[angle_source] kind must be one of {kinds}")
         _check(angle.direction in (0, 1, -1), path, "[angle_source] direction must be 1 or -1")
+    for name, section in (("motor", motor), ("scale", scale)):  # (an angle source's "" is the motor's port)
+        _check(section is None or bool(section.port.strip()), path, f"[{name}] port must name the device")
     loop = _section(LoopSettings, data.get("loop"), "loop", path) or LoopSettings()
-    _check(loop.overrun_ms > 0, path, "[loop] overrun_ms must be > 0")
+    # Past these a late tick is never late, or a drift never too far: the overrun fault switched off.
+    _check(0 < loop.overrun_ms <= MAX_OVERRUN_MS, path, f"[loop] overrun_ms must be in (0, {MAX_OVERRUN_MS:g}]")
+    _check(0 < loop.max_drift_deg <= MAX_DRIFT_DEG, path, f"[loop] max_drift_deg must be in (0, {MAX_DRIFT_DEG:g}]")
     sim = _section(SimSettings, data.get("sim"), "sim", path) or SimSettings()
     _check(sim.scale in SCALE_CLASSES, path,
            f"[sim] scale {sim.scale!r} is not a scale class (known: {', '.join(SCALE_CLASSES)})")
     calibrations, sim_calibrations = _calibrations(data.get("calibration", {}), path)
     return RigConfig(motor, scale, angle, calibrations, path, loop, sim, sim_calibrations)
+
+
+MAX_OVERRUN_MS = 1000.0  # a tick a second late is an overrun on any rig
+MAX_DRIFT_DEG = 30.0  # a container may have drifted this far unwatched: a fault, whatever the rig
 
 
 def _section(cls: type, raw: Any, name: str, path: Path) -> Any:

@@ -55,6 +55,13 @@ def test_full_config_parses(tmp_path):
         ("[motor\n", "not valid TOML"),
         ("[calibration.hardware]\ncoefficients = []\n", "non-empty list"),
         ("[calibration.robot]\ncoefficients = [0, 1]\n", "rig kind"),
+        ("[motor]\nport = ''\n", "port must name the device"),
+        ("[scale]\nport = ' '\n", "port must name the device"),
+        ("[motor]\nport = 'socket://rig:4000'\n", "the Dynamixel SDK opens a serial device, not a URL"),
+        # limits past which the overrun fault is switched off
+        ("[loop]\noverrun_ms = 1e308\n", "overrun_ms must be in \\(0, 1000\\]"),
+        ("[loop]\nmax_drift_deg = -1\n", "max_drift_deg must be in \\(0, 30\\]"),
+        ("[loop]\nmax_drift_deg = 1e9\n", "max_drift_deg must be in"),
     ],
 )
 def test_bad_config_is_one_clear_error(tmp_path, text, message):

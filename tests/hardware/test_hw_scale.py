@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import select
+import socket
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -69,6 +75,52 @@ def test_mt_sics_streams_timestamped_samples_at_its_real_rate():
             scale.close()
         assert emu.commands[-1] == "@"  # the stream is stopped on close
         assert not emu.streaming
+
+
+@contextmanager
+def network_serial_server(port: str) -> Iterator[str]:
+    """A ser2net-like server: one TCP client's bytes relayed to and from the device on `port`; yields its URL."""
+    server = socket.create_server(("127.0.0.1", 0))
+    stop = threading.Event()
+
+    def relay() -> None:
+        conn, _ = server.accept()
+        fd = os.open(port, os.O_RDWR | os.O_NOCTTY)
+        try:
+            while not stop.is_set():
+                ready, _, _ = select.select([conn, fd], [], [], 0.05)
+                if conn in ready:
+                    if not (data := conn.recv(4096)):
+                        return
+                    os.write(fd, data)
+                if fd in ready:
+                    conn.sendall(os.read(fd, 4096))
+        finally:
+            os.close(fd)
+            conn.close()
+
+    thread = threading.Thread(target=relay, daemon=True)
+    thread.start()
+    try:
+        yield f"socket://127.0.0.1:{server.getsockname()[1]}"
+    finally:
+        stop.set()
+        thread.join(timeout=2)
+        server.close()
+
+
+def test_a_balance_behind_a_network_serial_server_is_read_through_its_url():
+    """`port = "socket://host:port"`: a lab balance on a serial-to-Ethernet server (pyserial's URLs)."""
+    with MtSicsEmulator(lambda: 250.5, rate_hz=25) as emu, network_serial_server(emu.port) as url:
+        scale = SerialScale(ScaleConfig(port=url, baud=9600, protocol="mt-sics", stale_s=0.3),
+                            ScaleCalibration(), WallClock().now)
+        scale.connect()
+        try:
+            time.sleep(0.5)
+            t, g = scale.drain()
+            assert scale.identity == "B421337731" and len(t) >= 5 and np.allclose(g, 250.5)
+        finally:
+            scale.close()
 
 
 def test_mt_sics_waits_for_the_balance_to_finish_its_reset_before_asking_for_the_stream():

@@ -67,7 +67,7 @@ class SerialImuAngleSource(Device):
 
     def connect(self) -> None:
         try:
-            self._serial = serial.Serial(self.config.port, self.config.baud, timeout=0.05)
+            self._serial = serial.serial_for_url(self.config.port, self.config.baud, timeout=0.05)  # (or a URL)
         except (serial.SerialException, OSError, ValueError) as e:
             raise RigFault(f"cannot open angle sensor port {self.config.port}: {e}",
                            hint="check the port name (`pour ports`)") from None

@@ -110,7 +110,8 @@ class SerialScale(Device):
     # -- lifecycle ------------------------------------------------------------------------
     def connect(self) -> None:
         try:
-            self._serial = serial.Serial(self.config.port, self.config.baud, timeout=0.05, write_timeout=0.5)
+            # A URL (socket://host:port, rfc2217://...) reaches a scale behind a serial-to-network server.
+            self._serial = serial.serial_for_url(self.config.port, self.config.baud, timeout=0.05, write_timeout=0.5)
         except (serial.SerialException, OSError, ValueError) as e:
             raise RigFault(f"cannot open scale port {self.config.port}: {e}",
                            hint="check the port name (`pour ports`) and that no other program uses it") from None
