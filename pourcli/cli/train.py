@@ -13,7 +13,7 @@ from pourcli.cli.output import print_json
 from pourcli.cli.progress import epoch_progress
 from pourcli.errors import BadInput, Interrupted
 from pourcli.learn.registry import check_model_id, update_card
-from pourcli.learn.train import FINE_TUNE_EPOCHS, TrainConfig, train_model
+from pourcli.learn.train import FINE_TUNE_EPOCHS, MAX_EPOCHS, TrainConfig, train_model
 from pourcli.sessions import KINDS, resolve_session
 from pourcli.workflow import check_seed
 
@@ -25,7 +25,8 @@ def register(app: typer.Typer) -> None:
 def train(
     sessions: Annotated[list[str], typer.Argument(help="Sessions to train on, by name or folder path.")],
     epochs: Annotated[int | None, typer.Option(
-        min=1, help="Epochs (full passes, Adam at lr 3e-3) [default: 2000; a fine-tune (--from): 240].")] = None,
+        min=1, max=MAX_EPOCHS,
+        help="Epochs (full passes, Adam at lr 3e-3) [default: 2000; a fine-tune (--from): 240].")] = None,
     out: Annotated[str | None, typer.Option(help="Id of the new model (default: the next free M<k>).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of the train/validation split and the initial weights.")] = 0,
     parent: Annotated[

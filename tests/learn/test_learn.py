@@ -503,6 +503,13 @@ def test_pour_train_bad_input_is_one_line_and_exit_2(home: Path, pour_cli, args:
     assert message in err and len(err.strip().splitlines()) == 1
 
 
+def test_an_epoch_count_past_the_cap_is_refused_before_training(home: Path, pour_cli) -> None:
+    demo_session(home, n=3)
+    code, _, err = pour_cli("train", "demos", "--epochs", "99999999")
+    assert code == 2 and "--epochs" in err and "100000" in err and len(err.strip().splitlines()) == 1
+    assert not (home / "models").exists() or not any((home / "models").iterdir())
+
+
 def test_a_model_trained_under_a_shipped_id_says_it_stands_in_for_it(home: Path, pour_cli) -> None:
     demo_session(home, n=3)
     (home / "shipped" / "M0").mkdir(parents=True)  # (the fixture's stand-in for the package's models)
