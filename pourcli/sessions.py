@@ -17,7 +17,7 @@ import math
 import os
 import re
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
 from datetime import UTC, datetime
 from enum import StrEnum
@@ -350,27 +350,10 @@ def rescue_dir() -> Path:
 
 
 def _write_into(session: Path, trial: Trial) -> Path:
-    import h5py
-
     session.mkdir(parents=True, exist_ok=True)
     tmp = session / f".tmp-{os.getpid()}-{id(trial)}.h5"
     try:
-        with h5py.File(tmp, "w") as f:
-            attrs = f.attrs  # (each `f.attrs` opens the root group anew: ~0.1 ms of ~30 attributes)
-            attrs["schema"] = SCHEMA
-            for name in _ATTRS:
-                value = getattr(trial, name)
-                if value is not None:
-                    attrs[name] = str(value) if isinstance(value, StrEnum) else value
-            for name, value in trial.extra.items():
-                attrs[name] = value
-            for name in (*TICK_DATASETS, *RAW_DATASETS):
-                _write_dataset(f, name, getattr(trial, name))
-            if len(trial.true_poured_tick_g):
-                _write_dataset(f, TRUTH_DATASET, trial.true_poured_tick_g)
-            f.flush()
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
+        _write_hdf5(tmp, lambda f: _fill_trial(f, trial))
         while True:
             index = 1 + max((trial_index(p) for p in list_trials(session)), default=0)
             final = session / f"{index:04d}-{trial.kind}.h5"
@@ -382,6 +365,37 @@ def _write_into(session: Path, trial: Trial) -> Path:
     finally:
         tmp.unlink(missing_ok=True)
     return final
+
+
+def _fill_trial(f: h5py.File, trial: Trial) -> None:
+    attrs = f.attrs  # (each `f.attrs` opens the root group anew: ~0.1 ms of ~30 attributes)
+    attrs["schema"] = SCHEMA
+    for name in _ATTRS:
+        value = getattr(trial, name)
+        if value is not None:
+            attrs[name] = str(value) if isinstance(value, StrEnum) else value
+    for name, value in trial.extra.items():
+        attrs[name] = value
+    for name in (*TICK_DATASETS, *RAW_DATASETS):
+        _write_dataset(f, name, getattr(trial, name))
+    if len(trial.true_poured_tick_g):
+        _write_dataset(f, TRUTH_DATASET, trial.true_poured_tick_g)
+
+
+def _write_hdf5(path: Path, fill: Callable[[h5py.File], None]) -> None:
+    """Write a new HDF5 file at `path`, filled by `fill`, and fsync it.
+
+    The file is built in memory and written as bytes: HDF5 meeting a full disk mid-write raises from
+    its destructors and can crash the process (SIGSEGV); a plain write fails with an OSError."""
+    import h5py
+
+    with h5py.File(path, "w", driver="core", backing_store=False) as f:  # (nothing on disk yet)
+        fill(f)
+        f.flush()
+        image = f.id.get_file_image()
+    with open(path, "wb") as fh:
+        fh.write(image)
+        os.fsync(fh.fileno())
 
 
 def _write_dataset(f: h5py.File, name: str, values: np.ndarray) -> None:
@@ -570,7 +584,6 @@ def export_session(session: Path, out: Path, *, force: bool = False) -> tuple[in
     folder's file, and an existing OUT is replaced only with `force`; the file is written under a
     temporary name and renamed, so OUT is either the old file or the whole export.
     """
-    import h5py
 
     out = Path(out)
     check_export_target(out, force=force)
@@ -588,17 +601,7 @@ def export_session(session: Path, out: Path, *, force: bool = False) -> tuple[in
         raise TrialError(f"session {session} has no trials to export{why}")
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     try:
-        with h5py.File(tmp, "w") as dst:
-            dst.attrs["schema"] = "pourcli.session/1"
-            dst.attrs["session"] = session.name
-            dst.attrs["exported_at"] = now_iso()
-            for path in trials:
-                with h5py.File(path, "r") as src:
-                    group = dst.create_group(path.stem)
-                    for key, value in src.attrs.items():
-                        group.attrs[key] = value
-                    for name in src:
-                        src.copy(src[name], group, name=name)
+        _write_hdf5(tmp, lambda dst: _fill_export(dst, session, trials))
         if force:
             os.replace(tmp, out)
         else:
@@ -612,6 +615,21 @@ def export_session(session: Path, out: Path, *, force: bool = False) -> tuple[in
     finally:
         tmp.unlink(missing_ok=True)
     return len(trials), unreadable
+
+
+def _fill_export(dst: h5py.File, session: Path, trials: list[Path]) -> None:
+    import h5py
+
+    dst.attrs["schema"] = "pourcli.session/1"
+    dst.attrs["session"] = session.name
+    dst.attrs["exported_at"] = now_iso()
+    for path in trials:
+        with h5py.File(path, "r") as src:
+            group = dst.create_group(path.stem)
+            for key, value in src.attrs.items():
+                group.attrs[key] = value
+            for name in src:
+                src.copy(src[name], group, name=name)
 
 
 def check_export_target(out: Path, *, force: bool) -> None:

@@ -1,5 +1,8 @@
 import math
 import os
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 import h5py
@@ -220,6 +223,32 @@ def test_a_trial_that_cannot_reach_its_session_is_kept_elsewhere(tmp_path, monke
     kept = tmp_path / "state" / "pourcli" / "rescued" / "s" / "0001-eval.h5"
     assert str(kept) in str(e.value)
     assert read_trial(kept).kind == "eval"
+
+
+def test_a_disk_that_fills_while_a_trial_is_written_fails_cleanly(tmp_path):
+    """HDF5 writing onto a full disk raised from its destructors and crashed the process (SIGSEGV).
+
+    The file-size limit stands in for the full disk: a write past it fails as ENOSPC would."""
+    script = textwrap.dedent(f"""
+        import resource, signal, sys
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        from pathlib import Path
+        from test_sessions import make_trial
+        from pourcli import sessions
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # (else the write past the limit kills the process)
+        trial = make_trial("eval", n=600)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
+        try:
+            sessions.write_trial(Path(sys.argv[1]), trial)
+        except OSError as e:
+            print("failed cleanly:", e.strerror)
+    """)
+    env = {**os.environ, "XDG_STATE_HOME": str(tmp_path / "state")}
+    done = subprocess.run([sys.executable, "-c", script, str(tmp_path / "s")], capture_output=True, text=True,
+                          env=env, timeout=60)
+    assert done.returncode == 0, done.stderr[-500:]
+    assert "failed cleanly: File too large" in done.stdout and "Traceback" not in done.stderr
+    assert not list((tmp_path / "s").iterdir())  # no half-written file left behind
 
 
 def test_an_unwritable_session_is_found_before_anything_moves(workspace):
