@@ -50,7 +50,7 @@ from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from pourcli.errors import BadInput
+from pourcli.errors import BadInput, OperationFailed
 from pourcli.rig.sim.scale import DEFAULT_SCALE_CLASS, SCALE_CLASSES
 
 SCALE_PROTOCOLS = ("mt-sics", "stream")
@@ -468,14 +468,21 @@ def save_calibration(rig_kind: str, calibration: ScaleCalibration, path: str | P
         raise RigConfigError("a calibration needs finite coefficients")
     path = _calibration_file(path)
     new_text = _with_calibration(_read_config_text(path) if path.is_file() else "", path, rig_kind, calibration)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         tmp.write_text(new_text)
         os.replace(tmp, path)
+    except OSError as e:  # (a write onto a full disk names no file)
+        raise CalibrationNotStored(f"cannot store the calibration in {path}: {e.strerror or e}; "
+                                   f"the file is as it was") from None
     finally:
         tmp.unlink(missing_ok=True)
     return path
+
+
+class CalibrationNotStored(OperationFailed):
+    """The rig configuration could not be written (exit code 1)."""
 
 
 def _calibration_file(path: str | Path | None) -> Path:

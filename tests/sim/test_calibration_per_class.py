@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -200,3 +201,19 @@ def test_recording_demos_on_another_class_says_so_once(pour_cli, workspace):
     assert err.count("fitted on the load-cell scale class") == 1
     code, out, err = pour_cli("record", "--n", "1", "--seed", "1", "--scale", "load-cell", "--json")
     assert code == 0 and "calibration" not in err
+
+
+def test_a_calibration_that_cannot_be_written_names_the_file_and_keeps_it(tmp_path, monkeypatch):
+    from pourcli.rig.config import CalibrationNotStored
+
+    path = tmp_path / "rig.toml"
+    path.write_text("# my rig\n")
+
+    def disk_full(self, data, *args, **kwargs):
+        raise OSError(28, "No space left on device")  # (as a write onto a full disk: no file named)
+
+    monkeypatch.setattr(Path, "write_text", disk_full)
+    with pytest.raises(CalibrationNotStored, match=rf"cannot store the calibration in {path}: No space left"):
+        save_calibration("sim", ScaleCalibration(FIT, scale_class="load-cell"), path)
+    monkeypatch.undo()
+    assert path.read_text() == "# my rig\n" and not list(tmp_path.glob(".rig.toml.tmp*"))
