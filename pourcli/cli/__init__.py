@@ -155,8 +155,8 @@ def main(argv: list[str] | None = None) -> None:
         code = signal_code
     if signal_code is not None and code in interrupts.EXIT_CODES.values() and not message:  # nobody reported it
         message = f"pour: {interrupts.MESSAGES[interrupts.received() or 'SIGINT']}"
-    if message:
-        print(message, file=sys.stderr)
+    if message:  # one line, whatever a name or a library's text held (the JSON keeps the text)
+        print(message.replace("\r", "\\r").replace("\n", "\\n"), file=sys.stderr)
     if "--json" in args and not output.printed_json():
         if signal_code is not None:
             output.print_json({**doc, "status": "interrupted", "signal": interrupts.received(), "exit_code": code,

@@ -139,6 +139,8 @@ def _print_session(folder: Path) -> None:
 
 def show(trial: Annotated[str, typer.Argument(help="Path of a trial file.")], json: JsonOpt = False) -> None:
     """Print a trial's summary."""
+    if not trial.strip():
+        raise TrialError("give the trial file to show (e.g. sessions/runs/0001-eval.h5)")
     path = Path(trial)
     if path.is_dir():
         raise TrialError(f"{path} is a folder: show takes a trial file (`pour view` replays a session)")

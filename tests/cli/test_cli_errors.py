@@ -54,6 +54,8 @@ def nothing_written(workspace: Path) -> bool:
         (("eval", "--pours", "2", "--twin", "nosuch"), "no twin 'nosuch'"),
         (("record", "--demonstrator", "hardware", "--scale", "lab-balance"), "with the hardware demonstrator the"),
         (("show", "."), "is a folder: show takes a trial file"),
+        (("show", ""), "give the trial file to show"),
+        (("show", "a\nb"), "no trial file a\\nb"),  # a name's newline is shown, not printed
         # a count past any real use is a typo, and planning it would fill the memory
         (("eval", "--pours", "99999999999", "--policy", "switch-slow"), "less than or equal to 1000"),
         (("practice", "--n", "1001"), "less than or equal to 1000"),
