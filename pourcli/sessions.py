@@ -240,6 +240,10 @@ def resolve_session(name_or_path: str | Path, *, create: bool = False) -> Path:
         shown = text if len(text) <= 40 else text[:40] + "..."
         raise TrialError(f"invalid session name {shown!r} (letters, digits, . _ -; at most 100)")
     candidate = workspace.sessions_dir() / text
+    if create and candidate.is_symlink():  # (writing through it would land wherever it leads)
+        leads = f"to {os.readlink(candidate)}" if candidate.exists() else f"broken, to {os.readlink(candidate)}"
+        raise TrialError(f"session {text!r} is a symbolic link ({leads}): pour writes only into a session "
+                         "folder itself; give another name, or the folder with `pour --outside-workspace ...`")
     if candidate.exists() and not candidate.is_dir():
         raise TrialError(f"session {text!r} is a file ({candidate}), not a session folder")
     if candidate.is_dir() and not create:
@@ -289,10 +293,21 @@ def is_outside(session: Path) -> bool:
 
 
 def list_sessions() -> list[Path]:
-    """The workspace's session folders, then the folders outside it that were written to."""
+    """The workspace's session folders, then the folders outside it that were written to.
+
+    A symbolic link in sessions/ is listed when it leads out of the workspace (a session kept on
+    another disk); one to another session, or to a folder of the workspace's own, is not: the
+    same trials under two names, or models/ taken for a session."""
     root = workspace.sessions_dir()
     inside = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")) if root.is_dir() else []
-    return inside + [Path(p) for p in outside_sessions_text() if Path(p).is_dir()]
+    outside = [Path(p) for p in outside_sessions_text() if Path(p).is_dir()]
+    home, kept, seen = workspace.home().resolve(), set(), set()
+    for path in [p for p in inside if not p.is_symlink()] + [p for p in inside if p.is_symlink()] + outside:
+        target = path.resolve()
+        if target not in seen and not (path.is_symlink() and target.is_relative_to(home)):
+            seen.add(target)
+            kept.add(path)
+    return [p for p in inside + outside if p in kept]
 
 
 def trial_index(path: Path) -> int:

@@ -112,7 +112,7 @@ def _print_session(folder: Path) -> None:
     def line(cells: tuple[str, ...]) -> str:
         return _LINE.format(*cells).rstrip()
 
-    outside = f"  (outside the workspace: {escape(str(folder))})" if sessions.is_outside(folder) else ""
+    outside = f"  (outside the workspace: {escape(str(folder.resolve()))})" if sessions.is_outside(folder) else ""
     stdout.print(f"[bold]{escape(folder.name)}[/]  [dim](amounts in g)[/]{outside}")
     stdout.print(line(tuple(name for name, _ in _COLUMNS)), style="bold", markup=False, highlight=False, soft_wrap=True)
     summary, unreadable = SessionSummary(), []

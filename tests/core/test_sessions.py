@@ -188,6 +188,22 @@ def test_a_folder_outside_the_workspace_never_holds_it_nor_lies_inside_it(worksp
     assert not (workspace / "models").exists() and sessions.outside_sessions_text() == []
 
 
+def test_symbolic_links_in_sessions_are_never_written_through_and_aliases_are_listed_once(workspace, tmp_path):
+    root = workspace / "sessions"
+    write_trial(root / "runs", make_trial("eval"))
+    (workspace / "models" / "M2").mkdir(parents=True)
+    (tmp_path / "data-disk").mkdir()
+    links = {"alias": "runs", "to-model": "../models/M2", "on-disk": str(tmp_path / "data-disk"), "broken": "/nowhere"}
+    for name, target in links.items():
+        (root / name).symlink_to(target)
+        with pytest.raises(TrialError, match=f"session '{name}' is a symbolic link"):
+            sessions.resolve_session(name, create=True)
+    assert not list((workspace / "models" / "M2").iterdir()) and not list((tmp_path / "data-disk").iterdir())
+    # the same trials are listed under one name; a folder of the workspace's own is no session
+    assert [p.name for p in sessions.list_sessions()] == ["on-disk", "runs"]
+    assert sessions.resolve_session("alias") == root / "alias"  # reading through a link is harmless
+
+
 def test_a_session_path_inside_sessions_is_the_session(workspace):
     folder = sessions.resolve_session(str(workspace / "sessions" / "by-path"), create=True)
     assert folder == workspace / "sessions" / "by-path" and folder.is_dir()
