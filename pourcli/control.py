@@ -282,7 +282,8 @@ class _Loop:
                 return ""
             if self.i * self.dt >= self.cfg.timeout_s:
                 self.pour_ticks = self.i
-                return f"{TIMEOUT_PREFIX}: not back upright after {self.cfg.timeout_s:g} s"
+                # (the return to upright follows: the reason says why the pour ended, not where it is)
+                return f"{TIMEOUT_PREFIX}: the pour had not ended after {self.cfg.timeout_s:g} s: turned back upright"
 
     def return_upright(self) -> None:
         """Drive back to upright (from either side) at the return speed, slowing in the last degrees.

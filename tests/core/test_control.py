@@ -85,7 +85,9 @@ def test_speed_and_angle_limits():
     # Stops at the limit: the motor lag and the bus latency (angle read 2 ms late, command in effect
     # 2 ms late) add a little.
     assert trial.angle_deg.max() < 40.0 + 50.0 * (3 / 60 + 0.004)
-    assert trial.status == "aborted" and "timeout" in trial.status_reason
+    assert trial.status == "aborted" and trial.timed_out
+    # the reason says why the pour ended, and that the container did come back (not "not back upright")
+    assert trial.status_reason == "timeout: the pour had not ended after 3 s: turned back upright"
     assert abs(rig.truth().angle_deg) < 1.5
 
 
@@ -255,7 +257,9 @@ def test_the_angle_limit_holds_and_the_pour_ends_upright(tmp_path):
     cfg = LoopConfig(max_angle_deg=40.0, guard=False, stall_guard=False, timeout_s=4.0)
     trial, rig = run(ScriptedPolicy(omega=60.0), config=cfg)
     assert trial.angle_deg.max() < 43.0  # the motor coasts a little past the limit, no further
-    assert trial.status == "aborted" and "timeout" in trial.status_reason
+    assert trial.status == "aborted" and trial.timed_out
+    # the reason says why the pour ended, and that the container did come back (not "not back upright")
+    assert trial.status_reason == "timeout: the pour had not ended after 4 s: turned back upright"
     assert abs(rig.truth().angle_deg) < 1.5
     assert read_trial(write_trial(tmp_path, trial)).status == "aborted"
 

@@ -200,7 +200,7 @@ def test_the_ticks_a_guard_commanded_weigh_less_in_the_loss() -> None:
 def test_a_practice_that_timed_out_teaches_nothing() -> None:
     """Standing still until the timeout (never started, or hovering) is no outcome to learn from."""
     trial = pour_trial(np.random.default_rng(0), kind="practice")
-    trial.status, trial.status_reason = "aborted", "timeout: not back upright after 30 s"
+    trial.status, trial.status_reason = "aborted", "timeout: the pour had not ended after 30 s: turned back upright"
     assert unusable_reason(trial) == "status aborted"
 
 
