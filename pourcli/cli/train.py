@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import shlex
 from dataclasses import replace
+from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from pourcli import workspace
+from pourcli import interrupts, workspace
 from pourcli.cli.output import print_json
 from pourcli.cli.progress import epoch_progress
 from pourcli.errors import BadInput, Interrupted
+from pourcli.learn.card import ModelCard
 from pourcli.learn.registry import check_model_id, update_card
 from pourcli.learn.train import FINE_TUNE_EPOCHS, MAX_EPOCHS, TrainConfig, train_model
 from pourcli.sessions import KINDS, resolve_session
@@ -83,7 +85,15 @@ def train(
     }
     if as_json:
         print_json(result)
-        return
+    else:
+        _print_result(trained.model_id, trained.path, card, result)
+    if card.metrics["interrupted"]:
+        why = interrupts.MESSAGES[interrupts.received() or "SIGINT"]
+        raise Interrupted(f"{why}: training stopped after epoch {card.epochs_run}; {trained.model_id} "
+                          f"keeps the model so far")
+
+
+def _print_result(model_id: str, path: Path, card: ModelCard, result: dict) -> None:
     averaged = card.metrics.get("averaged_epochs", 0)
     stopped = " (interrupted: the model so far)" if card.metrics["interrupted"] else ""
     if averaged:
@@ -91,7 +101,7 @@ def train(
     else:
         which = f"epoch {card.best_epoch}/{card.epochs_run}"
     typer.echo(
-        f"model {trained.model_id}{stopped}: {result['n_train']} training / {result['n_val']} validation trials, "
+        f"model {model_id}{stopped}: {result['n_train']} training / {result['n_val']} validation trials, "
         f"{which}, validation loss {card.best_val_loss:.4f} "
-        f"(omega rms error {result['val_rms_omega_error_deg_s']:.2f} deg/s), written to {trained.path}"
+        f"(omega rms error {result['val_rms_omega_error_deg_s']:.2f} deg/s), written to {path}"
     )

@@ -90,6 +90,8 @@ def test_train_interrupted_keeps_the_best_model_and_exits_with_the_signals_code(
     doc = json.loads(out)
     assert doc["status"] == "interrupted" and doc["interrupted"] is True and doc["model"] == "T1"
     assert (workspace / "models" / "T1" / "weights.pt").is_file()  # SIGTERM used to save nothing
+    last = err.strip().splitlines()[-1]
+    assert words in last and "): training stopped after epoch" in last and last.endswith("T1 keeps the model so far")
 
 
 def test_gssp_interrupted_prints_json_and_stays_resumable(pour_cli, workspace, monkeypatch):
