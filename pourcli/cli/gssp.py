@@ -442,7 +442,9 @@ def _model_json(entry, problem: str = "") -> dict:
         "evaluation": card.metrics.get("eval"),  # e.g. the shipped model's recorded `pour eval`
         "ranges": card.ranges,
         "training_sessions": [d.get("session") for d in card.training_data],
+        "epochs": card.epochs,
         "epochs_run": card.epochs_run,
+        "interrupted": bool(card.metrics.get("interrupted")),
     }
 
 
@@ -456,6 +458,8 @@ def _model_line(doc: dict) -> str:
         parts.append(f"{g['container']} · {g['material']} ({g['mode']}{demos}, iteration {g['iteration']})")
     else:
         parts.append("trained on " + (", ".join(s for s in doc["training_sessions"] if s) or "?"))
+    if doc["interrupted"]:
+        parts.append(f"[yellow]interrupted after epoch {doc['epochs_run']}/{doc['epochs']}[/]")
     ev = doc["evaluated"]
     if ev and ev["after"]:
         a, b = ev["after"], ev["before"] or {}

@@ -92,6 +92,9 @@ def test_train_interrupted_keeps_the_best_model_and_exits_with_the_signals_code(
     assert (workspace / "models" / "T1" / "weights.pt").is_file()  # SIGTERM used to save nothing
     last = err.strip().splitlines()[-1]
     assert words in last and "): training stopped after epoch" in last and last.endswith("T1 keeps the model so far")
+    code, out, err = pour_cli("models", "--json")
+    listed = {m["id"]: m for m in json.loads(out)["models"]}["T1"]
+    assert listed["interrupted"] is True and listed["epochs_run"] < listed["epochs"] == 500
 
 
 def test_gssp_interrupted_prints_json_and_stays_resumable(pour_cli, workspace, monkeypatch):
