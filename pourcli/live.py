@@ -39,18 +39,23 @@ _REASON_BYTES = 120
 
 
 class AbortRequest:
-    """The child's `abort`: an event (`is_set`, as a `threading.Event`) and why it was set."""
+    """The child's `abort`: an event (`is_set`, as a `threading.Event`) and why it was set.
+
+    A signal to the child is noted in plain attributes (`signalled`): its handler must not touch
+    the shared event, whose lock the loop may be holding in `is_set` when the signal lands.
+    """
 
     def __init__(self, event: Any, reason: Any) -> None:
         self._event, self._reason = event, reason
+        self.signalled = ""  # the message of the signal that stopped the pour, if one did
 
     def is_set(self) -> bool:
-        return self._event.is_set()
+        return bool(self.signalled) or self._event.is_set()
 
     @property
     def reason(self) -> str:
         """Why the pour was stopped ("" until `LiveJob.abort` or a signal said)."""
-        return self._reason.value.decode(errors="replace")
+        return self.signalled or self._reason.value.decode(errors="replace")
 
 
 def _set_reason(reason: Any, text: str) -> None:
@@ -101,18 +106,19 @@ def _child_main(fn: JobFunction, job: Any, q: Any, abort: Any, reason: Any, quie
         os.dup2(devnull, 2)
     # Ctrl-C in the terminal reaches the whole process group, and so does the SIGHUP of a terminal
     # that closed: here each becomes an abort, so the loop brings the container upright and writes
-    # the trial instead of dying mid-pour.
+    # the trial instead of dying mid-pour. (The parent's last resort after that is SIGKILL.)
+    request = AbortRequest(abort, reason)
+
     def on_signal(signum: int, frame: object) -> None:
-        if not abort.is_set():
-            _set_reason(reason, interrupts.MESSAGES[interrupts.name_of(signum)])
-            abort.set()
+        if not request.signalled:  # (never the shared event: see AbortRequest)
+            request.signalled = interrupts.MESSAGES[interrupts.name_of(signum)]
 
     for signum in (signal.SIGINT, *interrupts.TERMINATING):
         signal.signal(signum, on_signal)
     send = _Sender(q)
     extra = {} if keys is None else {"keys": KeyInbox(keys)}
     try:
-        final = JobFinished(value=fn(job, on_tick=send, abort=AbortRequest(abort, reason), **extra))
+        final = JobFinished(value=fn(job, on_tick=send, abort=request, **extra))
     except BadInput as e:
         final = JobFinished(error=str(e), bad_input=True)
     except Exception as e:  # reported to the parent as one line, not a traceback on a torn screen
@@ -212,8 +218,8 @@ class LiveJob:
             while self._process.is_alive() and time.monotonic() < deadline:
                 self.drain()  # keep the queue moving so the child's final put can finish
                 time.sleep(0.02)
-            if self._process.is_alive():
-                self._process.terminate()
+            if self._process.is_alive():  # stuck (a driver call that never returns): SIGTERM is its abort
+                self._process.kill()
         self._process.join(timeout=5)
         for q in (self._queue, self._keys):
             if q is not None:

@@ -79,6 +79,48 @@ def test_a_stop_signal_in_the_child_is_an_abort_not_a_crash(sig, reason) -> None
     live.close()
 
 
+def stuck_job(_: object, *, on_tick, abort) -> None:
+    """A driver call that never returns: the abort is never looked at."""
+    on_tick(PourContext("red-cup", "water", "mL", 1.0, 100.0, "test"))
+    time.sleep(60)
+
+
+def test_closing_a_stuck_job_ends_its_process() -> None:
+    """close() gives the child its time to come upright, then kills it: SIGTERM is only an abort there."""
+    live = start(stuck_job, None)
+    while not live.drain():
+        time.sleep(0.01)
+    started = time.monotonic()
+    live.close(timeout_s=0.5)
+    assert not live._process.is_alive() and live._process.exitcode == -signal.SIGKILL
+    assert time.monotonic() - started < 5
+
+
+def checking_job(seconds: float, *, on_tick, abort) -> dict:
+    """Does nothing but look at the abort for `seconds` (a loop's tick does so every time)."""
+    on_tick(PourContext("red-cup", "water", "mL", 1.0, 100.0, "test"))
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        abort.is_set()
+    return {"reason": abort.reason}
+
+
+def test_a_signal_during_the_loops_own_abort_check_never_deadlocks_it() -> None:
+    """The child's handler used to take the shared event's lock, which the loop holds in is_set()."""
+    live = start(checking_job, 1.5)
+    while not live.drain():
+        time.sleep(0.01)
+    for _ in range(300):  # signals land all through is_set()
+        os.kill(live.pid, signal.SIGHUP)
+        time.sleep(0.002)
+    deadline = time.monotonic() + 10
+    while live.running and time.monotonic() < deadline:
+        live.drain()
+        time.sleep(0.01)
+    assert not live.running and live.value()["reason"] == "hung up (SIGHUP: the terminal closed)"
+    live.close()
+
+
 def test_an_abort_carries_its_reason_into_the_trial(workspace) -> None:
     """The dashboard aborting for a SIGTERM records that, not "aborted by the operator"."""
     from pourcli.jobs import pour_job
