@@ -357,7 +357,9 @@ def _sigterm_interrupts() -> Iterator[None]:
         interrupts.note(name)  # the command ends with that signal's exit code once the trial is written
         raise PourInterrupted(interrupts.MESSAGES[name])
 
-    previous = {signum: os_signal.signal(signum, handler) for signum in interrupts.TERMINATING}
+    # A signal someone chose to ignore stays ignored (a pool worker's: its parent decides when to stop).
+    previous = {signum: os_signal.signal(signum, handler) for signum in interrupts.TERMINATING
+                if os_signal.getsignal(signum) is not os_signal.SIG_IGN}
     try:
         yield
     finally:

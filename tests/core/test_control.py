@@ -179,6 +179,23 @@ def test_sigterm_mid_pour_ends_upright():
     assert abs(rig.truth().angle_deg) < 1.5
 
 
+def test_a_stop_signal_ignored_by_the_process_stays_ignored_during_a_pour():
+    """A pool worker ignores SIGTERM and SIGHUP (its parent decides); the pour used to re-arm them."""
+    def hook(i, obs):
+        if i == 80:
+            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), signal.SIGHUP)
+
+    previous = {signum: signal.signal(signum, signal.SIG_IGN) for signum in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        trial, _ = run(ScriptedPolicy(omega=25.0, hook=hook))
+        assert trial.status == "ok", trial.status_reason
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_IGN
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
 def test_abort_request_ends_upright():
     abort = threading.Event()
 
