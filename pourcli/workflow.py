@@ -107,11 +107,11 @@ def _default_fill(fill_ml: float, material: Material) -> float:
     return fill_ml if material.unit == "mL" else round(fill_ml * material.density_g_per_ml, -1)
 
 
-def _rig_of(rig: RigSettings) -> tuple[str | None, str]:
-    """(scale class, twin) of the rig a pour runs on, as a GSSP card records its own; (None, "") on
-    hardware, whose models all practised on the simulated rig."""
+def _rig_of(rig: RigSettings) -> tuple[str | None, str | None]:
+    """(scale class, twin) of the rig a pour runs on, as a GSSP card records its own; (None, None),
+    any, on hardware: its models practised on a simulated rig, a twin of it or not."""
     if rig.kind != "sim":
-        return None, ""
+        return None, None
     if rig.twin:
         return None, rig.twin  # a twin brings its own scale
     from pourcli.rig.config import resolve_scale_class

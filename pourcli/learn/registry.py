@@ -266,13 +266,15 @@ def _gssp_mu_e(card: ModelCard, which: str) -> float:
 MIN_SELECTION_POURS = 10  # an evaluation on fewer pours is too noisy to rank models by
 
 
-def select_model(container: str, material: str, scale: str | None = None, twin: str = "") -> tuple[str | None, str]:
+def select_model(container: str, material: str, scale: str | None = None,
+                 twin: str | None = "") -> tuple[str | None, str]:
     """The model `--model auto` pours with: the one GSSP specialized for this container and material
     on this rig.
 
     A candidate is a model fine-tuned for (container, material) on the same rig (the twin it
-    practised on, `""` for none, and the simulated scale class; `scale` None: any, as on hardware,
-    and a card from before the class was recorded matches any) whose GSSP evaluation, on at least
+    practised on, `""` for none, and the simulated scale class; `scale` and `twin` None: any, as on
+    hardware, where a model practised on a twin of the rig is what GSSP made for it; a card from
+    before the class was recorded matches any scale) whose GSSP evaluation, on at least
     `MIN_SELECTION_POURS` pours, beat its base model on the same amounts (intermediate models of a
     gradual run are not evaluated, so they are never picked); the lowest evaluated error wins, the
     newest among equals. Without one it is the default model; (None, why) when there is no learned
@@ -283,7 +285,9 @@ def select_model(container: str, material: str, scale: str | None = None, twin: 
         card = entry.card
         if card is None or card.gssp.get("container") != container or card.gssp.get("material") != material:
             continue
-        if card.gssp.get("twin", "") != twin or scale is not None and (card.gssp.get("scale") or scale) != scale:
+        if twin is not None and card.gssp.get("twin", "") != twin:
+            continue
+        if scale is not None and (card.gssp.get("scale") or scale) != scale:
             continue
         evaluated = min((card.gssp.get(k) or {}).get("n", 0) for k in ("before", "after"))
         if evaluated >= MIN_SELECTION_POURS and _gssp_mu_e(card, "after") < _gssp_mu_e(card, "before"):

@@ -97,6 +97,8 @@ def test_the_selector_keeps_to_the_rig_a_model_practised_on_and_to_a_fair_evalua
     save("M4", "M0", specialized("red-cup", 5.0, 3.0), created="2025-01-05")  # before scales were recorded
     assert registry.select_model("red-cup", "water", "ft-sensor")[0] == "M4"
     assert registry.select_model("red-cup", "water", "lab-balance")[0] == "M2"  # (2.0 beats 3.0)
+    # on hardware any practised model serves, a twin's among them: GSSP on a twin is for that rig
+    assert registry.select_model("red-cup", "water", None, twin=None)[0] == "M1"
 
 
 def test_pour_run_picks_the_specialist_of_its_own_rig(pour_cli, workspace) -> None:
