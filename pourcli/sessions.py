@@ -230,9 +230,11 @@ def resolve_session(name_or_path: str | Path, *, create: bool = False) -> Path:
             raise TrialError(f"session {text!r} is outside the workspace's sessions/ ({root}): give a session "
                              "name, or an absolute folder with `pour --outside-workspace ...`")
         home, folder = workspace.home().resolve(), path.resolve()
-        if home.is_relative_to(folder) or folder.is_relative_to(home):
-            raise TrialError(f"session {text!r}: a folder outside the workspace may not hold the workspace ({home}) "
-                             "or lie inside it: give a session name, or a folder of its own")
+        managed = [home / name for name in MANAGED_FOLDERS]
+        if home.is_relative_to(folder) or any(folder.is_relative_to(m) for m in managed):
+            raise TrialError(f"session {text!r}: a folder outside the workspace's sessions/ may not hold the "
+                             f"workspace ({home}) nor lie in its {', '.join(MANAGED_FOLDERS)}: give a session "
+                             "name, or a folder of its own")
         ensure_writable(path)
         _list_outside(path)
         return path
@@ -252,6 +254,9 @@ def resolve_session(name_or_path: str | Path, *, create: bool = False) -> Path:
         ensure_writable(candidate)
         return candidate
     raise TrialError(f"no session {text!r} (looked in {workspace.sessions_dir()})")
+
+
+MANAGED_FOLDERS = ("sessions", "models", "twins")  # what pour keeps in a workspace
 
 
 def ensure_writable(folder: Path) -> None:

@@ -178,14 +178,25 @@ def test_a_folder_outside_the_workspace_is_asked_for_plainly_and_listed(workspac
     assert sessions.resolve_session(str(outside), create=True) == outside  # once listed, it stays writable
 
 
-@pytest.mark.parametrize("where", ["/", "workspace", "workspace/models", "workspace/models/M0", "parent"])
-def test_a_folder_outside_the_workspace_never_holds_it_nor_lies_inside_it(workspace, monkeypatch, where):
+@pytest.mark.parametrize("where", ["/", "workspace", "workspace/models", "workspace/models/M0", "parent",
+                                   "workspace/twins/t1", "workspace/sessions/a/b"])
+def test_a_folder_outside_the_workspace_never_holds_it_nor_lies_in_what_pour_keeps(workspace, monkeypatch, where):
     folder = {"/": Path("/"), "parent": workspace.parent, "workspace": workspace,
-              "workspace/models": workspace / "models", "workspace/models/M0": workspace / "models" / "M0"}[where]
+              "workspace/models": workspace / "models", "workspace/models/M0": workspace / "models" / "M0",
+              "workspace/twins/t1": workspace / "twins" / "t1",
+              "workspace/sessions/a/b": workspace / "sessions" / "a" / "b"}[where]
     monkeypatch.setenv(sessions.OUTSIDE_ENV, "1")
-    with pytest.raises(TrialError, match="may not hold the workspace .* or lie inside it"):
+    with pytest.raises(TrialError, match="may not hold the workspace .* nor lie in its sessions, models, twins"):
         sessions.resolve_session(str(folder.resolve()), create=True)
-    assert not (workspace / "models").exists() and sessions.outside_sessions_text() == []
+    assert not [p for p in workspace.iterdir()] and sessions.outside_sessions_text() == []
+
+
+def test_a_folder_of_its_own_below_the_workspace_may_hold_a_session(workspace, monkeypatch):
+    """Without POUR_HOME the workspace is the current folder: ~/data/run1 from ~ is a fair place."""
+    monkeypatch.setenv(sessions.OUTSIDE_ENV, "1")
+    folder = workspace / "data" / "run1"
+    assert sessions.resolve_session(str(folder), create=True) == folder and folder.is_dir()
+    assert folder in sessions.list_sessions() and sessions.is_outside(folder)
 
 
 def test_symbolic_links_in_sessions_are_never_written_through_and_aliases_are_listed_once(workspace, tmp_path):
