@@ -28,7 +28,7 @@ from pourcli.record.hardware import HardwareDemonstrator
 from pourcli.record.loop import DemoResult, RecordReport
 from pourcli.record.loop import record as record_demos
 from pourcli.record.plans import DemoPlan, instructions, plan_demos
-from pourcli.rig.config import check_config_writable, load_rig_config, resolve_scale_class
+from pourcli.rig.config import ScaleCalibration, check_config_writable, load_rig_config, resolve_scale_class
 from pourcli.rig.factory import RIG_KINDS, calibration_scale
 from pourcli.workflow import check_seed
 
@@ -331,7 +331,13 @@ def calibrate(
     rig_config = load_rig_config(config)
     if store and masses:  # before anything is measured: the fit must have somewhere to go
         check_config_writable(config, rig, scale_class or "")
-    current = rig_config.calibration_for(rig, scale_class)
+    if rig_config.refused_calibration(rig, scale_class):  # what this calibration is here to replace
+        current = ScaleCalibration()
+        table = f"[calibration.sim.{scale_class}]" if rig == "sim" else "[calibration.hardware]"
+        stderr.print(f"note: the stored {table} of {rig_config.path} is no scale's fit: measured against the raw "
+                     f"reading{', and replaced' if store else ''}", style="yellow", soft_wrap=True, markup=False)
+    else:
+        current = rig_config.calibration_for(rig, scale_class)
     rule = cal.SettleRule(tolerance_g=tolerance, timeout_s=settle_timeout)
     doc: dict = {"rig": rig, "scale": scale_class if rig == "sim" else rig_config.require_scale().protocol}
     with calibration_scale(rig, rig_config, seed, OperatorPlacer(), scale_class) as (source, place):

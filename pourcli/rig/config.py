@@ -62,6 +62,10 @@ class RigConfigError(BadInput):
     """A rig configuration that is missing, unreadable or malformed (bad input: exit code 2)."""
 
 
+class ImplausibleCalibration(RigConfigError):
+    """A stored calibration that no scale has: refused where it would apply, replaced by calibrating."""
+
+
 @dataclass(frozen=True)
 class MotorConfig:
     port: str
@@ -133,6 +137,8 @@ class RigConfig:
     loop: LoopSettings = field(default_factory=LoopSettings)
     sim: SimSettings = field(default_factory=SimSettings)
     sim_calibrations: dict[str, ScaleCalibration] = field(default_factory=dict)  # scale class -> its fit
+    # Stored fits that are no scale's, by where they apply ("hardware", "sim.CLASS"): why each is refused.
+    refused_calibrations: dict[str, str] = field(default_factory=dict)
 
     def calibration_for(self, rig_kind: str, scale_class: str | None = None) -> ScaleCalibration:
         """The stored calibration of a rig kind, identity when none is stored.
@@ -144,10 +150,18 @@ class RigConfig:
         return ScaleCalibration() if cal is None else cal
 
     def stored_calibration(self, rig_kind: str, scale_class: str | None = None) -> ScaleCalibration | None:
-        """The stored calibration that applies to this scale, or None."""
+        """The stored calibration that applies to this scale, or None; ImplausibleCalibration when the
+        one stored is no scale's (only there: the other scales' work, and `pour calibrate` replaces it)."""
+        if why := self.refused_calibration(rig_kind, scale_class):
+            raise ImplausibleCalibration(why)
         if rig_kind == "sim":
             return self.sim_calibrations.get(scale_class or self.sim.scale)
         return self.calibration.get(rig_kind)
+
+    def refused_calibration(self, rig_kind: str, scale_class: str | None = None) -> str:
+        """Why the stored calibration of this scale is refused ("" when it is not)."""
+        key = f"sim.{scale_class or self.sim.scale}" if rig_kind == "sim" else rig_kind
+        return self.refused_calibrations.get(key, "")
 
     def calibration_note(self, rig_kind: str, scale_class: str | None = None) -> str:
         """Why this simulated scale class reads uncalibrated while others are calibrated ("" when it is
@@ -289,8 +303,8 @@ def _parse(data: dict[str, Any], path: Path) -> RigConfig:
     sim = _section(SimSettings, data.get("sim"), "sim", path) or SimSettings()
     _check(sim.scale in SCALE_CLASSES, path,
            f"[sim] scale {sim.scale!r} is not a scale class (known: {', '.join(SCALE_CLASSES)})")
-    calibrations, sim_calibrations = _calibrations(data.get("calibration", {}), path)
-    return RigConfig(motor, scale, angle, calibrations, path, loop, sim, sim_calibrations)
+    calibrations, sim_calibrations, refused = _calibrations(data.get("calibration", {}), path)
+    return RigConfig(motor, scale, angle, calibrations, path, loop, sim, sim_calibrations, refused)
 
 
 MAX_OVERRUN_MS = 1000.0  # a tick a second late is an overrun on any rig
@@ -329,11 +343,15 @@ def _coerce(value: Any, type_name: Any, what: str, path: Path) -> Any:
     raise RigConfigError(f"{path}: {what} has the wrong type ({type(value).__name__}, expected {t})")
 
 
-def _calibrations(raw: Any, path: Path) -> tuple[dict[str, ScaleCalibration], dict[str, ScaleCalibration]]:
-    """The hardware scale's calibration (by rig kind) and the simulated scale classes' (by class)."""
+def _calibrations(raw: Any, path: Path) -> tuple[dict[str, ScaleCalibration], dict[str, ScaleCalibration],
+                                                  dict[str, str]]:
+    """The hardware scale's calibration (by rig kind), the simulated scale classes' (by class), and
+    why those that are no scale's are refused (by "hardware" or "sim.CLASS")."""
     if not isinstance(raw, dict):
         raise RigConfigError(f"{path}: [calibration] must be a table of [calibration.<rig kind>]")
-    out, sim = {}, {}
+    out: dict[str, ScaleCalibration] = {}
+    sim: dict[str, ScaleCalibration] = {}
+    refused: dict[str, str] = {}
     for kind, section in raw.items():
         if kind not in RIG_KINDS or not isinstance(section, dict):
             raise RigConfigError(f"{path}: [calibration.{kind}]: the rig kind must be one of {', '.join(RIG_KINDS)}")
@@ -341,10 +359,23 @@ def _calibrations(raw: Any, path: Path) -> tuple[dict[str, ScaleCalibration], di
             if "scale" in section:
                 raise RigConfigError(f"{path}: [calibration.hardware] scale: only the simulated rig's calibration "
                                      "names a scale class (the hardware scale is the one in [scale])")
-            out[kind] = _calibration(section, "[calibration.hardware]", path)
+            _read_fit(out, refused, section, "[calibration.hardware]", path)
         else:
-            sim = _sim_calibrations(section, path)
-    return out, sim
+            sim = _sim_calibrations(section, path, refused)
+    return out, sim, refused
+
+
+def _read_fit(out: dict[str, ScaleCalibration], refused: dict[str, str], section: dict[str, Any], where: str,
+              path: Path, scale_class: str = "") -> None:
+    """The fit of `section` into out (by its class, or "hardware"), or why it is refused into refused
+    (by "sim.CLASS" or "hardware") when it is no scale's."""
+    key, refused_key = scale_class or "hardware", f"sim.{scale_class}" if scale_class else "hardware"
+    try:  # (a class's table read after a legacy [calibration.sim] fit of the same class replaces it)
+        out[key] = _calibration(section, where, path, scale_class)
+        refused.pop(refused_key, None)
+    except ImplausibleCalibration as e:
+        refused[refused_key] = str(e)
+        out.pop(key, None)
 
 
 # A calibration's gain, in grams per raw unit: from an HX711's counts (~1e-3 g each for a 5 kg cell)
@@ -369,18 +400,23 @@ def plausible_coefficients(coeffs: Sequence[float]) -> bool:
         return sum(c * raw**n for n, c in enumerate(coeffs) if n >= 2)
 
     zero, half_span = -coeffs[0] / gain, PLAUSIBLE_SPAN_G / gain  # the raw reading of no load (about), the span
-    for k in range(-100, 101):
-        raw = zero + half_span * k / 100
-        slope = sum(n * c * raw ** (n - 1) for n, c in enumerate(coeffs) if n >= 1)
-        if slope <= 0 or abs(higher(raw) - higher(zero)) > MAX_NONLINEARITY * abs(gain * (raw - zero)):
-            return False
+    try:
+        for k in range(-100, 101):
+            raw = zero + half_span * k / 100
+            slope = sum(n * c * raw ** (n - 1) for n, c in enumerate(coeffs) if n >= 1)
+            if slope <= 0 or abs(higher(raw) - higher(zero)) > MAX_NONLINEARITY * abs(gain * (raw - zero)):
+                return False
+    except OverflowError:  # a polynomial of many terms: no scale's
+        return False
     return True
 
 
-def _sim_calibrations(section: dict[str, Any], path: Path) -> dict[str, ScaleCalibration]:
+def _sim_calibrations(section: dict[str, Any], path: Path, refused: dict[str, str]) -> dict[str, ScaleCalibration]:
     """`[calibration.sim.CLASS]` tables, and a `[calibration.sim]` fit of before them (its `scale`)."""
-    single = _single_sim_fit(section, path)
-    out = {} if single is None else {single.scale_class: single}
+    out: dict[str, ScaleCalibration] = {}
+    if "coefficients" in section:
+        single = {k: v for k, v in section.items() if not isinstance(v, dict)}
+        _read_fit(out, refused, single, "[calibration.sim]", path, _single_sim_class(section, path))
     for cls, table in section.items():
         if not isinstance(table, dict):
             if "coefficients" not in section:
@@ -390,21 +426,32 @@ def _sim_calibrations(section: dict[str, Any], path: Path) -> dict[str, ScaleCal
         if cls not in SCALE_CLASSES:
             raise RigConfigError(f"{path}: [calibration.sim.{cls}]: {cls!r} is not a scale class "
                                  f"(known: {', '.join(SCALE_CLASSES)})")
-        out[cls] = _calibration(table, f"[calibration.sim.{cls}]", path, cls)
+        _read_fit(out, refused, table, f"[calibration.sim.{cls}]", path, cls)
     return out
 
 
 def _single_sim_fit(section: dict[str, Any], path: Path) -> ScaleCalibration | None:
-    """The one fit a `[calibration.sim]` of before the per-class tables holds itself, for its `scale`
-    (absent: the default class); None when it holds none."""
+    """The one fit a `[calibration.sim]` of before the per-class tables holds itself (None: none),
+    as it is: a rewrite carries it over to its class's table, refused there too if it is no scale's."""
     if "coefficients" not in section:
         return None
+    cls = _single_sim_class(section, path)
     single = {k: v for k, v in section.items() if not isinstance(v, dict)}
-    cls = single.get("scale", DEFAULT_SCALE_CLASS)
+    try:
+        return _calibration(single, "[calibration.sim]", path, cls)
+    except ImplausibleCalibration:
+        return ScaleCalibration(tuple(float(c) for c in single["coefficients"]), str(single.get("fitted_at", "")),
+                                str(single.get("note", "")), cls)
+
+
+def _single_sim_class(section: dict[str, Any], path: Path) -> str:
+    """The class of the one fit a `[calibration.sim]` of before the per-class tables holds itself: its
+    `scale` (absent: the default class)."""
+    cls = section.get("scale", DEFAULT_SCALE_CLASS)
     if not isinstance(cls, str) or cls not in SCALE_CLASSES:
         raise RigConfigError(f"{path}: [calibration.sim] scale {cls!r} is not a scale class "
                              f"(known: {', '.join(SCALE_CLASSES)})")
-    return _calibration(single, "[calibration.sim]", path, cls)
+    return cls
 
 
 def _calibration(section: dict[str, Any], where: str, path: Path, scale_class: str = "") -> ScaleCalibration:
@@ -417,10 +464,10 @@ def _calibration(section: dict[str, Any], where: str, path: Path, scale_class: s
         raise RigConfigError(f"{path}: {where} coefficients must be a non-empty list of numbers")
     if len(coeffs) < 2 or coeffs[1] <= 0:
         # a scale that reads less (or nothing) for more load would let a pour run until the source is empty
-        raise RigConfigError(f"{path}: {where} coefficients must read more grams for more load (the second, "
+        raise ImplausibleCalibration(f"{path}: {where} coefficients must read more grams for more load (the second, "
                              f"the gain, must be positive; got {coeffs}): calibrate again with `pour calibrate`")
     if not plausible_coefficients(coeffs):
-        raise RigConfigError(f"{path}: {where} coefficients {coeffs} are no scale's ({PLAUSIBLE}): "
+        raise ImplausibleCalibration(f"{path}: {where} coefficients {coeffs} are no scale's ({PLAUSIBLE}): "
                              "calibrate again with `pour calibrate`")
     return ScaleCalibration(tuple(float(c) for c in coeffs), str(section.get("fitted_at", "")),
                             str(section.get("note", "")), scale_class)
@@ -474,8 +521,11 @@ def save_calibration(rig_kind: str, calibration: ScaleCalibration, path: str | P
         tmp.write_text(new_text)
         os.replace(tmp, path)
     except OSError as e:  # (a write onto a full disk names no file)
-        raise CalibrationNotStored(f"cannot store the calibration in {path}: {e.strerror or e}; "
-                                   f"the file is as it was") from None
+        table = f"calibration.sim.{calibration.scale_class or DEFAULT_SCALE_CLASS}" if rig_kind == "sim" \
+            else f"calibration.{rig_kind}"
+        fit = " ".join(_calibration_lines(table, calibration)[:2])  # the measurement is not lost: it is here
+        raise CalibrationNotStored(f"cannot store the calibration in {path}: {e.strerror or e}; the file is as "
+                                   f"it was; the fit, to add by hand: {fit}") from None
     finally:
         tmp.unlink(missing_ok=True)
     return path

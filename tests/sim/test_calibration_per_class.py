@@ -16,10 +16,16 @@ import pytest
 
 from pourcli import calibration as cal
 from pourcli.containers import load_library
-from pourcli.rig.config import RigConfigError, ScaleCalibration, load_rig_config, save_calibration
+from pourcli.rig.config import (
+    ImplausibleCalibration,
+    RigConfigError,
+    ScaleCalibration,
+    load_rig_config,
+    save_calibration,
+)
 from pourcli.rig.factory import RigSettings, calibration_note, make_rig, uncalibrated_note
 from pourcli.rig.sim import SimRig
-from pourcli.rig.sim.scale import DEFAULT_SCALE_CLASS
+from pourcli.rig.sim.scale import DEFAULT_SCALE_CLASS, SCALE_CLASSES
 from pourcli.task import PourTask
 
 FIT = (0.5, 1.03, -2e-5)  # a made-up response, far from identity
@@ -140,12 +146,35 @@ def test_learning_from_a_scale_without_its_calibration_is_flagged(tmp_path):
     ("[calibration.sim.ft-sensor]\ncoefficients = [0, 1, 1e-300, 1e6]\n", "higher terms stay under 50%"),
     ("[calibration.sim.ft-sensor]\ncoefficients = [0, 1, -1e-3]\n", "must rise with the load"),
     ('[calibration.sim]\ncoefficients = [0.0, 1.0]\nscale = ["x"]\n', "scale \\['x'\\] is not a scale class"),
+    # a polynomial of many terms overflows a float on the raw readings of a pour (it raised OverflowError)
+    ("[calibration.sim.ft-sensor]\ncoefficients = [0.0, 1e-5" + ", 0.0" * 38 + ", 1e-300]\n", "are no scale's"),
 ])
 def test_a_bad_class_in_a_calibration_is_bad_input(tmp_path, text, words):
     path = tmp_path / "rig.toml"
     path.write_text(text)
     with pytest.raises(RigConfigError, match=words):
-        load_rig_config(path)
+        config = load_rig_config(path)  # malformed tables: here; a fit that is no scale's: where it applies
+        for rig_kind, scale_class in [("hardware", None)] + [("sim", c) for c in SCALE_CLASSES]:
+            config.stored_calibration(rig_kind, scale_class)
+
+
+def test_a_fit_that_is_no_scales_is_refused_only_where_it_applies_and_calibrating_replaces_it(
+        tmp_path, pour_cli, workspace):
+    path = workspace / "rig.toml"  # (the fixture's POUR_RIG_CONFIG)
+    path.write_text("# my rig\n[calibration.sim.ft-sensor]\ncoefficients = [0, 1, 0.001]\n")
+    config = load_rig_config(path)
+    with pytest.raises(ImplausibleCalibration, match=r"\[calibration.sim.ft-sensor\] coefficients .* no scale's"):
+        config.calibration_for("sim")
+    assert config.calibration_for("sim", "lab-balance") == ScaleCalibration()  # other scales pour on
+    code, _, err = pour_cli("run", "--target", "100", "--policy", "switch-slow")
+    assert code == 2 and "calibrate again with `pour calibrate`" in err
+    code, _, err = pour_cli("calibrate", "--mass", "100", "--mass", "200", "--json")
+    assert code == 0, err
+    assert "note: the stored [calibration.sim.ft-sensor] of" in err and "no scale's fit" in err
+    assert path.read_text().startswith("# my rig\n")
+    assert load_rig_config(path).calibration_for("sim").coefficients[1] == pytest.approx(1.0, abs=0.01)
+    code, _, err = pour_cli("run", "--target", "100", "--policy", "switch-slow")
+    assert code == 0, err
 
 
 def readings(rig: SimRig, mass_g: float) -> np.ndarray:
@@ -213,7 +242,8 @@ def test_a_calibration_that_cannot_be_written_names_the_file_and_keeps_it(tmp_pa
         raise OSError(28, "No space left on device")  # (as a write onto a full disk: no file named)
 
     monkeypatch.setattr(Path, "write_text", disk_full)
-    with pytest.raises(CalibrationNotStored, match=rf"cannot store the calibration in {path}: No space left"):
+    with pytest.raises(CalibrationNotStored, match=rf"cannot store the calibration in {path}: No space left") as e:
         save_calibration("sim", ScaleCalibration(FIT, scale_class="load-cell"), path)
+    assert "the fit, to add by hand: [calibration.sim.load-cell] coefficients = [0.5, 1.03, -2e-05]" in str(e.value)
     monkeypatch.undo()
     assert path.read_text() == "# my rig\n" and not list(tmp_path.glob(".rig.toml.tmp*"))
