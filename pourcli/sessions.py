@@ -13,9 +13,11 @@ damaged trial and a finished trial is never overwritten.
 from __future__ import annotations
 
 import dataclasses
+import errno
 import math
 import os
 import re
+import shutil
 import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
@@ -402,13 +404,21 @@ def _fill_trial(f: h5py.File, trial: Trial) -> None:
         _write_dataset(f, TRUTH_DATASET, trial.true_poured_tick_g)
 
 
-def _write_hdf5(path: Path, fill: Callable[[h5py.File], None]) -> None:
+def _write_hdf5(path: Path, fill: Callable[[h5py.File], None], *, in_memory: bool = True) -> None:
     """Write a new HDF5 file at `path`, filled by `fill`, and fsync it.
 
     The file is built in memory and written as bytes: HDF5 meeting a full disk mid-write raises from
-    its destructors and can crash the process (SIGSEGV); a plain write fails with an OSError."""
+    its destructors and can crash the process (SIGSEGV); a plain write fails with an OSError. A file
+    too large to hold twice in memory (`in_memory` False) is written by HDF5 itself: check the free
+    space first."""
     import h5py
 
+    if not in_memory:
+        with h5py.File(path, "w") as f:
+            fill(f)
+        with open(path, "rb") as fh:
+            os.fsync(fh.fileno())
+        return
     with h5py.File(path, "w", driver="core", backing_store=False) as f:  # (nothing on disk yet)
         fill(f)
         f.flush()
@@ -619,9 +629,13 @@ def export_session(session: Path, out: Path, *, force: bool = False) -> tuple[in
     if not trials:
         why = f" ({len(unreadable)} unreadable: {unreadable[0].reason})" if unreadable else ""
         raise TrialError(f"session {session} has no trials to export{why}")
+    size = sum(p.stat().st_size for p in trials)
+    if size * 1.1 > shutil.disk_usage(out.parent).free:
+        raise OperationFailed(f"cannot write the export {out}: {os.strerror(errno.ENOSPC)} "
+                              f"(it needs about {size / 1e6:.0f} MB)")
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     try:
-        _write_hdf5(tmp, lambda dst: _fill_export(dst, session, trials))
+        _write_hdf5(tmp, lambda dst: _fill_export(dst, session, trials), in_memory=size <= EXPORT_IN_MEMORY_BYTES)
         if force:
             os.replace(tmp, out)
         else:
@@ -644,12 +658,19 @@ def _fill_export(dst: h5py.File, session: Path, trials: list[Path]) -> None:
     dst.attrs["session"] = session.name
     dst.attrs["exported_at"] = now_iso()
     for path in trials:
-        with h5py.File(path, "r") as src:
+        try:
+            src = h5py.File(path, "r")
+        except OSError as e:  # (gone or damaged since it was checked: a read, not the export's write, failed)
+            raise OperationFailed(f"cannot read the trial {path} to export it: {_one_line(e)}") from None
+        with src:
             group = dst.create_group(path.stem)
             for key, value in src.attrs.items():
                 group.attrs[key] = value
             for name in src:
                 src.copy(src[name], group, name=name)
+
+
+EXPORT_IN_MEMORY_BYTES = 256e6  # built in memory up to this (held twice at the end); larger ones by HDF5 itself
 
 
 def check_export_target(out: Path, *, force: bool) -> None:

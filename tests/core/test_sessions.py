@@ -4,6 +4,7 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from types import SimpleNamespace
 
 import h5py
 import numpy as np
@@ -296,6 +297,39 @@ def test_export_copies_every_trial(tmp_path):
         np.testing.assert_array_equal(f["0001-demo/angle_deg"][()], make_trial().angle_deg)
     with pytest.raises(TrialError, match="no trials"):
         sessions.export_session(tmp_path / "empty", tmp_path / "other.h5")
+
+
+@pytest.mark.parametrize("in_memory_up_to", [sessions.EXPORT_IN_MEMORY_BYTES, 0])
+def test_a_large_export_is_written_by_hdf5_itself_and_reads_the_same(tmp_path, monkeypatch, in_memory_up_to):
+    """An export is held in memory only while small (twice, at the end): 10,000 demos are ~0.8 GB."""
+    monkeypatch.setattr(sessions, "EXPORT_IN_MEMORY_BYTES", in_memory_up_to)
+    session = tmp_path / "s"
+    for kind in ("demo", "practice"):
+        write_trial(session, make_trial(kind))
+    out = tmp_path / "all.h5"
+    assert sessions.export_session(session, out) == (2, [])
+    with h5py.File(out) as f:
+        np.testing.assert_array_equal(f["0001-demo/angle_deg"][()], make_trial().angle_deg)
+
+
+def test_an_export_that_cannot_fit_on_the_disk_says_so_before_writing(tmp_path, monkeypatch):
+    session = tmp_path / "s"
+    write_trial(session, make_trial("demo"))
+    monkeypatch.setattr(sessions.shutil, "disk_usage", lambda path: SimpleNamespace(free=100))
+    with pytest.raises(sessions.OperationFailed, match=r"cannot write the export .*all.h5: No space left on device "
+                                                      r"\(it needs about 0 MB\)"):
+        sessions.export_session(session, tmp_path / "all.h5")
+    assert not list(tmp_path.glob("*all.h5*"))
+
+
+def test_a_trial_that_goes_bad_during_an_export_is_named_as_the_read_that_failed(tmp_path, monkeypatch):
+    session = tmp_path / "s"
+    write_trial(session, make_trial("demo"))
+    read = sessions.read_trial
+    monkeypatch.setattr(sessions, "read_trial", lambda path: (read(path), path.write_bytes(b"gone bad"))[0])
+    with pytest.raises(sessions.OperationFailed, match=r"cannot read the trial .*0001-demo.h5 to export it"):
+        sessions.export_session(session, tmp_path / "all.h5")
+    assert not (tmp_path / "all.h5").exists()
 
 
 def test_export_never_overwrites_without_force_and_never_writes_into_a_session(tmp_path):
