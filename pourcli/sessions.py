@@ -509,7 +509,7 @@ def _split_attributes(path: Path, attrs: dict, typed: Sequence[str]) -> tuple[di
         raise TrialError(f"{path}: missing attribute {missing[0]!r}")
     attrs = dict(attrs)
     attrs.pop("schema")
-    core = {name: attrs.pop(name) for name in typed if name in attrs}
+    core = {name: _coerced(name, attrs.pop(name)) for name in typed if name in attrs}
     for name, value in core.items():
         if not _valid_attribute(name, value):
             raise TrialError(f"{path}: attribute {name!r} holds {value!r}, not a valid {_kind(name)}")
@@ -524,6 +524,15 @@ def _split_attributes(path: Path, attrs: dict, typed: Sequence[str]) -> tuple[di
 def _kind(name: str) -> str:
     return ("text" if name in _STR_ATTRS else "whole number" if name in _INT_ATTRS
             else "flag" if name in _BOOL_ATTRS else "number (finite or NaN)")
+
+
+def _coerced(name: str, value: object) -> object:
+    """A flag written as 0/1, or a whole number written as a float (MATLAB and C writers do), as ours."""
+    if name in _BOOL_ATTRS and type(value) is int and value in (0, 1):
+        return bool(value)
+    if name in _INT_ATTRS and isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
 
 
 def _valid_attribute(name: str, value: object) -> bool:

@@ -142,6 +142,22 @@ def test_a_trial_made_elsewhere_with_further_attributes_still_reads(tmp_path):
     assert sessions.read_trial_summary(path).extra["plan_index"] == 4
 
 
+def test_a_trial_whose_writer_has_no_bools_nor_ints_reads_as_ours(tmp_path):
+    """MATLAB and C writers store flags as 0/1 and whole numbers as doubles."""
+    path = write_trial(tmp_path, make_trial())
+    with h5py.File(path, "r+") as f:
+        f.attrs["settled"] = np.uint8(1)
+        f.attrs["guard"] = np.int32(0)
+        f.attrs["seed"] = 4.0
+    back = read_trial(path)
+    assert (back.settled, back.guard, back.seed) == (True, False, 4)
+    assert type(back.seed) is int and type(back.settled) is bool
+    with h5py.File(path, "r+") as f:
+        f.attrs["seed"] = 4.5  # (not a whole number: still refused)
+    with pytest.raises(TrialError, match="'seed' holds 4.5, not a valid whole number"):
+        read_trial(path)
+
+
 def test_resolve_session_by_name_or_path(workspace, tmp_path):
     created = sessions.resolve_session("demos-1", create=True)
     assert created == workspace / "sessions" / "demos-1"
