@@ -638,8 +638,8 @@ def export_session(session: Path, out: Path, *, force: bool = False) -> tuple[in
     if not trials:
         why = f" ({len(unreadable)} unreadable: {unreadable[0].reason})" if unreadable else ""
         raise TrialError(f"session {session} has no trials to export{why}")
-    size = sum(p.stat().st_size for p in trials)
-    if size * 1.1 > shutil.disk_usage(out.parent).free:
+    size, disk = sum(p.stat().st_size for p in trials), shutil.disk_usage(out.parent)
+    if disk.total and size * 1.1 > disk.free:  # (a pseudo file system, /proc, has no size: its write says why)
         raise OperationFailed(f"cannot write the export {out}: {os.strerror(errno.ENOSPC)} "
                               f"(it needs about {size / 1e6:.0f} MB)")
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")

@@ -403,7 +403,7 @@ def test_an_export_the_system_refuses_names_the_file_not_h5pys_temporary(pour_cl
     pour_cli(*RUN, "--session", "s")
     code, _, err = pour_cli("export", "s", "/proc/pourcli-export.h5")
     line = one_line(err)
-    assert code in (1, 2) and "/proc/pourcli-export.h5" in line and ".tmp-" not in line and "o_flags" not in line
+    assert code == 1 and "/proc/pourcli-export.h5" in line and ".tmp-" not in line and "o_flags" not in line
 
 
 def test_a_calibration_written_in_a_form_pourcli_cannot_rewrite_is_refused_before_measuring(pour_cli, tmp_path):

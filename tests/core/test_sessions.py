@@ -272,7 +272,8 @@ def test_a_trial_that_cannot_reach_its_session_is_kept_elsewhere(tmp_path, monke
 def test_a_disk_that_fills_while_a_trial_is_written_fails_cleanly(tmp_path):
     """HDF5 writing onto a full disk raised from its destructors and crashed the process (SIGSEGV).
 
-    The file-size limit stands in for the full disk: a write past it fails as ENOSPC would."""
+    The file-size limit stands in for the full disk: a write past it fails as ENOSPC would. (It
+    limits the rescue folder too, so the error is the rescue's: the rescue is tested above.)"""
     script = textwrap.dedent(f"""
         import resource, signal, sys
         sys.path.insert(0, {str(Path(__file__).parent)!r})
@@ -331,7 +332,7 @@ def test_a_large_export_is_written_by_hdf5_itself_and_reads_the_same(tmp_path, m
 def test_an_export_that_cannot_fit_on_the_disk_says_so_before_writing(tmp_path, monkeypatch):
     session = tmp_path / "s"
     write_trial(session, make_trial("demo"))
-    monkeypatch.setattr(sessions.shutil, "disk_usage", lambda path: SimpleNamespace(free=100))
+    monkeypatch.setattr(sessions.shutil, "disk_usage", lambda path: SimpleNamespace(total=10**9, free=100))
     with pytest.raises(sessions.OperationFailed, match=r"cannot write the export .*all.h5: No space left on device "
                                                       r"\(it needs about 0 MB\)"):
         sessions.export_session(session, tmp_path / "all.h5")
