@@ -575,7 +575,8 @@ def _check_lengths(path: Path, data: dict) -> None:
     ticks = length(data["t_s"])
     for name in (*TICK_DATASETS, "true_poured_tick_g"):
         if name in data and length(data[name]) != ticks:
-            raise TrialError(f"{path}: {name!r} has {length(data[name])} values for {ticks} ticks")
+            stored = TRUTH_DATASET if name == "true_poured_tick_g" else name  # (the file's name for it)
+            raise TrialError(f"{path}: {stored!r} has {length(data[name])} values for {ticks} ticks")
     if length(data["weight_raw_g"]) != length(data["weight_raw_t_s"]):
         raise TrialError(f"{path}: 'weight_raw_g' and 'weight_raw_t_s' differ in length")
 

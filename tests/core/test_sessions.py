@@ -142,6 +142,17 @@ def test_a_trial_made_elsewhere_with_further_attributes_still_reads(tmp_path):
     assert sessions.read_trial_summary(path).extra["plan_index"] == 4
 
 
+def test_a_truth_of_the_wrong_length_is_named_as_the_file_names_it(tmp_path):
+    trial = make_trial()
+    trial.true_poured_tick_g = np.zeros(len(trial.t_s))
+    path = write_trial(tmp_path, trial)
+    with h5py.File(path, "r+") as f:
+        del f[sessions.TRUTH_DATASET]
+        f[sessions.TRUTH_DATASET] = np.zeros(3)
+    with pytest.raises(TrialError, match="'true_poured_g' has 3 values for 10 ticks"):
+        read_trial(path)
+
+
 def test_a_trial_whose_writer_has_no_bools_nor_ints_reads_as_ours(tmp_path):
     """MATLAB and C writers store flags as 0/1 and whole numbers as doubles."""
     path = write_trial(tmp_path, make_trial())
