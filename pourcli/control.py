@@ -18,6 +18,7 @@ import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -29,6 +30,13 @@ from pourcli.sessions import TIMEOUT_PREFIX, Status, Trial, now_iso
 from pourcli.signal import CausalWeightFilter, tick_mean
 from pourcli.stall import StallDetector
 from pourcli.task import PourTask
+
+
+class AbortFlag(Protocol):
+    """What a pour watches to stop early: a `threading.Event`, or the dashboard child's request
+    (`live.AbortRequest`, which also says why in `reason`)."""
+
+    def is_set(self) -> bool: ...
 
 
 @dataclass(frozen=True)
@@ -114,7 +122,7 @@ class _Loop:
         task: PourTask,
         config: LoopConfig,
         on_tick: Callable[[TickRecord], None] | None,
-        abort: threading.Event | None,
+        abort: AbortFlag | None,
     ) -> None:
         self.rig, self.policy, self.task, self.cfg = rig, policy, task, config
         self.on_tick, self.abort = on_tick, abort
@@ -374,7 +382,7 @@ def pour(
     *,
     config: LoopConfig | None = None,
     on_tick: Callable[[TickRecord], None] | None = None,
-    abort: threading.Event | None = None,
+    abort: AbortFlag | None = None,
     kind: str = "eval",
     seed: int = 0,
 ) -> Trial:

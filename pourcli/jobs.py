@@ -6,13 +6,13 @@ Every pour is announced with a `PourContext` and ends with its `PourResult` (`po
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from pourcli.containers import load_library
+from pourcli.control import AbortFlag
 from pourcli.gssp.algorithm import Listener, resume, run
 from pourcli.gssp.practice import practice
 from pourcli.gssp.state import Iteration, RunState
@@ -28,7 +28,7 @@ from pourcli.task import PourTask
 from pourcli.workflow import PourJob, PourOutcome, run_job
 
 
-def pour_job(job: PourJob, *, on_tick: Callable[[LiveRecord], None], abort: threading.Event) -> PourOutcome:
+def pour_job(job: PourJob, *, on_tick: Callable[[LiveRecord], None], abort: AbortFlag) -> PourOutcome:
     """`workflow.run_job` for the child: announces the pour, runs it, reports its result."""
 
     def announce(task: PourTask, policy: Policy) -> None:
@@ -51,7 +51,7 @@ class LiveListener(Listener):
     model so far and ends the run as interrupted (resumable).
     """
 
-    def __init__(self, send: Callable[[LiveRecord], None], abort: threading.Event | None, unit: str) -> None:
+    def __init__(self, send: Callable[[LiveRecord], None], abort: AbortFlag | None, unit: str) -> None:
         self.send, self.abort, self.unit = send, abort, unit
         self.watch = Watch(send, abort, self.label)
         self.rig = RigSettings(realtime=True)  # a watched pour runs in real time
@@ -132,7 +132,7 @@ class PracticeJob:
 
 
 def practice_job(job: PracticeJob, *, on_tick: Callable[[LiveRecord], None],
-                 abort: threading.Event) -> list[PourResult] | Stopped:
+                 abort: AbortFlag) -> list[PourResult] | Stopped:
     """Run `pour practice` with every pour streamed; returns its records, or Stopped after an abort."""
     from pourcli.learn import registry
 
@@ -157,7 +157,7 @@ class GsspJob:
     realtime: bool = True
 
 
-def gssp_job(job: GsspJob, *, on_tick: Callable[[LiveRecord], None], abort: threading.Event) -> RunState | Stopped:
+def gssp_job(job: GsspJob, *, on_tick: Callable[[LiveRecord], None], abort: AbortFlag) -> RunState | Stopped:
     """Carry the run stored in `job.session` on with every pour streamed; Stopped after an abort."""
     folder = Path(job.session)
     state = resume(folder)
@@ -182,7 +182,7 @@ class KeyboardRecordJob:
     scale: str | None = None  # the simulated scale's class
 
 
-def keyboard_record_job(job: KeyboardRecordJob, *, on_tick: Callable, abort: threading.Event,
+def keyboard_record_job(job: KeyboardRecordJob, *, on_tick: Callable, abort: AbortFlag,
                         keys: Callable[[], list[str]]) -> dict:
     """Record the planned keyboard demos, each streamed to the dashboard; returns the report's document."""
     from pourcli.calibration import load_calibration

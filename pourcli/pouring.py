@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import logging
 import math
-import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +21,7 @@ import numpy as np
 
 from pourcli import sessions
 from pourcli.containers import Container, Material
-from pourcli.control import LoopConfig, TickRecord, pour
+from pourcli.control import AbortFlag, LoopConfig, TickRecord, pour
 from pourcli.policy.base import Policy
 from pourcli.rig.base import Rig
 from pourcli.rig.factory import RigSettings, make_rig
@@ -128,7 +127,7 @@ def pour_and_write(
     kind: str,
     seed: int,
     on_tick: Callable[[TickRecord], None] | None = None,
-    abort: threading.Event | None = None,
+    abort: AbortFlag | None = None,
     extra: dict | None = None,
 ) -> Trial:
     """One pour of `task` on `rig` (connected here, closed on every way out); the trial is written
@@ -148,7 +147,7 @@ def pour_on(
     kind: str,
     seed: int,
     on_tick: Callable[[TickRecord], None] | None = None,
-    abort: threading.Event | None = None,
+    abort: AbortFlag | None = None,
 ) -> Trial:
     """One pour of `task` on `rig`, connected here and closed on every way out; the trial, not written."""
     with rig:
@@ -171,7 +170,7 @@ class Watch:
     """
 
     send: Callable[[object], None]
-    abort: threading.Event | None = None
+    abort: AbortFlag | None = None
     label: Callable[[], str] = str
 
 

@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import math
 import random
-import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from pourcli import sessions
 from pourcli.containers import Library, Material, capacity_in_unit, load_library
-from pourcli.control import LoopConfig, TickRecord
+from pourcli.control import AbortFlag, LoopConfig, TickRecord
 from pourcli.errors import BadInput
 from pourcli.policy.base import Policy
 from pourcli.policy.baselines import BASELINES, make_baseline
@@ -160,7 +159,7 @@ def run_job(
     job: PourJob,
     *,
     on_tick: Callable[[TickRecord], None] | None = None,
-    abort: threading.Event | None = None,
+    abort: AbortFlag | None = None,
     on_start: Callable[[PourTask, Policy], None] | None = None,
 ) -> PourOutcome:
     """Validate, pour and write the trial. Bad input raises before anything moves.

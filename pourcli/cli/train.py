@@ -13,9 +13,9 @@ from pourcli import interrupts, workspace
 from pourcli.cli.output import print_json
 from pourcli.cli.progress import epoch_progress
 from pourcli.errors import BadInput, Interrupted
-from pourcli.learn.card import ModelCard
+from pourcli.learn.card import MAX_EPOCHS, ModelCard
 from pourcli.learn.registry import check_model_id, update_card
-from pourcli.learn.train import FINE_TUNE_EPOCHS, MAX_EPOCHS, TrainConfig, train_model
+from pourcli.learn.train import FINE_TUNE_EPOCHS, TrainConfig, train_model
 from pourcli.sessions import KINDS, resolve_session
 from pourcli.workflow import check_seed
 

@@ -111,9 +111,9 @@ def list_cmd(json: Annotated[bool, typer.Option("--json", help="Print one JSON d
     twins, broken = store.list_twins()
     rows = []
     for t in twins:
-        summary = t.doc.get("report", {}).get("held_out_summary", {}).get("twin", {})
+        summary = t.doc["report"]["held_out_summary"]["twin"]  # (the shape is checked when it is read)
         rows.append({"name": t.name, "container": t.container, "material": t.material,
-                     "created_at": t.doc.get("created_at", ""), "trials": len(t.doc.get("trials", [])),
+                     "created_at": t.doc["created_at"], "trials": len(t.doc["trials"]),
                      "held_out_max_abs_final_error_ml": summary.get("max_abs_final_error_ml")})
     rows += [{"name": name, "error": why} for name, why in broken]
     if json:

@@ -16,6 +16,7 @@ from typing import Any
 from pourcli.errors import BadInput
 from pourcli.evaluate import MAX_POURS
 from pourcli.gssp.practice import GsspError
+from pourcli.learn.card import MAX_EPOCHS
 from pourcli.pouring import Amounts, PourResult
 from pourcli.practice_plan import DEFAULT_PLAN, PLANS
 from pourcli.sessions import Status
@@ -96,7 +97,7 @@ class GsspConfig:
         if self.plan not in PLANS:
             raise GsspError(f"unknown --plan {self.plan!r} (known: {', '.join(PLANS)})")
         for name, value, low, high in (("n", self.n, 2, MAX_POURS), ("max-iterations", self.max_iterations, 1, 100),
-                                       ("epochs", self.epochs, 1, 100_000),  # (learn.train.MAX_EPOCHS)
+                                       ("epochs", self.epochs, 1, MAX_EPOCHS),
                                        ("eval-pours", self.eval_pours, 0, MAX_POURS)):
             if not low <= value <= high:
                 raise GsspError(f"--{name} must be between {low} and {high}, got {value}")

@@ -14,6 +14,8 @@ from pourcli.policy.lstm import FEATURES, HELD_FEATURES, Normalization
 from pourcli.rate import TICK_HZ
 from pourcli.task import PourTask
 
+MAX_EPOCHS = 100_000  # the most a model is trained for: an epoch count past this is a typo (2000 take ~3 min)
+
 CARD_SCHEMA = "pourcli.model/1"
 
 

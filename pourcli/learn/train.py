@@ -84,7 +84,6 @@ FINE_TUNE_PATIENCE = 0  # never stop early
 # epoch 1 round after round, and the blue bottle no longer converged in 6 iterations (3 without).
 
 RENUMBER_ATTEMPTS = 10  # ids tried when other processes keep taking the next free one
-MAX_EPOCHS = 100_000  # an epoch count past this is a typo (2000 take ~3 min); gssp.state keeps the same cap
 
 
 class TrainingDiverged(OperationFailed):

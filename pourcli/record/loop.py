@@ -10,7 +10,6 @@ demo's file moves to the session's `discarded/` folder rather than being deleted
 from __future__ import annotations
 
 import math
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -19,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from pourcli.containers import Library, load_library
-from pourcli.control import TickRecord
+from pourcli.control import AbortFlag, TickRecord
 from pourcli.pouring import Amounts, PourResult, pour_and_write, result_of
 from pourcli.record.demonstrators import Demonstrator
 from pourcli.record.operators import Operator, Unattended
@@ -120,7 +119,7 @@ def record(
     on_tick: Callable[[TickRecord], None] | None = None,
     on_demo: Callable[[DemoResult], None] | None = None,
     on_start: Callable[[DemoPlan], None] | None = None,
-    abort: threading.Event | None = None,
+    abort: AbortFlag | None = None,
     library: Library | None = None,
 ) -> RecordReport:
     """Record `plans` into `session`, one trial file per finished demo (see the module docstring)."""
@@ -169,7 +168,7 @@ def record_one(
     library: Library | None = None,
     *,
     on_tick: Callable[[TickRecord], None] | None = None,
-    abort: threading.Event | None = None,
+    abort: AbortFlag | None = None,
 ) -> DemoResult:
     """Pour one demo and write it as the session's next trial."""
     lib = library or load_library()

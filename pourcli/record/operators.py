@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import threading
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Protocol
@@ -12,6 +11,7 @@ from pourcli.record.plans import DemoPlan, instructions
 from pourcli.stream import Prompt
 
 if TYPE_CHECKING:
+    from pourcli.control import AbortFlag
     from pourcli.record.loop import DemoResult
 
 class Operator(Protocol):
@@ -43,7 +43,7 @@ class PromptOperator:
     An abort while waiting is a stop.
     """
 
-    def __init__(self, keys: Callable[[], list[str]], send: Callable, abort: threading.Event | None,
+    def __init__(self, keys: Callable[[], list[str]], send: Callable, abort: AbortFlag | None,
                  total: int, unit: str) -> None:
         self.keys, self.send, self.abort, self.total, self.unit = keys, send, abort, total, unit
 

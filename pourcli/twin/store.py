@@ -97,14 +97,14 @@ def load(name: str) -> Twin:
         raise TwinStoreError(f"{path}: unreadable twin ({e})") from None
 
 
-_NUMBER = (int, float, type(None))  # the report writes a figure that is not finite as null
-_SIDE = {"trace_rms_g": _NUMBER, "final_error_ml": _NUMBER}
-_SUMMARY = {"max_abs_final_error_ml": _NUMBER}
+_NUMBER_OR_NULL = (int, float, type(None))  # the report writes a figure that is not finite as null
+_SIDE = {"trace_rms_g": _NUMBER_OR_NULL, "final_error_ml": _NUMBER_OR_NULL}
+_SUMMARY = {"max_abs_final_error_ml": _NUMBER_OR_NULL}
 # What `pour twin list|show` read of a twin.json, by key: a type, an object's shape, or [the shape of each item].
 _DOC_SHAPE = {
     "container": str, "material": str, "created_at": str, "params": dict, "defaults": dict, "trials": [dict],
     "report": {"train_trials": int, "held_out_trials": int, "motor_lag_identified": bool,
-               "held_out": [{"trial": str, "recorded_g": _NUMBER, "default": _SIDE, "twin": _SIDE}],
+               "held_out": [{"trial": str, "recorded_g": _NUMBER_OR_NULL, "default": _SIDE, "twin": _SIDE}],
                "held_out_summary": {"default": _SUMMARY, "twin": _SUMMARY}},
 }
 
