@@ -127,11 +127,26 @@ def _child_main(fn: JobFunction, job: Any, q: Any, abort: Any, reason: Any, quie
     q.put(final, timeout=_FINAL_PUT_TIMEOUT_S)
 
 
+def _start_resource_tracker() -> None:
+    """Start multiprocessing's resource tracker (it cleans up the spawned queues' semaphores) deaf to
+    SIGHUP: a closed terminal's SIGHUP reaches the whole process group, the tracker ignores only
+    SIGINT and SIGTERM, and without it the queues' cleanup ends in tracebacks. It keeps the signal
+    mask it starts with."""
+    from multiprocessing import resource_tracker
+
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGHUP})
+    try:
+        resource_tracker.ensure_running()
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
 class LiveJob:
     """A job running in a child process; the parent drains its records."""
 
     def __init__(self, fn: JobFunction, job: Any, *, quiet: bool = False, queue_size: int = QUEUE_SIZE,
                  keys: bool = False) -> None:
+        _start_resource_tracker()
         ctx = mp.get_context("spawn")
         self._queue = ctx.Queue(maxsize=queue_size)
         self._abort = ctx.Event()

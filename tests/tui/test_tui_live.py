@@ -5,7 +5,11 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import subprocess
+import sys
+import textwrap
 import time
+from pathlib import Path
 
 import pytest
 
@@ -164,3 +168,26 @@ def test_bad_input_and_failures_come_back_as_their_own_errors() -> None:
     with pytest.raises(JobFailed, match="OSError: scale port vanished"):
         live.wait()
     live.close()
+
+
+def test_the_resource_tracker_outlives_the_sighup_of_a_closed_terminal() -> None:
+    """It reaches the whole process group; the tracker died of it, and the queues' cleanup raised."""
+    script = textwrap.dedent("""
+        import os, signal, sys, time
+        from multiprocessing import resource_tracker
+        sys.path.insert(0, sys.argv[1])
+        from test_tui_live import ticking_job
+        from pourcli.live import start
+        live = start(ticking_job, 20)
+        tracker = resource_tracker._resource_tracker._pid
+        os.kill(tracker, signal.SIGHUP)
+        live.wait()
+        live.close()
+        time.sleep(0.2)
+        os.kill(tracker, 0)  # (raises if it died)
+        print("tracker alive")
+    """)
+    done = subprocess.run([sys.executable, "-c", script, str(Path(__file__).parent)], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0 and "tracker alive" in done.stdout, done.stderr[-800:]
+    assert "Traceback" not in done.stderr
