@@ -10,6 +10,7 @@ signal that arrived is remembered, so that the command ends with the exit code o
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -102,18 +103,33 @@ def deferred(on_hangup: Callable[[], None] | None = None) -> Iterator[None]:
         yield
 
 
+REDELIVER_S = 0.01  # after an interrupt was lost in a callback: out of it by then (and again if not)
+_routing = False  # whether `installed` routes the signals now (a redelivery after it would kill)
+
+
 def _unraisable(hook):
-    """A hook that lets pass, silently, an interrupt raised where Python cannot propagate it.
+    """A hook for an interrupt raised where Python cannot propagate it: it is delivered again.
 
     A signal that lands while a weakref or finalizer callback runs raises there, and Python prints
-    "Exception ignored in ..." with a traceback and goes on. The signal is noted all the same, so
-    the command still ends with its exit code; the traceback is noise to an operator.
+    "Exception ignored in ..." and goes on: the work did not stop (a list of 600 pours poured to its
+    end after a SIGTERM, 1 time in 5). The same signal is sent again a moment later, from another
+    thread, so that it raises in the work itself; the traceback is noise to an operator.
     """
     def unraisable(info) -> None:
         if not isinstance(info.exc_value, KeyboardInterrupt):
             hook(info)
+            return
+        name = info.exc_value.name if isinstance(info.exc_value, Terminated) else "SIGINT"
+        timer = threading.Timer(REDELIVER_S, _redeliver, (signal.Signals[name],))
+        timer.daemon = True
+        timer.start()
 
     return unraisable
+
+
+def _redeliver(signum: int) -> None:
+    if _routing:
+        os.kill(os.getpid(), signum)
 
 
 @contextmanager
@@ -124,9 +140,10 @@ def installed() -> Iterator[None]:
         if not routed:
             yield
             return
+        global _routing
         hook = sys.unraisablehook
-        sys.unraisablehook = _unraisable(hook)
+        sys.unraisablehook, _routing = _unraisable(hook), True
         try:
             yield
         finally:
-            sys.unraisablehook = hook
+            sys.unraisablehook, _routing = hook, False

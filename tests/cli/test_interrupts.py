@@ -249,6 +249,21 @@ def test_a_signal_landing_in_a_callback_prints_no_traceback(monkeypatch):
     assert reported == [ValueError, KeyboardInterrupt]
 
 
+@pytest.mark.parametrize("lost", [KeyboardInterrupt(), "SIGTERM", "SIGHUP"])
+def test_a_signal_lost_in_a_callback_still_stops_the_work(monkeypatch, lost):
+    """Python drops an interrupt raised in a weakref callback: a list of 600 pours poured on to its
+    end after a SIGTERM (1 time in 5). It is delivered again, and raises in the work."""
+    from pourcli import interrupts
+
+    exc = lost if isinstance(lost, BaseException) else interrupts.Terminated(lost)
+    with pytest.raises(KeyboardInterrupt) as stopped, interrupts.installed():
+        _drop_with_a_callback_raising(exc)
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:  # the work, going on
+            time.sleep(0.001)
+    assert type(stopped.value) is type(exc) and str(stopped.value) == str(exc)
+
+
 def test_a_document_printed_after_a_signal_carries_its_exit_code_and_message(capsys):
     from pourcli import interrupts
     from pourcli.cli import output
