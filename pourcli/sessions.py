@@ -689,7 +689,12 @@ def check_export_target(out: Path, *, force: bool) -> None:
         raise TrialError("give the file to write the export to (e.g. session.h5)")
     if out.is_dir():
         raise TrialError(f"{out} is a folder: give the file to write the export to")
+    if out.exists() and not out.is_file():  # (a device or a pipe would be replaced by a file)
+        raise TrialError(f"{out} is not a regular file: give the file to write the export to")
     parent = out.resolve().parent
+    home = workspace.home().resolve()
+    if any(parent.is_relative_to(home / name) for name in MANAGED_FOLDERS if name != "sessions"):
+        raise TrialError(f"{out} is inside the workspace's {parent.relative_to(home).parts[0]}/: export somewhere else")
     if not parent.is_dir():
         why = "is a file, not a folder" if parent.exists() else "does not exist"
         raise TrialError(f"cannot export to {out}: {out.parent} {why}")

@@ -146,6 +146,8 @@ def show(trial: Annotated[str, typer.Argument(help="Path of a trial file.")], js
         raise TrialError(f"{path} is a folder: show takes a trial file (`pour view` replays a session)")
     if not path.exists():
         raise TrialError(f"no trial file {path}")
+    if not path.is_file():  # (a pipe would block the read for good)
+        raise TrialError(f"{path} is not a regular file: show takes a trial file")
     t = trial_summary(path)
     row = _trial_row(t) | {
         "rig": t.rig,

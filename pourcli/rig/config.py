@@ -238,6 +238,8 @@ def load_rig_config(path: str | Path | None = None) -> RigConfig:
         if not path.is_file():
             return RigConfig()
     path = Path(path)
+    if str(path) != os.devnull:  # (`--config /dev/null`: no configuration, as a file of nothing)
+        check_config_path(path)
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
@@ -250,9 +252,12 @@ def load_rig_config(path: str | Path | None = None) -> RigConfig:
 
 
 def check_config_path(path: Path) -> None:
-    """A rig configuration path that names a folder (or a file inside a file) is bad input."""
-    if path.is_dir() or (not path.exists() and path.parent.exists() and not path.parent.is_dir()):
-        raise RigConfigError(f"the rig configuration {path} is not a file (check --config or POUR_RIG_CONFIG)")
+    """A rig configuration path that names a folder, a device or a pipe (reading one may block for good,
+    and storing a calibration would replace it with a file), or a file inside a file, is bad input."""
+    if (path.exists() and not path.is_file()) or (not path.exists() and path.parent.exists()
+                                                  and not path.parent.is_dir()):
+        what = "a folder, not a file" if path.is_dir() else "not a regular file" if path.exists() else "not a file"
+        raise RigConfigError(f"the rig configuration {path} is {what} (check --config or POUR_RIG_CONFIG)")
 
 
 def check_config_writable(path: str | Path | None, rig_kind: str = "sim", scale_class: str = "") -> Path:

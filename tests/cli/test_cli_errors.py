@@ -4,6 +4,7 @@ nothing written or moved before the input is known to be good."""
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -424,3 +425,29 @@ def test_a_calibration_stored_through_a_link_updates_the_file_it_names(pour_cli,
     code, _, err = pour_cli("calibrate", "--mass", "100", "--mass", "300", "--config", str(link))
     assert code == 0, err
     assert link.is_symlink() and "[calibration.sim.ft-sensor]" in real.read_text()
+
+
+def test_a_pipe_or_a_device_is_never_read_for_good_nor_replaced_by_a_file(pour_cli, workspace, tmp_path):
+    """`calibrate --config /dev/null` and `export --force S /dev/null` replaced /dev/null with a file (as
+    root); a pipe given as a configuration or a trial blocked the command for good."""
+    pipe = tmp_path / "pipe"
+    os.mkfifo(pipe)
+    for args in (("run", "--target", "50", "--config", str(pipe)),
+                 ("calibrate", "--mass", "100", "--config", str(pipe)), ("show", str(pipe))):
+        code, _, err = pour_cli(*args)
+        assert code == 2 and "is not a regular file" in one_line(err), args
+    pour_cli(*RUN, "--session", "s")
+    code, _, err = pour_cli("export", "s", str(pipe), "--force")
+    assert code == 2 and "is not a regular file" in one_line(err)
+    assert pipe.is_fifo()
+    code, _, err = pour_cli("run", "--target", "50", "--policy", "pid", "--config", os.devnull)
+    assert code == 0, err  # reading /dev/null is no configuration at all, as it always was
+
+
+def test_an_export_never_lands_among_the_models_or_twins(pour_cli, workspace):
+    pour_cli(*RUN, "--session", "s")
+    (workspace / "models" / "M1").mkdir(parents=True)
+    (workspace / "models" / "M1" / "weights.pt").write_bytes(b"weights")
+    code, _, err = pour_cli("export", "s", str(workspace / "models" / "M1" / "weights.pt"), "--force")
+    assert code == 2 and "inside the workspace's models/" in one_line(err)
+    assert (workspace / "models" / "M1" / "weights.pt").read_bytes() == b"weights"
