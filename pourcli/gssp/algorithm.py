@@ -15,11 +15,12 @@ finishes, so `run` carries a run on from wherever it stopped.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import asdict, replace
 from pathlib import Path
 
-from pourcli import sessions
+from pourcli import file_lock, sessions
 from pourcli.containers import Container, Material, load_library
 from pourcli.control import LoopConfig
 from pourcli.evaluate import draw_amounts, eval_seeds
@@ -51,12 +52,33 @@ class Listener:
         return None
 
 
+LOCK_FILE = ".gssp.lock"  # held by the process that runs (or starts) a session's GSSP run
+
+
+@contextmanager
+def _the_only_run(session: Path) -> Iterator[None]:
+    """One process at a time runs a session's GSSP: two would each keep their own state and write
+    over the other's (the trials and the model of one orphaned)."""
+    try:
+        with file_lock.exclusive(session / LOCK_FILE, wait=False):
+            yield
+    except file_lock.Locked:
+        raise GsspError(f"session {session.name} is in use by another pour gssp: wait for it to end, or choose "
+                        "another --session") from None
+
+
 def start(config: GsspConfig, session: Path) -> RunState:
     """A new run in `session`, or the stored one when the session holds the same run (resume).
 
-    A session holding a different run is an error: resume it with `--resume`, or use another.
+    A session holding a different run is an error: resume it with `--resume`, or use another; one
+    that another process is running is an error too.
     """
     config = config.check()
+    with _the_only_run(session):
+        return _start(config, session)
+
+
+def _start(config: GsspConfig, session: Path) -> RunState:
     stored = RunState.load(session)
     if stored is None:
         state = RunState(config)
@@ -74,14 +96,23 @@ def _comparable(config: GsspConfig) -> dict:
 
 
 def resume(session: Path) -> RunState:
-    state = RunState.load(session)
+    """The run stored in `session`; refused at once when another process runs it."""
+    with _the_only_run(session):
+        state = RunState.load(session)
     if state is None:
         raise GsspError(f"session {session.name} holds no GSSP run ({STATE_FILE} not found)")
     return state
 
 
 def run(state: RunState, session: Path, listener: Listener | None = None) -> RunState:
-    """Carry the run to its end from wherever it stopped. Returns the finished state."""
+    """Carry the run to its end from wherever it stopped. Returns the finished state.
+
+    Another process running the session's GSSP meanwhile is an error (see `_the_only_run`)."""
+    with _the_only_run(session):
+        return _run(state, session, listener)
+
+
+def _run(state: RunState, session: Path, listener: Listener | None) -> RunState:
     from pourcli.learn import registry
 
     if state.done:  # (a run finished by an earlier version may have fewer rounds than this one makes)

@@ -445,3 +445,20 @@ def test_batch_gssp_on_the_wine_bottle_leaves_no_pour_hanging() -> None:
     again = pour_amounts(registry.load_model(doc["new_model"]).policy(), c, m, draw_amounts(c, m, 10, seed=1),
                          [1000 + k for k in range(10)], session=folder, kind="eval", loop=LoopConfig(guard=False))
     assert not any(p.timed_out for p in again)
+
+
+def test_a_session_another_process_runs_gssp_in_is_refused_and_left_alone(home: Path, pour_cli) -> None:
+    """Two `pour gssp` in one session each kept their own state: one run's practices and model were orphaned."""
+    from pourcli import file_lock
+
+    folder = sessions.resolve_session("g", create=True)
+    state = gssp.start(GsspConfig(**SMALL, mode="batch", n=2), folder)
+    before = (folder / STATE_FILE).read_text()
+    with file_lock.exclusive(folder / gssp.LOCK_FILE):  # as the other process does while it runs
+        with pytest.raises(GsspError, match="session g is in use by another pour gssp"):
+            gssp.run(state, folder)
+        code, _, err = pour_cli("gssp", "--resume", "g")
+        assert code == 2 and "in use by another pour gssp" in err and len(err.strip().splitlines()) == 1
+        with pytest.raises(GsspError, match="in use by another pour gssp"):
+            gssp.start(GsspConfig(**SMALL, mode="batch", n=2), folder)
+    assert (folder / STATE_FILE).read_text() == before and not sessions.list_trials(folder)
