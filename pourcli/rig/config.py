@@ -50,6 +50,7 @@ from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from pourcli import file_lock
 from pourcli.errors import BadInput, OperationFailed
 from pourcli.rig.sim.scale import DEFAULT_SCALE_CLASS, SCALE_CLASSES
 
@@ -519,20 +520,24 @@ def save_calibration(rig_kind: str, calibration: ScaleCalibration, path: str | P
     if not calibration.coefficients or not all(math.isfinite(c) for c in calibration.coefficients):
         raise RigConfigError("a calibration needs finite coefficients")
     path = _calibration_file(path)
-    new_text = _with_calibration(_read_config_text(path) if path.is_file() else "", path, rig_kind, calibration)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(new_text)
-        os.replace(tmp, path)
+        # Read, rewritten and replaced under a lock: two calibrations at once each kept only their own table.
+        with file_lock.exclusive(path.with_name(f".{path.name}.lock")):
+            new_text = _with_calibration(_read_config_text(path) if path.is_file() else "", path, rig_kind,
+                                         calibration)
+            tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+            try:
+                tmp.write_text(new_text)
+                os.replace(tmp, path)
+            finally:
+                tmp.unlink(missing_ok=True)
     except OSError as e:  # (a write onto a full disk names no file)
         table = f"calibration.sim.{calibration.scale_class or DEFAULT_SCALE_CLASS}" if rig_kind == "sim" \
             else f"calibration.{rig_kind}"
         fit = " ".join(_calibration_lines(table, calibration)[:2])  # the measurement is not lost: it is here
         raise CalibrationNotStored(f"cannot store the calibration in {path}: {e.strerror or e}; the file is as "
                                    f"it was; the fit, to add by hand: {fit}") from None
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 

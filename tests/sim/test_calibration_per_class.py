@@ -247,3 +247,19 @@ def test_a_calibration_that_cannot_be_written_names_the_file_and_keeps_it(tmp_pa
     assert "the fit, to add by hand: [calibration.sim.load-cell] coefficients = [0.5, 1.03, -2e-05]" in str(e.value)
     monkeypatch.undo()
     assert path.read_text() == "# my rig\n" and not list(tmp_path.glob(".rig.toml.tmp*"))
+
+
+def test_calibrations_stored_at_once_each_keep_their_table(tmp_path):
+    """Four `pour calibrate --scale CLASS` at once: one of the tables was lost 1 time in 9."""
+    import threading
+
+    path = tmp_path / "rig.toml"
+    for round_ in range(10):
+        path.unlink(missing_ok=True)
+        threads = [threading.Thread(target=save_calibration, args=("sim", ScaleCalibration(FIT, scale_class=c), path))
+                   for c in SCALE_CLASSES]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert set(load_rig_config(path).sim_calibrations) == set(SCALE_CLASSES), round_
