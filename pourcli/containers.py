@@ -147,12 +147,39 @@ class Library:
 def _read_toml(path: Path) -> dict:
     try:
         with path.open("rb") as f:
-            return tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        raise LibraryError(f"{path}: {e}") from None
+            data = tomllib.load(f)
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise LibraryError(f"{path}: not valid TOML ({e})") from None
+    except OSError as e:
+        raise LibraryError(f"cannot read {path}: {e.strerror or e}") from None
+    if bad := next((k for k, v in data.items() if not isinstance(v, dict)), None):
+        raise LibraryError(f"{path}: {bad!r} is not a table: each entry is a [section]")
+    return data
+
+
+# What a library entry's numbers may be: past these the simulator is not a rig any more (a container
+# a kilometre wide asked the tilt tables for 98 GiB) or its physics divides by zero.
+_CONTAINER_RANGES = {"H_mm": (5.0, 1000.0), "D_mm": (5.0, 1000.0), "lip_cd": (0.3, 1.0),
+                     "spout_depth_mm": (0.0, 100.0), "spout_width_mm": (0.0, 1000.0), "film_length_mm": (0.0, 200.0)}
+_MATERIAL_RANGES = {"density_g_per_ml": (0.05, 25.0), "viscosity_cP": (0.1, 1e7), "surface_tension_N_m": (0.0, 1.0),
+                    "grain_d_mm": (0.0, 50.0), "repose_deg": (0.0, 89.0), "repose_dynamic_deg": (0.0, 89.0),
+                    "beverloo_c": (0.01, 2.0), "beverloo_k": (0.0, 10.0), "avalanche_deg_s": (0.1, 1000.0)}
+
+
+def _check_numbers(what: str, raw: dict, ranges: dict[str, tuple[float, float]], source: Path) -> None:
+    for name, (low, high) in ranges.items():
+        if name not in raw:
+            continue
+        value = raw[name]
+        if isinstance(value, bool) or not isinstance(value, int | float) or not low <= value <= high:
+            raise LibraryError(f"{source}: {what}: {name} must be a number from {low:g} to {high:g}, got {value!r}")
 
 
 def _container(cid: str, raw: dict, source: Path) -> Container:
+    _check_numbers(f"container {cid!r}", raw, _CONTAINER_RANGES, source)
+    for flag in ("training", "evaluation"):
+        if not isinstance(raw.get(flag, False), bool):
+            raise LibraryError(f"{source}: container {cid!r}: {flag} must be true or false")
     try:
         profile = tuple((float(z), float(r)) for z, r in raw["profile_mm"])
         c = Container(
@@ -173,18 +200,21 @@ def _container(cid: str, raw: dict, source: Path) -> Container:
     zs = [z for z, _ in profile]
     if len(profile) < 2 or zs != sorted(zs) or zs[0] != 0.0 or abs(zs[-1] - c.H_mm) > 1e-6:
         raise LibraryError(f"{source}: container {cid!r}: profile must run from z=0 to z=H_mm")
-    if min(r for _, r in profile) <= 0 or c.D_mm <= 0 or not 0.3 <= c.lip_cd <= 1.0:
-        raise LibraryError(f"{source}: container {cid!r}: radii, D_mm and lip_cd must be sane")
+    if not all(0 < r <= 500 and math.isfinite(z) for z, r in profile):
+        raise LibraryError(f"{source}: container {cid!r}: profile radii must be from 0 to 500 mm (and not 0)")
     return c
 
 
 def _material(mid: str, raw: dict, source: Path) -> Material:
+    if "density_g_per_ml" not in raw:
+        raise LibraryError(f"{source}: material {mid!r} needs density_g_per_ml")
+    _check_numbers(f"material {mid!r}", raw, _MATERIAL_RANGES, source)
     try:
         m = Material(id=mid, **{k: raw[k] for k in raw})
     except TypeError as e:
         raise LibraryError(f"{source}: material {mid!r} is malformed ({e})") from None
-    if m.kind not in ("liquid", "granular") or m.density_g_per_ml <= 0:
-        raise LibraryError(f"{source}: material {mid!r}: kind or density is invalid")
+    if m.kind not in ("liquid", "granular") or not isinstance(m.name, str):
+        raise LibraryError(f"{source}: material {mid!r}: kind must be \"liquid\" or \"granular\", name a text")
     if m.is_granular and not (0 < m.repose_dynamic_deg <= m.repose_deg < 90 and m.grain_d_mm > 0):
         raise LibraryError(f"{source}: material {mid!r}: grains need repose angles and grain_d_mm")
     return m

@@ -46,3 +46,31 @@ def test_unknown_and_malformed_entries(workspace):
     (workspace / "materials.toml").write_text('[goo]\nkind = "plasma"\ndensity_g_per_ml = 1.0\n')
     with pytest.raises(LibraryError, match="goo"):
         load_library()
+
+
+LIQUID = '[goo]\nname = "goo"\nkind = "liquid"\n'
+CYLINDER = "[pot]\nprofile_mm = [[0, 40], [100, 40]]\n"
+
+
+@pytest.mark.parametrize(("file", "text", "words"), [
+    # each of these raised a Python error (TypeError, ValueError, a 98 GiB allocation) where it was used
+    ("materials.toml", LIQUID + 'density_g_per_ml = "abc"\n', "density_g_per_ml must be a number from 0.05 to 25"),
+    ("materials.toml", LIQUID + "density_g_per_ml = nan\n", "density_g_per_ml must be a number"),
+    ("materials.toml", LIQUID + "density_g_per_ml = 1.0\nviscosity_cP = -5.0\n", "viscosity_cP must be a number"),
+    ("materials.toml", LIQUID + 'density_g_per_ml = 1.0\nviscosity_cP = "x"\n', "viscosity_cP must be a number"),
+    ("materials.toml", LIQUID, "needs density_g_per_ml"),
+    ("materials.toml", 'goo = 3\n', "'goo' is not a table"),
+    ("containers.toml", CYLINDER + "H_mm = 1e6\nD_mm = 80.0\n", "H_mm must be a number from 5 to 1000"),
+    ("containers.toml", CYLINDER + "H_mm = 100.0\nD_mm = 80.0\ntraining = 1\n", "training must be true or false"),
+    ("containers.toml", "[pot]\nprofile_mm = [[0, 40], [100, nan]]\nH_mm = 100.0\nD_mm = 80.0\n", "profile radii"),
+])
+def test_a_library_entry_off_its_ranges_is_one_clear_error(workspace, file, text, words):
+    (workspace / file).write_text(text)
+    with pytest.raises(LibraryError, match=words):
+        load_library()
+
+
+def test_a_library_file_that_is_not_text_is_one_clear_error(workspace):
+    (workspace / "materials.toml").write_bytes(b"\xff\xfe")
+    with pytest.raises(LibraryError, match="materials.toml: not valid TOML"):
+        load_library()
