@@ -141,8 +141,23 @@ def _root(
         os.environ[OUTSIDE_ENV] = "1"
 
 
+def _standard_streams_open() -> None:
+    """A closed stdin, stdout or stderr is /dev/null: else the next file opened (a trial) takes its
+    number and a print lands in it, and Python's own stream is None, which printing fails on."""
+    for fd, name in ((0, "stdin"), (1, "stdout"), (2, "stderr")):
+        try:
+            os.fstat(fd)
+        except OSError:
+            devnull = os.open(os.devnull, os.O_RDONLY if fd == 0 else os.O_WRONLY)
+            if devnull != fd:
+                os.dup2(devnull, fd)
+                os.close(devnull)
+            setattr(sys, name, open(fd, "r" if fd == 0 else "w", closefd=False))  # noqa: SIM115 (for the process)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Run one command; every way it can end is decided here, once (see `_outcome`)."""
+    _standard_streams_open()
     logging.basicConfig(format="pour: %(levelname)s: %(message)s", level=logging.WARNING, stream=sys.stderr)
     args = sys.argv[1:] if argv is None else list(argv)
     output.reset()

@@ -451,3 +451,16 @@ def test_an_export_never_lands_among_the_models_or_twins(pour_cli, workspace):
     code, _, err = pour_cli("export", "s", str(workspace / "models" / "M1" / "weights.pt"), "--force")
     assert code == 2 and "inside the workspace's models/" in one_line(err)
     assert (workspace / "models" / "M1" / "weights.pt").read_bytes() == b"weights"
+
+
+def test_a_closed_stdout_is_as_dev_null_and_never_lands_in_a_trial(workspace):
+    """`pour run --json >&-` raised AttributeError: Python's stdout was None (and fd 1 free for a trial)."""
+    import subprocess
+    import sys
+
+    for args in (["containers"], [*RUN, "--json", "--session", "closed"]):
+        done = subprocess.run([sys.executable, "-m", "pourcli", *args], stderr=subprocess.PIPE, text=True,
+                              preexec_fn=lambda: os.close(1), timeout=120)
+        assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr[-600:]
+    trial = sessions.list_trials(workspace / "sessions" / "closed")[0]
+    assert sessions.read_trial(trial).status == "ok"  # written whole, no JSON inside it
