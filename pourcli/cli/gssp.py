@@ -299,7 +299,8 @@ def gssp_cmd(
             seed=seed, with_demos=demos, guard=not no_guard, scale=resolve_scale_class("sim", scale), plan=plan,
             rehearse=rehearse, eval_guard=eval_guard, twin=check_twin(twin, scale=scale, pours=[(container, material)]),
         ).check()
-        registry.find_model(config.base_model)  # an unknown model fails before a session is made
+        registry.check_models_writable()  # a workspace that cannot take the fine-tuned model fails first
+        registry.find_model(config.base_model)  # and so does an unknown model: before a session is made
         gssp.check_rehearsal(config)  # and so does --rehearse without the demos to rehearse
         folder = sessions.resolve_session(session or _stamp("gssp"), create=True)
         state = gssp.start(config, folder)

@@ -64,9 +64,14 @@ def _roots() -> list[tuple[str, Path]]:
     return [("workspace", workspace.models_dir()), ("shipped", workspace.shipped_models_dir())]
 
 
+MAX_ID_LENGTH = 100  # as a session name: a model's folder, and the paths inside it, must fit a file system
+RESERVED_IDS = ("auto",)  # `--model auto` picks a model: no model may be called that
+
+
 def check_model_id(model_id: str) -> str:
-    if not _MODEL_ID.fullmatch(model_id):
-        raise ModelError(f"invalid model id {model_id!r} (letters, digits, . _ -)")
+    if not _MODEL_ID.fullmatch(model_id) or len(model_id) > MAX_ID_LENGTH:
+        shown = model_id if len(model_id) <= 40 else model_id[:40] + "..."
+        raise ModelError(f"invalid model id {shown!r} (letters, digits, . _ -; at most {MAX_ID_LENGTH})")
     return model_id
 
 
@@ -167,10 +172,11 @@ def model_problem(entry: ModelEntry) -> str:
 
 
 def next_model_id() -> str:
-    """The next free `M<k>` id (M1, M2, ...) across the workspace and the shipped models."""
+    """The next free `M<k>` id (M1, M2, ...) across the workspace and the shipped models (and past
+    anything else of that name in models/: a stray file or folder)."""
     taken = {e.id for e in list_models()}
     k = 1
-    while f"M{k}" in taken:
+    while f"M{k}" in taken or os.path.lexists(workspace.models_dir() / f"M{k}"):
         k += 1
     return f"M{k}"
 
@@ -180,8 +186,10 @@ class ModelIdTaken(ModelError):
 
 
 def check_new_model_id(model_id: str) -> str:
-    """An id that `save_model` can write: valid, and not already a workspace model."""
+    """An id that `save_model` can write: valid, not reserved, and not already a workspace model."""
     check_model_id(model_id)
+    if model_id.lower() in RESERVED_IDS:
+        raise ModelError(f"model id {model_id!r} is reserved (`--model {model_id}` picks a model): choose another")
     if (workspace.models_dir() / model_id).exists():
         raise ModelIdTaken(
             f"model {model_id!r} already exists ({workspace.models_dir() / model_id}); choose another --out"
@@ -192,6 +200,8 @@ def check_new_model_id(model_id: str) -> str:
 def check_models_writable() -> Path:
     """The workspace's models/ folder, created and proven writable; one line if it is not."""
     root = workspace.models_dir()
+    if root.exists() and not root.is_dir():
+        raise ModelError(f"{root} is a file, not a folder: the workspace keeps its models there")
     try:
         workspace.prove_writable(root)
     except OSError as e:

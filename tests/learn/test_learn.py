@@ -493,6 +493,8 @@ def test_pour_train_cli(home: Path) -> None:
         (["train", "demos", "--out", "bad id"], "invalid model id"),
         (["train", "demos", "--seed", "-3"], "--seed must be between 0 and"),
         (["train", "demos", "--seed", str(2**70)], "--seed must be between 0 and"),
+        (["train", "demos", "--out", "auto"], "model id 'auto' is reserved"),  # (`--model auto` picks one)
+        (["train", "demos", "--out", "t" * 300], "at most 100"),  # (its folder's name would not fit)
     ],
 )
 def test_pour_train_bad_input_is_one_line_and_exit_2(home: Path, pour_cli, args: list[str], message: str) -> None:
@@ -508,6 +510,23 @@ def test_an_epoch_count_past_the_cap_is_refused_before_training(home: Path, pour
     code, _, err = pour_cli("train", "demos", "--epochs", "99999999")
     assert code == 2 and "--epochs" in err and "100000" in err and len(err.strip().splitlines()) == 1
     assert not (home / "models").exists() or not any((home / "models").iterdir())
+
+
+def test_a_stray_file_among_the_models_is_stepped_over_by_the_numbered_id(home: Path, pour_cli) -> None:
+    demo_session(home, n=3)
+    (home / "models").mkdir()
+    (home / "models" / "M1").write_text("notes")
+    code, out, err = pour_cli("train", "demos", "--epochs", "1", "--json")
+    assert code == 0 and json.loads(out)["model"] == "M2", err
+
+
+def test_models_that_is_a_file_is_found_before_any_work(home: Path, pour_cli) -> None:
+    demo_session(home, n=3)
+    (home / "models").write_text("")
+    for args in (("train", "demos", "--epochs", "1"), ("gssp", "--mode", "batch", "--n", "3")):
+        code, _, err = pour_cli(*args)
+        assert code == 2 and "models is a file, not a folder" in err and len(err.strip().splitlines()) == 1, args
+    assert [p.name for p in (home / "sessions").iterdir()] == ["demos"]  # nothing practised
 
 
 def test_a_model_trained_under_a_shipped_id_says_it_stands_in_for_it(home: Path, pour_cli) -> None:

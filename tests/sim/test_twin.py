@@ -210,7 +210,8 @@ def test_a_twin_folder_without_its_file_or_with_impossible_values_is_one_line(po
         doc["params"].update(edit)
         path.write_text(json.dumps(doc))
     code, out, err = pour_cli("run", "--target", "60", "--twin", "empty", "--json")
-    assert code == 2 and "no twin 'empty'" in err and len(err.strip().splitlines()) == 1
+    assert code == 2 and "twin 'empty' is broken: " in err and "twin.json is not a file" in err  # as listed
+    assert len(err.strip().splitlines()) == 1
     assert json.loads(out)["exit_code"] == 2
     for name, words in (("negative-cd", "lip_cd = -1 is outside"), ("no-rate", "scale_rate_hz = 0 is outside"),
                         ("nan-noise", "scale_noise_g = nan is outside")):
