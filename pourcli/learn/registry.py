@@ -311,6 +311,9 @@ def select_model(container: str, material: str, scale: str | None = None,
                          f"(mu_e {after:.2f} {unit} vs {before:.2f} {unit} for {card.gssp.get('base_model')})")
     if model_exists(DEFAULT_MODEL_ID):
         why = f"{DEFAULT_MODEL_ID}: the base model (no model fine-tuned for {container} · {material})"
+        shipped = (workspace.shipped_models_dir() / DEFAULT_MODEL_ID).is_dir()
+        if shipped and find_model(DEFAULT_MODEL_ID)[0] == "workspace":
+            why += f"; this workspace's {DEFAULT_MODEL_ID}, standing in for the shipped one"
         return DEFAULT_MODEL_ID, why
     return None, "no learned model yet"
 

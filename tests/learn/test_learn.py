@@ -535,6 +535,8 @@ def test_a_model_trained_under_a_shipped_id_says_it_stands_in_for_it(home: Path,
     code, _, err = pour_cli("train", "demos", "--epochs", "1", "--out", "M0")
     assert code == 0, err
     assert "this workspace's M0 now stands in for the shipped M0" in err
+    code, _, err = pour_cli("run", "--target", "50", "--seed", "1")
+    assert "M0: the base model" in err and "this workspace's M0, standing in for the shipped one" in err
     code, _, err = pour_cli("train", "demos", "--epochs", "1", "--out", "C2")
     assert code == 0 and "stands in" not in err
 
