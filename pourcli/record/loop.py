@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pourcli import interrupts
 from pourcli.containers import Library, load_library
 from pourcli.control import AbortFlag, TickRecord
 from pourcli.pouring import Amounts, PourResult, pour_and_write, result_of
@@ -129,34 +130,37 @@ def record(
     started = time.perf_counter()
     previous: DemoPlan | None = None
     queue = list(plans)
-    while queue:
-        plan = queue.pop(0)
-        decision = op.before(plan, previous)
-        if decision == "stop":
-            report.stopped = "stopped by the operator"
-            break
-        if decision == "skip":
-            report.skipped.append(plan.index)
-            continue
-        if on_start:
-            on_start(plan)
-        result = record_one(plan, demonstrator, session, lib, on_tick=on_tick, abort=abort)
-        report.kept.append(result)
-        previous = plan
-        if on_demo:
-            on_demo(result)
-        if result.trial.interrupted:
-            report.stopped = result.trial.status_reason
-            break
-        decision = op.after(result)
-        if decision == "redo":
-            report.kept.pop()
-            report.discarded.append(discard(result.path))
-            queue.insert(0, replace(plan, attempt=plan.attempt + 1, seed=demo_seed(plan.seed, plan.index,
-                                                                                    plan.attempt + 1)))
-        elif decision == "stop":
-            report.stopped = "stopped by the operator"
-            break
+    try:
+        while queue:
+            plan = queue.pop(0)
+            decision = op.before(plan, previous)
+            if decision == "stop":
+                report.stopped = "stopped by the operator"
+                break
+            if decision == "skip":
+                report.skipped.append(plan.index)
+                continue
+            if on_start:
+                on_start(plan)
+            result = record_one(plan, demonstrator, session, lib, on_tick=on_tick, abort=abort)
+            report.kept.append(result)
+            previous = plan
+            if on_demo:
+                on_demo(result)
+            if result.trial.interrupted:
+                report.stopped = result.trial.status_reason
+                break
+            decision = op.after(result)
+            if decision == "redo":
+                report.kept.pop()
+                report.discarded.append(discard(result.path))
+                queue.insert(0, replace(plan, attempt=plan.attempt + 1, seed=demo_seed(plan.seed, plan.index,
+                                                                                        plan.attempt + 1)))
+            elif decision == "stop":
+                report.stopped = "stopped by the operator"
+                break
+    except KeyboardInterrupt as e:  # between demos (within one, the pour ends upright and its trial says why)
+        report.stopped = str(e) or interrupts.MESSAGES["SIGINT"]
     report.elapsed_s = time.perf_counter() - started
     return report
 

@@ -219,6 +219,31 @@ def test_record_interrupted_keeps_the_demos_and_exits_with_the_signals_code(pour
     assert first.status == "ok" and second.status == "aborted" and second.angle_deg[-1] <= 1.0
 
 
+@pytest.mark.parametrize(("sig", "code", "words"), SIGNALS)
+def test_record_interrupted_between_demos_still_says_what_it_kept(pour_cli, workspace, monkeypatch, sig, code,
+                                                                   words):
+    """A signal between two demos gave no count, and `--json` no document of what was kept."""
+    from pourcli.record import loop
+
+    real, calls = loop.record_one, []
+
+    def record_one(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            os.kill(os.getpid(), sig)  # lands after the second demo, before the third pours
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(loop, "record_one", record_one)
+    got, out, err = pour_cli("record", "--n", "5", "--seed", "1", "--session", "d2", "--json")
+    assert got == code, err
+    doc = json.loads(out)
+    assert doc["n_recorded"] == 2 and words in doc["stopped"] and doc["status"] == "interrupted"
+    assert [t.status for t in sessions.session_trials(workspace / "sessions" / "d2")] == ["ok", "ok"]
+    calls.clear()
+    got, out, err = pour_cli("record", "--n", "5", "--seed", "1", "--session", "d3")
+    assert got == code and "2 demos in" in out and "stopped early" in out, err
+
+
 def _drop_with_a_callback_raising(exc: BaseException) -> None:
     """Let a weakref callback raise `exc`: Python cannot propagate it and hands it to sys.unraisablehook."""
     import weakref
