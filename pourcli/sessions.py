@@ -228,6 +228,8 @@ def resolve_session(name_or_path: str | Path, *, create: bool = False) -> Path:
         root = workspace.sessions_dir()
         if path.resolve().parent == root.resolve():
             return resolve_session(path.name, create=True)
+        if "\n" in text or "\r" in text:  # (the list of outside folders holds one per line)
+            raise TrialError(f"session {text!r}: a folder outside the workspace may not have a line break in its path")
         if not path.is_absolute() or not (os.environ.get(OUTSIDE_ENV) or _is_listed_outside(path)):
             raise TrialError(f"session {text!r} is outside the workspace's sessions/ ({root}): give a session "
                              "name, or an absolute folder with `pour --outside-workspace ...`")

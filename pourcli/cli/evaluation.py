@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -115,7 +116,8 @@ def eval_cmd(
                     **({"plot_error": plot_error} if plot_error else {}), "results": [r.to_json() for r in rows]})
     else:
         stdout.print(_table(rows, guard=guard, seed=seed, scale=scale_class))
-        stdout.print(f"trials: {folder}" + (f"   plot: {written}" if written else ""), style="dim")
+        plotted = f"   plot: {escape(str(written))}" if written else ""
+        stdout.print(f"trials: {escape(str(folder))}{plotted}", style="dim")
     if plot_error:
         raise OperationFailed(plot_error)
 

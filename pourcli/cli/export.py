@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 
 from pourcli import sessions
 from pourcli.cli.output import print_json, stderr, stdout
@@ -30,7 +31,7 @@ def export(
         print_json({"session": folder.name, "out": str(out), "trials": count,
                     "unreadable": [{"trial": str(u.path), "error": u.reason} for u in unreadable]})
     else:
-        stdout.print(f"exported {count} trials of {folder.name} to {out}")
+        stdout.print(f"exported {count} trials of {escape(folder.name)} to {escape(str(out))}")
 
 
 def register(app: typer.Typer) -> None:

@@ -308,7 +308,8 @@ def gssp_cmd(
     if not json:
         c = state.config
         on = f" on twin {c.twin}" if c.twin else ""
-        stderr.print(f"GSSP ({c.mode}) of {c.base_model} on {c.container} · {c.material}{on}; session {folder}")
+        stderr.print(f"GSSP ({c.mode}) of {c.base_model} on {c.container} · {c.material}{on}; "
+                     f"session {escape(str(folder))}")
     if _watching(json, no_tui):
         from pourcli.tui import run_with_dashboard
 
@@ -392,7 +393,7 @@ def _print_report(doc: dict) -> None:
     if doc["reduction"] is not None:
         cut = doc["reduction"]
         stdout.print(f"  mu_e cut by {100 * cut:.0f}%" if cut >= 0 else f"  mu_e rose by {-100 * cut:.0f}%")
-    stdout.print(f"session: {doc['session']}", style="dim")
+    stdout.print(f"session: {escape(str(doc['session']))}", style="dim")
 
 
 def _hangs(counts: dict) -> str:

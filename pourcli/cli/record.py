@@ -10,6 +10,7 @@ from typing import Annotated
 
 import typer
 from rich.live import Live
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.text import Text
 
@@ -176,7 +177,7 @@ def record(
     hardware = _hardware_demonstrator(config) if demonstrator == "hardware" else None
     folder = sessions.resolve_session(session, create=True)
     density = 1.0 if mat.is_granular else mat.density_g_per_ml
-    stderr.print(f"recording {len(plans)} {demonstrator} demos into {folder} (seed {seed})", style="dim")
+    stderr.print(f"recording {len(plans)} {demonstrator} demos into {escape(str(folder))} (seed {seed})", style="dim")
     if scale_class is not None and (note := load_rig_config(config).calibration_note("sim", scale_class)):
         stderr.print(note)
     if demonstrator == "keyboard" and is_interactive() and not json and not no_tui:
@@ -243,7 +244,8 @@ def _hardware_demonstrator(config: str | None) -> HardwareDemonstrator:
 
 def _print_report(doc: dict, unit: str) -> None:
     err, dur = doc["error_stats"], doc["duration_s"]
-    stdout.print(f"{doc['n_recorded']} demos in {doc['session']} ({doc['n_ok']} ok) in {doc['elapsed_s']:.1f} s")
+    stdout.print(f"{doc['n_recorded']} demos in {escape(str(doc['session']))} ({doc['n_ok']} ok) "
+                 f"in {doc['elapsed_s']:.1f} s")
     if err["mean"] is not None:
         stdout.print(f"error vs shown target: mean |e| {err['mean']:.2f} ± {err['sd']:.2f} {unit}, "
                      f"bias {err['bias']:+.2f} {unit}; durations {dur['min']:.1f}–{dur['max']:.1f} s")

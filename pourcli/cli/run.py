@@ -6,6 +6,7 @@ import time
 from typing import TYPE_CHECKING, Annotated
 
 import typer
+from rich.markup import escape
 from rich.text import Text
 
 from pourcli.cli.options import ScaleOpt, check_twin
@@ -135,7 +136,7 @@ def _print_result(s: dict) -> None:
         )
     if s.get("late_ticks"):
         stdout.print(f"{s['late_ticks']} late control tick(s): the host paused; see `pour doctor`", style="yellow")
-    stdout.print(f"trial: {s['trial']}", style="dim", soft_wrap=True)
+    stdout.print(f"trial: {escape(str(s['trial']))}", style="dim", soft_wrap=True)
 
 
 def register(app: typer.Typer) -> None:

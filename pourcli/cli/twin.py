@@ -100,7 +100,7 @@ def fit_cmd(
         print_json({"twin": out, "path": str(folder), "plot": str(plot) if plot else None, **twin_doc})
         return
     _print_twin(out, twin_doc)
-    stdout.print(f"twin: {folder}" + (f"   plot: {plot}" if plot else ""), style="dim")
+    stdout.print(f"twin: {escape(str(folder))}" + (f"   plot: {escape(str(plot))}" if plot else ""), style="dim")
 
 
 @app.command("list")
@@ -147,7 +147,7 @@ def show_cmd(
         print_json({**t.doc, "path": str(t.path)})
         return
     _print_twin(name, t.doc)
-    stdout.print(f"twin: {t.path}", style="dim")
+    stdout.print(f"twin: {escape(str(t.path))}", style="dim")
 
 
 _LABELS = {

@@ -464,3 +464,12 @@ def test_a_closed_stdout_is_as_dev_null_and_never_lands_in_a_trial(workspace):
         assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr[-600:]
     trial = sessions.list_trials(workspace / "sessions" / "closed")[0]
     assert sessions.read_trial(trial).status == "ok"  # written whole, no JSON inside it
+
+
+def test_a_folder_named_like_markup_is_printed_as_it_is_named(pour_cli, workspace, tmp_path, monkeypatch):
+    monkeypatch.setenv(sessions.OUTSIDE_ENV, "1")
+    folder = tmp_path / "[bold]y"
+    code, out, err = pour_cli(*RUN, "--session", str(folder))
+    assert code == 0 and f"trial: {folder}/0001-eval.h5" in out, err
+    code, _, err = pour_cli(*RUN, "--session", str(tmp_path / "a\nb"))
+    assert code == 2 and "may not have a line break" in one_line(err)
