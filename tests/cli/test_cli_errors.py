@@ -143,7 +143,7 @@ def test_training_checks_that_the_model_can_be_written_before_the_epochs(pour_cl
     real_fit = train_mod.fit
     monkeypatch.setattr(train_mod, "fit", lambda *a, **k: epochs_seen.append(1) or real_fit(*a, **k))
     code, _, err = pour_cli("train", "demos", "--epochs", "2")
-    assert code == 2 and "cannot write models" in one_line(err)
+    assert code == 2 and "models is a file, not a folder" in one_line(err)
     assert epochs_seen == []
 
 
