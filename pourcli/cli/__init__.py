@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> None:
         message = f"pour: {interrupts.MESSAGES[interrupts.received() or 'SIGINT']}"
     if message:  # one line, whatever a name or a library's text held (the JSON keeps the text)
         print(message.replace("\r", "\\r").replace("\n", "\\n"), file=sys.stderr)
-    if "--json" in args and not output.printed_json():
+    if any(a == "--json" or a.startswith("--json=") for a in args) and not output.printed_json():
         if signal_code is not None:
             output.print_json({**doc, "status": "interrupted", "signal": interrupts.received(), "exit_code": code,
                                "message": message.removeprefix("pour: ")})

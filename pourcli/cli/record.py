@@ -317,6 +317,9 @@ def calibrate(
         raise BadInput("give at least one known mass (--mass GRAMS, repeatable), or --drift SECONDS")
     if not (math.isfinite(tolerance) and tolerance > 0 and math.isfinite(settle_timeout) and settle_timeout > 0):
         raise BadInput("--tolerance and --settle-timeout must be positive")
+    if settle_timeout < cal.SettleRule.window_s:  # (a reading is judged over that window: it could never settle)
+        raise BadInput(f"--settle-timeout must be at least {cal.SettleRule.window_s:g} s, the window a reading is "
+                       f"judged over; got {settle_timeout:g}")
     masses = cal.check_masses(mass) if mass else ()
     if model == "quadratic" and len(masses) < 2:  # before the operator places a mass for nothing
         raise BadInput("a quadratic fit needs at least two known masses (--mass, repeated)")

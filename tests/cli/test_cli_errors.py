@@ -70,6 +70,7 @@ def nothing_written(workspace: Path) -> bool:
         (("calibrate", "--mass", "100", "--seed", "-1", "--no-store"), "--seed must be between 0"),
         (("calibrate", "--mass", "100", "--model", "quadratic"), "a quadratic fit needs at least two known masses"),
         (("calibrate", "--mass", "100", "--drift-mass", "200"), "--drift-mass is the load of --drift"),
+        (("calibrate", "--mass", "100", "--settle-timeout", "0.0001"), "--settle-timeout must be at least 1 s"),
         (("eval", "--pours", "1", "--model", "M0,M0"), "--model names M0 twice"),
         # contradictions and empty values are refused, never silently resolved
         (("run", "--target", "100", "--policy", "pid", "--model", "T1"), "name two policies: give one"),
@@ -89,7 +90,7 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(pour_cli, workspace, ar
 def test_with_json_every_failure_is_one_json_document(pour_cli, workspace):
     """Issue 11.13: a script never parses an empty stdout."""
     for args, code in (((*RUN[:-1], "-1", "--json"), 2), (("export", "nothing", "x.h5", "--json"), 2),
-                       (("run", "--target", "abc", "--json"), 2)):
+                       (("run", "--target", "abc", "--json"), 2), (("run", "--target", "50", "--json=1"), 2)):
         got, out, err = pour_cli(*args)
         assert got == code, err
         doc = json.loads(out)
