@@ -79,8 +79,9 @@ class Container:
 
     @property
     def default_fill_ml(self) -> float:
-        """A sensible fill for `pour run` when no --initial is given."""
-        return round(0.8 * self.capacity_ml, -1)
+        """A sensible fill for `pour run` when no --initial is given (to 10 mL; a tiny one's to 0.1 mL)."""
+        fill = 0.8 * self.capacity_ml
+        return round(fill, -1) if fill >= 10 else round(fill, 1)
 
 
 @dataclass(frozen=True)

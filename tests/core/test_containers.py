@@ -74,3 +74,11 @@ def test_a_library_file_that_is_not_text_is_one_clear_error(workspace):
     (workspace / "materials.toml").write_bytes(b"\xff\xfe")
     with pytest.raises(LibraryError, match="materials.toml: not valid TOML"):
         load_library()
+
+
+def test_a_tiny_container_has_a_default_fill_above_nothing(workspace):
+    """Rounded to 10 mL, a 5 mm vial's fill was 0, and `pour run` blamed an --initial nobody gave."""
+    (workspace / "containers.toml").write_text("[vial]\nH_mm = 20.0\nD_mm = 10.0\nprofile_mm = [[0, 5], [20, 5]]\n")
+    vial = load_library().container("vial")
+    assert 0 < vial.default_fill_ml < vial.capacity_ml
+    assert load_library().container("red-cup").default_fill_ml % 10 == 0
