@@ -91,7 +91,12 @@ class TickRecord:
 
 
 class PourInterrupted(Exception):
-    """Ctrl-C, SIGTERM or an abort request during a pour."""
+    """Ctrl-C, SIGTERM or an abort request during a pour; `signal_name` says which signal raised it
+    (None: an abort request), so that one lost in a callback is delivered again (`interrupts`)."""
+
+    def __init__(self, message: str, signal_name: str | None = None) -> None:
+        super().__init__(message)
+        self.signal_name = signal_name
 
 
 class PolicyFault(Exception):
@@ -363,7 +368,7 @@ def _sigterm_interrupts() -> Iterator[None]:
     def handler(signum: int, frame: object) -> None:
         name = interrupts.name_of(signum)
         interrupts.note(name)  # the command ends with that signal's exit code once the trial is written
-        raise PourInterrupted(interrupts.MESSAGES[name])
+        raise PourInterrupted(interrupts.MESSAGES[name], signal_name=name)
 
     # A signal someone chose to ignore stays ignored (a pool worker's: its parent decides when to stop).
     previous = {signum: os_signal.signal(signum, handler) for signum in interrupts.TERMINATING

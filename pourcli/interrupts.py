@@ -10,10 +10,12 @@ signal that arrived is remembered, so that the command ends with the exit code o
 
 from __future__ import annotations
 
+import _thread
 import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
@@ -104,32 +106,45 @@ def deferred(on_hangup: Callable[[], None] | None = None) -> Iterator[None]:
 
 
 REDELIVER_S = 0.01  # after an interrupt was lost in a callback: out of it by then (and again if not)
-_routing = False  # whether `installed` routes the signals now (a redelivery after it would kill)
+_routing = 0  # the generation of the `installed` now routing the signals, 0: none (a redelivery then would kill)
+_generations = 0
+_routing_lock = threading.Lock()
 
 
 def _unraisable(hook):
     """A hook for an interrupt raised where Python cannot propagate it: it is delivered again.
 
     A signal that lands while a weakref or finalizer callback runs raises there, and Python prints
-    "Exception ignored in ..." and goes on: the work did not stop (a list of 600 pours poured to its
+    "Exception ignored in ..." and goes on: the work did not stop (a list of 600 pours poured on to its
     end after a SIGTERM, 1 time in 5). The same signal is sent again a moment later, from another
     thread, so that it raises in the work itself; the traceback is noise to an operator.
     """
     def unraisable(info) -> None:
-        if not isinstance(info.exc_value, KeyboardInterrupt):
+        name = _signal_of(info.exc_value)
+        if name is None:
             hook(info)
             return
-        name = info.exc_value.name if isinstance(info.exc_value, Terminated) else "SIGINT"
-        timer = threading.Timer(REDELIVER_S, _redeliver, (signal.Signals[name],))
-        timer.daemon = True
-        timer.start()
+        # (a bare thread: starting a `threading.Thread` takes locks a callback may interrupt the holder of)
+        _thread.start_new_thread(_redeliver, (signal.Signals[name], _routing))
 
     return unraisable
 
 
-def _redeliver(signum: int) -> None:
-    if _routing:
-        os.kill(os.getpid(), signum)
+def _signal_of(exc: BaseException | None) -> str | None:
+    """The stop signal that raised `exc`, or None (a pour's own interrupt says which, see control)."""
+    if isinstance(exc, Terminated):
+        return exc.name
+    if isinstance(exc, KeyboardInterrupt):
+        return "SIGINT"
+    name = getattr(exc, "signal_name", None)
+    return name if name in EXIT_CODES else None
+
+
+def _redeliver(signum: int, generation: int) -> None:
+    time.sleep(REDELIVER_S)
+    with _routing_lock:  # never once the command that lost it has ended
+        if generation and _routing == generation:
+            os.kill(os.getpid(), signum)
 
 
 @contextmanager
@@ -140,10 +155,15 @@ def installed() -> Iterator[None]:
         if not routed:
             yield
             return
-        global _routing
+        global _routing, _generations
         hook = sys.unraisablehook
-        sys.unraisablehook, _routing = _unraisable(hook), True
+        with _routing_lock:
+            _generations += 1
+            _routing = _generations
+        sys.unraisablehook = _unraisable(hook)
         try:
             yield
         finally:
-            sys.unraisablehook, _routing = hook, False
+            with _routing_lock:
+                _routing = 0
+            sys.unraisablehook = hook

@@ -289,6 +289,31 @@ def test_a_signal_lost_in_a_callback_still_stops_the_work(monkeypatch, lost):
     assert type(stopped.value) is type(exc) and str(stopped.value) == str(exc)
 
 
+@pytest.mark.parametrize("name", ["SIGTERM", "SIGHUP"])
+def test_a_signal_lost_in_a_callback_during_a_pour_still_stops_the_pour(name):
+    """During a pour SIGTERM and SIGHUP raise the loop's own PourInterrupted: that one was not sent again."""
+    from pourcli import control, interrupts
+
+    lost = control.PourInterrupted(interrupts.MESSAGES[name], signal_name=name)
+    with pytest.raises(control.PourInterrupted) as stopped, interrupts.installed(), control._sigterm_interrupts():
+        _drop_with_a_callback_raising(lost)
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:  # the pour, going on
+            time.sleep(0.001)
+    assert stopped.value is not lost and stopped.value.signal_name == name
+
+
+def test_an_abort_request_lost_in_a_callback_is_no_signal_to_send(monkeypatch):
+    from pourcli import control, interrupts
+
+    reported = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda info: reported.append(type(info.exc_value)))
+    with interrupts.installed():
+        _drop_with_a_callback_raising(control.PourInterrupted("aborted by the operator"))
+        time.sleep(0.1)  # (a redelivered signal would raise here)
+    assert reported == [control.PourInterrupted]
+
+
 def test_a_document_printed_after_a_signal_carries_its_exit_code_and_message(capsys):
     from pourcli import interrupts
     from pourcli.cli import output
