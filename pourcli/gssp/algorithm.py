@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -59,12 +59,15 @@ LOCK_FILE = ".gssp.lock"  # held by the process that runs (or starts) a session'
 def _the_only_run(session: Path) -> Iterator[None]:
     """One process at a time runs a session's GSSP: two would each keep their own state and write
     over the other's (the trials and the model of one orphaned)."""
-    try:
-        with file_lock.exclusive(session / LOCK_FILE, wait=False):
-            yield
-    except file_lock.Locked:
-        raise GsspError(f"session {session.name} is in use by another pour gssp: wait for it to end, or choose "
-                        "another --session") from None
+    with ExitStack() as held:
+        try:
+            held.enter_context(file_lock.exclusive(session / LOCK_FILE, wait=False))
+        except file_lock.Locked:
+            raise GsspError(f"session {session.name} is in use by another pour gssp: wait for it to end, or "
+                            "choose another --session") from None
+        except OSError:
+            pass  # a session nobody can write (archived, read-only) nobody can run: a finished run's report reads
+        yield
 
 
 def start(config: GsspConfig, session: Path) -> RunState:

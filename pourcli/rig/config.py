@@ -536,8 +536,9 @@ def save_calibration(rig_kind: str, calibration: ScaleCalibration, path: str | P
         table = f"calibration.sim.{calibration.scale_class or DEFAULT_SCALE_CLASS}" if rig_kind == "sim" \
             else f"calibration.{rig_kind}"
         fit = " ".join(_calibration_lines(table, calibration)[:2])  # the measurement is not lost: it is here
-        raise CalibrationNotStored(f"cannot store the calibration in {path}: {e.strerror or e}; the file is as "
-                                   f"it was; the fit, to add by hand: {fit}") from None
+        which = f" ({e.filename})" if e.filename and Path(e.filename) != path else ""  # (its lock, its temporary)
+        raise CalibrationNotStored(f"cannot store the calibration in {path}: {e.strerror or e}{which}; the file is "
+                                   f"as it was; the fit, to add by hand: {fit}") from None
     return path
 
 
