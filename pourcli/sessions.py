@@ -233,9 +233,8 @@ def resolve_session(name_or_path: str | Path, *, create: bool = False) -> Path:
         if not path.is_absolute() or not (os.environ.get(OUTSIDE_ENV) or _is_listed_outside(path)):
             raise TrialError(f"session {text!r} is outside the workspace's sessions/ ({root}): give a session "
                              "name, or an absolute folder with `pour --outside-workspace ...`")
-        home, folder = workspace.home().resolve(), path.resolve()
-        managed = [home / name for name in MANAGED_FOLDERS]
-        if home.is_relative_to(folder) or any(folder.is_relative_to(m) for m in managed):
+        if not _a_folder_of_its_own(path.resolve()):
+            home = workspace.home().resolve()
             raise TrialError(f"session {text!r}: a folder outside the workspace's sessions/ may not hold the "
                              f"workspace ({home}) nor lie in its {', '.join(MANAGED_FOLDERS)}: give a session "
                              "name, or a folder of its own")
@@ -246,10 +245,8 @@ def resolve_session(name_or_path: str | Path, *, create: bool = False) -> Path:
         shown = text if len(text) <= 40 else text[:40] + "..."
         raise TrialError(f"invalid session name {shown!r} (letters, digits, . _ -; at most 100)")
     candidate = workspace.sessions_dir() / text
-    if create and candidate.is_symlink():  # (writing through it would land wherever it leads)
-        leads = f"to {os.readlink(candidate)}" if candidate.exists() else f"broken, to {os.readlink(candidate)}"
-        raise TrialError(f"session {text!r} is a symbolic link ({leads}): pour writes only into a session "
-                         "folder itself; give another name, or the folder with `pour --outside-workspace ...`")
+    if create:
+        check_write_through(candidate, text)
     if candidate.exists() and not candidate.is_dir():
         raise TrialError(f"session {text!r} is a file ({candidate}), not a session folder")
     if candidate.is_dir() and not create:
@@ -261,6 +258,27 @@ def resolve_session(name_or_path: str | Path, *, create: bool = False) -> Path:
 
 
 MANAGED_FOLDERS = ("sessions", "models", "twins")  # what pour keeps in a workspace
+
+
+def _a_folder_of_its_own(folder: Path) -> bool:
+    """Whether a (resolved) folder may hold a session outside sessions/: it neither holds the workspace
+    nor lies in what pour keeps there."""
+    home = workspace.home().resolve()
+    return not (home.is_relative_to(folder) or any(folder.is_relative_to(home / m) for m in MANAGED_FOLDERS))
+
+
+def check_write_through(session: Path, text: str | None = None) -> None:
+    """Bad input when `session` is a symbolic link pour may not write through: a broken one, or one to
+    another session or into the workspace's models/ or twins/ (a link to a folder of its own, a session
+    kept on another disk, is written through)."""
+    if not session.is_symlink():
+        return
+    name = text or session.name
+    if not session.exists():
+        raise TrialError(f"session {name!r} is a broken symbolic link (to {os.readlink(session)})")
+    if not session.is_dir() or not _a_folder_of_its_own(session.resolve()):
+        raise TrialError(f"session {name!r} is a symbolic link to {session.resolve()}: pour writes through a link "
+                         "only to a folder of its own, never into the workspace's sessions/, models/ or twins/")
 
 
 def ensure_writable(folder: Path) -> None:
@@ -304,16 +322,16 @@ def is_outside(session: Path) -> bool:
 def list_sessions() -> list[Path]:
     """The workspace's session folders, then the folders outside it that were written to.
 
-    A symbolic link in sessions/ is listed when it leads out of the workspace (a session kept on
-    another disk); one to another session, or to a folder of the workspace's own, is not: the
-    same trials under two names, or models/ taken for a session."""
+    A symbolic link in sessions/ is listed when it leads to a folder of its own (a session kept on
+    another disk); one to another session, or into models/ or twins/, is not: the same trials
+    under two names, or models/ taken for a session."""
     root = workspace.sessions_dir()
     inside = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")) if root.is_dir() else []
     outside = [Path(p) for p in outside_sessions_text() if Path(p).is_dir()]
-    home, kept, seen = workspace.home().resolve(), set(), set()
+    kept, seen = set(), set()
     for path in [p for p in inside if not p.is_symlink()] + [p for p in inside if p.is_symlink()] + outside:
         target = path.resolve()
-        if target not in seen and not (path.is_symlink() and target.is_relative_to(home)):
+        if target not in seen and not (path.is_symlink() and not _a_folder_of_its_own(target)):
             seen.add(target)
             kept.add(path)
     return [p for p in inside + outside if p in kept]

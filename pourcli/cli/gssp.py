@@ -273,6 +273,7 @@ def gssp_cmd(
         if scale is not None or twin is not None:
             raise GsspError("--scale and --twin cannot change a run being resumed: it keeps the rig it started with")
         folder = sessions.resolve_session(resume)
+        sessions.check_write_through(folder, resume)  # (resuming writes: a link is held to the same rule)
         state = gssp.resume(folder)
         asked = {"mode": mode, "container": container, "material": material, "model": model, "n": n,
                  "threshold": threshold, "max_iterations": max_iterations, "epochs": epochs,

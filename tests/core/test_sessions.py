@@ -227,19 +227,25 @@ def test_a_folder_of_its_own_below_the_workspace_may_hold_a_session(workspace, m
     assert folder in sessions.list_sessions() and sessions.is_outside(folder)
 
 
-def test_symbolic_links_in_sessions_are_never_written_through_and_aliases_are_listed_once(workspace, tmp_path):
+def test_symbolic_links_in_sessions_are_written_through_only_to_a_folder_of_their_own(workspace, tmp_path):
     root = workspace / "sessions"
     write_trial(root / "runs", make_trial("eval"))
     (workspace / "models" / "M2").mkdir(parents=True)
     (tmp_path / "data-disk").mkdir()
-    links = {"alias": "runs", "to-model": "../models/M2", "on-disk": str(tmp_path / "data-disk"), "broken": "/nowhere"}
-    for name, target in links.items():
+    (workspace / "data" / "run1").mkdir(parents=True)
+    refused = {"alias": "runs", "to-model": "../models/M2", "broken": "/nowhere"}
+    for name, target in refused.items():
         (root / name).symlink_to(target)
-        with pytest.raises(TrialError, match=f"session '{name}' is a symbolic link"):
+        with pytest.raises(TrialError, match=f"session '{name}' is a (broken )?symbolic link"):
             sessions.resolve_session(name, create=True)
-    assert not list((workspace / "models" / "M2").iterdir()) and not list((tmp_path / "data-disk").iterdir())
-    # the same trials are listed under one name; a folder of the workspace's own is no session
-    assert [p.name for p in sessions.list_sessions()] == ["on-disk", "runs"]
+    assert not list((workspace / "models" / "M2").iterdir())
+    # a session kept on another disk, or in a folder of its own below the workspace, is written through
+    for name, target in {"on-disk": tmp_path / "data-disk", "below": workspace / "data" / "run1"}.items():
+        (root / name).symlink_to(target)
+        write_trial(sessions.resolve_session(name, create=True), make_trial("eval"))
+        assert [p.name for p in sessions.list_trials(target)] == ["0001-eval.h5"]
+    # the same trials are listed under one name; a folder pour keeps is no session
+    assert [p.name for p in sessions.list_sessions()] == ["below", "on-disk", "runs"]
     assert sessions.resolve_session("alias") == root / "alias"  # reading through a link is harmless
 
 

@@ -462,3 +462,11 @@ def test_a_session_another_process_runs_gssp_in_is_refused_and_left_alone(home: 
         with pytest.raises(GsspError, match="in use by another pour gssp"):
             gssp.start(GsspConfig(**SMALL, mode="batch", n=2), folder)
     assert (folder / STATE_FILE).read_text() == before and not sessions.list_trials(folder)
+
+
+def test_resuming_through_a_link_to_another_session_is_refused(home: Path, pour_cli) -> None:
+    folder = sessions.resolve_session("g", create=True)
+    gssp.start(GsspConfig(**SMALL, mode="batch", n=2), folder)
+    (home / "sessions" / "alias").symlink_to("g")
+    code, _, err = pour_cli("gssp", "--resume", "alias")
+    assert code == 2 and "session 'alias' is a symbolic link" in err and len(err.strip().splitlines()) == 1
