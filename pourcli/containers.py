@@ -79,9 +79,8 @@ class Container:
 
     @property
     def default_fill_ml(self) -> float:
-        """A sensible fill for `pour run` when no --initial is given (to 10 mL; a tiny one's to 0.1 mL)."""
-        fill = 0.8 * self.capacity_ml
-        return round(fill, -1) if fill >= 10 else round(fill, 1)
+        """A sensible fill for `pour run` when no --initial is given: 80% of the capacity, rounded."""
+        return rounded_fill(0.8 * self.capacity_ml, self.capacity_ml)
 
 
 @dataclass(frozen=True)
@@ -243,6 +242,13 @@ def load_library() -> Library:
     user_files = (home / "containers.toml", home / "materials.toml")
     stamps = tuple(p.stat().st_mtime_ns if p.exists() else 0 for p in user_files)
     return _load(home, stamps)
+
+
+def rounded_fill(fill: float, limit: float) -> float:
+    """`fill` rounded to 10 (a tiny one to two significant digits), unless that makes it nothing or
+    more than `limit`."""
+    rounded = round(fill, -1) if fill >= 10 else float(f"{fill:.2g}")
+    return rounded if 0 < rounded <= limit else fill
 
 
 def capacity_in_unit(container: Container, material: Material) -> float:

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pourcli import sessions
-from pourcli.containers import Library, Material, capacity_in_unit, load_library
+from pourcli.containers import Container, Library, Material, capacity_in_unit, load_library, rounded_fill
 from pourcli.control import AbortFlag, LoopConfig, TickRecord
 from pourcli.errors import BadInput
 from pourcli.policy.base import Policy
@@ -86,7 +86,7 @@ def build_task(request: PourRequest, library: Library | None = None,
     material = lib.material(request.material)
     unit = material.unit
     capacity = capacity_in_unit(container, material)
-    initial = request.initial if request.initial is not None else _default_fill(container.default_fill_ml, material)
+    initial = request.initial if request.initial is not None else _default_fill(container, material)
     target_name, initial_name = names
     for name, value in ((target_name, request.target), (initial_name, initial)):
         if not math.isfinite(value) or value <= 0:
@@ -102,8 +102,10 @@ def build_task(request: PourRequest, library: Library | None = None,
     return PourTask(container, material, material.to_grams(initial), material.to_grams(request.target))
 
 
-def _default_fill(fill_ml: float, material: Material) -> float:
-    return fill_ml if material.unit == "mL" else round(fill_ml * material.density_g_per_ml, -1)
+def _default_fill(container: Container, material: Material) -> float:
+    if material.unit == "mL":
+        return container.default_fill_ml
+    return rounded_fill(container.default_fill_ml * material.density_g_per_ml, capacity_in_unit(container, material))
 
 
 def _rig_of(rig: RigSettings) -> tuple[str | None, str | None]:

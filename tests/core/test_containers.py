@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from pourcli.containers import LibraryError, load_library
+from pourcli.containers import LibraryError, load_library, rounded_fill
 
 
 def test_library_has_the_papers_containers_and_materials():
@@ -82,3 +82,11 @@ def test_a_tiny_container_has_a_default_fill_above_nothing(workspace):
     vial = load_library().container("vial")
     assert 0 < vial.default_fill_ml < vial.capacity_ml
     assert load_library().container("red-cup").default_fill_ml % 10 == 0
+    for fill, limit in ((0.078, 0.098), (0.0995, 0.12), (19.6, 19.9), (464.8, 581.0)):
+        assert 0 < rounded_fill(fill, limit) <= limit
+
+
+def test_a_tiny_container_of_grains_has_a_default_fill_too(workspace, pour_cli):
+    (workspace / "containers.toml").write_text("[vial]\nH_mm = 20.0\nD_mm = 10.0\nprofile_mm = [[0, 5], [20, 5]]\n")
+    code, _, err = pour_cli("run", "--container", "vial", "--material", "rice", "--target", "0.5", "--policy", "pid")
+    assert "--initial" not in err, err
