@@ -161,7 +161,8 @@ def _read_toml(path: Path) -> dict:
 # a kilometre wide asked the tilt tables for 98 GiB) or its physics divides by zero.
 _CONTAINER_RANGES = {"H_mm": (5.0, 1000.0), "D_mm": (5.0, 1000.0), "lip_cd": (0.3, 1.0),
                      "spout_depth_mm": (0.0, 100.0), "spout_width_mm": (0.0, 1000.0), "film_length_mm": (0.0, 200.0)}
-_MATERIAL_RANGES = {"density_g_per_ml": (0.05, 25.0), "viscosity_cP": (0.1, 1e7), "surface_tension_N_m": (0.0, 1.0),
+_MATERIAL_RANGES = {"density_g_per_ml": (0.005, 25.0),  # (grains: bulk, popped popcorn ~0.02)
+                    "viscosity_cP": (0.1, 1e7), "surface_tension_N_m": (0.0, 1.0),
                     "grain_d_mm": (0.0, 50.0), "repose_deg": (0.0, 89.0), "repose_dynamic_deg": (0.0, 89.0),
                     "beverloo_c": (0.01, 2.0), "beverloo_k": (0.0, 10.0), "avalanche_deg_s": (0.1, 1000.0)}
 

@@ -338,9 +338,10 @@ def calibrate(
         check_config_writable(config, rig, scale_class or "")
     if rig_config.refused_calibration(rig, scale_class):  # what this calibration is here to replace
         current = ScaleCalibration()
-        table = f"[calibration.sim.{scale_class}]" if rig == "sim" else "[calibration.hardware]"
-        stderr.print(f"note: the stored {table} of {rig_config.path} is no scale's fit: measured against the raw "
-                     f"reading{', and replaced' if store else ''}", style="yellow", soft_wrap=True, markup=False)
+        scale_name = f"the {scale_class} scale" if rig == "sim" else "the hardware scale"
+        stderr.print(f"note: the stored calibration of {scale_name} in {rig_config.path} is no scale's fit: measured "
+                     f"against the raw reading{', and replaced' if store else ''}", style="yellow", soft_wrap=True,
+                     markup=False)
     else:
         current = rig_config.calibration_for(rig, scale_class)
     rule = cal.SettleRule(tolerance_g=tolerance, timeout_s=settle_timeout)

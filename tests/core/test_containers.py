@@ -54,7 +54,7 @@ CYLINDER = "[pot]\nprofile_mm = [[0, 40], [100, 40]]\n"
 
 @pytest.mark.parametrize(("file", "text", "words"), [
     # each of these raised a Python error (TypeError, ValueError, a 98 GiB allocation) where it was used
-    ("materials.toml", LIQUID + 'density_g_per_ml = "abc"\n', "density_g_per_ml must be a number from 0.05 to 25"),
+    ("materials.toml", LIQUID + 'density_g_per_ml = "abc"\n', "density_g_per_ml must be a number from 0.005 to 25"),
     ("materials.toml", LIQUID + "density_g_per_ml = nan\n", "density_g_per_ml must be a number"),
     ("materials.toml", LIQUID + "density_g_per_ml = 1.0\nviscosity_cP = -5.0\n", "viscosity_cP must be a number"),
     ("materials.toml", LIQUID + 'density_g_per_ml = 1.0\nviscosity_cP = "x"\n', "viscosity_cP must be a number"),
@@ -90,3 +90,11 @@ def test_a_tiny_container_of_grains_has_a_default_fill_too(workspace, pour_cli):
     (workspace / "containers.toml").write_text("[vial]\nH_mm = 20.0\nD_mm = 10.0\nprofile_mm = [[0, 5], [20, 5]]\n")
     code, _, err = pour_cli("run", "--container", "vial", "--material", "rice", "--target", "0.5", "--policy", "pid")
     assert "--initial" not in err, err
+
+
+def test_light_grains_are_a_material(workspace):
+    """Bulk densities go far below a liquid's: popped popcorn is ~0.02 g/mL."""
+    (workspace / "materials.toml").write_text('[popcorn]\nname = "popcorn"\nkind = "granular"\n'
+                                              "density_g_per_ml = 0.02\ngrain_d_mm = 15.0\nrepose_deg = 40.0\n"
+                                              "repose_dynamic_deg = 35.0\n")
+    assert load_library().material("popcorn").density_g_per_ml == 0.02

@@ -86,6 +86,20 @@ def test_doctor_fails_on_a_latched_hardware_error(devices, tmp_path):
     assert any(c["status"] == "fail" and "overheating" in c["message"] for c in doc["checks"])
 
 
+def test_doctor_with_a_calibration_no_scale_has_checks_the_rig_and_says_so(devices, tmp_path):
+    """A refused stored fit ended the doctor with exit 2 halfway, the motor check thrown away."""
+    motor, scale = devices
+    config = rig_toml(tmp_path, motor.port, scale.port)
+    with open(config, "a") as f:
+        f.write("[calibration.hardware]\ncoefficients = [0, 1, 0.001]\n")
+    result = runner.invoke(app, ["doctor", "--config", config, "--json", "--seconds", "0.3"])
+    assert result.exit_code == 1, result.output
+    doc = json.loads(result.stdout)
+    assert doc["motor"]["model_number"] == 311 and doc["scale"]["samples"] > 0  # both still checked
+    refused = [c for c in doc["checks"] if c["device"] == "scale" and c["status"] == "fail"]
+    assert refused and "no scale's" in refused[0]["message"] and "pour calibrate" in refused[0]["fix"]
+
+
 def test_doctor_with_a_missing_config_is_bad_input(tmp_path, monkeypatch):
     """`pourcli.cli.main` turns BadInput into one line on stderr and exit code 2."""
     result = runner.invoke(app, ["doctor", "--config", str(tmp_path / "nope.toml")])

@@ -170,7 +170,7 @@ def test_a_fit_that_is_no_scales_is_refused_only_where_it_applies_and_calibratin
     assert code == 2 and "calibrate again with `pour calibrate`" in err
     code, _, err = pour_cli("calibrate", "--mass", "100", "--mass", "200", "--json")
     assert code == 0, err
-    assert "note: the stored [calibration.sim.ft-sensor] of" in err and "no scale's fit" in err
+    assert "note: the stored calibration of the ft-sensor scale in" in err and "no scale's fit" in err
     assert path.read_text().startswith("# my rig\n")
     assert load_rig_config(path).calibration_for("sim").coefficients[1] == pytest.approx(1.0, abs=0.01)
     code, _, err = pour_cli("run", "--target", "100", "--policy", "switch-slow")

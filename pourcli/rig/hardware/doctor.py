@@ -14,7 +14,7 @@ import numpy as np
 
 from pourcli.rate import TICK_HZ
 from pourcli.rig.base import RigFault, WallClock
-from pourcli.rig.config import RigConfig
+from pourcli.rig.config import RigConfig, ScaleCalibration
 from pourcli.rig.hardware.angle import SerialImuAngleSource
 from pourcli.rig.hardware.motor import DynamixelMotor
 from pourcli.rig.hardware.scale import SerialScale
@@ -142,7 +142,11 @@ def _check_motor(config: RigConfig, report: DoctorReport) -> None:
 
 def _check_scale(config: RigConfig, report: DoctorReport, seconds: float) -> None:
     clock = WallClock()
-    scale = SerialScale(config.scale, config.calibration_for("hardware"), clock.now)
+    if refused := config.refused_calibration("hardware"):  # the scale itself is still checked, raw
+        report.add("scale", "fail", refused.removesuffix(": calibrate again with `pour calibrate`"),
+                   "calibrate again: pour calibrate --rig hardware --mass G ...")
+    calibration = ScaleCalibration() if refused else config.calibration_for("hardware")
+    scale = SerialScale(config.scale, calibration, clock.now)
     try:
         scale.connect()
         scale.drain()
