@@ -31,6 +31,8 @@ from pourcli.signal import CausalWeightFilter, tick_mean
 from pourcli.stall import StallDetector
 from pourcli.task import PourTask
 
+MAX_TIMEOUT_S = 600.0  # a pour still going after 10 minutes is no pour: its trial grows with every tick
+
 
 class AbortFlag(Protocol):
     """What a pour watches to stop early: a `threading.Event`, or the dashboard child's request

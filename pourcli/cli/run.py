@@ -12,7 +12,7 @@ from rich.text import Text
 from pourcli.cli.options import ScaleOpt, check_twin
 from pourcli.cli.output import can_show_dashboard, is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
-from pourcli.control import LoopConfig, TickRecord
+from pourcli.control import MAX_TIMEOUT_S, LoopConfig, TickRecord
 from pourcli.errors import BadInput
 from pourcli.rig.factory import RigSettings
 from pourcli.workflow import PourJob, PourRequest, run_job
@@ -58,7 +58,8 @@ def run(
     realtime: Annotated[bool, typer.Option("--realtime", help="Pace the simulated rig in real time.")] = False,
     scale: ScaleOpt = None,
     twin: Annotated[str | None, typer.Option(help="Pour on this twin's simulated rig (`pour twin list`).")] = None,
-    timeout: Annotated[float, typer.Option(min=1.0, help="Bring the container back after this many seconds.")] = 30.0,
+    timeout: Annotated[float, typer.Option(
+        min=1.0, max=MAX_TIMEOUT_S, help="Bring the container back after this many seconds.")] = 30.0,
     no_guard: Annotated[bool, typer.Option("--no-guard", help="Disable the overshoot guard (research only).")] = False,
     no_tui: Annotated[bool, typer.Option("--no-tui", help="No dashboard: a one-line progress display.")] = False,
     json: Annotated[bool, typer.Option("--json", help="Print one JSON document with the result.")] = False,

@@ -347,6 +347,9 @@ def _train_and_save(
         model_id = next_model_id()  # taken since it was planned (another run in this workspace saved it)
     check_models_writable()  # before the epochs: the model must have somewhere to go
     kept, skipped = usable_trials(_unique(trials))
+    if len(kept) < 2:  # (before anything is computed from them)
+        why = f" ({len(skipped)} left out, e.g. {skipped[0]})" if skipped else ""
+        raise TrialError(f"training needs at least 2 usable trials (one to validate on), got {len(kept)}{why}")
     seqs = [trial_sequence(t) for t in kept]
     ranges = static_ranges(seqs)
     if parent is not None:

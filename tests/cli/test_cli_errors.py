@@ -60,6 +60,7 @@ def nothing_written(workspace: Path) -> bool:
         # a count past any real use is a typo, and planning it would fill the memory
         (("eval", "--pours", "99999999999", "--policy", "switch-slow"), "less than or equal to 1000"),
         (("practice", "--n", "1001"), "less than or equal to 1000"),
+        (("run", "--target", "100", "--timeout", "1e300"), "less than or equal to 600"),  # (its trial grew 40 MB/s)
         (("gssp", "--n", "1001"), "--n must be between 2 and 1000"),
         (("gssp", "--eval-pours", "1001"), "--eval-pours must be between 0 and 1000"),
         (("record", "--n", "10001"), "--n must be between 1 and 10000"),

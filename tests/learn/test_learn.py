@@ -604,3 +604,16 @@ def test_without_the_demos_there_is_nothing_to_rehearse(tmp_path: Path, monkeypa
     card = card_for(tmp_path)
     (tmp_path / "sessions" / "demos").rename(tmp_path / "moved")
     assert demo_files(card) == [] and rehearsal_demos(card, 3, seed=0) == []
+
+
+def test_a_session_without_two_usable_trials_is_refused_before_any_work(home: Path, pour_cli) -> None:
+    """A session of aborted pours raised IndexError from the ranges, before the count was checked."""
+    folder = demo_session(home, n=3)
+    for path in sessions.list_trials(folder):
+        trial = sessions.read_trial(path)
+        trial.status, trial.status_reason = "aborted", "hung up (SIGHUP: the terminal closed)"
+        path.unlink()
+        sessions.write_trial(folder, trial)
+    code, _, err = pour_cli("train", "demos", "--epochs", "2")
+    assert code == 2 and "needs at least 2 usable trials" in err and "left out" in err, err
+    assert len(err.strip().splitlines()) <= 4  # (the skipped notes are not printed: the error is one line)
