@@ -462,6 +462,7 @@ def read_trial(path: str | Path) -> Trial:
     import h5py
 
     path = Path(path)
+    _check_regular(path)
     try:
         with h5py.File(path, "r") as f:
             if f.attrs.get("schema") != SCHEMA:
@@ -487,6 +488,7 @@ def read_trial_summary(path: str | Path) -> TrialSummary:
     import numpy as np
 
     path = Path(path)
+    _check_regular(path)
     try:
         with h5py.File(path, "r") as f:
             if f.attrs.get("schema") != SCHEMA:
@@ -505,6 +507,12 @@ def read_trial_summary(path: str | Path) -> TrialSummary:
     max_angle = float(angle.max()) if len(angle) else math.nan
     return TrialSummary(**core, n_ticks=int(n_ticks), final_weight_g=final, max_angle_deg=max_angle,
                         raw_samples=int(raw), extra=extra, path=path)
+
+
+def _check_regular(path: Path) -> None:
+    """A pipe or a device named like a trial is unreadable: opening it would block for good."""
+    if path.exists() and not path.is_file():
+        raise TrialError(f"{path}: unreadable trial (not a regular file)")
 
 
 # What each typed root attribute must hold (the rest are `extra`: a str, number or bool each).

@@ -388,3 +388,14 @@ def test_export_never_overwrites_without_force_and_never_writes_into_a_session(t
     for bad in (tmp_path / "nowhere" / "x.h5", Path(""), tmp_path):
         with pytest.raises(TrialError):
             sessions.export_session(session, bad)
+
+
+def test_a_pipe_named_like_a_trial_is_unreadable_not_a_hang(tmp_path):
+    """`pour sessions`, train, export and twin fit blocked for good opening it."""
+    write_trial(tmp_path, make_trial())
+    os.mkfifo(tmp_path / "0002-eval.h5")
+    for read in (read_trial, sessions.read_trial_summary):
+        with pytest.raises(TrialError, match="not a regular file"):
+            read(tmp_path / "0002-eval.h5")
+    trials, unreadable = sessions.readable_trials(tmp_path)
+    assert len(trials) == 1 and [u.path.name for u in unreadable] == ["0002-eval.h5"]
