@@ -35,9 +35,12 @@ def _trials(session_names: list[str], container: str) -> list:
     """The pours of the sessions (demos, runs, practices that ended ok) as (session/file, Trial)."""
     from pourcli import sessions
 
-    out = []
+    out, seen = [], set()
     for name in session_names:
         folder = sessions.resolve_session(name)
+        if folder.resolve() in seen:  # (its trials would be fitted and held out at once)
+            raise BadInput(f"session {name} is named twice: give each session once")
+        seen.add(folder.resolve())
         found = [(f"{folder.name}/{p.name}", sessions.read_trial(p)) for p in sessions.list_trials(folder)]
         pours = [(n, t) for n, t in found if t.kind != "calibration" and t.status == "ok"]
         if not pours:

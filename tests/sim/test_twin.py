@@ -169,6 +169,9 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(pour_cli, workspace):
     # trials of another container
     code, out, err = pour_cli("twin", "fit", "real", "--container", "glass", "--out", "x")
     assert code == 2 and err.count("\n") == 1 and "another container (red-cup)" in err and out == ""
+    # a session named twice would be fitted and held out at once
+    code, out, err = pour_cli("twin", "fit", "real", "real", "--container", "red-cup", "--out", "x")
+    assert code == 2 and err.count("\n") == 1 and "session real is named twice" in err
     # no usable raw weight data: a session whose trials lost their raw stream
     broken = sessions.resolve_session("broken", create=True)
     for path in sessions.list_trials(sessions.resolve_session("real")):
