@@ -13,7 +13,7 @@ def home() -> Path:
     value = os.environ.get("POUR_HOME")
     if not value:
         return Path.cwd()
-    path = Path(value)
+    path = Path(value).expanduser().absolute()  # (a "~" a shell did not expand: a .env file, a unit file)
     if path.exists() and not path.is_dir():
         raise BadInput(f"POUR_HOME={value} is not a folder: point it at the workspace folder")
     return path

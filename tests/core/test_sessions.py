@@ -399,3 +399,15 @@ def test_a_pipe_named_like_a_trial_is_unreadable_not_a_hang(tmp_path):
             read(tmp_path / "0002-eval.h5")
     trials, unreadable = sessions.readable_trials(tmp_path)
     assert len(trials) == 1 and [u.path.name for u in unreadable] == ["0002-eval.h5"]
+
+
+def test_pour_home_with_a_tilde_or_relative_is_one_absolute_folder(tmp_path, monkeypatch):
+    """A quoted "~" (an .env or unit file) made a folder named "~" under the current one."""
+    from pourcli import workspace
+
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.setenv("POUR_HOME", "~/lab")
+    assert workspace.home() == tmp_path / "lab"
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("POUR_HOME", "rel")
+    assert workspace.home() == tmp_path / "rel" and workspace.home().is_absolute()
