@@ -101,10 +101,29 @@ class LazyGroup(TyperGroup):
         name, command, rest = super().resolve_command(ctx, args)
         if command is not None:
             _flag_help(command.get_help_option(ctx))  # the one the command's own context will use
+            _check_given_once(command, rest)
         return name, command, rest
 
     def get_help_option(self, ctx):
         return _flag_help(super().get_help_option(ctx))
+
+
+def _check_given_once(command: TyperCommand, args: list[str]) -> None:
+    """Bad input when an option of one value is given twice with different values: click keeps the last
+    silently, and `--rig sim --rig hardware` would move a real motor."""
+    single = {opt: param.name for param in command.params if param.param_type_name == "option"
+              and not param.multiple and not param.is_flag and param.nargs == 1 for opt in param.opts}
+    given: dict[str | None, str] = {}
+    for k, arg in enumerate(args):
+        if arg == "--":
+            break
+        option, has_value, value = arg.partition("=")
+        if option not in single:
+            continue
+        value = value if has_value else (args[k + 1] if k + 1 < len(args) else "")
+        if single[option] in given and given[single[option]] != value:
+            raise BadInput(f"{option} is given twice ({given[single[option]]!r} and {value!r}): give it once")
+        given[single[option]] = value
 
 
 def _flag_help(option: typer.core.TyperOption | None) -> typer.core.TyperOption | None:

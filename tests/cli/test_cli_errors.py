@@ -74,6 +74,8 @@ def nothing_written(workspace: Path) -> bool:
         (("calibrate", "--mass", "100", "--settle-timeout", "0.0001"), "--settle-timeout must be at least 1 s"),
         (("eval", "--pours", "1", "--model", "M0,M0"), "--model names M0 twice"),
         # contradictions and empty values are refused, never silently resolved
+        (("run", "--rig", "sim", "--rig", "hardware", "--target", "100"), "--rig is given twice ('sim' and"),
+        (("record", "--n", "2", "--n=3"), "--n is given twice"),
         (("run", "--target", "100", "--policy", "pid", "--model", "T1"), "name two policies: give one"),
         (("eval", "--pours", "1", "--model", ","), "--model names no id"),
         (("eval", "--pours", "1", "--policy", "pid", "--materials", " "), "--materials names no id"),

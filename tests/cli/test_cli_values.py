@@ -75,7 +75,7 @@ def test_a_value_error_is_typers_message(pour_cli) -> None:
 
 
 @pytest.mark.parametrize("args", [("view", "x", "--speed", "inf"), ("run", "--target", "nan"),
-                                  ("run", "--target", "100", "--timeout", "inf"), ("run", "--target", "-inf")])
+                                  ("run", "--target", "100", "--initial", "inf"), ("run", "--target", "-inf")])
 def test_an_infinite_or_nan_number_is_refused_in_one_line(pour_cli, args) -> None:
     code, out, err = pour_cli(*args)
     assert code == 2 and out == ""
