@@ -238,13 +238,13 @@ class PourDashboard(App[JobFinished | None]):
         self.poll()
         self.update_status()
 
-    def action_next_trial(self) -> None:
-        self._replay().next_trial()
+    def action_next_trial(self, delta: int = 1) -> None:
+        if note := self._replay().next_trial(delta):
+            self.notify(note, severity="warning")
         self.poll()
 
     def action_previous_trial(self) -> None:
-        self._replay().next_trial(-1)
-        self.poll()
+        self.action_next_trial(-1)
 
 
 class ReplayDashboard(PourDashboard):

@@ -11,7 +11,7 @@ from pourcli.containers import LibraryError, load_library
 from pourcli.control import TickRecord
 from pourcli.pouring import result_of, shown_unit
 from pourcli.rate import TICK_HZ
-from pourcli.sessions import Trial, read_trial
+from pourcli.sessions import Trial, TrialError, read_trial
 from pourcli.stream import LiveRecord, PourContext
 
 STEP_TICKS = 6  # one step = 0.1 s of the pour
@@ -51,8 +51,8 @@ class ReplaySource:
         return f"trial {self.index + 1} of {len(self.paths)} · {self.paths[self.index].name}"
 
     def _load(self, index: int) -> None:
+        self.trial = read_trial(self.paths[index])  # (first: a file that went bad leaves the current one)
         self.index = index
-        self.trial = read_trial(self.paths[index])
         self.unit, self.per_unit = _unit_of(self.trial)
         t = self.trial
         self.sent = 0  # ticks already streamed
@@ -103,6 +103,18 @@ class ReplaySource:
         self.playing = False
         self.head = float(self.sent + STEP_TICKS)
 
-    def next_trial(self, delta: int = 1) -> None:
-        self._load((self.index + delta) % len(self.paths))
+    def next_trial(self, delta: int = 1) -> str:
+        """Go to the next (delta 1) or previous (-1) readable trial; what was skipped, or "".
+
+        A trial file that went bad or away since the replay started is stepped over."""
+        skipped = []
+        index = self.index
+        for _ in range(len(self.paths)):  # (back round to the current one at last: it plays again)
+            index = (index + delta) % len(self.paths)
+            try:
+                self._load(index)
+                break
+            except TrialError:
+                skipped.append(self.paths[index].name)
         self.playing = True
+        return f"skipped {', '.join(skipped)}: unreadable now" if skipped else ""

@@ -81,6 +81,23 @@ async def test_replay_plays_steps_and_moves_between_trials() -> None:
     assert not app.is_running
 
 
+async def test_replay_steps_over_a_trial_that_went_bad_while_it_was_open() -> None:
+    """`n` onto a trial overwritten or deleted since `pour view` started raised a traceback."""
+    paths = write_session(n=3)
+    source = ReplaySource(paths, clock=lambda: 0.0)
+    paths[1].write_bytes(b"garbage")
+    paths[2].unlink()
+    app = ReplayDashboard(source)
+    async with app.run_test(size=(120, 40)) as pilot:
+        await pilot.pause()
+        await pilot.press("n")  # 2 is garbage, 3 is gone: round to 1 again
+        assert await wait_for(pilot, lambda: source.index == 0 and app.context is not None)
+        await pilot.press("p")
+        assert source.index == 0 and app.is_running
+        await pilot.press("q")
+    assert not app.is_running
+
+
 async def test_ctrl_c_aborts_like_space_and_the_command_ends_as_on_ctrl_c() -> None:
     from pourcli import interrupts
 
