@@ -91,17 +91,24 @@ def _handlers(handlers: dict[int, Callable[[int, object], None]]) -> Iterator[bo
 
 
 @contextmanager
-def deferred(on_hangup: Callable[[], None] | None = None) -> Iterator[None]:
+def deferred(on_hangup: Callable[[], None] | None = None,
+             on_stop: Callable[[], None] | None = None) -> Iterator[None]:
     """While inside, SIGINT, SIGTERM and SIGHUP are only noted (`received`), not raised: for an event
     loop (the dashboard) that polls for them, since an interrupt raised inside it tears its tasks
     apart. `on_hangup` is called on SIGHUP, too: the terminal is gone, and a screen drawn on it may
-    block for good, so the loop would never poll again."""
+    block for good, so the loop would never poll again. `on_stop` is called on SIGINT and SIGTERM
+    (after the note), for a terminal that went away without a SIGHUP."""
     def hangup(signum: int, frame: object) -> None:
         note("SIGHUP")
         if on_hangup is not None:
             on_hangup()
 
-    with _handlers({signal.SIGINT: _just_note, signal.SIGTERM: _just_note, signal.SIGHUP: hangup}):
+    def stop(signum: int, frame: object) -> None:
+        note(name_of(signum))
+        if on_stop is not None:
+            on_stop()
+
+    with _handlers({signal.SIGINT: stop, signal.SIGTERM: stop, signal.SIGHUP: hangup}):
         yield
 
 

@@ -173,6 +173,15 @@ class LiveJob:
             _set_reason(self._reason, reason)
             self._abort.set()
 
+    def wait_for_process(self, timeout_s: float) -> bool:
+        """Wait for the child process to end (from any thread: no record is drained); whether it has."""
+        self._process.join(timeout=timeout_s)
+        return not self._process.is_alive()
+
+    def kill(self) -> None:
+        """End the child process at once (it had its time to come upright)."""
+        self._process.kill()
+
     def send_key(self, name: str) -> None:
         """Forward a key press to the job's `keys()`; dropped if the job is not reading them."""
         if self._keys is None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 import time
 from collections.abc import Sequence
 from contextlib import suppress
@@ -42,6 +43,7 @@ FPS = 40.0  # polls per second; ~35 redraws/s reached in a 160x50 tmux (bench/be
 STATUS_HZ = 5.0  # the panel's figures change slowly; each update re-lays out the screen (~10 ms)
 MIN_SIZE = (60, 18)  # below this the plots are unreadable: a message instead
 HANG_UP_WAIT_S = 60.0  # after a hang-up, for the job to bring the container upright and write its trial
+STUCK_S = 10.0  # after the job ended on a stop signal, for the screen to close before the process ends itself
 UI_NICENESS = 5  # the screen yields the CPU to the loop's process when both want it
 
 
@@ -303,8 +305,12 @@ def run_with_dashboard(job: Any, fn: JobFunction = pour_job, *, dashboard: type[
     yield_cpu_to_loop()
     try:
         # The dashboard polls for the signals (PourDashboard.poll); a hang-up cannot wait for that.
-        with interrupts.deferred(on_hangup=lambda: _hung_up(live)):
-            dashboard(live).run()
+        watch = _StuckScreenWatch(live)
+        with interrupts.deferred(on_hangup=lambda: _hung_up(live), on_stop=watch.arm):
+            try:
+                dashboard(live).run()
+            finally:
+                watch.closed.set()
         if live.running:  # quit with ctrl+q mid-pour: abort, bring upright, keep the trial
             live.abort()
             live.wait()
@@ -321,6 +327,34 @@ def _hung_up(live: LiveJob | None = None) -> NoReturn:
         live.abort(interrupts.MESSAGES["SIGHUP"])
         live.close(timeout_s=HANG_UP_WAIT_S)
     os._exit(interrupts.EXIT_CODES["SIGHUP"])
+
+
+class _StuckScreenWatch:
+    """SIGINT or SIGTERM: the dashboard aborts the pour and closes once it is safe (`poll`). A terminal
+    that went away without a SIGHUP blocks the screen for good, though, and the signal would never
+    end the command: this watch aborts the job itself, waits for its process to end (killing it after
+    HANG_UP_WAIT_S, the time to come upright), and ends this process if the dashboard has still not
+    closed STUCK_S later."""
+
+    def __init__(self, live: LiveJob) -> None:
+        self.live = live
+        self.closed = threading.Event()  # the dashboard returned: nothing is stuck
+        self._thread: threading.Thread | None = None
+
+    def arm(self) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._watch, name="pour-stop-watch", daemon=True)
+            self._thread.start()
+
+    def _watch(self) -> None:
+        self.live.abort(interrupts.MESSAGES[interrupts.received() or "SIGTERM"])
+        ended = self.live.wait_for_process(HANG_UP_WAIT_S)
+        if self.closed.is_set():  # the dashboard closed: the command ends its own way
+            return
+        if not ended:
+            self.live.kill()
+        if not self.closed.wait(STUCK_S):
+            os._exit(interrupts.exit_code() or 1)
 
 
 def replay(paths: Sequence[Path], *, speed: float = 1.0) -> None:

@@ -191,3 +191,32 @@ def test_the_resource_tracker_outlives_the_sighup_of_a_closed_terminal() -> None
                           text=True, timeout=60)
     assert done.returncode == 0 and "tracker alive" in done.stdout, done.stderr[-800:]
     assert "Traceback" not in done.stderr
+
+
+def test_a_stop_signal_ends_a_dashboard_whose_screen_is_stuck() -> None:
+    """A terminal gone without a SIGHUP blocks the screen for good: SIGTERM never ended the command."""
+    script = textwrap.dedent("""
+        import os, signal, sys, threading, time
+        sys.path.insert(0, sys.argv[1])
+        from test_tui_live import ticking_job
+        from pourcli import interrupts
+        from pourcli.tui import app as tui_app
+        tui_app.STUCK_S = 0.5
+
+        class StuckScreen:  # drawing on a terminal that is gone
+            def __init__(self, live):
+                pass
+
+            def run(self):
+                threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGTERM)).start()
+                while True:
+                    time.sleep(0.05)
+
+        with interrupts.installed():
+            tui_app.run_with_dashboard(10_000_000, ticking_job, dashboard=StuckScreen)
+    """)
+    started = time.monotonic()
+    done = subprocess.run([sys.executable, "-c", script, str(Path(__file__).parent)], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 143, done.stderr[-800:]
+    assert time.monotonic() - started < 20
