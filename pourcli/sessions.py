@@ -195,7 +195,6 @@ def now_iso() -> str:
     return datetime.now(UTC).astimezone().isoformat(timespec="seconds")
 
 
-SESSION_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 OUTSIDE_ENV = "POUR_OUTSIDE_WORKSPACE"  # set (by `pour --outside-workspace`): --session may be a folder elsewhere
 OUTSIDE_LIST = ".outside"  # in sessions/: the folders outside the workspace written to, one a line
 
@@ -241,9 +240,9 @@ def resolve_session(name_or_path: str | Path, *, create: bool = False) -> Path:
         ensure_writable(path)
         _list_outside(path)
         return path
-    if not SESSION_NAME.fullmatch(text) and (create or len(text) > 100):
-        shown = text if len(text) <= 40 else text[:40] + "..."
-        raise TrialError(f"invalid session name {shown!r} (letters, digits, . _ -; at most 100)")
+    if not workspace.is_name(text) and (create or len(text) > workspace.MAX_NAME_LENGTH):
+        raise TrialError(f"invalid session name {workspace.shown_name(text)!r} (letters, digits, . _ -; "
+                         f"at most {workspace.MAX_NAME_LENGTH})")
     candidate = workspace.sessions_dir() / text
     if create:
         check_write_through(candidate, text)

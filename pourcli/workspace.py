@@ -3,9 +3,23 @@
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 from pourcli.errors import BadInput
+
+# A session's, a model's or a twin's name: each names a folder of the workspace.
+NAME_CHARS = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")  # letters, digits and . _ -
+MAX_NAME_LENGTH = 100  # the folder, and the paths inside it, must fit a file system
+
+
+def is_name(text: str) -> bool:
+    return NAME_CHARS.fullmatch(text) is not None and len(text) <= MAX_NAME_LENGTH
+
+
+def shown_name(text: str) -> str:
+    """A name as an error message shows it: a long one cut to its first 40 characters."""
+    return text if len(text) <= 40 else text[:40] + "..."
 
 
 def home() -> Path:

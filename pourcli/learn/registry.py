@@ -32,7 +32,6 @@ if TYPE_CHECKING:
 DEFAULT_MODEL_ID = "M0"
 WEIGHTS = "weights.pt"
 CARD = "card.json"
-_MODEL_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 
 
 @dataclass(frozen=True)
@@ -64,14 +63,13 @@ def _roots() -> list[tuple[str, Path]]:
     return [("workspace", workspace.models_dir()), ("shipped", workspace.shipped_models_dir())]
 
 
-MAX_ID_LENGTH = 100  # as a session name: a model's folder, and the paths inside it, must fit a file system
 RESERVED_IDS = ("auto",)  # `--model auto` picks a model: no model may be called that
 
 
 def check_model_id(model_id: str) -> str:
-    if not _MODEL_ID.fullmatch(model_id) or len(model_id) > MAX_ID_LENGTH:
-        shown = model_id if len(model_id) <= 40 else model_id[:40] + "..."
-        raise ModelError(f"invalid model id {shown!r} (letters, digits, . _ -; at most {MAX_ID_LENGTH})")
+    if not workspace.is_name(model_id):
+        raise ModelError(f"invalid model id {workspace.shown_name(model_id)!r} (letters, digits, . _ -; "
+                         f"at most {workspace.MAX_NAME_LENGTH})")
     return model_id
 
 

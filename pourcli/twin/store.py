@@ -12,7 +12,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import re
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,8 +21,6 @@ from pourcli.errors import BadInput
 from pourcli.twin.params import TwinParams
 
 SCHEMA = "pourcli.twin/1"
-_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
-MAX_NAME_LENGTH = 100  # as a session name
 
 
 class TwinStoreError(BadInput):
@@ -57,9 +54,9 @@ def sha256_of(path: Path) -> str:
 
 def check_new_name(name: str) -> Path:
     """The folder a new twin `name` goes to; bad input if the name is invalid or taken."""
-    if not _NAME.fullmatch(name) or len(name) > MAX_NAME_LENGTH:
-        shown = name if len(name) <= 40 else name[:40] + "..."
-        raise TwinStoreError(f"invalid twin name {shown!r} (letters, digits, . _ -; at most {MAX_NAME_LENGTH})")
+    if not workspace.is_name(name):
+        raise TwinStoreError(f"invalid twin name {workspace.shown_name(name)!r} (letters, digits, . _ -; "
+                             f"at most {workspace.MAX_NAME_LENGTH})")
     folder = twins_dir() / name
     if folder.exists():
         raise TwinStoreError(f"twin {name!r} exists ({folder}); choose another --out")
@@ -85,7 +82,7 @@ def save(name: str, doc: dict, attachments: dict[str, Path] | None = None) -> Pa
 
 def load(name: str) -> Twin:
     path = twins_dir() / name / "twin.json"
-    if not _NAME.fullmatch(name) or not path.parent.is_dir():
+    if not workspace.NAME_CHARS.fullmatch(name) or not path.parent.is_dir():
         known = ", ".join(_folders_with_a_twin()) or "none yet: pour twin fit"
         raise TwinStoreError(f"no twin {name!r} (known: {known})")
     if not path.is_file():  # (as `pour twin list` shows it: broken, not unknown)
