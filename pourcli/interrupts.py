@@ -72,10 +72,6 @@ def _on_terminating(signum: int, frame: object) -> None:
     raise Terminated(name_of(signum))
 
 
-def _just_note(signum: int, frame: object) -> None:
-    note(name_of(signum))
-
-
 @contextmanager
 def _handlers(handlers: dict[int, Callable[[int, object], None]]) -> Iterator[bool]:
     """The signals handled so while inside, then as before; yields whether they are (main thread only)."""

@@ -58,10 +58,6 @@ class AbortRequest:
         return self.signalled or self._reason.value.decode(errors="replace")
 
 
-def _set_reason(reason: Any, text: str) -> None:
-    reason.value = text.encode()[:_REASON_BYTES - 1]
-
-
 class _Sender:
     """The child's `on_tick`: a non-blocking put for ticks, counting what it had to drop.
 
@@ -170,7 +166,7 @@ class LiveJob:
         """Ask the loop to stop: it brings the container upright and writes the trial (aborted,
         for `reason`: the operator's abort when none is given)."""
         if not self._abort.is_set():
-            _set_reason(self._reason, reason)
+            self._reason.value = reason.encode()[:_REASON_BYTES - 1]
             self._abort.set()
 
     def wait_for_process(self, timeout_s: float) -> bool:

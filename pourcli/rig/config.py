@@ -421,8 +421,7 @@ def _sim_calibrations(section: dict[str, Any], path: Path, refused: dict[str, st
     """`[calibration.sim.CLASS]` tables, and a `[calibration.sim]` fit of before them (its `scale`)."""
     out: dict[str, ScaleCalibration] = {}
     if "coefficients" in section:
-        single = {k: v for k, v in section.items() if not isinstance(v, dict)}
-        _read_fit(out, refused, single, "[calibration.sim]", path, _single_sim_class(section, path))
+        _read_fit(out, refused, _single_table(section), "[calibration.sim]", path, _single_sim_class(section, path))
     for cls, table in section.items():
         if not isinstance(table, dict):
             if "coefficients" not in section:
@@ -441,13 +440,17 @@ def _single_sim_fit(section: dict[str, Any], path: Path) -> ScaleCalibration | N
     as it is: a rewrite carries it over to its class's table, refused there too if it is no scale's."""
     if "coefficients" not in section:
         return None
-    cls = _single_sim_class(section, path)
-    single = {k: v for k, v in section.items() if not isinstance(v, dict)}
+    cls, single = _single_sim_class(section, path), _single_table(section)
     try:
         return _calibration(single, "[calibration.sim]", path, cls)
     except ImplausibleCalibration:
         return ScaleCalibration(tuple(float(c) for c in single["coefficients"]), str(single.get("fitted_at", "")),
                                 str(single.get("note", "")), cls)
+
+
+def _single_table(section: dict[str, Any]) -> dict[str, Any]:
+    """The keys of the one fit a `[calibration.sim]` of before the per-class tables holds itself."""
+    return {k: v for k, v in section.items() if not isinstance(v, dict)}
 
 
 def _single_sim_class(section: dict[str, Any], path: Path) -> str:
@@ -470,11 +473,12 @@ def _calibration(section: dict[str, Any], where: str, path: Path, scale_class: s
         raise RigConfigError(f"{path}: {where} coefficients must be a non-empty list of numbers")
     if len(coeffs) < 2 or coeffs[1] <= 0:
         # a scale that reads less (or nothing) for more load would let a pour run until the source is empty
-        raise ImplausibleCalibration(f"{path}: {where} coefficients must read more grams for more load (the second, "
-                             f"the gain, must be positive; got {coeffs}): calibrate again with `pour calibrate`")
+        raise ImplausibleCalibration(f"{path}: {where} coefficients must read more grams for more load (the "
+                                     f"second, the gain, must be positive; got {coeffs}): calibrate again with "
+                                     "`pour calibrate`")
     if not plausible_coefficients(coeffs):
         raise ImplausibleCalibration(f"{path}: {where} coefficients {coeffs} are no scale's ({PLAUSIBLE}): "
-                             "calibrate again with `pour calibrate`")
+                                     "calibrate again with `pour calibrate`")
     return ScaleCalibration(tuple(float(c) for c in coeffs), str(section.get("fitted_at", "")),
                             str(section.get("note", "")), scale_class)
 
