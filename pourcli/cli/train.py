@@ -15,7 +15,7 @@ from pourcli.cli.progress import epoch_progress
 from pourcli.errors import BadInput, Interrupted
 from pourcli.learn.card import MAX_EPOCHS, ModelCard
 from pourcli.learn.registry import check_model_id, update_card
-from pourcli.learn.train import FINE_TUNE_EPOCHS, TrainConfig, train_model
+from pourcli.learn.train import FINE_TUNE_EPOCHS, TrainConfig, Trained, train_model
 from pourcli.sessions import KINDS, resolve_session
 from pourcli.workflow import check_seed
 
@@ -87,10 +87,25 @@ def train(
         print_json(result)
     else:
         _print_result(trained.model_id, trained.path, card, result)
+        if trained.rigs == ("sim",) and not card.metrics["interrupted"]:
+            typer.echo(f"how it pours (the validation loss does not say): {_check_command(trained)}", err=True)
     if card.metrics["interrupted"]:
         why = interrupts.MESSAGES[interrupts.received() or "SIGINT"]
         raise Interrupted(f"{why}: training stopped after epoch {card.epochs_run}; {trained.model_id} "
                           f"keeps the model so far")
+
+
+def _check_command(trained: Trained) -> str:
+    """The evaluation of a new model on what it was trained with.
+
+    The validation loss ranks models poorly by how they pour: trained alike on 284 synthetic demos,
+    a model of validation loss 0.057 poured the red cup 25-40 mL off, one of 0.076 within 3.6 mL,
+    and the shipped M0 (0.053) within 2.3 (README, "Training").
+    """
+    command = ["pour", "eval", "--model", trained.model_id, "--containers", ",".join(trained.containers)]
+    if trained.materials != ("water",):
+        command += ["--materials", ",".join(trained.materials)]
+    return shlex.join(command)
 
 
 def _print_result(model_id: str, path: Path, card: ModelCard, result: dict) -> None:

@@ -293,6 +293,10 @@ class Trained:
     path: Path
     card: ModelCard
     skipped: list[str]
+    # What the trials used were poured with and on: where to measure how the model pours
+    containers: tuple[str, ...] = ()
+    materials: tuple[str, ...] = ()
+    rigs: tuple[str, ...] = ()
 
 
 def _unique(trials: Sequence[Trial]) -> list[Trial]:
@@ -396,7 +400,8 @@ def _train_and_save(
         card, path = _save_numbered(card, result.state_dict)
     else:
         path = save_model(card, result.state_dict)
-    return Trained(card.id, path, card, skipped)
+    return Trained(card.id, path, card, skipped, *(tuple(dict.fromkeys(getattr(t, name) for t in kept))
+                                                   for name in ("container", "material", "rig")))
 
 
 def _save_numbered(card: ModelCard, state: Mapping[str, torch.Tensor]) -> tuple[ModelCard, Path]:

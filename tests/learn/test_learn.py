@@ -51,7 +51,8 @@ from pourcli.learn.train import (
 from pourcli.policy.lstm import N_FEATURES, Normalization
 
 
-def pour_trial(rng: np.random.Generator, *, H: float = 120.0, D: float = 80.0, kind: str = "demo") -> sessions.Trial:
+def pour_trial(rng: np.random.Generator, *, H: float = 120.0, D: float = 80.0, kind: str = "demo",
+               container: str = "cup", material: str = "water", rig: str = "sim") -> sessions.Trial:
     """A tiny analytic pour: tilt at a speed set by the amount to pour, hold, return; flow past 40 deg."""
     poured = float(rng.uniform(60, 250))
     speed = 30.0 + poured / 10.0  # deg/s: bigger pours tilt faster
@@ -66,11 +67,11 @@ def pour_trial(rng: np.random.Generator, *, H: float = 120.0, D: float = 80.0, k
     n = len(angle)
     return sessions.Trial(
         kind=kind,
-        rig="sim",
-        container="cup",
+        rig=rig,
+        container=container,
         H_mm=H,
         D_mm=D,
-        material="water",
+        material=material,
         density_g_per_ml=1.0,
         initial_g=400.0,
         target_g=poured - 5.0,
@@ -94,7 +95,7 @@ def pour_trial(rng: np.random.Generator, *, H: float = 120.0, D: float = 80.0, k
     )
 
 
-def demo_session(home: Path, n: int = 12, seed: int = 0, name: str = "demos", **kw: float) -> Path:
+def demo_session(home: Path, n: int = 12, seed: int = 0, name: str = "demos", **kw: float | str) -> Path:
     rng = np.random.default_rng(seed)
     folder = home / "sessions" / name
     for _ in range(n):
@@ -480,6 +481,24 @@ def test_pour_train_cli(home: Path) -> None:
     assert json.loads(result.stdout)["averaged_epochs"] == 0
     text = runner.invoke(_app(), ["train", "demos", "--from", "C1", "--epochs", "4"])
     assert text.exit_code == 0 and "the mean of epochs 3-4/4, validation loss" in text.output
+
+
+def test_pour_train_names_the_evaluation_that_says_how_the_model_pours(home: Path) -> None:
+    # The validation loss does not rank models by how they pour: the text ends with the command that
+    # pours the new model with what its trials were poured with, on the simulated rig.
+    demo_session(home, n=4)
+    demo_session(home, n=2, seed=1, name="grains", container="jar", material="rice")
+    demo_session(home, n=3, seed=2, name="by-hand", rig="hardware")
+    runner = CliRunner()
+    text = runner.invoke(_app(), ["train", "demos", "grains", "--epochs", "2", "--out", "C1"])
+    assert text.exit_code == 0, text.output
+    assert "how it pours (the validation loss does not say): pour eval --model C1 --containers cup,jar " \
+           "--materials water,rice" in text.stderr
+    water_only = runner.invoke(_app(), ["train", "demos", "--epochs", "2", "--out", "C2"])
+    assert water_only.stderr.strip().endswith("pour eval --model C2 --containers cup")
+    assert "how it pours" not in runner.invoke(_app(), ["train", "demos", "--epochs", "2", "--json"]).stderr
+    # poured on a real rig: the simulator would say little
+    assert "how it pours" not in runner.invoke(_app(), ["train", "by-hand", "--epochs", "2"]).stderr
 
 
 @pytest.mark.parametrize(
