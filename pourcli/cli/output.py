@@ -75,5 +75,7 @@ def is_interactive() -> bool:
 
 def can_show_dashboard() -> bool:
     """The dashboard needs a terminal to draw on and its keys (q, space, Ctrl-C) to read: stdin too.
-    Without them it could never be quit (`pour run </dev/null` span a core until Ctrl-C)."""
-    return sys.stdout.isatty() and sys.stdin.isatty()
+    Without them it could never be quit (`pour run </dev/null` span a core until Ctrl-C). Textual
+    draws on stderr, so that must be the terminal as well: `2>log` filled the log with the screen's
+    escape codes and left the terminal blank, waiting for a q nobody knew to press."""
+    return sys.stdout.isatty() and sys.stdin.isatty() and sys.stderr.isatty()

@@ -17,7 +17,7 @@ from rich.text import Text
 from pourcli import calibration as cal
 from pourcli import sessions
 from pourcli.cli.options import ScaleOpt, check_twin, given
-from pourcli.cli.output import is_interactive, print_json, stderr, stdout
+from pourcli.cli.output import can_show_dashboard, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import TickRecord
 from pourcli.errors import BadInput
@@ -180,7 +180,7 @@ def record(
     stderr.print(f"recording {len(plans)} {demonstrator} demos into {escape(str(folder))} (seed {seed})", style="dim")
     if scale_class is not None and (note := load_rig_config(config).calibration_note("sim", scale_class)):
         stderr.print(note)
-    if demonstrator == "keyboard" and is_interactive() and not json and not no_tui:
+    if demonstrator == "keyboard" and can_show_dashboard() and not json and not no_tui:
         doc = _record_with_dashboard(plans, folder, config, scale_class)
     elif demonstrator == "synthetic":
         doc = _record_synthetic(plans, folder, seed, mat.unit, config, scale_class, twin).as_dict()

@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 
 from pourcli import sessions
+from pourcli.cli.output import can_show_dashboard
 from pourcli.errors import BadInput
 
 
@@ -39,8 +40,8 @@ def view(
     if not speed > 0:
         raise BadInput(f"--speed must be positive, got {speed:g}")
     paths = trial_paths(target)
-    if not (sys.stdin.isatty() and sys.stdout.isatty()):
-        raise BadInput("pour view needs a terminal (stdin and stdout are not one); "
+    if not can_show_dashboard():
+        raise BadInput("pour view needs a terminal (stdin, stdout and stderr are not all one); "
                        "for a summary without one use `pour show TRIAL` or `pour sessions`")
     for path in paths[:1]:
         sessions.read_trial(path)  # a broken file is a one-line error before the screen opens

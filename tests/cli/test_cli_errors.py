@@ -368,6 +368,9 @@ def test_no_dashboard_without_a_keyboard(monkeypatch):
     assert output.is_interactive() and not output.can_show_dashboard()
     assert not gssp_cli._watching(json=False, no_tui=False)
     monkeypatch.setattr("sys.stdin", Tty())
+    monkeypatch.setattr("sys.stderr", io.StringIO())  # `2>log`: Textual would draw into the log
+    assert not output.can_show_dashboard() and not gssp_cli._watching(json=False, no_tui=False)
+    monkeypatch.setattr("sys.stderr", Tty())
     assert output.can_show_dashboard() and gssp_cli._watching(json=False, no_tui=False)
 
 
