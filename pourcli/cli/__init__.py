@@ -109,18 +109,28 @@ class LazyGroup(TyperGroup):
 
 
 def _check_given_once(command: TyperCommand, args: list[str]) -> None:
-    """Bad input when an option of one value is given twice with different values: click keeps the last
-    silently, and `--rig sim --rig hardware` would move a real motor."""
-    single = {opt: param.name for param in command.params if param.param_type_name == "option"
-              and not param.multiple and not param.is_flag and param.nargs == 1 for opt in param.opts}
+    """Bad input when an option of one value is given twice with different values, or a flag with
+    its opposite (`--store --no-store`): click keeps the last silently, and `--rig sim --rig
+    hardware` would move a real motor."""
+    options = [param for param in command.params if param.param_type_name == "option"]
+    single = {opt: param.name for param in options if not param.multiple and not param.is_flag and param.nargs == 1
+              for opt in param.opts}
+    sides = {opt: (param.name, side) for param in options if param.is_flag and param.secondary_opts
+             for side, opts in enumerate((param.opts, param.secondary_opts)) for opt in opts}
     given: dict[str | None, str] = {}
-    for k, arg in enumerate(args):
-        if arg == "--":
-            break
-        option, has_value, value = arg.partition("=")
+    flags: dict[str | None, str] = {}
+    k = 0
+    while k < len(args) and args[k] != "--":
+        option, has_value, value = args[k].partition("=")
+        k += 1
+        if option in sides:
+            name, side = sides[option]
+            if flags.setdefault(name, option) != option and sides[flags[name]][1] != side:
+                raise BadInput(f"{flags[name]} and {option} are both given: give one")
         if option not in single:
             continue
-        value = value if has_value else (args[k + 1] if k + 1 < len(args) else "")
+        if not has_value:
+            value, k = (args[k] if k < len(args) else ""), k + 1  # (the value, never read as an option)
         if single[option] in given and given[single[option]] != value:
             raise BadInput(f"{option} is given twice ({given[single[option]]!r} and {value!r}): give it once")
         given[single[option]] = value

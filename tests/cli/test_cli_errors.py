@@ -76,6 +76,8 @@ def nothing_written(workspace: Path) -> bool:
         # contradictions and empty values are refused, never silently resolved
         (("run", "--rig", "sim", "--rig", "hardware", "--target", "100"), "--rig is given twice ('sim' and"),
         (("record", "--n", "2", "--n=3"), "--n is given twice"),
+        (("calibrate", "--mass", "100", "--no-store", "--store"), "--no-store and --store are both given"),
+        (("eval", "--pours", "1", "--no-guard", "--guard"), "--no-guard and --guard are both given"),
         (("run", "--target", "100", "--policy", "pid", "--model", "T1"), "name two policies: give one"),
         (("eval", "--pours", "1", "--model", ","), "--model names no id"),
         (("eval", "--pours", "1", "--policy", "pid", "--materials", " "), "--materials names no id"),
