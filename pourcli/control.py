@@ -32,6 +32,7 @@ from pourcli.stall import StallDetector
 from pourcli.task import PourTask
 
 MAX_TIMEOUT_S = 600.0  # a pour still going after 10 minutes is no pour: its trial grows with every tick
+NOT_UPRIGHT = "the container is NOT back upright"  # in the reason of a pour whose return could not finish
 
 
 class AbortFlag(Protocol):
@@ -402,6 +403,7 @@ def pour(
     loop = _Loop(rig, policy, task, cfg, on_tick, abort)
     started_at = now_iso()
     status, reason, settled, timed_out = Status.OK, "", False, False
+    measured = False  # the settle phase ran to its end: only then is there a poured amount
     with _sigterm_interrupts():
         try:
             loop.tare()
@@ -410,6 +412,7 @@ def pour(
                 status, timed_out = Status.ABORTED, True
             loop.return_upright()
             settled = loop.settle()
+            measured = True
         except (PourInterrupted, KeyboardInterrupt) as e:
             status, reason, timed_out = Status.ABORTED, str(e) or "interrupted (Ctrl-C)", False
             _recover(loop, cfg)
@@ -424,7 +427,20 @@ def pour(
             _recover(loop, cfg)
         finally:
             _safe_stop(rig)
-    return _trial(loop, task, policy, rig, kind, seed, started_at, status, reason, settled, timed_out)
+    if abs(loop.angle) > cfg.upright_deg:  # the rig stopped answering, or the motor is blocked
+        reason += f"; {NOT_UPRIGHT} (last read at {loop.angle:.1f} deg): bring it upright by hand"
+    trial = _trial(loop, task, policy, rig, kind, seed, started_at, status, reason, settled, timed_out, measured)
+    if trial.status == Status.OK and trial.poured_g > implausible_above_g(task.initial_g):
+        trial.status = Status.FAULT
+        trial.status_reason = (f"the scale read {trial.poured_g:.0f} g poured, more than the {task.initial_g:.0f} g "
+                               f"the source held: a pinned or miscalibrated scale, or a wrong initial amount")
+    return trial
+
+
+def implausible_above_g(initial_g: float) -> float:
+    """More poured than this from `initial_g` is not a pour but a scale gone wrong (a pinned load cell
+    read 19,746 g from a 400 g bottle, as a good pour that training would have used)."""
+    return 1.25 * initial_g + 20.0
 
 
 def _recover(loop: _Loop, cfg: LoopConfig) -> None:
@@ -465,10 +481,12 @@ def _trial(
     reason: str,
     settled: bool,
     timed_out: bool,
+    measured: bool,
 ) -> Trial:
     log = loop.log
     raw_t, raw_g = loop.raw()
-    poured = loop.final_weight(raw_t, raw_g) if (log.t_s and not math.isnan(loop.tare_g)) else math.nan
+    # Without the settle phase the last samples are of the pour or the return: no result, not a stale one.
+    poured = loop.final_weight(raw_t, raw_g) if measured and log.t_s and not math.isnan(loop.tare_g) else math.nan
     # The truth at the last tick, which is the end of the settle window on a finished pour.
     true_poured = log.true_poured_g[-1] if log.true_poured_g else math.nan
     lateness = np.asarray(log.lateness_s) if log.lateness_s else np.zeros(1)

@@ -32,5 +32,9 @@ class RigFault(RuntimeError):
         self.hint = hint
 
 
+class PourFailed(RuntimeError):
+    """A pour that ended in a fault or ran out of time (exit code 1); its trial is kept and says why."""
+
+
 class JobFailed(RuntimeError):
     """The job in the child process failed (exit code 1)."""

@@ -26,7 +26,7 @@ from typer.core import TyperCommand, TyperGroup
 from pourcli import interrupts
 from pourcli.cli import output
 from pourcli.cli.values import check_plain_values
-from pourcli.errors import BadInput, Interrupted, JobFailed, OperationFailed, RigFault
+from pourcli.errors import BadInput, Interrupted, JobFailed, OperationFailed, PourFailed, RigFault
 
 
 @dataclass(frozen=True)
@@ -228,6 +228,8 @@ def _outcome(args: list[str]) -> tuple[int, str, dict]:
         return 130, "", {}
     except BadInput as e:
         return 2, f"pour: error: {e}", {}
+    except PourFailed as e:  # the pour's result was printed; this is why it failed
+        return 1, f"pour: {e}", {}
     except JobFailed as e:  # a pour run in a child process (behind the dashboard) failed
         return 1, f"pour: fault: {e}", {}
     except RigFault as e:  # a device failed before or outside a pour (during one, the trial records it)

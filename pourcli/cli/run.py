@@ -13,7 +13,7 @@ from pourcli.cli.options import ScaleOpt, check_twin
 from pourcli.cli.output import can_show_dashboard, is_interactive, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import MAX_TIMEOUT_S, LoopConfig, TickRecord
-from pourcli.errors import BadInput
+from pourcli.errors import BadInput, PourFailed
 from pourcli.rig.factory import RigSettings
 from pourcli.workflow import PourJob, PourRequest, run_job
 
@@ -102,7 +102,7 @@ def run(
     else:
         _print_result(summary)
     if summary["status"] != "ok":
-        raise typer.Exit(1)
+        raise PourFailed(f"{summary['status']}: {summary['status_reason']}")
 
 
 def _loop_config(rig: str, config: str | None, *, guard: bool, timeout_s: float) -> LoopConfig:
@@ -121,7 +121,7 @@ def _print_result(s: dict) -> None:
     key = "g" if unit == "g" else "ml"
     poured, error = s[f"poured_{key}"], s[f"error_{key}"]
     true_poured, true_error = s[f"true_poured_{key}"], s[f"true_error_{key}"]
-    status = "[green]ok[/]" if s["status"] == "ok" else f"[red]{s['status']}[/]: {s['status_reason']}"
+    status = "[green]ok[/]" if s["status"] == "ok" else f"[red]{s['status']}[/]: {escape(s['status_reason'])}"
     label = s["model"] or s["policy"]
     if poured is None:
         stdout.print(f"{s['container']} · {s['material']} · {label}: no result — {status}", soft_wrap=True)

@@ -302,6 +302,7 @@ def _parse(data: dict[str, Any], path: Path) -> RigConfig:
         _check(angle.direction in (0, 1, -1), path, "[angle_source] direction must be 1 or -1")
     for name, section in (("motor", motor), ("scale", scale)):  # (an angle source's "" is the motor's port)
         _check(section is None or bool(section.port.strip()), path, f"[{name}] port must name the device")
+    _check_own_ports(motor, scale, angle, path)
     loop = _section(LoopSettings, data.get("loop"), "loop", path) or LoopSettings()
     # Past these a late tick is never late, or a drift never too far: the overrun fault switched off.
     _check(0 < loop.overrun_ms <= MAX_OVERRUN_MS, path, f"[loop] overrun_ms must be in (0, {MAX_OVERRUN_MS:g}]")
@@ -481,6 +482,22 @@ def _calibration(section: dict[str, Any], where: str, path: Path, scale_class: s
                                      "calibrate again with `pour calibrate`")
     return ScaleCalibration(tuple(float(c) for c in coeffs), str(section.get("fitted_at", "")),
                             str(section.get("note", "")), scale_class)
+
+
+def _check_own_ports(motor: MotorConfig | None, scale: ScaleConfig | None, angle: AngleSourceConfig | None,
+                     path: Path) -> None:
+    """Each device on a port of its own: a scale on the motor's port sent its commands down the
+    Dynamixel bus with the torque on. (A Dynamixel angle source may share the motor's bus.)"""
+    ports = [(name, section.port) for name, section in (("motor", motor), ("scale", scale)) if section is not None]
+    if angle is not None and angle.kind == "imu" and angle.port:
+        ports.append(("angle_source", angle.port))
+    seen: dict[str, str] = {}
+    for name, port in ports:
+        key = port.strip().lower() if "://" in port else os.path.realpath(port.strip())
+        if key in seen:
+            raise RigConfigError(f"{path}: [{seen[key]}] and [{name}] name the same port ({port}): "
+                                 f"each device needs its own")
+        seen[key] = name
 
 
 def _check(ok: bool, path: Path, message: str) -> None:

@@ -104,3 +104,19 @@ def test_a_pour_that_does_not_end_ok_exits_1(pour_cli):
     assert code == 1, err
     doc = json.loads(out)
     assert doc["status"] == "aborted" and "timeout" in doc["status_reason"]
+    # ...and says why on stderr, in one line, as every failing command does (a script reads stderr)
+    assert err.strip() == f"pour: aborted: {doc['status_reason']}"
+    code, out, err = pour_cli("run", "--target", "300", "--initial", "450", "--policy", "switch-slow", "--seed", "1",
+                              "--timeout", "5")
+    assert code == 1 and "aborted: timeout" in out and err.strip().startswith("pour: aborted: timeout")
+
+
+def test_the_reason_of_a_failed_pour_is_printed_as_it_is(capsys):
+    """`check [scale] protocol` printed as `check  protocol`: the reason went through rich markup."""
+    from pourcli.cli.run import _print_result
+
+    summary = {"unit": "mL", "poured_ml": None, "error_ml": None, "true_poured_ml": None, "true_error_ml": None,
+               "status": "fault", "status_reason": "the scale reported an error — check [scale] protocol",
+               "model": "", "policy": "pid", "container": "red-cup", "material": "water", "trial": "t.h5"}
+    _print_result(summary)
+    assert "check [scale] protocol" in capsys.readouterr().out

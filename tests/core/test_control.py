@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from pourcli.containers import load_library
-from pourcli.control import LoopConfig, pour
+from pourcli.control import NOT_UPRIGHT, LoopConfig, implausible_above_g, pour
 from pourcli.policy.base import Observation
 from pourcli.policy.baselines import make_baseline
 from pourcli.rig.base import RigFault, WallClock
@@ -140,8 +140,51 @@ def test_any_failure_mid_pour_ends_upright_with_the_trial(tmp_path, exc, status,
     assert words in trial.status_reason
     assert trial.angle_deg.max() > 20  # it was tilted when it failed
     assert abs(rig.truth().angle_deg) < 1.5  # and it is upright now
+    # no settle phase, so no result: the last samples were of the return, not a stale "poured"
+    assert math.isnan(trial.poured_g) and trial.true_poured_g > 0
     path = write_trial(tmp_path, trial)
     assert read_trial(path).status == status
+
+
+class DeadMotor(SimRig):
+    """The simulated rig whose motor stops answering after `after_reads` readings (its power cut)."""
+
+    def __init__(self, task, after_reads: int, **kw):
+        super().__init__(task, **kw)
+        self.after_reads, self.reads = after_reads, 0
+
+    def read(self):
+        self.reads += 1
+        if self.reads > self.after_reads:
+            raise RigFault("no valid reply from the motor", hint="check the motor power")
+        return super().read()
+
+
+def test_a_container_left_tilted_is_said_so_with_its_last_angle(tmp_path):
+    """A motor that stops answering mid-pour cannot be brought back: the trial said only that the
+    motor did not reply, and the operator had no word that the bottle was still tilted and pouring."""
+    task = red_cup_task()
+    trial, rig = run(ScriptedPolicy(omega=25.0), task=task, rig=DeadMotor(task, after_reads=90, seed=1))
+    assert trial.status == "fault" and "no valid reply from the motor" in trial.status_reason
+    last = trial.angle_deg[-1]
+    assert last > 20 and abs(rig.truth().angle_deg) > 20  # still tilted, and the record says where
+    assert f"{NOT_UPRIGHT} (last read at {last:.1f} deg): bring it upright by hand" in trial.status_reason
+    assert NOT_UPRIGHT in read_trial(write_trial(tmp_path, trial)).status_reason
+    # a pour that ends upright never says so
+    ok, _ = run(ScriptedPolicy(omega=25.0, hook=fault_at(90, RigFault("scale stopped sending"))))
+    assert ok.status == "fault" and NOT_UPRIGHT not in ok.status_reason
+
+
+def test_more_poured_than_the_source_held_is_a_fault_not_a_good_pour():
+    """A pinned load cell read 19,746 g from a 400 g bottle: the trial was ok, fit to train on."""
+    task = red_cup_task()
+    pinned = SimRig(task, seed=2, calibration=lambda raw: raw * 60.0)  # every reading far too high
+    trial, _ = run(ScriptedPolicy(omega=25.0), task=task, rig=pinned)
+    assert trial.poured_g > implausible_above_g(task.initial_g)
+    assert trial.status == "fault" and "more than the" in trial.status_reason
+    assert "pinned or miscalibrated scale" in trial.status_reason
+    fine, _ = run(ScriptedPolicy(omega=25.0), task=task)
+    assert fine.status == "ok" and fine.poured_g < implausible_above_g(task.initial_g)
 
 
 class SilencedScale(SimRig):

@@ -107,3 +107,15 @@ def test_doctor_with_a_missing_config_is_bad_input(tmp_path, monkeypatch):
     monkeypatch.setenv("POUR_RIG_CONFIG", str(tmp_path / "absent.toml"))
     result = runner.invoke(app, ["doctor"])
     assert isinstance(result.exception, BadInput) and "no rig configuration" in str(result.exception)
+
+
+def test_doctor_fails_a_scale_too_slow_to_pour_with(tmp_path):
+    """1.6 samples/s passed as a warning, and every pour then faulted on the gap between two samples
+    ("the scale stopped sending: no sample for 0.51 s")."""
+    with DynamixelEmulator(protocol=2) as motor, MtSicsEmulator(lambda: 85.0, rate_hz=1.5) as scale:
+        result = runner.invoke(app, ["doctor", "--config", rig_toml(tmp_path, motor.port, scale.port), "--json",
+                                     "--seconds", "1.5"])
+    assert result.exit_code == 1, result.output
+    doc = json.loads(result.stdout)
+    slow = [c for c in doc["checks"] if c["device"] == "scale" and c["status"] == "fail"]
+    assert slow and "too slow to pour with" in slow[0]["message"] and "2.5/s" in slow[0]["fix"]

@@ -58,6 +58,12 @@ def test_full_config_parses(tmp_path):
         ("[motor]\nport = ''\n", "port must name the device"),
         ("[scale]\nport = ' '\n", "port must name the device"),
         ("[motor]\nport = 'socket://rig:4000'\n", "the Dynamixel SDK opens a serial device, not a URL"),
+        # each device on its own port (the scale's commands went down the motor's bus)
+        ("[motor]\nport = '/dev/ttyUSB0'\n[scale]\nport = '/dev/ttyUSB0'\n",
+         "\\[motor\\] and \\[scale\\] name the same port \\(/dev/ttyUSB0\\)"),
+        ("[motor]\nport = '/dev/ttyUSB0'\n[scale]\nport = '/dev/../dev/ttyUSB0'\n", "name the same port"),
+        ("[motor]\nport = 'x'\n[scale]\nport = 'socket://b:1'\n[angle_source]\nkind = 'imu'\n"
+         "port = 'SOCKET://b:1'\n", "\\[scale\\] and \\[angle_source\\] name the same port"),
         # limits past which the overrun fault is switched off
         ("[loop]\noverrun_ms = 1e308\n", "overrun_ms must be in \\(0, 1000\\]"),
         ("[loop]\nmax_drift_deg = -1\n", "max_drift_deg must be in \\(0, 30\\]"),

@@ -104,6 +104,17 @@ def test_wrong_model_number_is_refused():
         assert "protocol" in err.value.hint
 
 
+def test_a_motor_that_never_answered_is_released_without_writes(caplog):
+    """A wrong id, port or protocol printed two "motor close: ... failed" warnings (the close's
+    velocity-0 and torque-off writes, unanswered) before the error itself."""
+    with DynamixelEmulator(protocol=2) as emu:
+        emu.silent = True
+        with caplog.at_level("WARNING"), pytest.raises(RigFault, match="no valid reply"):
+            motor_for(emu).connect()
+        assert not [r for r in caplog.records if "motor close" in r.getMessage()]
+        assert not emu.torque_on
+
+
 def test_missing_reply_is_retried_and_counted(emu):
     with motor_for(emu) as motor:
         before = motor.bus.stats.comm_errors

@@ -22,6 +22,9 @@ from pourcli.rig.hardware.tables import decode_errors
 
 SLOW_EXCHANGE_MS = 2.0  # a tick needs two exchanges (read angle, command velocity) in 16.7 ms
 NOISY_SCALE_G = 0.5
+# A scale must send well within `[scale] stale_s` (the gap a pour faults on): 1.25 samples per
+# stale_s, so a period's jitter never reads as a scale gone silent.
+STALE_MARGIN = 1.25
 
 
 @dataclass
@@ -164,6 +167,12 @@ def _check_scale(config: RigConfig, report: DoctorReport, seconds: float) -> Non
     report.scale = {"port": config.scale.port, "protocol": config.scale.protocol, "rate_hz": round(rate, 1),
                     "noise_g": round(noise, 4), "reading_g": round(float(np.mean(g)), 3) if len(g) else None,
                     "identity": scale.identity, "samples": len(g)}
+    stale_s = config.scale.stale_s
+    if not rate * stale_s >= STALE_MARGIN:  # a pour would fault on the gap between two samples
+        report.add("scale", "fail", f"{config.scale.protocol} scale on {config.scale.port}: {rate:.1f} samples/s, "
+                   f"too slow to pour with: a pour faults after {stale_s:g} s without a sample",
+                   f"raise the scale's output rate to {STALE_MARGIN / stale_s:g}/s or more, or [scale] stale_s")
+        return
     report.add("scale", "ok", f"{config.scale.protocol} scale on {config.scale.port}: {rate:.1f} samples/s, "
                f"noise {noise:.3f} g (sd)" + (f", serial {scale.identity}" if scale.identity else ""))
     if rate < TICK_HZ:

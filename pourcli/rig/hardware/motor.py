@@ -62,7 +62,10 @@ class DynamixelMotor(Device):
                 self.bus.write(self.model.velocity_register, 0)
                 self.bus.write("Torque_Enable", 1)
         except BaseException:
-            self.close()
+            if self.info is None:  # it never answered: nothing was written, and the close's writes would
+                self.bus.close()  # only add two warnings of no reply before the error itself
+            else:
+                self.close()
             raise
         return self.info
 
