@@ -289,17 +289,24 @@ def select_model(container: str, material: str, scale: str | None = None,
     model at all.
     """
     candidates = []
+    passed_over: dict[str, list[str]] = {}  # why, and the models fine-tuned for this pair left out for it
     for entry in list_models():
         card = entry.card
         if card is None or card.gssp.get("container") != container or card.gssp.get("material") != material:
             continue
-        if twin is not None and card.gssp.get("twin", "") != twin:
-            continue
-        if scale is not None and (card.gssp.get("scale") or scale) != scale:
-            continue
         evaluated = min((card.gssp.get(k) or {}).get("n", 0) for k in ("before", "after"))
-        if evaluated >= MIN_SELECTION_POURS and _gssp_mu_e(card, "after") < _gssp_mu_e(card, "before"):
-            candidates.append(card)  # (False when either error is missing)
+        if twin is not None and card.gssp.get("twin", "") != twin:
+            why = f"practised on {'twin ' + repr(card.gssp['twin']) if card.gssp.get('twin') else 'no twin'}"
+        elif scale is not None and (card.gssp.get("scale") or scale) != scale:
+            why = f"practised on the {card.gssp['scale']} scale class"
+        elif evaluated < MIN_SELECTION_POURS:
+            why = f"evaluated on fewer than {MIN_SELECTION_POURS} pours"
+        elif not _gssp_mu_e(card, "after") < _gssp_mu_e(card, "before"):  # (also when either is missing)
+            why = "not better than its base model"
+        else:
+            candidates.append(card)
+            continue
+        passed_over.setdefault(why, []).append(card.id)
     if candidates:
         candidates.sort(key=lambda c: c.created_at, reverse=True)  # newest first among equals (stable sort)
         card = min(candidates, key=lambda c: _gssp_mu_e(c, "after"))
@@ -308,7 +315,11 @@ def select_model(container: str, material: str, scale: str | None = None,
         return card.id, (f"{card.id}: fine-tuned by GSSP for {container} · {material} "
                          f"(mu_e {after:.2f} {unit} vs {before:.2f} {unit} for {card.gssp.get('base_model')})")
     if model_exists(DEFAULT_MODEL_ID):
-        why = f"{DEFAULT_MODEL_ID}: the base model (no model fine-tuned for {container} · {material})"
+        if passed_over:
+            left = "; ".join(f"{', '.join(ids)} {why}" for why, ids in passed_over.items())
+            why = f"{DEFAULT_MODEL_ID}: the base model (of the models fine-tuned for {container} · {material}, {left})"
+        else:
+            why = f"{DEFAULT_MODEL_ID}: the base model (no model fine-tuned for {container} · {material})"
         shipped = (workspace.shipped_models_dir() / DEFAULT_MODEL_ID).is_dir()
         if shipped and find_model(DEFAULT_MODEL_ID)[0] == "workspace":
             why += f"; this workspace's {DEFAULT_MODEL_ID}, standing in for the shipped one"

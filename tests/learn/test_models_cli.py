@@ -77,6 +77,8 @@ def test_the_selector_picks_the_specialized_model_that_beat_its_base() -> None:
     save("M4", "M0", specialized("blue-bottle", 55.8, 14.4), created="2025-01-05")
     model, why = registry.select_model("wine-bottle", "water")
     assert model == "M1" and "15.80 mL vs 51.20 mL for M0" in why
+    none = "M0: the base model (no model fine-tuned for red-cup · water)"
+    assert registry.select_model("red-cup", "water")[1] == none
     assert registry.select_model("blue-bottle", "water")[0] == "M4"
     assert registry.select_model("red-cup", "water")[0] == "M0"
     assert registry.select_model("wine-bottle", "syrup")[0] == "M0"
@@ -91,7 +93,10 @@ def test_the_selector_keeps_to_the_rig_a_model_practised_on_and_to_a_fair_evalua
     lucky = specialized("red-cup", 5.0, 0.5)
     lucky["after"]["n"] = lucky["before"]["n"] = 3
     save("M3", "M0", lucky, created="2025-01-04")
-    assert registry.select_model("red-cup", "water", "ft-sensor")[0] == "M0"
+    model, why = registry.select_model("red-cup", "water", "ft-sensor")
+    assert model == "M0"  # and it says why the specialists were passed over, not that there are none
+    assert why == ("M0: the base model (of the models fine-tuned for red-cup · water, M1 practised on twin 'tw5'; "
+                   "M2 practised on the lab-balance scale class; M3 evaluated on fewer than 10 pours)")
     assert registry.select_model("red-cup", "water", "lab-balance")[0] == "M2"
     assert registry.select_model("red-cup", "water", None, twin="tw5")[0] == "M1"
     save("M4", "M0", specialized("red-cup", 5.0, 3.0), created="2025-01-05")  # before scales were recorded
