@@ -11,7 +11,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from pourcli import evaluate, sessions
-from pourcli.cli.options import ScaleOpt, check_plot_path, check_twin
+from pourcli.cli.options import ScaleOpt, check_plot_path, check_twin, scale_read_by
 from pourcli.cli.output import print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.control import LoopConfig
@@ -76,6 +76,7 @@ def eval_cmd(
     pairs = [(c, m) for c in _split(containers or ["red-cup"], "--containers")
              for m in _split(materials or ["water"], "--materials")]
     rig = RigSettings(scale=scale_class, twin=check_twin(twin, scale=scale, pours=pairs))  # (before the session)
+    read_by = scale_read_by(scale_class, rig.twin)
     lib = load_library()
     cases = [(lib.container(c), lib.material(m)) for c, m in pairs]
     if not cases:
@@ -111,11 +112,11 @@ def eval_cmd(
     written = plot if plot is not None and plot_error is None else None
     if json:
         scored = "truth" if any(r.scored_against == "truth" for r in rows) else "scale"
-        print_json({"session": folder.name, "seed": seed, "pours": pours, "guard": guard, "scale": scale_class,
+        print_json({"session": folder.name, "seed": seed, "pours": pours, "guard": guard, "scale": read_by,
                     "twin": twin or "", "scored_against": scored, "plot": str(written) if written else None,
                     **({"plot_error": plot_error} if plot_error else {}), "results": [r.to_json() for r in rows]})
     else:
-        stdout.print(_table(rows, guard=guard, seed=seed, scale=scale_class))
+        stdout.print(_table(rows, guard=guard, seed=seed, scale=read_by))
         plotted = f"   plot: {escape(str(written))}" if written else ""
         stdout.print(f"trials: {escape(str(folder))}{plotted}", style="dim")
     if plot_error:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import random
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
@@ -14,7 +15,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.tree import Tree
 
 from pourcli import sessions
-from pourcli.cli.options import ScaleOpt, check_twin, flag, given
+from pourcli.cli.options import ScaleOpt, check_twin, flag, given, scale_read_by
 from pourcli.cli.output import can_show_dashboard, print_json, stderr, stdout
 from pourcli.containers import load_library
 from pourcli.errors import Interrupted
@@ -112,7 +113,7 @@ def practice_cmd(
     _say_calibration_note(scale_class, twin)
     about = {"session": folder.name, "model": model_id, "container": c.id, "material": m.id, "unit": m.unit,
              "seed": seed, "plan": "given" if amounts is not None else plan, "guard": not no_guard,
-             "scale": scale_class, "twin": twin or ""}  # what the document says, finished or stopped
+             "scale": scale_read_by(scale_class, twin), "twin": twin or ""}  # what it says, finished or stopped
     if _watching(json, no_tui):
         from pourcli.tui import run_with_dashboard
 
@@ -300,6 +301,7 @@ def gssp_cmd(
             seed=seed, with_demos=demos, guard=not no_guard, scale=resolve_scale_class("sim", scale), plan=plan,
             rehearse=rehearse, eval_guard=eval_guard, twin=check_twin(twin, scale=scale, pours=[(container, material)]),
         ).check()
+        config = replace(config, scale=scale_read_by(config.scale, config.twin))  # (the card says the twin's)
         registry.check_models_writable()  # a workspace that cannot take the fine-tuned model fails first
         registry.find_model(config.base_model)  # and so does an unknown model: before a session is made
         gssp.check_rehearsal(config)  # and so does --rehearse without the demos to rehearse

@@ -44,6 +44,15 @@ def check_twin(name: str | None, rig: str = "sim", scale: str | None = None,
     return twin.name
 
 
+def scale_read_by(scale_class: str | None, twin: str | None) -> str | None:
+    """The scale class the pours are read by, for the report: a twin's own (it brings its scale)."""
+    if twin is None:
+        return scale_class
+    from pourcli.twin import store
+
+    return store.load(twin).params.scale_class
+
+
 def twin_note(name: str, container: str, material: str, pours: Iterable[tuple[str, str]]) -> str | None:
     """What of a twin fitted on (container, material) applies to other pours, or None if all are its own."""
     other = sorted({f"{c} · {m}" for c, m in pours if (c, m) != (container, material)})

@@ -92,6 +92,9 @@ def test_a_twin_of_the_real_rig_makes_a_model_that_pours_better_there(pour_cli, 
                                       "--twin", "myrig", "--eval-pours", "0", "--session", "tuning", "--json")
             assert code == 0, (err, notes)
             new_model = json.loads(out)["new_model"]
+            from pourcli.learn.registry import load_model
+
+            assert load_model(new_model).card.gssp["scale"] == fitted["scale_class"]  # the twin's, as its trials
 
             tuned_errors = pour_all(pour_cli, world, str(config.path), new_model, "real-after")
     mu_m0, mu_tuned = np.mean(np.abs(m0_errors)), np.mean(np.abs(tuned_errors))

@@ -133,6 +133,10 @@ def test_practice_and_synthetic_demos_on_a_twin(pour_cli):
     assert code == 0, err
     trial = sessions.session_trials(sessions.resolve_session("p"))[0]
     assert trial.extra["twin"] == "slow-balance"
+    # the reports name the twin's scale, as its trials do, not the default simulator's
+    assert json.loads(out)["scale"] == trial.extra["scale"] == TRUE.scale_class != "ft-sensor"
+    code, out, err = pour_cli("eval", "--policy", "switch-fast", "--pours", "1", "--twin", "slow-balance", "--json")
+    assert code == 0 and json.loads(out)["scale"] == TRUE.scale_class, err
     code, out, err = pour_cli("record", "--n", "1", "--containers", "red-cup", "--twin", "slow-balance",
                               "--session", "d", "--seed", "3", "--json")
     assert code == 0, err
