@@ -158,6 +158,20 @@ class CalibrationReport:
     def improvement_g(self) -> float:
         return self.before.rms_g - self.chosen.rms_g
 
+    @property
+    def floor_g(self) -> float:
+        """The least improvement that is not noise: a difference of two readings, three standard errors."""
+        return 3.0 * self.noise_g * math.sqrt(2.0)
+
+    @property
+    def improves(self) -> bool:
+        """Whether the new fit is better than the calibration in use by more than the noise (else keep that)."""
+        return self.improvement_g > self.floor_g
+
+    def kept_note(self, in_use: str) -> str:
+        return (f"{in_use} is kept: the {self.chosen.model} fit is no better (rms {self.chosen.rms_g:.3f} g against "
+                f"{self.before.rms_g:.3f} g; noise floor {self.floor_g:.3f} g); nothing stored")
+
 
 def check_masses(masses: Sequence[float]) -> tuple[float, ...]:
     """The known masses as given, validated (bad input raises CalibrationError)."""
@@ -227,12 +241,6 @@ def fit_response(
     if not plausible_coefficients(chosen.calibration.coefficients):
         raise CalibrationError(f"the {chosen.model} fit {list(chosen.calibration.coefficients)} is no scale's "
                                f"({PLAUSIBLE}): check the masses and the scale's units; nothing stored")
-    floor = 3.0 * noise * math.sqrt(2.0)  # a difference of two readings, three standard errors
-    if report.improvement_g <= floor:
-        raise CalibrationError(
-            f"the {chosen.model} fit does not improve the residuals (rms {chosen.rms_g:.3f} g against "
-            f"{before.rms_g:.3f} g with the calibration in use; noise floor {floor:.3f} g): nothing stored"
-        )
     return report
 
 

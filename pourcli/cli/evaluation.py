@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -136,14 +137,18 @@ def _table(rows: list[evaluate.EvalRow], *, guard: bool, seed: int, scale: str) 
     table.add_column("mean duration (s)")
     table.add_column("guard · stall · timeout")  # the pours a guard ended, or that never finished
     for r in rows:
-        cells = [r.container, r.material, r.label, str(len(r.pours)), f"{r.mu_e:.2f} {r.unit}",
-                 f"{r.sigma_e:.2f} {r.unit}"]
+        cells = [r.container, r.material, r.label, str(len(r.pours)), _ml(r.mu_e, r.unit), _ml(r.sigma_e, r.unit)]
         if truth:
-            cells += [f"{r.mu_e_scale:.2f} {r.unit}", f"{r.sigma_e_scale:.2f} {r.unit}"]
+            cells += [_ml(r.mu_e_scale, r.unit), _ml(r.sigma_e_scale, r.unit)]
         hangs = hang_counts(r.pours)
         table.add_row(*cells, f"{r.mean_duration_s:.2f}",
                       f"{hangs['n_guard_tripped']} · {hangs['n_stall_tripped']} · {hangs['n_timed_out']}")
     return table
+
+
+def _ml(x: float, unit: str) -> str:
+    """A figure of the table; "-" where there is none (σe of one pour, μe of pours without a result)."""
+    return f"{x:.2f} {unit}" if math.isfinite(x) else "-"
 
 
 def register(app: typer.Typer) -> None:

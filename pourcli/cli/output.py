@@ -14,7 +14,9 @@ from pourcli import interrupts
 # No emoji codes: a ":name:" in a trial or session name is printed as it is, and the emoji table
 # (~20-60 ms to import) is never loaded.
 stderr = Console(stderr=True, highlight=False, soft_wrap=True, emoji=False)
-stdout = Console(highlight=False, emoji=False)
+# Piped or redirected, stdout has no width: rich's 80 columns cut table cells ("smal…") and wrapped
+# lines. A file or a pipe takes the whole line.
+stdout = Console(highlight=False, emoji=False, soft_wrap=True, width=None if sys.stdout.isatty() else 240)
 
 
 _printed: list[bool] = []

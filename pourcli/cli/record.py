@@ -336,14 +336,17 @@ def calibrate(
     rig_config = load_rig_config(config)
     if store and masses:  # before anything is measured: the fit must have somewhere to go
         check_config_writable(config, rig, scale_class or "")
-    if rig_config.refused_calibration(rig, scale_class):  # what this calibration is here to replace
-        current = ScaleCalibration()
+    replacing = bool(rig_config.refused_calibration(rig, scale_class))  # stored, but no scale's fit
+    if replacing:  # what this calibration is here to replace
+        current, in_use = ScaleCalibration(), "the raw reading"
         scale_name = f"the {scale_class} scale" if rig == "sim" else "the hardware scale"
         stderr.print(f"note: the stored calibration of {scale_name} in {rig_config.path} is no scale's fit: measured "
                      f"against the raw reading{', and replaced' if store else ''}", style="yellow", soft_wrap=True,
                      markup=False)
     else:
-        current = rig_config.calibration_for(rig, scale_class)
+        stored = rig_config.stored_calibration(rig, scale_class)
+        current = stored or ScaleCalibration()
+        in_use = "the stored calibration" if stored else "the raw reading (no calibration stored)"
     rule = cal.SettleRule(tolerance_g=tolerance, timeout_s=settle_timeout)
     doc: dict = {"rig": rig, "scale": scale_class if rig == "sim" else rig_config.require_scale().protocol}
     with calibration_scale(rig, rig_config, seed, OperatorPlacer(), scale_class) as (source, place):
@@ -352,8 +355,11 @@ def calibrate(
                                    on_point=lambda p: stderr.print(f"{p.mass_g:8.1f} g  raw {p.raw.mean:10.3f}"
                                                                    f"  ± {p.raw.std:.3f} (n {p.raw.n})", style="dim"))
             doc |= _report_doc(report)
-            doc["stored"] = cal.store(report, rig, config, scale_class or "") if store else None
-            current = report.chosen.calibration
+            if report.improves or replacing:
+                doc["stored"] = cal.store(report, rig, config, scale_class or "") if store else None
+                current = report.chosen.calibration
+            else:  # a check of a good calibration: it stands
+                doc["stored"], doc["kept"] = None, report.kept_note(in_use)
         if drift is not None:
             with Progress(TextColumn("holding {task.fields[mass]:g} g"), BarColumn(), TimeElapsedColumn(),
                           console=stderr, transient=True, disable=not stderr.is_terminal) as progress:
@@ -405,7 +411,10 @@ def _print_calibration(doc: dict) -> None:
                 stdout.print(f"  {name:<9} rms {f['rms_g']:8.3f}  [{res}]{exact}")
         stdout.print(f"chosen: {doc['chosen']} ({doc['reason']})")
         for_class = f" (the {doc['scale']} scale class's; other classes keep theirs)" if doc["rig"] == "sim" else ""
-        stdout.print(f"stored in {doc['stored']}{for_class}" if doc["stored"] else "not stored (--no-store)")
+        if doc.get("kept"):
+            stdout.print(doc["kept"])
+        else:
+            stdout.print(f"stored in {doc['stored']}{for_class}" if doc["stored"] else "not stored (--no-store)")
     if "drift" in doc:
         d = doc["drift"]
         stdout.print(f"drift over {d['duration_s']:.0f} s with {d['mass_g']:g} g: {d['drift_g']:+.2f} g "

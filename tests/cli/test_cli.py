@@ -120,3 +120,11 @@ def test_the_reason_of_a_failed_pour_is_printed_as_it_is(capsys):
                "model": "", "policy": "pid", "container": "red-cup", "material": "water", "trial": "t.h5"}
     _print_result(summary)
     assert "check [scale] protocol" in capsys.readouterr().out
+
+
+def test_the_eval_table_piped_is_whole_and_has_no_nan(pour_cli):
+    """Piped, the table was cut to 80 columns ("spor…", "cont…") and one pour's σe read "nan mL"."""
+    code, out, err = pour_cli("eval", "--policy", "switch-fast", "--pours", "1", "--containers", "sports-bottle")
+    assert code == 0, err
+    assert "sports-bottle" in out and "guard · stall · timeout" in out and "…" not in out
+    assert "nan" not in out and "│ -" in out

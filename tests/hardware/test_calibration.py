@@ -88,12 +88,29 @@ def test_no_stored_calibration_means_none(rig_config):
     assert cal.load_calibration("sim") is None
 
 
-def test_a_fit_that_does_not_improve_is_refused(rig_config):
+def test_a_fit_that_does_not_improve_keeps_the_calibration_in_use(rig_config):
     rig = _sim()
     first = cal.calibrate(cal.RigScale(rig), [100.0, 200.0, 400.0], _placer(rig))
+    assert first.improves
     rig2 = _sim()
-    with pytest.raises(cal.CalibrationError, match="does not improve"):
-        cal.calibrate(cal.RigScale(rig2), [100.0, 200.0, 400.0], _placer(rig2), current=first.chosen.calibration)
+    again = cal.calibrate(cal.RigScale(rig2), [100.0, 200.0, 400.0], _placer(rig2), current=first.chosen.calibration)
+    assert not again.improves and again.improvement_g <= again.floor_g
+    assert "the stored calibration is kept: the" in again.kept_note("the stored calibration")
+
+
+def test_calibrating_again_checks_the_calibration_and_keeps_it(pour_cli, workspace):
+    """A second `pour calibrate` with the same masses was exit 2, "does not improve the residuals",
+    without the residuals: checking a good calibration is no bad input."""
+    args = ("calibrate", "--mass", "100", "--mass", "200", "--mass", "500")
+    code, out, err = pour_cli(*args)
+    assert code == 0 and "stored in" in out, err
+    stored = (workspace / "rig.toml").read_text()
+    code, out, err = pour_cli(*args, "--json")
+    doc = json.loads(out)
+    assert code == 0 and doc["stored"] is None and doc["kept"].startswith("the stored calibration is kept"), err
+    assert doc["before"]["rms_g"] < 0.1 and (workspace / "rig.toml").read_text() == stored
+    code, out, err = pour_cli(*args)
+    assert code == 0 and "residuals (g)" in out and "nothing stored" in out
 
 
 def test_a_reading_that_never_settles_is_refused():
