@@ -47,4 +47,5 @@ def epoch_progress(
     try:
         yield on_epoch
     finally:
-        progress.stop()
+        if progress.live.is_started:  # (stopping a bar never shown printed a blank line before the error)
+            progress.stop()

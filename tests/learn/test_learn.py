@@ -521,7 +521,7 @@ def test_pour_train_bad_input_is_one_line_and_exit_2(home: Path, pour_cli, args:
     (home / "models" / "C1").mkdir(parents=True)
     code, out, err = pour_cli(*args, "--epochs", "1")
     assert code == 2, err
-    assert message in err and len(err.strip().splitlines()) == 1
+    assert message in err and len(err.splitlines()) == 1  # (no blank line before it either)
 
 
 def test_an_epoch_count_past_the_cap_is_refused_before_training(home: Path, pour_cli) -> None:
