@@ -149,9 +149,13 @@ def evaluate(
     seed: int = 0,
     session: Path,
     on_pour: Progress | None = None,
+    rows: list[EvalRow] | None = None,
 ) -> list[EvalRow]:
-    """Pour `pours` times per case and policy (same amounts for all policies); trials go to `session`."""
-    rows = []
+    """Pour `pours` times per case and policy (same amounts for all policies); trials go to `session`.
+
+    `rows`: the list to fill (a row is in it from its first pour on), so a caller stopped half-way
+    still has what was measured."""
+    rows = [] if rows is None else rows
     total = len(cases) * len(policies) * pours
     done = 0
     for container, material in cases:
@@ -159,6 +163,7 @@ def evaluate(
         for policy in policies:
             label = policy.model_id or policy.name
             row = EvalRow(container.id, material.id, label, material.unit)
+            rows.append(row)
 
             def keep(result: PourResult, row: EvalRow = row) -> None:
                 nonlocal done
@@ -169,7 +174,6 @@ def evaluate(
 
             pour_amounts(policy, container, material, amounts, eval_seeds(seed, pours), session=session, kind="eval",
                          rig=rig, loop=loop, on_pour=keep)
-            rows.append(row)
     return rows
 
 

@@ -97,13 +97,18 @@ def eval_cmd(
             progress.update(task_id, completed=done, description=label)
             finished[0] = done
 
+        rows: list[evaluate.EvalRow] = []
         try:
-            rows = evaluate.evaluate(cases, policies, rig=rig, loop=LoopConfig(guard=guard), pours=pours, seed=seed,
-                                     session=folder, on_pour=on_pour)
+            evaluate.evaluate(cases, policies, rig=rig, loop=LoopConfig(guard=guard), pours=pours, seed=seed,
+                              session=folder, on_pour=on_pour, rows=rows)
         except (PourStopped, KeyboardInterrupt):  # the stopped pour ended upright and its trial is written
             total = len(cases) * len(policies) * pours
+            measured = [r for r in rows if r.pours]
+            if measured and not json:
+                stdout.print(_table(measured, guard=guard, seed=seed, scale=read_by))
             raise Interrupted(f"stopped after {finished[0]} of {total} pours; their trials are in {folder}",
-                              {"session": folder.name, "pours_done": finished[0], "pours": total}) from None
+                              {"session": folder.name, "pours_done": finished[0], "pours": total,
+                               "results": [r.to_json() for r in measured]}) from None
     plot_error = None
     if plot is not None:
         try:

@@ -196,6 +196,34 @@ def test_eval_interrupted_stops_after_the_pour_and_keeps_its_trials(pour_cli, wo
     assert trial.status == "aborted" and trial.angle_deg[-1] <= 1.0
 
 
+def test_eval_interrupted_reports_the_errors_of_the_pours_it_finished(pour_cli, workspace, monkeypatch):
+    """The document of an interrupted evaluation had the count of its pours but none of their errors."""
+    from pourcli import control
+
+    real = control._Loop._tick
+    pours = []
+
+    def tick(self, phase, choose):
+        if self.i == 0:
+            pours.append(self)
+        if len(pours) == 3 and self.i == 60 and phase == "pour":
+            os.kill(os.getpid(), signal.SIGTERM)
+        real(self, phase, choose)
+
+    monkeypatch.setattr(control._Loop, "_tick", tick)
+    got, out, err = pour_cli("eval", "--pours", "5", "--policy", "pid", "--session", "e2", "--json")
+    assert got == 143, err
+    doc = json.loads(out)
+    assert doc["status"] == "interrupted" and doc["pours_done"] == 2
+    (row,) = doc["results"]
+    assert row["policy"] == "pid" and row["n"] == 2 and row["mu_e"] is not None
+    monkeypatch.setattr(control._Loop, "_tick", tick)
+    pours.clear()
+    got, out, err = pour_cli("eval", "--pours", "5", "--policy", "pid", "--session", "e3")
+    assert got == 143 and "stopped after 2 of 5 pours" in err
+    assert "pid" in out and "μe" in out  # the table of what was measured
+
+
 def test_record_interrupted_keeps_the_demos_and_exits_with_the_signals_code(pour_cli, workspace, monkeypatch):
     """`pour record` used to end with exit code 1 on Ctrl-C."""
     from pourcli import control
