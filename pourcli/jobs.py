@@ -63,10 +63,12 @@ class LiveListener(Listener):
 
     def pour_done(self, record: PourResult, done: int, total: int) -> None:
         self.finished.append(record)
-        if self.kind == "eval" and total and done == total:  # no next pour's label will say it
+        total = total or self.total
+        if total and len(self.finished) == total:  # the last: no next pour's label will say the mean
             mu = self._mean_error()
             mean = "-" if mu is None else f"{mu:.1f} {self.unit}"
-            self.send(JobStatus(f"{self.text}: {total} pours · mean |e| {mean}"))
+            noun = "practices" if self.kind == "practice" else "pours"
+            self.send(JobStatus(f"{self.text + ': ' if self.text else ''}{total} {noun} · mean |e| {mean}"))
 
     def _mean_error(self) -> float | None:
         """Over the stage's finished pours; an evaluation is scored on the truth, as its figures are."""

@@ -53,6 +53,9 @@ def test_a_watched_practice_announces_each_pour_with_its_label() -> None:
     assert [c.target for c in contexts] == [80.0, 120.0]
     assert contexts[0].label == "practice 1 of 2"
     assert contexts[1].label == f"practice 2 of 2 · mean |e| {abs(records[0].error):.1f} mL"
+    # after the last, the mean of both (the screen kept showing practice 1's alone)
+    both = (abs(records[0].error) + abs(records[1].error)) / 2
+    assert [r.text for r in sent if isinstance(r, JobStatus)] == [f"2 practices · mean |e| {both:.1f} mL"]
     assert [r.poured for r in results] == pytest.approx([r.poured for r in records])
     assert results[1].trial.endswith(records[1].trial)
     ticks = [i for i, r in enumerate(sent) if isinstance(r, TickRecord)]
@@ -86,7 +89,7 @@ async def test_practice_in_the_child_shows_a_context_per_pour_and_the_result(bas
             assert await wait_for(pilot, lambda: app.finished is not None, timeout_s=30.0)
             assert not app.finished.error
             status = app.query_one(StatusPanel).plain
-            assert "practice 2 of 2" in status and "result" in status and "done" in status
+            assert "2 practices · mean |e|" in status and "result" in status and "done" in status
             await pilot.press("q")
     finally:
         live.close()
