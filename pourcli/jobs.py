@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from pourcli.containers import load_library
@@ -202,6 +202,10 @@ def keyboard_record_job(job: KeyboardRecordJob, *, on_tick: Callable, abort: Abo
     def on_demo(demo: DemoResult) -> None:
         on_tick(demo.result)
 
+    def on_discard(demo: DemoResult, moved_to: Path) -> None:  # the screen must not show it as kept
+        on_tick(replace(demo.result, trial=str(moved_to),
+                        status_reason=f"discarded for a redo: moved to {moved_to.parent.name}/{moved_to.name}"))
+
     report = record(job.plans, demonstrator, Path(job.session), operator=operator, on_tick=on_tick,
-                    on_start=on_start, on_demo=on_demo, abort=abort, library=lib)
+                    on_start=on_start, on_demo=on_demo, on_discard=on_discard, abort=abort, library=lib)
     return report.as_dict()

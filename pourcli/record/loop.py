@@ -120,6 +120,7 @@ def record(
     on_tick: Callable[[TickRecord], None] | None = None,
     on_demo: Callable[[DemoResult], None] | None = None,
     on_start: Callable[[DemoPlan], None] | None = None,
+    on_discard: Callable[[DemoResult, Path], None] | None = None,
     abort: AbortFlag | None = None,
     library: Library | None = None,
 ) -> RecordReport:
@@ -154,6 +155,8 @@ def record(
             if decision == "redo":
                 report.kept.pop()
                 report.discarded.append(discard(result.path))
+                if on_discard:
+                    on_discard(result, report.discarded[-1])
                 queue.insert(0, replace(plan, attempt=plan.attempt + 1, seed=demo_seed(plan.seed, plan.index,
                                                                                         plan.attempt + 1)))
             elif decision == "stop":

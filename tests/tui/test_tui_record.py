@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 
 import pytest
 from helpers import wait_for
@@ -113,6 +114,29 @@ def test_a_keyboard_demo_in_the_job_is_announced_poured_by_keys_and_kept(workspa
     assert ctx.label == "demo 1 of 2" and ctx.policy == "keyboard"
     result = next(r for r in sent if isinstance(r, PourResult))
     assert result.trial == doc["demos"][0]["trial"] and result.poured > 0  # the keys tilted it: it poured
+
+
+def test_a_demo_discarded_for_a_redo_is_shown_as_discarded(workspace) -> None:
+    """After r (redo) and q the screen still showed the demo as the kept `0001-demo.h5`."""
+    folder = sessions.resolve_session("kb-redo", create=True)
+    sent: list[LiveRecord] = []
+    keys = ScriptedKeys([["enter"], ["r"], ["q"]])  # start, pour, redo it, then stop before the redo
+
+    def send(r: LiveRecord) -> None:
+        sent.append(r)
+        if isinstance(r, Prompt):
+            keys.on_prompt()
+        if isinstance(r, PourContext):
+            keys.pour_keys = ["right"] * 7 + [""] * 150 + ["enter"]
+
+    doc = jobs.keyboard_record_job(jobs.KeyboardRecordJob(tuple(_plans()), str(folder)), on_tick=send,
+                                   abort=threading.Event(), keys=keys)
+    assert doc["n_recorded"] == 0 and not sessions.list_trials(folder)
+    first, last = [r for r in sent if isinstance(r, PourResult)]
+    assert first.trial == str(folder / "0001-demo.h5")
+    moved = Path(last.trial)
+    assert moved.parent == folder / "discarded" and moved.name.endswith("0001-demo.h5") and moved.is_file()
+    assert last.status_reason == f"discarded for a redo: moved to discarded/{moved.name}"
 
 
 @pytest.fixture(autouse=True)
