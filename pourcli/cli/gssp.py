@@ -389,7 +389,9 @@ def _print_report(doc: dict) -> None:
             verdict += f"; ending with {doc['new_model']}, whose practices erred least"
         stdout.print(f"  threshold {doc['threshold']:.2f} {unit}: {verdict}")
     for name, ev in (("before", before), ("after ", after)):
-        if ev:
+        if ev and not ev["n"]:
+            stdout.print(f"  {name} ({ev['model']}): not evaluated (--eval-pours 0)")
+        elif ev:
             stdout.print(f"  {name} ({ev['model']}): mu_e {_fmt(ev['mu_e'], unit)}, sigma_e "
                          f"{_fmt(ev['sigma_e'], unit)}, n {ev['n']} (scored against the {ev['scored_against']}); "
                          f"{_hangs(ev)}")

@@ -354,7 +354,9 @@ def _eval_json(ev: Evaluation | None, unit: str) -> dict | None:
         return None
     scale = error_stats(ev.pours)
     return {"model": ev.model, **error_stats(ev.pours, truth=True).to_json(unit),
-            "scored_against": "truth" if any(math.isfinite(p.true_poured) for p in ev.pours) else "scale",
+            # (GSSP pours on a simulated rig, which knows the truth: trials from before it was kept read "scale")
+            "scored_against": "truth" if not ev.pours or any(math.isfinite(p.true_poured) for p in ev.pours)
+            else "scale",
             "mu_e_scale": scale.mu_e, "sigma_e_scale": scale.sigma_e, **hang_counts(ev.pours)}
 
 

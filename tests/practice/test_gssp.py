@@ -298,6 +298,12 @@ def test_cli_gssp_json_and_practice(base: str, pour_cli) -> None:
     assert doc["mu_e"] == pytest.approx(np.mean([abs(p["error"]) for p in doc["practices"]]))
     code, out, err = pour_cli("practice", "--amounts", "300:100", "--container", "red-cup")
     assert code == 0 and "mean error" in out and "practice 1: initial 300" in err
+    # no evaluation: said so, and never "scored against the scale" on a rig that knows the truth
+    code, out, err = pour_cli("gssp", "--mode", "batch", "--container", "red-cup", "--n", "3", "--epochs", "2",
+                              "--eval-pours", "0", "--session", "noeval")
+    assert code == 0 and "before (M0): not evaluated (--eval-pours 0)" in out and "scale)" not in out, err
+    doc = json.loads(pour_cli("gssp", "--resume", "noeval", "--json")[1])
+    assert doc["before"]["n"] == 0 and doc["before"]["scored_against"] == "truth"
 
 
 @pytest.mark.parametrize(
