@@ -119,3 +119,14 @@ def test_doctor_fails_a_scale_too_slow_to_pour_with(tmp_path):
     doc = json.loads(result.stdout)
     slow = [c for c in doc["checks"] if c["device"] == "scale" and c["status"] == "fail"]
     assert slow and "too slow to pour with" in slow[0]["message"] and "2.5/s" in slow[0]["fix"]
+
+
+def test_doctor_without_devices_shows_what_to_write_and_where(tmp_path):
+    """It pointed to `pour doctor --help`, which says nothing of [motor] or [scale]."""
+    path = tmp_path / "rig.toml"
+    path.write_text("[loop]\noverrun_ms = 100\n")
+    result = runner.invoke(app, ["doctor", "--config", str(path), "--json"])
+    assert result.exit_code == 1
+    (check,) = json.loads(result.stdout)["checks"]
+    assert check["status"] == "fail" and f"write them into {path}" in check["fix"]
+    assert '[motor] port = "/dev/ttyUSB0"' in check["fix"] and "--help" not in check["fix"]

@@ -59,7 +59,9 @@ def run_doctor(config: RigConfig, scale_seconds: float = 1.0) -> DoctorReport:
     report = DoctorReport(str(config.path) if config.path else "")
     if config.motor is None and config.scale is None:
         report.add("config", "fail", "the rig configuration has no [motor] and no [scale]",
-                   "write them into the configuration file (see `pour doctor --help`)")
+                   f"write them into {config.path or 'the rig configuration file'}, e.g. [motor] port = "
+                   "\"/dev/ttyUSB0\" and [scale] port = \"/dev/ttyACM0\", protocol = \"mt-sics\" "
+                   "(README, \"Real hardware\"; `pour ports` lists the serial ports)")
         return report
     if config.motor is not None:
         _check_motor(config, report)
