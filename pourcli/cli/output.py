@@ -16,7 +16,9 @@ from pourcli import interrupts
 stderr = Console(stderr=True, highlight=False, soft_wrap=True, emoji=False)
 # Piped or redirected, stdout has no width: rich's 80 columns cut table cells ("smal…") and wrapped
 # lines. A file or a pipe takes the whole line.
-stdout = Console(highlight=False, emoji=False, soft_wrap=True, width=None if sys.stdout.isatty() else 240)
+# (A closed stdout is None until `main` reopens it on /dev/null.)
+_terminal = sys.stdout is not None and sys.stdout.isatty()
+stdout = Console(highlight=False, emoji=False, soft_wrap=True, width=None if _terminal else 240)
 
 
 _printed: list[bool] = []
