@@ -90,17 +90,17 @@ class TerminalOperator:
 
     def before(self, plan: DemoPlan, previous: DemoPlan | None) -> str:
         for line in instructions(plan, previous, self.total, self.unit):
-            stderr.print(line)
+            stderr.print(line, markup=False)
         if self.screen is not None:
             self.screen.target = plan.target
         return self._ask("[enter] start · s skip · q stop", {"enter": "go", "s": "skip", "q": "stop"})
 
     def after(self, demo: DemoResult) -> str:
-        stderr.print(_demo_line(demo.result))
+        stderr.print(_demo_line(demo.result), markup=False)
         return self._ask("[enter] keep · r redo · q stop", {"enter": "keep", "r": "redo", "q": "stop"})
 
     def _ask(self, prompt: str, choices: dict[str, str]) -> str:
-        stderr.print(prompt, style="bold")
+        stderr.print(prompt, style="bold", markup=False)
         self.keys()  # forget keys pressed during the pour
         while True:
             for key in self.keys():
@@ -117,11 +117,11 @@ class AnnouncingOperator:
 
     def before(self, plan: DemoPlan, previous: DemoPlan | None) -> str:
         for line in instructions(plan, previous, self.total, self.unit):
-            stderr.print(line)
+            stderr.print(line, markup=False)
         return "go"
 
     def after(self, demo: DemoResult) -> str:
-        stderr.print(_demo_line(demo.result))
+        stderr.print(_demo_line(demo.result), markup=False)
         return "keep"
 
 
@@ -179,7 +179,7 @@ def record(
     density = 1.0 if mat.is_granular else mat.density_g_per_ml
     stderr.print(f"recording {len(plans)} {demonstrator} demos into {escape(str(folder))} (seed {seed})", style="dim")
     if scale_class is not None and (note := load_rig_config(config).calibration_note("sim", scale_class)):
-        stderr.print(note)
+        stderr.print(note, markup=False)
     if demonstrator == "keyboard" and can_show_dashboard() and not json and not no_tui:
         doc = _record_with_dashboard(plans, folder, config, scale_class)
     elif demonstrator == "synthetic":
@@ -252,7 +252,7 @@ def _print_report(doc: dict, unit: str) -> None:
     if doc["skipped"]:
         stdout.print(f"skipped: {len(doc['skipped'])}")
     if doc["stopped"]:
-        stdout.print(f"stopped early: {doc['stopped']}", style="yellow")
+        stdout.print(f"stopped early: {doc['stopped']}", style="yellow", markup=False)
 
 
 def _fmt(x: float | None) -> str:

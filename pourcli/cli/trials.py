@@ -167,9 +167,9 @@ def show(trial: Annotated[str, typer.Argument(help="Path of a trial file.")], js
         return
     for key, value in row.items():
         if key != "flags":
-            stdout.print(f"[bold]{key:>18}[/]  {value}")
+            stdout.print(f"[bold]{key:>18}[/]  {escape(str(value))}")  # (a reason may hold "[scale]")
     for flag in row["flags"]:
-        stdout.print(f"[yellow]flag:[/] {flag}")
+        stdout.print(f"[yellow]flag:[/] {escape(flag)}")
 
 
 def _finite_or_none(value: object) -> object:

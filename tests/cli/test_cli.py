@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 
+from pourcli import sessions
+from pourcli.pouring import result_of
 from pourcli.sessions import read_trial
 
 RUN_FIELDS = {"session", "trial", "container", "material", "target_ml", "poured_ml", "error_ml", "duration_s",
@@ -120,6 +123,25 @@ def test_the_reason_of_a_failed_pour_is_printed_as_it_is(capsys):
                "model": "", "policy": "pid", "container": "red-cup", "material": "water", "trial": "t.h5"}
     _print_result(summary)
     assert "check [scale] protocol" in capsys.readouterr().out
+
+
+def test_reasons_and_prompts_print_as_they_are_in_show_and_record(pour_cli, capsys):
+    """Rich markup ate "[scale]" from reasons and "[enter]" from the recorder's prompts."""
+    from pourcli.cli.record import AnnouncingOperator, TerminalOperator
+    from pourcli.record.loop import DemoResult
+
+    code, out, err = pour_cli("run", "--target", "50", "--policy", "switch-fast", "--session", "s1", "--json")
+    trial = read_trial(json.loads(out)["trial"])
+    trial.status_reason = "the scale reported an error — check [scale] protocol"
+    path = sessions.write_trial(trial.path.parent, trial)
+    code, out, err = pour_cli("show", str(path))
+    assert code == 0 and "check [scale] protocol" in out, err
+    result = replace(result_of(trial, "mL"), status_reason="raise [motor] watchdog_ms")
+    AnnouncingOperator(1, "mL").after(DemoResult(None, result, trial))
+    assert "raise [motor] watchdog_ms" in capsys.readouterr().err
+    operator = TerminalOperator(lambda: ["enter"], 1, "mL")
+    assert operator._ask("[enter] keep · r redo · q stop", {"enter": "keep"}) == "keep"
+    assert "[enter] keep" in capsys.readouterr().err
 
 
 def test_the_eval_table_piped_is_whole_and_has_no_nan(pour_cli):
