@@ -171,9 +171,10 @@ def record(
     plans = plan_demos(count, containers=ids, material=material, seed=seed, library=lib)
     twin = check_twin(twin, scale=scale, pours=[(p.container, p.material) for p in plans])
     # Refuse what cannot run before the session folder is created.
-    if demonstrator != "synthetic" and not yes and not sys.stdin.isatty():
+    if demonstrator != "synthetic" and not yes and not (sys.stdin.isatty() and sys.stderr.isatty()):
         hint = " (or pass --yes to record without prompts)" if demonstrator == "hardware" else ""
-        raise BadInput(f"the {demonstrator} demonstrator needs a terminal: stdin is not a tty{hint}")
+        which = "stdin is not a tty" if not sys.stdin.isatty() else "stderr, where its prompts go, is not a tty"
+        raise BadInput(f"the {demonstrator} demonstrator needs a terminal: {which}{hint}")
     hardware = _hardware_demonstrator(config) if demonstrator == "hardware" else None
     folder = sessions.resolve_session(session, create=True)
     density = 1.0 if mat.is_granular else mat.density_g_per_ml

@@ -188,6 +188,20 @@ def test_export_refuses_to_overwrite_a_trial_of_the_session(pour_cli, workspace)
     assert code == 0 and json.loads(out)[0]["n_trials"] == 1
 
 
+def test_the_keyboard_recorder_with_its_prompts_redirected_says_so(pour_cli, workspace, monkeypatch):
+    """`pour record --demonstrator keyboard 2>log` left a blank terminal waiting for an Enter asked in the log."""
+    import io
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    monkeypatch.setattr("sys.stdin", Tty())
+    code, _, err = pour_cli("record", "--demonstrator", "keyboard", "--n", "1")
+    assert code == 2 and "stderr, where its prompts go, is not a tty" in one_line(err)
+    assert nothing_written(workspace)
+
+
 def test_view_without_a_terminal_says_so(pour_cli, workspace):
     """Issue 11.9: the full-screen app is never started without a terminal (it would never exit)."""
     assert pour_cli(*RUN)[0] == 0
