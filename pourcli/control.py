@@ -427,11 +427,11 @@ def pour(
             _recover(loop, cfg)
         finally:
             _safe_stop(rig)
-    if abs(loop.angle) > cfg.upright_deg:  # the rig stopped answering, or the motor is blocked
-        reason += f"; {NOT_UPRIGHT} (last read at {loop.angle:.1f} deg): bring it upright by hand"
+    if status != Status.OK and abs(loop.angle) > cfg.upright_deg:  # the rig stopped answering, or a blocked motor
+        reason = f"{reason}; {NOT_UPRIGHT} (last read at {loop.angle:.1f} deg): bring it upright by hand"
     trial = _trial(loop, task, policy, rig, kind, seed, started_at, status, reason, settled, timed_out, measured)
     if trial.status == Status.OK and trial.poured_g > implausible_above_g(task.initial_g):
-        trial.status = Status.FAULT
+        trial.status = Status.FAULT  # (an ok pour: there is no reason to keep)
         trial.status_reason = (f"the scale read {trial.poured_g:.0f} g poured, more than the {task.initial_g:.0f} g "
                                f"the source held: a pinned or miscalibrated scale, or a wrong initial amount")
     return trial

@@ -22,8 +22,8 @@ from pourcli.rig.hardware.tables import decode_errors
 
 SLOW_EXCHANGE_MS = 2.0  # a tick needs two exchanges (read angle, command velocity) in 16.7 ms
 NOISY_SCALE_G = 0.5
-# A scale must send well within `[scale] stale_s` (the gap a pour faults on): 1.25 samples per
-# stale_s, so a period's jitter never reads as a scale gone silent.
+# A scale must send well within `[scale] stale_s` (the gap a pour faults on): no wait for a sample
+# longer than stale_s / 1.25, so a period's jitter never reads as a scale gone silent.
 STALE_MARGIN = 1.25
 
 
@@ -170,9 +170,11 @@ def _check_scale(config: RigConfig, report: DoctorReport, seconds: float) -> Non
                     "noise_g": round(noise, 4), "reading_g": round(float(np.mean(g)), 3) if len(g) else None,
                     "identity": scale.identity, "samples": len(g)}
     stale_s = config.scale.stale_s
-    if not rate * stale_s >= STALE_MARGIN:  # a pour would fault on the gap between two samples
-        report.add("scale", "fail", f"{config.scale.protocol} scale on {config.scale.port}: {rate:.1f} samples/s, "
-                   f"too slow to pour with: a pour faults after {stale_s:g} s without a sample",
+    gap = float(np.max(np.diff(t))) if len(t) >= 2 else math.inf  # the longest wait for a sample
+    if not gap * STALE_MARGIN <= stale_s:  # a pour would fault on the gap between two samples
+        report.add("scale", "fail", f"{config.scale.protocol} scale on {config.scale.port}: {rate:.1f} samples/s "
+                   f"(up to {gap:.2f} s between two), too slow to pour with: a pour faults after {stale_s:g} s "
+                   f"without a sample",
                    f"raise the scale's output rate to {STALE_MARGIN / stale_s:g}/s or more, or [scale] stale_s")
         return
     report.add("scale", "ok", f"{config.scale.protocol} scale on {config.scale.port}: {rate:.1f} samples/s, "
