@@ -16,6 +16,7 @@ from pourcli.errors import BadInput, Interrupted
 from pourcli.learn.card import MAX_EPOCHS, ModelCard
 from pourcli.learn.registry import check_model_id, update_card
 from pourcli.learn.train import FINE_TUNE_EPOCHS, TrainConfig, Trained, train_model
+from pourcli.rig.sim.scale import DEFAULT_SCALE_CLASS
 from pourcli.sessions import KINDS, resolve_session
 from pourcli.workflow import check_seed
 
@@ -96,16 +97,27 @@ def train(
 
 
 def _check_command(trained: Trained) -> str:
-    """The evaluation of a new model on what it was trained with.
+    """The evaluation of a new model on what it was trained with: each material's containers, on
+    the trials' twin or scale class when they share one.
 
     The validation loss ranks models poorly by how they pour: trained alike on 284 synthetic demos,
     a model of validation loss 0.057 poured the red cup 25-40 mL off, one of 0.076 within 3.6 mL,
     and the shipped M0 (0.053) within 2.3 (README, "Training").
     """
-    command = ["pour", "eval", "--model", trained.model_id, "--containers", ",".join(trained.containers)]
-    if trained.materials != ("water",):
-        command += ["--materials", ",".join(trained.materials)]
-    return shlex.join(command)
+    rig: list[str] = []
+    if len(trained.twins) == 1 and trained.twins[0]:
+        rig = ["--twin", trained.twins[0]]
+    elif trained.twins == ("",) and len(trained.scales) == 1 and trained.scales[0] not in ("", DEFAULT_SCALE_CLASS):
+        rig = ["--scale", trained.scales[0]]
+    by_material: dict[str, list[str]] = {}
+    for container, material in trained.pairs:
+        by_material.setdefault(material, []).append(container)
+    commands = []
+    for material, containers in by_material.items():
+        command = ["pour", "eval", "--model", trained.model_id, "--containers", ",".join(containers)]
+        command += ["--materials", material] if material != "water" else []
+        commands.append(shlex.join(command + rig))
+    return "; ".join(commands)
 
 
 def _print_result(model_id: str, path: Path, card: ModelCard, result: dict) -> None:

@@ -294,9 +294,10 @@ class Trained:
     card: ModelCard
     skipped: list[str]
     # What the trials used were poured with and on: where to measure how the model pours
-    containers: tuple[str, ...] = ()
-    materials: tuple[str, ...] = ()
+    pairs: tuple[tuple[str, str], ...] = ()  # (container, material)
     rigs: tuple[str, ...] = ()
+    scales: tuple[str, ...] = ()  # the simulated scale classes ("" for none recorded)
+    twins: tuple[str, ...] = ()  # the twins ("" for the default simulator)
 
 
 def _unique(trials: Sequence[Trial]) -> list[Trial]:
@@ -400,8 +401,10 @@ def _train_and_save(
         card, path = _save_numbered(card, result.state_dict)
     else:
         path = save_model(card, result.state_dict)
-    return Trained(card.id, path, card, skipped, *(tuple(dict.fromkeys(getattr(t, name) for t in kept))
-                                                   for name in ("container", "material", "rig")))
+    return Trained(card.id, path, card, skipped, pairs=tuple(dict.fromkeys((t.container, t.material) for t in kept)),
+                   rigs=tuple(dict.fromkeys(t.rig for t in kept)),
+                   scales=tuple(dict.fromkeys(str(t.extra.get("scale", "")) for t in kept)),
+                   twins=tuple(dict.fromkeys(str(t.extra.get("twin", "")) for t in kept)))
 
 
 def _save_numbered(card: ModelCard, state: Mapping[str, torch.Tensor]) -> tuple[ModelCard, Path]:

@@ -492,8 +492,16 @@ def test_pour_train_names_the_evaluation_that_says_how_the_model_pours(home: Pat
     runner = CliRunner()
     text = runner.invoke(_app(), ["train", "demos", "grains", "--epochs", "2", "--out", "C1"])
     assert text.exit_code == 0, text.output
-    assert "how it pours (the validation loss does not say): pour eval --model C1 --containers cup,jar " \
-           "--materials water,rice" in text.stderr
+    # each material with its own containers (eval pours every container with every material)
+    assert "how it pours (the validation loss does not say): pour eval --model C1 --containers cup; " \
+           "pour eval --model C1 --containers jar --materials rice" in text.stderr
+    for path in (home / "sessions" / "grains").glob("*.h5"):  # recorded on a slower simulated scale
+        trial = sessions.read_trial(path)
+        trial.extra["scale"] = "load-cell"
+        path.unlink()
+        sessions.write_trial(path.parent, trial)
+    on_its_scale = runner.invoke(_app(), ["train", "grains", "--epochs", "2", "--out", "C3"])
+    assert on_its_scale.stderr.strip().endswith("--containers jar --materials rice --scale load-cell")
     water_only = runner.invoke(_app(), ["train", "demos", "--epochs", "2", "--out", "C2"])
     assert water_only.stderr.strip().endswith("pour eval --model C2 --containers cup")
     assert "how it pours" not in runner.invoke(_app(), ["train", "demos", "--epochs", "2", "--json"]).stderr
