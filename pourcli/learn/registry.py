@@ -299,6 +299,8 @@ def select_model(container: str, material: str, scale: str | None = None,
             why = f"practised on {'twin ' + repr(card.gssp['twin']) if card.gssp.get('twin') else 'no twin'}"
         elif scale is not None and (card.gssp.get("scale") or scale) != scale:
             why = f"practised on the {card.gssp['scale']} scale class"
+        elif evaluated == 0:  # (a gradual run's intermediate models, or --eval-pours 0)
+            why = "not evaluated"
         elif evaluated < MIN_SELECTION_POURS:
             why = f"evaluated on fewer than {MIN_SELECTION_POURS} pours"
         elif not _gssp_mu_e(card, "after") < _gssp_mu_e(card, "before"):  # (also when either is missing)
@@ -316,7 +318,7 @@ def select_model(container: str, material: str, scale: str | None = None,
                          f"(mu_e {after:.2f} {unit} vs {before:.2f} {unit} for {card.gssp.get('base_model')})")
     if model_exists(DEFAULT_MODEL_ID):
         if passed_over:
-            left = "; ".join(f"{', '.join(ids)} {why}" for why, ids in passed_over.items())
+            left = "; ".join(f"{_some(ids)} {why}" for why, ids in passed_over.items())
             why = f"{DEFAULT_MODEL_ID}: the base model (of the models fine-tuned for {container} · {material}, {left})"
         else:
             why = f"{DEFAULT_MODEL_ID}: the base model (no model fine-tuned for {container} · {material})"
@@ -325,6 +327,11 @@ def select_model(container: str, material: str, scale: str | None = None,
             why += f"; this workspace's {DEFAULT_MODEL_ID}, standing in for the shipped one"
         return DEFAULT_MODEL_ID, why
     return None, "no learned model yet"
+
+
+def _some(ids: list[str], most: int = 4) -> str:
+    """"M1, M2, M3, M4 and 6 more": a workspace of many gradual runs keeps the line short."""
+    return ", ".join(ids) if len(ids) <= most else f"{', '.join(ids[:most])} and {len(ids) - most} more"
 
 
 def lineage() -> list[tuple[int, ModelEntry]]:

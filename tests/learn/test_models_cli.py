@@ -99,6 +99,10 @@ def test_the_selector_keeps_to_the_rig_a_model_practised_on_and_to_a_fair_evalua
                    "M2 practised on the lab-balance scale class; M3 evaluated on fewer than 10 pours)")
     assert registry.select_model("red-cup", "water", "lab-balance")[0] == "M2"
     assert registry.select_model("red-cup", "water", None, twin="tw5")[0] == "M1"
+    for k in range(5, 10):  # a gradual run's intermediate models: never evaluated, and many
+        save(f"M{k}", "M0", {**specialized("red-cup", 5.0, 1.0), "before": None, "after": None}, created="2025-01-06")
+    why = registry.select_model("red-cup", "water", "ft-sensor")[1]
+    assert "M5, M6, M7, M8 and 1 more not evaluated" in why
     save("M4", "M0", specialized("red-cup", 5.0, 3.0), created="2025-01-05")  # before scales were recorded
     assert registry.select_model("red-cup", "water", "ft-sensor")[0] == "M4"
     assert registry.select_model("red-cup", "water", "lab-balance")[0] == "M2"  # (2.0 beats 3.0)
