@@ -488,16 +488,15 @@ def _check_own_ports(motor: MotorConfig | None, scale: ScaleConfig | None, angle
                      path: Path) -> None:
     """Each device on a port of its own: a scale on the motor's port sent its commands down the
     Dynamixel bus with the torque on. (A Dynamixel angle source may share the motor's bus.)"""
-    ports = [(name, section.port) for name, section in (("motor", motor), ("scale", scale)) if section is not None]
-    if angle is not None and angle.kind == "imu" and angle.port:
-        ports.append(("angle_source", angle.port))
-    seen: dict[str, str] = {}
-    for name, port in ports:
-        key = port.strip().lower() if "://" in port else os.path.realpath(port.strip())
-        if key in seen:
-            raise RigConfigError(f"{path}: [{seen[key]}] and [{name}] name the same port ({port}): "
+    named = [("motor", motor.port if motor else ""), ("scale", scale.port if scale else ""),
+             ("angle_source", angle.port if angle else "")]
+    ports = {name: port.strip().lower() if "://" in port else os.path.realpath(port.strip())
+             for name, port in named if port.strip()}
+    shared_bus_ok = angle is not None and angle.kind == "dynamixel"
+    for a, b in (("motor", "scale"), ("scale", "angle_source"), ("motor", "angle_source")):
+        if a in ports and ports.get(b) == ports[a] and not (shared_bus_ok and (a, b) == ("motor", "angle_source")):
+            raise RigConfigError(f"{path}: [{a}] and [{b}] name the same port ({dict(named)[b]}): "
                                  f"each device needs its own")
-        seen[key] = name
 
 
 def _check(ok: bool, path: Path, message: str) -> None:

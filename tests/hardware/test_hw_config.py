@@ -64,6 +64,8 @@ def test_full_config_parses(tmp_path):
         ("[motor]\nport = '/dev/ttyUSB0'\n[scale]\nport = '/dev/../dev/ttyUSB0'\n", "name the same port"),
         ("[motor]\nport = 'x'\n[scale]\nport = 'socket://b:1'\n[angle_source]\nkind = 'imu'\n"
          "port = 'SOCKET://b:1'\n", "\\[scale\\] and \\[angle_source\\] name the same port"),
+        ("[motor]\nport = 'x'\n[scale]\nport = '/dev/ttyACM0'\n[angle_source]\nkind = 'dynamixel'\n"
+         "port = '/dev/ttyACM0'\n", "\\[scale\\] and \\[angle_source\\] name the same port"),
         # limits past which the overrun fault is switched off
         ("[loop]\noverrun_ms = 1e308\n", "overrun_ms must be in \\(0, 1000\\]"),
         ("[loop]\nmax_drift_deg = -1\n", "max_drift_deg must be in \\(0, 30\\]"),
