@@ -78,6 +78,8 @@ def nothing_written(workspace: Path) -> bool:
         (("record", "--n", "2", "--n=3"), "--n is given twice"),
         (("calibrate", "--mass", "100", "--no-store", "--store"), "--no-store and --store are both given"),
         (("eval", "--pours", "1", "--no-guard", "--guard"), "--no-guard and --guard are both given"),
+        # an option's value is its value, never a flag of its own (as click reads it)
+        (("eval", "--pours", "1", "--session", "--guard", "--no-guard"), "invalid session name '--guard'"),
         (("run", "--target", "100", "--policy", "pid", "--model", "T1"), "name two policies: give one"),
         (("eval", "--pours", "1", "--model", ","), "--model names no id"),
         (("eval", "--pours", "1", "--policy", "pid", "--materials", " "), "--materials names no id"),
