@@ -10,6 +10,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from pourcli.cli.output import print_json, stderr, stdout
+from pourcli.errors import OperationFailed
 from pourcli.rig.config import RigConfigError, default_config_path, load_rig_config
 from pourcli.rig.hardware.doctor import run_doctor
 from pourcli.rig.hardware.ports import list_serial_ports
@@ -48,8 +49,11 @@ def doctor(
     if config is None and rig_config.path is None:
         raise RigConfigError(f"no rig configuration at {default_config_path()} (pass --config FILE)")
     report = run_doctor(rig_config, scale_seconds=seconds)
+    failed = [c for c in report.checks if c.status == "fail"]
+    # A failure is said as every command's is: one line on stderr, and "error" and "exit_code" in --json.
+    error = f"{len(failed)} check(s) failed: " + "; ".join(f"{c.device}: {c.message}" for c in failed)
     if json:
-        print_json(report.as_dict())
+        print_json(report.as_dict() | ({"error": error, "exit_code": 1} if not report.ok else {}))
     else:
         stdout.print(f"rig configuration: {escape(report.config_path)}")
         for c in report.checks:
@@ -57,7 +61,7 @@ def doctor(
             if c.fix:
                 stdout.print(f"        {'':<12} [dim]fix:[/] {escape(c.fix)}", soft_wrap=True)
     if not report.ok:
-        raise typer.Exit(1)
+        raise OperationFailed(error)
 
 
 def register(app: typer.Typer) -> None:

@@ -40,7 +40,9 @@ class SyntheticDemonstrator:
     scale: str | None = None  # the simulated scale's class (None: the default)
     twin: str | None = None  # demonstrate on this twin's rig (its own scale)
     name: str = "synthetic"
-    loop: LoopConfig = field(default_factory=lambda: LoopConfig(guard=False))
+    # A person pours as they choose: no guard takes over their hand (the stall guard cut one of the
+    # 284 demos of M0's recipe short: 225 g where the person went on to 270, a return nobody made).
+    loop: LoopConfig = field(default_factory=lambda: LoopConfig(guard=False, stall_guard=False))
 
     def __post_init__(self) -> None:
         self.people = draw_people(N_PEOPLE, self.seed)
@@ -63,7 +65,7 @@ class KeyboardDemonstrator:
     calibration: Calibration = None
     scale: str | None = None  # the simulated scale's class (None: the default)
     name: str = "keyboard"
-    loop: LoopConfig = field(default_factory=lambda: LoopConfig(guard=False, timeout_s=60.0))
+    loop: LoopConfig = field(default_factory=lambda: LoopConfig(guard=False, stall_guard=False, timeout_s=60.0))
 
     def policy(self, plan: DemoPlan) -> Policy:
         return KeyboardHuman(self.keys)

@@ -127,8 +127,11 @@ def test_doctor_without_devices_shows_what_to_write_and_where(tmp_path):
     path.write_text("[loop]\noverrun_ms = 100\n")
     result = runner.invoke(app, ["doctor", "--config", str(path), "--json"])
     assert result.exit_code == 1
-    (check,) = json.loads(result.stdout)["checks"]
+    doc = json.loads(result.stdout)
+    (check,) = doc["checks"]
     assert check["status"] == "fail" and f"write them into {path}" in check["fix"]
+    # said as every failure is: "error" and "exit_code" in the document (and one line on stderr, by main)
+    assert doc["exit_code"] == 1 and doc["error"] == f"1 check(s) failed: config: {check['message']}"
     assert '[motor] port = "/dev/ttyUSB0"' in check["fix"] and "--help" not in check["fix"]
 
 

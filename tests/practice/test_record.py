@@ -61,7 +61,7 @@ def test_recording_writes_demo_trials_and_is_deterministic():
     ta, tb = sessions.session_trials(a.session), sessions.session_trials(b.session)
     assert len(ta) == 3 and [t.path.name for t in ta] == ["0001-demo.h5", "0002-demo.h5", "0003-demo.h5"]
     for x, y in zip(ta, tb, strict=True):
-        assert x.kind == "demo" and x.status == "ok" and x.guard is False
+        assert x.kind == "demo" and x.status == "ok" and x.guard is False and x.stall_guard is False
         assert x.initial_g > x.poured_g > 0 and np.isfinite(x.target_g)
         assert len(x.weight_raw_g) > 10 * x.n_ticks  # the 1 kHz raw stream is kept
         assert x.poured_g == y.poured_g and x.target_g == y.target_g
@@ -69,6 +69,16 @@ def test_recording_writes_demo_trials_and_is_deterministic():
         np.testing.assert_array_equal(x.weight_raw_g, y.weight_raw_g)
     doc = a.as_dict()
     assert doc["n_recorded"] == 3 and doc["error_stats"]["mean"] is not None and not doc["stopped"]
+
+
+def test_no_guard_takes_over_a_demonstrators_hand(workspace):
+    """Of the 284 demos of M0's recipe the stall guard ended one (plan 250, sports bottle) at 225 g,
+    a return nobody made, where the person went on pouring to 270 g."""
+    plan = plan_demos(284, seed=0)[250]
+    report = record([plan], SyntheticDemonstrator(seed=0), sessions.resolve_session("hand", create=True))
+    (trial,) = sessions.session_trials(report.session)
+    assert not trial.stall_guard and not np.isfinite(trial.stall_tripped_s)
+    assert trial.poured_g > 260 and trial.status == "ok"
 
 
 class ScriptedOperator:
