@@ -38,6 +38,7 @@ if TYPE_CHECKING:
 
 SCHEMA = "pourcli.trial/1"
 KINDS = ("demo", "practice", "eval", "calibration")
+RIGS = ("sim", "hardware")
 
 
 class Status(StrEnum):
@@ -542,6 +543,13 @@ def _split_attributes(path: Path, attrs: dict, typed: Sequence[str]) -> tuple[di
             raise TrialError(f"{path}: attribute {name!r} holds {value!r}, not a valid {_kind(name)}")
     if core["status"] not in STATUSES:
         raise TrialError(f"{path}: unknown trial status {core['status']!r}")
+    if core["kind"] not in KINDS:
+        raise TrialError(f"{path}: unknown trial kind {core['kind']!r} (known: {', '.join(KINDS)})")
+    if core["rig"] not in RIGS:
+        raise TrialError(f"{path}: unknown rig {core['rig']!r} (known: {', '.join(RIGS)})")
+    for name in ("H_mm", "D_mm"):  # (the model's container features: a size, never NaN or below zero)
+        if not core[name] > 0:
+            raise TrialError(f"{path}: attribute {name!r} holds {core[name]!r}, not a container's size in mm")
     for name, value in attrs.items():
         if not isinstance(value, str | int | float | bool):
             raise TrialError(f"{path}: attribute {name!r} holds {type(value).__name__}, not a text, number or flag")

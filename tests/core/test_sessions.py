@@ -1,5 +1,6 @@
 import math
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -167,6 +168,22 @@ def test_a_trial_whose_writer_has_no_bools_nor_ints_reads_as_ours(tmp_path):
         f.attrs["seed"] = 4.5  # (not a whole number: still refused)
     with pytest.raises(TrialError, match="'seed' holds 4.5, not a valid whole number"):
         read_trial(path)
+
+
+@pytest.mark.parametrize(("name", "value", "words"), [
+    ("kind", "tutorial", "unknown trial kind 'tutorial' (known: demo, practice, eval, calibration)"),
+    ("rig", "robot", "unknown rig 'robot' (known: sim, hardware)"),
+    ("H_mm", -5.0, "'H_mm' holds -5.0, not a container's size in mm"),
+    ("D_mm", float("nan"), "'D_mm' holds nan, not a container's size in mm"),
+])
+def test_a_trial_outside_the_documented_values_is_refused_in_one_line(tmp_path, name, value, words):
+    """The layout's enumerations and sizes were read as given: a negative height reached training."""
+    path = write_trial(tmp_path, make_trial())
+    with h5py.File(path, "r+") as f:
+        f.attrs[name] = value
+    for reader in (read_trial, sessions.read_trial_summary):
+        with pytest.raises(TrialError, match=re.escape(words)):
+            reader(path)
 
 
 def test_resolve_session_by_name_or_path(workspace, tmp_path):
