@@ -141,7 +141,7 @@ def practice_cmd(
 def _practice_doc(about: dict, records: Sequence[PourResult]) -> dict:
     """`pour practice --json`: the run, the practices' error statistics and hang counts, each practice."""
     return {**about, **error_stats(records).to_json(about["unit"]), **hang_counts(records),
-            "practices": [result_json(r) for r in records]}
+            "practices": [result_json(r) | {"trial": r.trial} for r in records]}  # (the path, as run's and eval's)
 
 
 def _practice_with_progress(policy, c, m, reqs, folder: Path, seed: int, *, guard: bool, scale: str | None,

@@ -295,6 +295,7 @@ def test_cli_gssp_json_and_practice(base: str, pour_cli) -> None:
     assert code == 0, err
     doc = json.loads(out)
     assert doc["n"] == 2 and len(doc["practices"]) == 2 and doc["model"] == "M0"
+    assert all(Path(p["trial"]).is_absolute() and Path(p["trial"]).is_file() for p in doc["practices"])
     assert doc["mu_e"] == pytest.approx(np.mean([abs(p["error"]) for p in doc["practices"]]))
     code, out, err = pour_cli("practice", "--amounts", "300:100", "--container", "red-cup")
     assert code == 0 and "mean error" in out and "practice 1: initial 300" in err
