@@ -41,7 +41,8 @@ _FIELDS = [f.name for f in fields(TrialSummary) if f.name != "path"]
 # What each cached value must be (a line edited by hand, or damaged, is read from the file again).
 _TYPES = {"str": (str,), "float": (float, int), "int": (int,), "bool": (bool,), "dict": (dict,)}
 _FIELD_TYPES = [_TYPES[str(f.type)] for f in fields(TrialSummary) if f.name != "path"]
-INDEX_HEADER = "pourcli.session-index/2\t" + ",".join(_FIELDS)
+# The version changes with what the trial reader accepts: /3 refuses kinds, rigs and sizes /2 listed.
+INDEX_HEADER = "pourcli.session-index/3\t" + ",".join(_FIELDS)
 
 Entry = TrialSummary | UnreadableTrial
 

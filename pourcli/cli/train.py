@@ -16,7 +16,6 @@ from pourcli.errors import BadInput, Interrupted
 from pourcli.learn.card import MAX_EPOCHS, ModelCard
 from pourcli.learn.registry import check_model_id, update_card
 from pourcli.learn.train import FINE_TUNE_EPOCHS, TrainConfig, Trained, train_model
-from pourcli.rig.sim.scale import DEFAULT_SCALE_CLASS
 from pourcli.sessions import KINDS, resolve_session
 from pourcli.workflow import check_seed
 
@@ -107,8 +106,8 @@ def _check_command(trained: Trained) -> str:
     rig: list[str] = []
     if len(trained.twins) == 1 and trained.twins[0]:
         rig = ["--twin", trained.twins[0]]
-    elif trained.twins == ("",) and len(trained.scales) == 1 and trained.scales[0] not in ("", DEFAULT_SCALE_CLASS):
-        rig = ["--scale", trained.scales[0]]
+    elif trained.twins == ("",) and len(trained.scales) == 1 and trained.scales[0]:
+        rig = ["--scale", trained.scales[0]]  # (always: without it eval pours on rig.toml's [sim] scale)
     by_material: dict[str, list[str]] = {}
     for container, material in trained.pairs:
         by_material.setdefault(material, []).append(container)

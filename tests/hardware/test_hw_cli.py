@@ -136,9 +136,10 @@ def test_doctor_without_devices_shows_what_to_write_and_where(tmp_path):
 
 
 def test_doctor_passes_a_slow_scale_that_a_pour_can_use(tmp_path):
-    """3 samples/s is within stale_s (0.5 s); counted over a 1 s window it could read as 2/s, under the bar."""
+    """3 samples/s is within stale_s (0.5 s); counted over a 0.9 s window it read as 2.2/s, under the bar."""
     with DynamixelEmulator(protocol=2) as motor, MtSicsEmulator(lambda: 85.0, rate_hz=3.0) as scale:
         result = runner.invoke(app, ["doctor", "--config", rig_toml(tmp_path, motor.port, scale.port), "--json",
-                                     "--seconds", "1"])
+                                     "--seconds", "0.9"])
     doc = json.loads(result.stdout)
     assert not [c for c in doc["checks"] if "too slow to pour with" in c["message"]], doc["checks"]
+    assert doc["scale"]["rate_hz"] == pytest.approx(3.0, rel=0.2)  # between its samples, not the window's edges

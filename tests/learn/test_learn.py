@@ -502,6 +502,13 @@ def test_pour_train_names_the_evaluation_that_says_how_the_model_pours(home: Pat
         sessions.write_trial(path.parent, trial)
     on_its_scale = runner.invoke(_app(), ["train", "grains", "--epochs", "2", "--out", "C3"])
     assert on_its_scale.stderr.strip().endswith("--containers jar --materials rice --scale load-cell")
+    for path in (home / "sessions" / "grains").glob("*.h5"):  # the default class is named too: without
+        trial = sessions.read_trial(path)  # it, eval would pour on rig.toml's [sim] scale
+        trial.extra["scale"] = "ft-sensor"
+        path.unlink()
+        sessions.write_trial(path.parent, trial)
+    on_default = runner.invoke(_app(), ["train", "grains", "--epochs", "2", "--out", "C4"])
+    assert on_default.stderr.strip().endswith("--scale ft-sensor")
     water_only = runner.invoke(_app(), ["train", "demos", "--epochs", "2", "--out", "C2"])
     assert water_only.stderr.strip().endswith("pour eval --model C2 --containers cup")
     assert "how it pours" not in runner.invoke(_app(), ["train", "demos", "--epochs", "2", "--json"]).stderr

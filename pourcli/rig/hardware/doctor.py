@@ -164,13 +164,15 @@ def _check_scale(config: RigConfig, report: DoctorReport, seconds: float) -> Non
         return
     finally:
         scale.close()
-    rate = len(t) / span if span > 0 else math.nan
+    # between the first and the last sample (a window's edges would count a 3/s scale as 2/s over 1 s)
+    rate = (len(t) - 1) / (t[-1] - t[0]) if len(t) >= 2 and t[-1] > t[0] else len(t) / span if span > 0 else math.nan
     noise = float(np.std(g - np.polyval(np.polyfit(t, g, 1), t))) if len(g) >= 3 else math.nan
     report.scale = {"port": config.scale.port, "protocol": config.scale.protocol, "rate_hz": round(rate, 1),
                     "noise_g": round(noise, 4), "reading_g": round(float(np.mean(g)), 3) if len(g) else None,
                     "identity": scale.identity, "samples": len(g)}
     stale_s = config.scale.stale_s
-    gap = float(np.max(np.diff(t))) if len(t) >= 2 else math.inf  # the longest wait for a sample
+    # the longest wait for a sample, the window's edges included (a scale that stopped half-way)
+    gap = float(np.max(np.diff([start, *t, start + span])))
     if not gap * STALE_MARGIN <= stale_s:  # a pour would fault on the gap between two samples
         report.add("scale", "fail", f"{config.scale.protocol} scale on {config.scale.port}: {rate:.1f} samples/s "
                    f"(up to {gap:.2f} s between two), too slow to pour with: a pour faults after {stale_s:g} s "
