@@ -300,6 +300,9 @@ def _parse(data: dict[str, Any], path: Path) -> RigConfig:
         kinds = ", ".join(ANGLE_SOURCE_KINDS)
         _check(angle.kind in ANGLE_SOURCE_KINDS, path, f"[angle_source] kind must be one of {kinds}")
         _check(angle.direction in (0, 1, -1), path, "[angle_source] direction must be 1 or -1")
+        _check(angle.kind != "dynamixel" or "://" not in angle.port, path,
+               "[angle_source] port: a Dynamixel angle source is opened by the Dynamixel SDK, a serial device, "
+               "not a URL")
     for name, section in (("motor", motor), ("scale", scale)):  # (an angle source's "" is the motor's port)
         _check(section is None or bool(section.port.strip()), path, f"[{name}] port must name the device")
     _check_own_ports(motor, scale, angle, path)

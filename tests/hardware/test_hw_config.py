@@ -58,6 +58,8 @@ def test_full_config_parses(tmp_path):
         ("[motor]\nport = ''\n", "port must name the device"),
         ("[scale]\nport = ' '\n", "port must name the device"),
         ("[motor]\nport = 'socket://rig:4000'\n", "the Dynamixel SDK opens a serial device, not a URL"),
+        ("[motor]\nport = 'x'\n[angle_source]\nkind = 'dynamixel'\nport = 'rfc2217://h:1'\n",
+         "a Dynamixel angle source is opened by the Dynamixel SDK, a serial device, not a URL"),
         # each device on its own port (the scale's commands went down the motor's bus)
         ("[motor]\nport = '/dev/ttyUSB0'\n[scale]\nport = '/dev/ttyUSB0'\n",
          "\\[motor\\] and \\[scale\\] name the same port \\(/dev/ttyUSB0\\)"),
