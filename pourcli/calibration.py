@@ -312,8 +312,7 @@ def load_calibration(rig_kind: str, config_path: str | None = None,
                      scale_class: str | None = None) -> Callable[[np.ndarray], np.ndarray] | None:
     """The stored raw -> grams function of a rig kind, or None (identity) when none is stored (on the
     simulated rig: none for the scale class `scale_class`, None = `[sim] scale`)."""
-    stored = load_rig_config(config_path).stored_calibration(rig_kind, scale_class)
-    return None if stored is None else stored.apply
+    return load_rig_config(config_path).stored_calibration(rig_kind, scale_class)  # (callable: its `apply`)
 
 
 # -- drift -------------------------------------------------------------------------------------

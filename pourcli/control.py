@@ -12,6 +12,7 @@ pour ended).
 
 from __future__ import annotations
 
+import json
 import math
 import signal as os_signal
 import threading
@@ -531,6 +532,9 @@ def _trial(
         timed_out=timed_out,
         extra={
             "scale": getattr(rig, "scale_class", ""),  # sim: the scale class; hardware: its wire protocol
+            # the raw samples' grams: the calibration's coefficients as JSON, "" as the scale read them
+            "calibration": json.dumps(list(coefficients)) if (coefficients := getattr(
+                rig, "calibration_coefficients", ())) else "",
             "late_ticks": loop.late_ticks,  # ticks later than the overrun bound that did not fault the pour
             "late_max_drift_deg": round(loop.max_drift_deg, 3),
             "twin": getattr(rig, "twin", ""),  # the twin the simulated rig behaved as ("" for none)

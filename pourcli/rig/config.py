@@ -116,6 +116,8 @@ class ScaleCalibration:
             acc = acc * raw + c
         return acc
 
+    __call__ = apply  # a rig takes it as its raw -> grams function, and records its coefficients
+
 
 @dataclass(frozen=True)
 class LoopSettings:

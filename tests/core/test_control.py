@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -17,6 +18,7 @@ from pourcli.control import NOT_UPRIGHT, LoopConfig, implausible_above_g, pour
 from pourcli.policy.base import Observation
 from pourcli.policy.baselines import make_baseline
 from pourcli.rig.base import RigFault, WallClock
+from pourcli.rig.config import ScaleCalibration
 from pourcli.rig.sim import SimRig
 from pourcli.sessions import read_trial, write_trial
 from pourcli.signal import offline_filter
@@ -173,6 +175,17 @@ def test_a_container_left_tilted_is_said_so_with_its_last_angle(tmp_path):
     # a pour that ends upright never says so
     ok, _ = run(ScriptedPolicy(omega=25.0, hook=fault_at(90, RigFault("scale stopped sending"))))
     assert ok.status == "fault" and NOT_UPRIGHT not in ok.status_reason
+
+
+def test_the_trial_says_which_calibration_its_raw_samples_are_read_through(tmp_path):
+    """weight_raw_g is in the calibration's grams once one applies; nothing in the trial said which."""
+    task = red_cup_task()
+    fit = ScaleCalibration(coefficients=(-2.0, 1.01, 1e-6))
+    calibrated, _ = run(ScriptedPolicy(omega=25.0), task=task, rig=SimRig(task, seed=2, calibration=fit))
+    assert json.loads(calibrated.extra["calibration"]) == [-2.0, 1.01, 1e-6]
+    bare, _ = run(ScriptedPolicy(omega=25.0), task=task)
+    assert bare.extra["calibration"] == ""
+    assert json.loads(read_trial(write_trial(tmp_path, calibrated)).extra["calibration"])[1] == 1.01
 
 
 def test_more_poured_than_the_source_held_is_a_fault_not_a_good_pour():

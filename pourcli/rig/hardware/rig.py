@@ -31,6 +31,12 @@ class HardwareRig(Device):
         self._scale_fault_reported = False
 
     @property
+    def calibration_coefficients(self) -> tuple[float, ...]:
+        """The stored fit the scale's samples are read through, () for none (the trial's `calibration`)."""
+        stored = self.config.stored_calibration("hardware")
+        return stored.coefficients if stored is not None else ()
+
+    @property
     def scale_class(self) -> str:
         """What the trial's `scale` attribute records on hardware: the scale's wire protocol."""
         return self.config.scale.protocol if self.config.scale is not None else ""

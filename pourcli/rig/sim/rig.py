@@ -106,6 +106,8 @@ class SimRig:
         self.scale_class = scale_kind.name
         self.clock: Clock = PacedClock() if realtime else VirtualClock()
         self._calibration = calibration
+        # What the trial's `calibration` attribute records: the fit's coefficients, () for a bare function
+        self.calibration_coefficients: tuple[float, ...] = tuple(getattr(calibration, "coefficients", ()))
         material, container = task.material, task.container
         if not task.initial_g > 0.0:
             raise ValueError(f"initial amount must be positive, got {task.initial_g:g} g")
