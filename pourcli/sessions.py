@@ -38,7 +38,7 @@ if TYPE_CHECKING:
 
 SCHEMA = "pourcli.trial/1"
 KINDS = ("demo", "practice", "eval", "calibration")
-RIGS = ("sim", "hardware")
+RIG_KINDS = ("sim", "hardware")  # what a trial's `rig` is, and a rig's `kind` (`rig.factory`, `rig.config`)
 
 
 class Status(StrEnum):
@@ -545,8 +545,8 @@ def _split_attributes(path: Path, attrs: dict, typed: Sequence[str]) -> tuple[di
         raise TrialError(f"{path}: unknown trial status {core['status']!r}")
     if core["kind"] not in KINDS:
         raise TrialError(f"{path}: unknown trial kind {core['kind']!r} (known: {', '.join(KINDS)})")
-    if core["rig"] not in RIGS:
-        raise TrialError(f"{path}: unknown rig {core['rig']!r} (known: {', '.join(RIGS)})")
+    if core["rig"] not in RIG_KINDS:
+        raise TrialError(f"{path}: unknown rig {core['rig']!r} (known: {', '.join(RIG_KINDS)})")
     for name in ("H_mm", "D_mm"):  # (the model's container features: a size, never NaN or below zero)
         if not core[name] > 0:
             raise TrialError(f"{path}: attribute {name!r} holds {core[name]!r}, not a container's size in mm")

@@ -14,7 +14,7 @@ from pourcli.cli.output import can_show_dashboard, is_interactive, print_json, s
 from pourcli.containers import load_library
 from pourcli.control import MAX_TIMEOUT_S, LoopConfig, TickRecord
 from pourcli.errors import BadInput, PourFailed
-from pourcli.rig.factory import RigSettings
+from pourcli.rig.factory import RIG_KINDS, RigSettings
 from pourcli.workflow import PourJob, PourRequest, run_job
 
 if TYPE_CHECKING:
@@ -69,7 +69,7 @@ def run(
 
     if policy is not None and model != "auto":
         raise BadInput(f"--policy {policy} and --model {model} name two policies: give one")
-    scale_class = resolve_scale_class(rig, scale, config) if rig in ("sim", "hardware") else None
+    scale_class = resolve_scale_class(rig, scale, config) if rig in RIG_KINDS else None
     watching = is_interactive() and not json
     job = PourJob(
         PourRequest(target, container, material, initial),

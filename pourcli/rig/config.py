@@ -53,10 +53,10 @@ from typing import Any
 from pourcli import file_lock
 from pourcli.errors import BadInput, OperationFailed
 from pourcli.rig.sim.scale import DEFAULT_SCALE_CLASS, SCALE_CLASSES
+from pourcli.sessions import RIG_KINDS
 
 SCALE_PROTOCOLS = ("mt-sics", "stream")
 ANGLE_SOURCE_KINDS = ("dynamixel", "imu")
-RIG_KINDS = ("sim", "hardware")
 
 
 class RigConfigError(BadInput):

@@ -14,9 +14,8 @@ from dataclasses import dataclass
 
 from pourcli.errors import BadInput
 from pourcli.rig.base import Rig
+from pourcli.sessions import RIG_KINDS
 from pourcli.task import PourTask
-
-RIG_KINDS = ("sim", "hardware")
 
 
 @dataclass(frozen=True)
