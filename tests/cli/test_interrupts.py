@@ -47,6 +47,23 @@ def signal_at_tick(monkeypatch):
     return arm
 
 
+def signal_in_pour(monkeypatch, sig: int, pour: int, tick: int) -> None:
+    """This process gets `sig` at tick `tick` of its `pour`-th pour (1-based; pours run one by one here)."""
+    from pourcli import control
+
+    real = control._Loop._tick
+    loops = []
+
+    def ticked(self, phase, choose):
+        if self.i == 0:
+            loops.append(self)
+        if len(loops) == pour and self.i == tick and phase == "pour":
+            os.kill(os.getpid(), sig)
+        real(self, phase, choose)
+
+    monkeypatch.setattr(control._Loop, "_tick", ticked)
+
+
 @pytest.mark.parametrize(("sig", "code", "words"), SIGNALS)
 def test_run_interrupted_mid_pour_ends_upright_with_the_trial_and_the_signals_code(
         pour_cli, signal_at_tick, sig, code, words):
@@ -178,16 +195,7 @@ def test_sigkill_during_trial_writes_never_leaves_a_damaged_trial(tmp_path):
 
 def test_eval_interrupted_stops_after_the_pour_and_keeps_its_trials(pour_cli, workspace, monkeypatch):
     """Ctrl-C in `pour eval` used to abort one pour and go on with the next ones."""
-    from pourcli import control
-
-    real = control._Loop._tick
-
-    def tick(self, phase, choose):
-        if self.i == 120 and phase == "pour":
-            os.kill(os.getpid(), signal.SIGINT)
-        real(self, phase, choose)
-
-    monkeypatch.setattr(control._Loop, "_tick", tick)
+    signal_in_pour(monkeypatch, signal.SIGINT, pour=1, tick=120)
     got, out, err = pour_cli("eval", "--pours", "4", "--policy", "switch-slow", "--session", "e1", "--json")
     assert got == 130, err
     doc = json.loads(out)
@@ -198,27 +206,14 @@ def test_eval_interrupted_stops_after_the_pour_and_keeps_its_trials(pour_cli, wo
 
 def test_eval_interrupted_reports_the_errors_of_the_pours_it_finished(pour_cli, workspace, monkeypatch):
     """The document of an interrupted evaluation had the count of its pours but none of their errors."""
-    from pourcli import control
-
-    real = control._Loop._tick
-    pours = []
-
-    def tick(self, phase, choose):
-        if self.i == 0:
-            pours.append(self)
-        if len(pours) == 3 and self.i == 60 and phase == "pour":
-            os.kill(os.getpid(), signal.SIGTERM)
-        real(self, phase, choose)
-
-    monkeypatch.setattr(control._Loop, "_tick", tick)
+    signal_in_pour(monkeypatch, signal.SIGTERM, pour=3, tick=60)
     got, out, err = pour_cli("eval", "--pours", "5", "--policy", "pid", "--session", "e2", "--json")
     assert got == 143, err
     doc = json.loads(out)
     assert doc["status"] == "interrupted" and doc["pours_done"] == 2
     (row,) = doc["results"]
     assert row["policy"] == "pid" and row["n"] == 2 and row["mu_e"] is not None
-    monkeypatch.setattr(control._Loop, "_tick", tick)
-    pours.clear()
+    signal_in_pour(monkeypatch, signal.SIGTERM, pour=3, tick=60)
     got, out, err = pour_cli("eval", "--pours", "5", "--policy", "pid", "--session", "e3")
     assert got == 143 and "stopped after 2 of 5 pours" in err
     assert "pid" in out and "μe" in out  # the table of what was measured
@@ -226,19 +221,7 @@ def test_eval_interrupted_reports_the_errors_of_the_pours_it_finished(pour_cli, 
 
 def test_record_interrupted_keeps_the_demos_and_exits_with_the_signals_code(pour_cli, workspace, monkeypatch):
     """`pour record` used to end with exit code 1 on Ctrl-C."""
-    from pourcli import control
-
-    real = control._Loop._tick
-    pours = []
-
-    def tick(self, phase, choose):
-        if self.i == 0:
-            pours.append(self)
-        if len(pours) == 2 and self.i == 90 and phase == "pour":
-            os.kill(os.getpid(), signal.SIGTERM)
-        real(self, phase, choose)
-
-    monkeypatch.setattr(control._Loop, "_tick", tick)
+    signal_in_pour(monkeypatch, signal.SIGTERM, pour=2, tick=90)
     got, out, err = pour_cli("record", "--n", "4", "--seed", "1", "--session", "d1", "--json")
     assert got == 143, err
     doc = json.loads(out)

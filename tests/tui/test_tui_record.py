@@ -86,11 +86,12 @@ def test_the_prompt_operator_asks_through_the_stream_and_reads_the_answer() -> N
     assert PromptOperator(lambda: [], send, abort, 2, "mL").before(plan, None) == "stop"  # abort: stop
 
 
-def test_a_keyboard_demo_in_the_job_is_announced_poured_by_keys_and_kept(workspace) -> None:
-    folder = sessions.resolve_session("kb", create=True)
+def _record_by_keys(session: str, answers: list[list[str]]) -> tuple[Path, dict, list[LiveRecord]]:
+    """(the session, the report, what was streamed) of the keyboard job, its prompts answered by
+    `answers` in turn; in each pour 7 x faster (28 deg/s), 2.5 s, then back upright."""
+    folder = sessions.resolve_session(session, create=True)
     sent: list[LiveRecord] = []
-    # start; in the pour: 7 x faster (28 deg/s), 2.5 s, back upright; keep it; stop before demo 2
-    keys = ScriptedKeys([["enter"], ["enter"], ["q"]])
+    keys = ScriptedKeys(answers)
 
     def send(r: LiveRecord) -> None:
         sent.append(r)
@@ -99,14 +100,19 @@ def test_a_keyboard_demo_in_the_job_is_announced_poured_by_keys_and_kept(workspa
         if isinstance(r, PourContext):
             keys.pour_keys = ["right"] * 7 + [""] * 150 + ["enter"]
 
-    job = jobs.KeyboardRecordJob(tuple(_plans()), str(folder))
     abort = threading.Event()
     guard = threading.Timer(60, abort.set)  # a broken prompt ends the test instead of hanging it
     guard.start()
     try:
-        doc = jobs.keyboard_record_job(job, on_tick=send, abort=abort, keys=keys)
+        doc = jobs.keyboard_record_job(jobs.KeyboardRecordJob(tuple(_plans()), str(folder)), on_tick=send,
+                                       abort=abort, keys=keys)
     finally:
         guard.cancel()
+    return folder, doc, sent
+
+
+def test_a_keyboard_demo_in_the_job_is_announced_poured_by_keys_and_kept(workspace) -> None:
+    _, doc, sent = _record_by_keys("kb", [["enter"], ["enter"], ["q"]])  # start; pour; keep it; stop before demo 2
     assert doc["n_recorded"] == 1 and doc["stopped"] == "stopped by the operator"
     kinds = [type(r).__name__ for r in sent if type(r).__name__ != "TickRecord"]
     assert kinds == ["Prompt", "PourContext", "PourResult", "Prompt", "Prompt"]
@@ -118,19 +124,7 @@ def test_a_keyboard_demo_in_the_job_is_announced_poured_by_keys_and_kept(workspa
 
 def test_a_demo_discarded_for_a_redo_is_shown_as_discarded(workspace) -> None:
     """After r (redo) and q the screen still showed the demo as the kept `0001-demo.h5`."""
-    folder = sessions.resolve_session("kb-redo", create=True)
-    sent: list[LiveRecord] = []
-    keys = ScriptedKeys([["enter"], ["r"], ["q"]])  # start, pour, redo it, then stop before the redo
-
-    def send(r: LiveRecord) -> None:
-        sent.append(r)
-        if isinstance(r, Prompt):
-            keys.on_prompt()
-        if isinstance(r, PourContext):
-            keys.pour_keys = ["right"] * 7 + [""] * 150 + ["enter"]
-
-    doc = jobs.keyboard_record_job(jobs.KeyboardRecordJob(tuple(_plans()), str(folder)), on_tick=send,
-                                   abort=threading.Event(), keys=keys)
+    folder, doc, sent = _record_by_keys("kb-redo", [["enter"], ["r"], ["q"]])  # start, pour, redo it, stop
     assert doc["n_recorded"] == 0 and not sessions.list_trials(folder)
     first, last = [r for r in sent if isinstance(r, PourResult)]
     assert first.trial == str(folder / "0001-demo.h5")
