@@ -309,10 +309,10 @@ def store(report: CalibrationReport, rig_kind: str, config_path: str | None = No
 
 
 def load_calibration(rig_kind: str, config_path: str | None = None,
-                     scale_class: str | None = None) -> Callable[[np.ndarray], np.ndarray] | None:
-    """The stored raw -> grams function of a rig kind, or None (identity) when none is stored (on the
-    simulated rig: none for the scale class `scale_class`, None = `[sim] scale`)."""
-    return load_rig_config(config_path).stored_calibration(rig_kind, scale_class)  # (callable: its `apply`)
+                     scale_class: str | None = None) -> ScaleCalibration | None:
+    """The stored raw -> grams fit of a rig kind (called, it is its `apply`), or None (identity) when
+    none is stored (on the simulated rig: none for the scale class `scale_class`, None = `[sim] scale`)."""
+    return load_rig_config(config_path).stored_calibration(rig_kind, scale_class)
 
 
 # -- drift -------------------------------------------------------------------------------------

@@ -470,6 +470,13 @@ def _safe_stop(rig: Rig) -> None:
         rig.stop()
 
 
+def _calibration_text(rig: Rig) -> str:
+    """The trial's `calibration`: the coefficients, as JSON, of the fit the raw samples are in grams of
+    ("" when they are as the scale read them)."""
+    coefficients = getattr(rig, "calibration_coefficients", ())
+    return json.dumps(list(coefficients)) if coefficients else ""
+
+
 def _trial(
     loop: _Loop,
     task: PourTask,
@@ -532,9 +539,7 @@ def _trial(
         timed_out=timed_out,
         extra={
             "scale": getattr(rig, "scale_class", ""),  # sim: the scale class; hardware: its wire protocol
-            # the raw samples' grams: the calibration's coefficients as JSON, "" as the scale read them
-            "calibration": json.dumps(list(coefficients)) if (coefficients := getattr(
-                rig, "calibration_coefficients", ())) else "",
+            "calibration": _calibration_text(rig),
             "late_ticks": loop.late_ticks,  # ticks later than the overrun bound that did not fault the pour
             "late_max_drift_deg": round(loop.max_drift_deg, 3),
             "twin": getattr(rig, "twin", ""),  # the twin the simulated rig behaved as ("" for none)
